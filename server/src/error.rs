@@ -1,0 +1,42 @@
+//! Errors of the domain core; the service layer maps each variant to one gRPC code.
+
+use crate::field_map::MapError;
+use crate::frame_validation::FrameError;
+use crate::ids::IdError;
+use thiserror::Error;
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum LocusError {
+    /// A request field holds a bad value; `field` names it.
+    #[error("{field}: {reason}")]
+    InvalidArgument { field: String, reason: String },
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    AlreadyExists(String),
+    #[error("{0}")]
+    ResourceExhausted(String),
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+}
+
+impl LocusError {
+    pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        LocusError::InvalidArgument {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+impl From<MapError> for LocusError {
+    fn from(e: MapError) -> Self {
+        LocusError::invalid(e.field, e.reason)
+    }
+}
+
+impl From<IdError> for LocusError {
+    fn from(e: IdError) -> Self {
+        LocusError::invalid(e.field, e.reason)
+    }
+}

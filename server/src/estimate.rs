@@ -1,0 +1,115 @@
+//! What the server knows after a frame: pose and ball beliefs in summary form.
+
+use crate::geometry::{Pose2, Vec2};
+use nalgebra::{Matrix2, Matrix3};
+
+/// Localization quality by the spread of the pose belief (thresholds in the .proto).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Quality {
+    Unknown,
+    Poor,
+    Ok,
+    Good,
+}
+
+impl Quality {
+    /// GOOD: σ_xy ≤ 0.10 m and σ_θ ≤ 0.10 rad; OK: ≤ 0.30 m and ≤ 0.30 rad; POOR: σ_xy ≤ 1 m.
+    pub fn from_covariance(cov: &Matrix3<f64>) -> Quality {
+        let xy = cov.fixed_view::<2, 2>(0, 0).into_owned();
+        let sigma_xy = largest_eigenvalue(&xy).max(0.0).sqrt();
+        let sigma_t = cov[(2, 2)].max(0.0).sqrt();
+        if !sigma_xy.is_finite() || !sigma_t.is_finite() {
+            Quality::Unknown
+        } else if sigma_xy <= 0.10 && sigma_t <= 0.10 {
+            Quality::Good
+        } else if sigma_xy <= 0.30 && sigma_t <= 0.30 {
+            Quality::Ok
+        } else if sigma_xy <= 1.0 {
+            Quality::Poor
+        } else {
+            Quality::Unknown
+        }
+    }
+}
+
+/// Largest eigenvalue of a symmetric 2×2 matrix.
+pub fn largest_eigenvalue(m: &Matrix2<f64>) -> f64 {
+    let a = m[(0, 0)];
+    let d = m[(1, 1)];
+    let b = 0.5 * (m[(0, 1)] + m[(1, 0)]);
+    let mean = 0.5 * (a + d);
+    mean + (0.25 * (a - d) * (a - d) + b * b).sqrt()
+}
+
+/// A robot's pose belief.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseEstimate {
+    pub pose: Pose2,
+    pub covariance: Matrix3<f64>,
+    pub entropy_bits: f64,
+    pub quality: Quality,
+}
+
+/// One mode of the ball belief.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BallMode {
+    pub position: Vec2,
+    pub covariance: Matrix2<f64>,
+    pub weight: f64,
+}
+
+/// The shared ball belief of a field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BallEstimate {
+    pub available: bool,
+    pub position: Vec2,
+    pub velocity: Vec2,
+    pub covariance: Matrix2<f64>,
+    pub modes: Vec<BallMode>,
+    pub entropy_bits: f64,
+    /// Server receive time of the last frame that updated it, µs since the Unix epoch.
+    pub last_update_us: u64,
+}
+
+impl BallEstimate {
+    /// Nothing known yet.
+    pub fn unavailable() -> Self {
+        Self {
+            available: false,
+            position: Vec2::zeros(),
+            velocity: Vec2::zeros(),
+            covariance: Matrix2::zeros(),
+            modes: Vec::new(),
+            entropy_bits: 0.0,
+            last_update_us: 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quality_follows_documented_thresholds() {
+        let q = |sxy: f64, st: f64| {
+            Quality::from_covariance(&Matrix3::from_diagonal(&nalgebra::Vector3::new(
+                sxy * sxy,
+                sxy * sxy * 0.5,
+                st * st,
+            )))
+        };
+        assert_eq!(q(0.05, 0.05), Quality::Good);
+        assert_eq!(q(0.2, 0.05), Quality::Ok);
+        assert_eq!(q(0.05, 0.5), Quality::Poor);
+        assert_eq!(q(2.0, 0.1), Quality::Unknown);
+    }
+
+    #[test]
+    fn eigenvalue_of_rotated_covariance() {
+        // diag(4, 1) rotated by 30°.
+        let r = nalgebra::Rotation2::new(0.5236).into_inner();
+        let m = r * Matrix2::new(4.0, 0.0, 0.0, 1.0) * r.transpose();
+        assert!((largest_eigenvalue(&m) - 4.0).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,357 @@
+//! Validation of incoming frames: nothing non-finite, out of range or unknown gets past
+//! here, so no filter ever sees a NaN. Errors name the offending field.
+
+use crate::field_map::FieldMap;
+use crate::percepts::{
+    FlagPercept, Frame, FrameInput, GoalPercept, GoalSighting, distance_from_width,
+};
+use std::f64::consts::PI;
+use thiserror::Error;
+
+/// Largest percept distance or coordinate accepted, m.
+pub const MAX_PERCEPT_DISTANCE: f64 = 50.0;
+/// Largest translation per frame in odometry, m.
+pub const MAX_ODOMETRY_STEP: f64 = 2.0;
+
+/// Why a frame was rejected.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FrameError {
+    #[error("{field}: {value} is not a finite number")]
+    NotFinite { field: String, value: f64 },
+    #[error("{field}: {value} is outside [{min}, {max}]")]
+    OutOfRange {
+        field: String,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    #[error("{field}: unknown {kind} '{id}' on this field")]
+    UnknownId {
+        field: String,
+        kind: &'static str,
+        id: String,
+    },
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+    #[error("frame: {count} percepts, more than the limit of {limit}")]
+    TooManyPercepts { count: usize, limit: usize },
+}
+
+impl FrameError {
+    /// The request field this error is about.
+    pub fn field(&self) -> &str {
+        match self {
+            FrameError::NotFinite { field, .. }
+            | FrameError::OutOfRange { field, .. }
+            | FrameError::UnknownId { field, .. }
+            | FrameError::Invalid { field, .. } => field,
+            FrameError::TooManyPercepts { .. } => "frame",
+        }
+    }
+}
+
+fn check(field: impl Fn() -> String, value: f64, min: f64, max: f64) -> Result<f64, FrameError> {
+    if !value.is_finite() {
+        return Err(FrameError::NotFinite {
+            field: field(),
+            value,
+        });
+    }
+    if value < min || value > max {
+        return Err(FrameError::OutOfRange {
+            field: field(),
+            value,
+            min,
+            max,
+        });
+    }
+    Ok(value)
+}
+
+fn bearing(field: impl Fn() -> String, value: f64) -> Result<f64, FrameError> {
+    check(field, value, -PI, PI)
+}
+
+fn distance(field: impl Fn() -> String, value: f64) -> Result<f64, FrameError> {
+    let v = check(&field, value, 0.0, MAX_PERCEPT_DISTANCE)?;
+    if v == 0.0 {
+        return Err(FrameError::Invalid {
+            field: field(),
+            reason: "distance must be greater than 0".to_string(),
+        });
+    }
+    Ok(v)
+}
+
+/// Checks a frame against the map and the per-frame percept limit.
+pub fn validate_frame(
+    input: &FrameInput,
+    map: &FieldMap,
+    max_percepts: usize,
+    receive_time_us: u64,
+) -> Result<Frame, FrameError> {
+    let count = input.flags.len()
+        + input.goals.len()
+        + input.border_lines.len()
+        + usize::from(input.ball.is_some())
+        + usize::from(input.goal_sighting.is_some());
+    if count > max_percepts {
+        return Err(FrameError::TooManyPercepts {
+            count,
+            limit: max_percepts,
+        });
+    }
+
+    let o = &input.odometry;
+    let step = MAX_ODOMETRY_STEP;
+    check(|| "odometry.dx".into(), o.dx, -step, step)?;
+    check(|| "odometry.dy".into(), o.dy, -step, step)?;
+    check(|| "odometry.dtheta".into(), o.dtheta, -PI, PI)?;
+
+    let ball = match input.ball {
+        Some(b) => {
+            bearing(|| "ball.bearing".into(), b.bearing)?;
+            distance(|| "ball.distance".into(), b.distance)?;
+            Some(b)
+        }
+        None => None,
+    };
+
+    let mut flags = Vec::with_capacity(input.flags.len());
+    for (i, f) in input.flags.iter().enumerate() {
+        let landmark = map
+            .landmark_index(&f.landmark_id)
+            .ok_or_else(|| FrameError::UnknownId {
+                field: format!("flags[{i}].landmark_id"),
+                kind: "landmark",
+                id: f.landmark_id.clone(),
+            })?;
+        let left = bearing(|| format!("flags[{i}].left_bearing"), f.left_bearing)?;
+        let right = bearing(|| format!("flags[{i}].right_bearing"), f.right_bearing)?;
+        // Edges may straddle ±π, so compare through the wrapped width.
+        let width = crate::geometry::normalize_angle(left - right);
+        if width <= 0.0 || width >= PI {
+            return Err(FrameError::Invalid {
+                field: format!("flags[{i}].left_bearing"),
+                reason: format!(
+                    "left edge ({left}) must be counter-clockwise of the right edge ({right}) by less than π"
+                ),
+            });
+        }
+        let d = match f.distance {
+            Some(d) => distance(|| format!("flags[{i}].distance"), d)?,
+            None => {
+                let d = distance_from_width(map.landmarks[landmark].radius, width);
+                if d > MAX_PERCEPT_DISTANCE {
+                    return Err(FrameError::Invalid {
+                        field: format!("flags[{i}].left_bearing"),
+                        reason: format!(
+                            "angular width {width} rad implies {d:.1} m, more than {MAX_PERCEPT_DISTANCE} m"
+                        ),
+                    });
+                }
+                d
+            }
+        };
+        flags.push(FlagPercept {
+            landmark,
+            left_bearing: left,
+            right_bearing: right,
+            distance: d,
+        });
+    }
+
+    let mut goals = Vec::with_capacity(input.goals.len());
+    for (i, g) in input.goals.iter().enumerate() {
+        let goal = map
+            .goal_index(&g.goal_id)
+            .ok_or_else(|| FrameError::UnknownId {
+                field: format!("goals[{i}].goal_id"),
+                kind: "goal",
+                id: g.goal_id.clone(),
+            })?;
+        if g.left_post_bearing.is_none() && g.right_post_bearing.is_none() {
+            return Err(FrameError::Invalid {
+                field: format!("goals[{i}]"),
+                reason: "at least one of left_post_bearing and right_post_bearing is required"
+                    .to_string(),
+            });
+        }
+        let left = g
+            .left_post_bearing
+            .map(|b| bearing(|| format!("goals[{i}].left_post_bearing"), b))
+            .transpose()?;
+        let right = g
+            .right_post_bearing
+            .map(|b| bearing(|| format!("goals[{i}].right_post_bearing"), b))
+            .transpose()?;
+        if let (Some(l), Some(r)) = (left, right) {
+            let width = crate::geometry::normalize_angle(l - r);
+            if width <= 0.0 || width >= PI {
+                return Err(FrameError::Invalid {
+                    field: format!("goals[{i}].left_post_bearing"),
+                    reason: format!(
+                        "left post ({l}) must be counter-clockwise of the right post ({r}) by less than π"
+                    ),
+                });
+            }
+        }
+        goals.push(GoalPercept {
+            goal,
+            left_post_bearing: left,
+            right_post_bearing: right,
+        });
+    }
+
+    let lim = MAX_PERCEPT_DISTANCE;
+    for (i, s) in input.border_lines.iter().enumerate() {
+        check(
+            || format!("border_lines[{i}].start.x"),
+            s.start.x,
+            -lim,
+            lim,
+        )?;
+        check(
+            || format!("border_lines[{i}].start.y"),
+            s.start.y,
+            -lim,
+            lim,
+        )?;
+        check(|| format!("border_lines[{i}].end.x"), s.end.x, -lim, lim)?;
+        check(|| format!("border_lines[{i}].end.y"), s.end.y, -lim, lim)?;
+        if (s.end - s.start).norm() < 1e-3 {
+            return Err(FrameError::Invalid {
+                field: format!("border_lines[{i}]"),
+                reason: "segment must be at least 1 mm long".to_string(),
+            });
+        }
+    }
+
+    let goal_sighting = match &input.goal_sighting {
+        Some(s) => {
+            let goal = map
+                .goal_index(&s.goal_id)
+                .ok_or_else(|| FrameError::UnknownId {
+                    field: "goal_sighting.goal_id".to_string(),
+                    kind: "goal",
+                    id: s.goal_id.clone(),
+                })?;
+            let b = bearing(|| "goal_sighting.bearing".into(), s.bearing)?;
+            Some(GoalSighting { goal, bearing: b })
+        }
+        None => None,
+    };
+
+    Ok(Frame {
+        sequence: input.sequence,
+        capture_time_us: input.capture_time_us,
+        receive_time_us,
+        odometry: input.odometry,
+        ball,
+        flags,
+        goals,
+        border_lines: input.border_lines.clone(),
+        goal_sighting,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::percepts::{BallPercept, FlagPerceptInput, GoalPerceptInput};
+    use crate::presets::four_legged_2005;
+
+    fn frame() -> FrameInput {
+        FrameInput {
+            sequence: 1,
+            ball: Some(BallPercept {
+                bearing: 0.1,
+                distance: 1.0,
+            }),
+            flags: vec![FlagPerceptInput {
+                landmark_id: "yellow-over-pink".into(),
+                left_bearing: 0.3,
+                right_bearing: 0.25,
+                distance: None,
+            }],
+            goals: vec![GoalPerceptInput {
+                goal_id: "sky-blue-goal".into(),
+                left_post_bearing: Some(-0.1),
+                right_post_bearing: Some(-0.4),
+            }],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn valid_frame_resolves_ids_and_derives_flag_distance() {
+        let map = four_legged_2005();
+        let f = validate_frame(&frame(), &map, 16, 0).expect("valid");
+        assert_eq!(f.flags[0].landmark, 1);
+        let expected = 0.05 / (0.025f64).sin();
+        assert!((f.flags[0].distance - expected).abs() < 1e-12);
+        assert!((f.flags[0].bearing() - 0.275).abs() < 1e-12);
+        assert_eq!(f.goals[0].goal, 0);
+    }
+
+    #[test]
+    fn each_bad_value_names_its_field() {
+        let map = four_legged_2005();
+        let cases: Vec<(Box<dyn Fn(&mut FrameInput)>, &str)> = vec![
+            (Box::new(|f| f.odometry.dx = f64::NAN), "odometry.dx"),
+            (Box::new(|f| f.odometry.dtheta = 4.0), "odometry.dtheta"),
+            (
+                Box::new(|f| f.ball.as_mut().unwrap().distance = f64::INFINITY),
+                "ball.distance",
+            ),
+            (
+                Box::new(|f| f.ball.as_mut().unwrap().distance = 0.0),
+                "ball.distance",
+            ),
+            (
+                Box::new(|f| f.flags[0].landmark_id = "nope".into()),
+                "flags[0].landmark_id",
+            ),
+            (
+                Box::new(|f| f.flags[0].right_bearing = 0.5),
+                "flags[0].left_bearing",
+            ),
+            (
+                Box::new(|f| f.goals[0].goal_id = "x".into()),
+                "goals[0].goal_id",
+            ),
+            (
+                Box::new(|f| {
+                    f.goals[0].left_post_bearing = None;
+                    f.goals[0].right_post_bearing = None;
+                }),
+                "goals[0]",
+            ),
+            (
+                Box::new(|f| f.goals[0].right_post_bearing = Some(-7.0)),
+                "goals[0].right_post_bearing",
+            ),
+        ];
+        for (mutate, field) in cases {
+            let mut f = frame();
+            mutate(&mut f);
+            let e = validate_frame(&f, &map, 16, 0).unwrap_err();
+            assert_eq!(e.field(), field, "{e}");
+        }
+    }
+
+    #[test]
+    fn too_many_percepts_is_rejected() {
+        let map = four_legged_2005();
+        let mut f = frame();
+        f.flags = vec![f.flags[0].clone(); 20];
+        let e = validate_frame(&f, &map, 16, 0).unwrap_err();
+        assert!(matches!(
+            e,
+            FrameError::TooManyPercepts {
+                count: 22,
+                limit: 16
+            }
+        ));
+    }
+}

@@ -1,0 +1,20 @@
+//! Locus: a localization server for robot teams.
+//!
+//! The domain core (everything but `service` and `server`) is plain Rust without gRPC
+//! types: field maps, percepts, sensor models, localizers and field sessions.
+//! `service` converts between protobuf messages and domain types; `server` runs it.
+
+pub mod config;
+pub mod entropy;
+pub mod error;
+pub mod estimate;
+pub mod field_map;
+pub mod frame_validation;
+pub mod geometry;
+pub mod ids;
+pub mod localizer;
+pub mod percepts;
+pub mod presets;
+pub mod registry;
+pub mod sensor_model;
+pub mod session;

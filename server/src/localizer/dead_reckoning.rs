@@ -1,0 +1,191 @@
+//! Odometry-only localization: a Gaussian pose belief pushed through the motion model.
+//!
+//! Serves robots until their percept-driven filter is in place, and is the motion model
+//! (with its noise) that the other localizers share.
+
+use super::{FrameContext, PoseWithSigma, SelfLocalizer};
+use crate::entropy::{pose_gaussian_entropy_bits, uniform_pose_entropy_bits};
+use crate::estimate::{PoseEstimate, Quality};
+use crate::geometry::{Odometry, Pose2, Rect};
+use crate::percepts::Frame;
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// Odometry noise: σ grows with the motion and never falls below a floor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotionNoise {
+    /// σ of the translation per metre travelled.
+    pub translation_per_m: f64,
+    /// σ of the heading per radian turned.
+    pub rotation_per_rad: f64,
+    /// σ of the heading per metre travelled.
+    pub rotation_per_m: f64,
+    /// Floor of the translation σ per frame, m.
+    pub translation_floor_m: f64,
+    /// Floor of the heading σ per frame, rad.
+    pub rotation_floor_rad: f64,
+}
+
+impl Default for MotionNoise {
+    fn default() -> Self {
+        Self {
+            translation_per_m: 0.1,
+            rotation_per_rad: 0.1,
+            rotation_per_m: 0.05,
+            translation_floor_m: 0.002,
+            rotation_floor_rad: 0.002,
+        }
+    }
+}
+
+impl MotionNoise {
+    /// (σ_translation, σ_rotation) for one odometry step.
+    pub fn sigmas(&self, odometry: &Odometry) -> (f64, f64) {
+        let t = odometry.translation();
+        let sigma_t = (self.translation_per_m * t).max(self.translation_floor_m);
+        let sigma_r = (self.rotation_per_rad * odometry.dtheta.abs() + self.rotation_per_m * t)
+            .max(self.rotation_floor_rad);
+        (sigma_t, sigma_r)
+    }
+}
+
+/// A Gaussian pose belief, or "anywhere on the carpet".
+pub struct DeadReckoning {
+    carpet: Rect,
+    noise: MotionNoise,
+    belief: Option<(Pose2, Matrix3<f64>)>,
+}
+
+impl DeadReckoning {
+    pub fn new(carpet: Rect, noise: MotionNoise, initial: Option<PoseWithSigma>) -> Self {
+        let mut s = Self {
+            carpet,
+            noise,
+            belief: None,
+        };
+        s.reset(initial);
+        s
+    }
+
+    /// Covariance of a uniform belief over the carpet and all headings.
+    fn uniform_covariance(&self) -> Matrix3<f64> {
+        Matrix3::from_diagonal(&Vector3::new(
+            self.carpet.width().powi(2) / 12.0,
+            self.carpet.height().powi(2) / 12.0,
+            (2.0 * PI).powi(2) / 12.0,
+        ))
+    }
+}
+
+impl SelfLocalizer for DeadReckoning {
+    fn apply(&mut self, frame: &Frame, _ctx: &FrameContext<'_>) {
+        let Some((pose, cov)) = self.belief.as_mut() else {
+            return;
+        };
+        let odo = &frame.odometry;
+        let (s, c) = pose.theta.sin_cos();
+        // Jacobians of pose.moved(odo) with respect to the pose and to the odometry.
+        let f = Matrix3::new(
+            1.0,
+            0.0,
+            -s * odo.dx - c * odo.dy,
+            0.0,
+            1.0,
+            c * odo.dx - s * odo.dy,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let g = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+        let (sigma_t, sigma_r) = self.noise.sigmas(odo);
+        let q = Matrix3::from_diagonal(&Vector3::new(
+            sigma_t * sigma_t,
+            sigma_t * sigma_t,
+            sigma_r * sigma_r,
+        ));
+        *cov = f * *cov * f.transpose() + g * q * g.transpose();
+        *pose = pose.moved(odo);
+    }
+
+    fn estimate(&self) -> PoseEstimate {
+        let area = self.carpet.width() * self.carpet.height();
+        match &self.belief {
+            Some((pose, cov)) => PoseEstimate {
+                pose: *pose,
+                covariance: *cov,
+                entropy_bits: pose_gaussian_entropy_bits(cov, area),
+                quality: Quality::from_covariance(cov),
+            },
+            None => {
+                let c = self.carpet.centre();
+                PoseEstimate {
+                    pose: Pose2::new(c.x, c.y, 0.0),
+                    covariance: self.uniform_covariance(),
+                    entropy_bits: uniform_pose_entropy_bits(area),
+                    quality: Quality::Unknown,
+                }
+            }
+        }
+    }
+
+    fn reset(&mut self, pose: Option<PoseWithSigma>) {
+        self.belief = pose.map(|p| {
+            let v = p.sigma_xy * p.sigma_xy;
+            (
+                p.pose,
+                Matrix3::from_diagonal(&Vector3::new(v, v, p.sigma_theta * p.sigma_theta)),
+            )
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::BallEstimate;
+    use crate::presets::four_legged_2005;
+    use crate::sensor_model::SensorModel;
+
+    #[test]
+    fn odometry_moves_the_pose_and_grows_the_covariance() {
+        let map = four_legged_2005();
+        let start = PoseWithSigma {
+            pose: Pose2::new(0.0, 0.0, PI / 2.0),
+            sigma_xy: 0.05,
+            sigma_theta: 0.05,
+        };
+        let mut dr = DeadReckoning::new(map.carpet, MotionNoise::default(), Some(start));
+        let ball = BallEstimate::unavailable();
+        let sensor_model = SensorModel::default();
+        let ctx = FrameContext {
+            map: &map,
+            sensor_model: &sensor_model,
+            ball: &ball,
+        };
+        let before = dr.estimate();
+        let frame = Frame {
+            odometry: Odometry {
+                dx: 0.1,
+                dy: 0.0,
+                dtheta: 0.0,
+            },
+            ..Default::default()
+        };
+        for _ in 0..10 {
+            dr.apply(&frame, &ctx);
+        }
+        let after = dr.estimate();
+        assert!((after.pose.x - 0.0).abs() < 1e-9);
+        assert!((after.pose.y - 1.0).abs() < 1e-9);
+        assert!(after.covariance[(1, 1)] > before.covariance[(1, 1)]);
+        assert!(after.entropy_bits > before.entropy_bits);
+        assert_eq!(before.quality, Quality::Good);
+
+        dr.reset(None);
+        let global = dr.estimate();
+        assert_eq!(global.quality, Quality::Unknown);
+        assert!((global.entropy_bits - uniform_pose_entropy_bits(24.0)).abs() < 1e-9);
+    }
+}

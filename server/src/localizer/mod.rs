@@ -1,0 +1,48 @@
+//! Self-localizers: one per robot, chosen at registration.
+
+pub mod dead_reckoning;
+
+use crate::estimate::{BallEstimate, PoseEstimate};
+use crate::field_map::FieldMap;
+use crate::geometry::Pose2;
+use crate::percepts::Frame;
+use crate::sensor_model::SensorModel;
+
+/// Which self-localization method a robot uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LocalizerKind {
+    /// Monte-Carlo localization from flags, goals and the modeled ball.
+    Mcl,
+    /// Kalman filter on border lines.
+    BorderKalman,
+}
+
+/// A pose with its standard deviations, to start or reset a localizer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseWithSigma {
+    pub pose: Pose2,
+    pub sigma_xy: f64,
+    pub sigma_theta: f64,
+}
+
+/// What a localizer may use besides the frame itself.
+pub struct FrameContext<'a> {
+    pub map: &'a FieldMap,
+    pub sensor_model: &'a SensorModel,
+    /// The field's shared ball belief before this frame.
+    pub ball: &'a BallEstimate,
+}
+
+/// A robot's self-localization filter.
+pub trait SelfLocalizer: Send {
+    /// Applies one validated frame: motion first, then the percepts.
+    fn apply(&mut self, frame: &Frame, ctx: &FrameContext<'_>);
+    /// The current belief in summary form.
+    fn estimate(&self) -> PoseEstimate;
+    /// Sets a pose, or (with `None`) goes back to global uncertainty.
+    fn reset(&mut self, pose: Option<PoseWithSigma>);
+    /// Up to `n` weighted particles, for clients that draw the belief.
+    fn sample_particles(&self, _n: usize) -> Vec<(Pose2, f64)> {
+        Vec::new()
+    }
+}

@@ -1,0 +1,112 @@
+//! What one robot saw in one camera image, after validation against the field map.
+//!
+//! `FrameInput` is the raw form (ids as strings, as a client sends them);
+//! `frame_validation::validate_frame` turns it into a `Frame` whose ids are indices into
+//! the map and whose numbers are all finite and in range.
+
+use crate::geometry::{Odometry, Vec2};
+
+/// The ball in one image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BallPercept {
+    pub bearing: f64,
+    pub distance: f64,
+}
+
+/// A beacon seen in one image: bearings of its left and right edge.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlagPerceptInput {
+    pub landmark_id: String,
+    pub left_bearing: f64,
+    pub right_bearing: f64,
+    pub distance: Option<f64>,
+}
+
+/// A goal seen in one image; either post may be missing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GoalPerceptInput {
+    pub goal_id: String,
+    pub left_post_bearing: Option<f64>,
+    pub right_post_bearing: Option<f64>,
+}
+
+/// A border-line segment in the robot frame, m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LineSegment {
+    pub start: Vec2,
+    pub end: Vec2,
+}
+
+/// A goal seen by a border-line robot: the bearing of its centre.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GoalSightingInput {
+    pub goal_id: String,
+    pub bearing: f64,
+}
+
+/// A frame as the client sent it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FrameInput {
+    pub sequence: u64,
+    pub capture_time_us: u64,
+    pub odometry: Odometry,
+    pub ball: Option<BallPercept>,
+    pub flags: Vec<FlagPerceptInput>,
+    pub goals: Vec<GoalPerceptInput>,
+    pub border_lines: Vec<LineSegment>,
+    pub goal_sighting: Option<GoalSightingInput>,
+}
+
+/// A validated beacon percept; `distance` is measured or derived from the width.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlagPercept {
+    pub landmark: usize,
+    pub left_bearing: f64,
+    pub right_bearing: f64,
+    pub distance: f64,
+}
+
+impl FlagPercept {
+    /// Bearing of the beacon's centre (mean of its edges).
+    pub fn bearing(&self) -> f64 {
+        crate::geometry::normalize_angle(
+            self.right_bearing
+                + 0.5 * crate::geometry::normalize_angle(self.left_bearing - self.right_bearing),
+        )
+    }
+}
+
+/// A validated goal percept (at least one post present).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GoalPercept {
+    pub goal: usize,
+    pub left_post_bearing: Option<f64>,
+    pub right_post_bearing: Option<f64>,
+}
+
+/// A validated goal sighting.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GoalSighting {
+    pub goal: usize,
+    pub bearing: f64,
+}
+
+/// A validated frame: every number finite and in range, every id resolved.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Frame {
+    pub sequence: u64,
+    pub capture_time_us: u64,
+    /// Server receive time, µs since the Unix epoch.
+    pub receive_time_us: u64,
+    pub odometry: Odometry,
+    pub ball: Option<BallPercept>,
+    pub flags: Vec<FlagPercept>,
+    pub goals: Vec<GoalPercept>,
+    pub border_lines: Vec<LineSegment>,
+    pub goal_sighting: Option<GoalSighting>,
+}
+
+/// Distance to a cylinder of radius `r` that spans the angular width `w`: r / sin(w/2).
+pub fn distance_from_width(radius: f64, width: f64) -> f64 {
+    radius / (0.5 * width).sin()
+}

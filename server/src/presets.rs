@@ -1,0 +1,170 @@
+//! Built-in field maps, with the numbers of DESIGN.md.
+
+use crate::field_map::{Color, FieldMap, Goal, Landmark, Wall};
+use crate::geometry::Rect;
+
+/// Name of the Sony Four-Legged League 2005 field (rUNSWift numbers).
+pub const FOUR_LEGGED_2005: &str = "four-legged-2005";
+/// Name of the walled middle-size field of the border-line paper.
+pub const MIDDLE_SIZE_2001: &str = "middle-size-2001";
+/// Every preset name, in the order `--help` and errors list them.
+pub const PRESET_NAMES: [&str; 2] = [FOUR_LEGGED_2005, MIDDLE_SIZE_2001];
+
+/// The preset with this name.
+pub fn preset(name: &str) -> Option<FieldMap> {
+    match name {
+        FOUR_LEGGED_2005 => Some(four_legged_2005()),
+        MIDDLE_SIZE_2001 => Some(middle_size_2001()),
+        _ => None,
+    }
+}
+
+fn beacon(id: &str, x: f64, y: f64, top: Color, bottom: Color) -> Landmark {
+    Landmark {
+        id: id.to_string(),
+        position: [x, y],
+        radius: 0.05,
+        height: 0.3,
+        top_color: top,
+        bottom_color: bottom,
+    }
+}
+
+/// 5.4 × 3.6 m field lines on a 6 × 4 m carpet, no walls, four beacons, two goals.
+pub fn four_legged_2005() -> FieldMap {
+    use Color::{Pink, SkyBlue, Yellow};
+    FieldMap {
+        preset: Some(FOUR_LEGGED_2005.to_string()),
+        carpet: Rect {
+            x_min: -3.0,
+            x_max: 3.0,
+            y_min: -2.0,
+            y_max: 2.0,
+        },
+        field_lines: Rect {
+            x_min: -2.7,
+            x_max: 2.7,
+            y_min: -1.8,
+            y_max: 1.8,
+        },
+        ball_radius: 0.042,
+        landmarks: vec![
+            beacon("sky-blue-over-pink", 1.35, 1.95, SkyBlue, Pink),
+            beacon("yellow-over-pink", -1.35, 1.95, Yellow, Pink),
+            beacon("pink-over-sky-blue", 1.35, -1.95, Pink, SkyBlue),
+            beacon("pink-over-yellow", -1.35, -1.95, Pink, Yellow),
+        ],
+        goals: vec![
+            Goal {
+                id: "sky-blue-goal".to_string(),
+                color: SkyBlue,
+                left_post: [2.7, 0.4],
+                right_post: [2.7, -0.4],
+                depth: 0.3,
+                height: 0.3,
+            },
+            Goal {
+                id: "yellow-goal".to_string(),
+                color: Yellow,
+                left_post: [-2.7, -0.4],
+                right_post: [-2.7, 0.4],
+                depth: 0.3,
+                height: 0.3,
+            },
+        ],
+        walls: vec![],
+    }
+}
+
+/// 9 × 5 m inside white walls 0.5 m high, 2 m goals set into the end walls.
+pub fn middle_size_2001() -> FieldMap {
+    const XMAX: f64 = 4.5;
+    const YMAX: f64 = 2.5;
+    const GOAL_HALF: f64 = 1.0;
+    let wall = |start: [f64; 2], end: [f64; 2]| Wall {
+        start,
+        end,
+        height: 0.5,
+        color: Color::White,
+    };
+    FieldMap {
+        preset: Some(MIDDLE_SIZE_2001.to_string()),
+        carpet: Rect {
+            x_min: -XMAX,
+            x_max: XMAX,
+            y_min: -YMAX,
+            y_max: YMAX,
+        },
+        field_lines: Rect {
+            x_min: -XMAX,
+            x_max: XMAX,
+            y_min: -YMAX,
+            y_max: YMAX,
+        },
+        ball_radius: 0.11,
+        landmarks: vec![],
+        goals: vec![
+            Goal {
+                id: "blue-goal".to_string(),
+                color: Color::Blue,
+                left_post: [XMAX, GOAL_HALF],
+                right_post: [XMAX, -GOAL_HALF],
+                depth: 0.5,
+                height: 1.0,
+            },
+            Goal {
+                id: "yellow-goal".to_string(),
+                color: Color::Yellow,
+                left_post: [-XMAX, -GOAL_HALF],
+                right_post: [-XMAX, GOAL_HALF],
+                depth: 0.5,
+                height: 1.0,
+            },
+        ],
+        walls: vec![
+            // Side walls, counter-clockwise from the right-hand (−y) side.
+            wall([-XMAX, -YMAX], [XMAX, -YMAX]),
+            wall([XMAX, YMAX], [-XMAX, YMAX]),
+            // End walls beside the blue goal (+x) ...
+            wall([XMAX, -YMAX], [XMAX, -GOAL_HALF]),
+            wall([XMAX, GOAL_HALF], [XMAX, YMAX]),
+            // ... and beside the yellow goal (−x).
+            wall([-XMAX, YMAX], [-XMAX, GOAL_HALF]),
+            wall([-XMAX, -GOAL_HALF], [-XMAX, -YMAX]),
+        ],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn four_legged_matches_design_numbers() {
+        let m = four_legged_2005();
+        assert_eq!(m.landmarks.len(), 4);
+        assert_eq!(m.goals.len(), 2);
+        assert!((m.carpet.width() - 6.0).abs() < 1e-12);
+        assert!((m.field_lines.height() - 3.6).abs() < 1e-12);
+        let sky = &m.goals[0];
+        assert!(((sky.left() - sky.right()).norm() - 0.8).abs() < 1e-12);
+        assert!(sky.left().y > 0.0 && sky.centre().x > 0.0);
+        // Seen from the field centre the left post of each goal has the larger bearing.
+        let centre = crate::geometry::Pose2::new(0.0, 0.0, std::f64::consts::PI);
+        let yellow = &m.goals[1];
+        assert!(centre.bearing_to(yellow.left()) > centre.bearing_to(yellow.right()));
+    }
+
+    #[test]
+    fn middle_size_walls_enclose_the_carpet() {
+        let m = middle_size_2001();
+        let wall_length: f64 = m
+            .walls
+            .iter()
+            .map(|w| (w.end_point() - w.start_point()).norm())
+            .sum();
+        // Perimeter 2·(9 + 5) less the two 2 m goal mouths.
+        assert!((wall_length - (28.0 - 4.0)).abs() < 1e-9);
+        assert!(preset("nope").is_none());
+    }
+}

@@ -1,0 +1,420 @@
+//! A field session: one field's map, its robots with their localizers, and the shared
+//! ball belief. A session is updated serially (one frame at a time, behind the lock in
+//! `registry::FieldHandle`); different fields are independent.
+
+use crate::error::LocusError;
+use crate::estimate::{BallEstimate, PoseEstimate};
+use crate::field_map::FieldMap;
+use crate::frame_validation::validate_frame;
+use crate::geometry::{Pose2, Vec2};
+use crate::ids::check_id;
+use crate::localizer::dead_reckoning::{DeadReckoning, MotionNoise};
+use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, SelfLocalizer};
+use crate::percepts::FrameInput;
+use crate::sensor_model::SensorModel;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::f64::consts::PI;
+use std::sync::Arc;
+
+/// How the shared ball model combines what the robots see.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BallFusionMode {
+    /// Sensor fusion of ball–landmark relations from every robot (the paper's method).
+    #[default]
+    PerceptRelations,
+    /// The paper's baseline: merge the robots' field-frame ball beliefs.
+    BeliefMerge,
+}
+
+/// Settings a session takes from the server configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SessionSettings {
+    pub sensor_model: SensorModel,
+    pub motion_noise: MotionNoise,
+    pub max_robots: usize,
+    pub max_percepts_per_frame: usize,
+}
+
+struct RobotSession {
+    team: String,
+    kind: LocalizerKind,
+    localizer: Box<dyn SelfLocalizer>,
+    /// The localizer's estimate after its last change, so teammates are cheap to list.
+    estimate: PoseEstimate,
+    frames: u64,
+    last_sequence: Option<u64>,
+    last_capture_time_us: u64,
+}
+
+/// A robot as GetWorld and RegisterRobot report it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotSnapshot {
+    pub robot_id: String,
+    pub team: String,
+    pub kind: LocalizerKind,
+    pub pose: PoseEstimate,
+    pub frames: u64,
+    pub last_sequence: u64,
+    pub last_capture_time_us: u64,
+    pub particles: Vec<(Pose2, f64)>,
+}
+
+/// The answer to one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameOutcome {
+    pub sequence: u64,
+    pub pose: PoseEstimate,
+    pub ball: BallEstimate,
+    pub teammates: Vec<(String, PoseEstimate)>,
+}
+
+/// Everything known about the field at one moment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorldSnapshot {
+    pub robots: Vec<RobotSnapshot>,
+    pub ball: BallEstimate,
+    pub ball_particles: Vec<(Vec2, f64)>,
+}
+
+pub struct FieldSession {
+    map: Arc<FieldMap>,
+    fusion: BallFusionMode,
+    settings: SessionSettings,
+    robots: BTreeMap<String, RobotSession>,
+    ball: BallEstimate,
+}
+
+/// Checks a start or reset pose: finite, near the carpet, positive σ.
+pub fn validate_pose(field: &str, p: &PoseWithSigma, map: &FieldMap) -> Result<(), LocusError> {
+    let margin = 1.0;
+    let c = &map.carpet;
+    for (name, v, lo, hi) in [
+        ("pose.x", p.pose.x, c.x_min - margin, c.x_max + margin),
+        ("pose.y", p.pose.y, c.y_min - margin, c.y_max + margin),
+        ("pose.theta", p.pose.theta, -PI, PI),
+        ("sigma_xy", p.sigma_xy, 0.0, 100.0),
+        ("sigma_theta", p.sigma_theta, 0.0, 2.0 * PI),
+    ] {
+        if !v.is_finite() {
+            return Err(LocusError::invalid(
+                format!("{field}.{name}"),
+                format!("{v} is not a finite number"),
+            ));
+        }
+        if v < lo || v > hi {
+            return Err(LocusError::invalid(
+                format!("{field}.{name}"),
+                format!("{v} is outside [{lo}, {hi}]"),
+            ));
+        }
+    }
+    if p.sigma_xy <= 0.0 || p.sigma_theta <= 0.0 {
+        return Err(LocusError::invalid(
+            format!("{field}.sigma_xy"),
+            "sigma_xy and sigma_theta must be greater than 0",
+        ));
+    }
+    Ok(())
+}
+
+impl FieldSession {
+    pub fn new(map: Arc<FieldMap>, fusion: BallFusionMode, settings: SessionSettings) -> Self {
+        Self {
+            map,
+            fusion,
+            settings,
+            robots: BTreeMap::new(),
+            ball: BallEstimate::unavailable(),
+        }
+    }
+
+    pub fn map(&self) -> &FieldMap {
+        &self.map
+    }
+
+    pub fn fusion(&self) -> BallFusionMode {
+        self.fusion
+    }
+
+    pub fn robot_count(&self) -> usize {
+        self.robots.len()
+    }
+
+    fn not_found(&self, robot_id: &str) -> LocusError {
+        LocusError::NotFound(format!(
+            "robot_id: robot '{robot_id}' is not registered on this field"
+        ))
+    }
+
+    fn make_localizer(&self, initial: Option<PoseWithSigma>) -> Box<dyn SelfLocalizer> {
+        // Until the percept-driven filters land, both kinds dead-reckon on odometry.
+        Box::new(DeadReckoning::new(
+            self.map.carpet,
+            self.settings.motion_noise,
+            initial,
+        ))
+    }
+
+    fn snapshot(&self, robot_id: &str, r: &RobotSession, particles: usize) -> RobotSnapshot {
+        RobotSnapshot {
+            robot_id: robot_id.to_string(),
+            team: r.team.clone(),
+            kind: r.kind,
+            pose: r.estimate,
+            frames: r.frames,
+            last_sequence: r.last_sequence.unwrap_or(0),
+            last_capture_time_us: r.last_capture_time_us,
+            particles: if particles > 0 {
+                r.localizer.sample_particles(particles)
+            } else {
+                Vec::new()
+            },
+        }
+    }
+
+    pub fn register(
+        &mut self,
+        robot_id: &str,
+        team: &str,
+        kind: LocalizerKind,
+        initial: Option<PoseWithSigma>,
+    ) -> Result<RobotSnapshot, LocusError> {
+        check_id("robot_id", robot_id)?;
+        if !team.is_empty() {
+            check_id("team", team)?;
+        }
+        if let Some(p) = &initial {
+            validate_pose("initial_pose", p, &self.map)?;
+        }
+        if self.robots.contains_key(robot_id) {
+            return Err(LocusError::AlreadyExists(format!(
+                "robot_id: robot '{robot_id}' is already registered on this field"
+            )));
+        }
+        if self.robots.len() >= self.settings.max_robots {
+            return Err(LocusError::ResourceExhausted(format!(
+                "field already has {} robots, the limit",
+                self.settings.max_robots
+            )));
+        }
+        let localizer = self.make_localizer(initial);
+        let robot = RobotSession {
+            team: team.to_string(),
+            kind,
+            estimate: localizer.estimate(),
+            localizer,
+            frames: 0,
+            last_sequence: None,
+            last_capture_time_us: 0,
+        };
+        let snap = self.snapshot(robot_id, &robot, 0);
+        self.robots.insert(robot_id.to_string(), robot);
+        Ok(snap)
+    }
+
+    pub fn reset(
+        &mut self,
+        robot_id: &str,
+        pose: Option<PoseWithSigma>,
+    ) -> Result<RobotSnapshot, LocusError> {
+        if let Some(p) = &pose {
+            validate_pose("pose", p, &self.map)?;
+        }
+        let Some(robot) = self.robots.get_mut(robot_id) else {
+            return Err(self.not_found(robot_id));
+        };
+        robot.localizer.reset(pose);
+        robot.estimate = robot.localizer.estimate();
+        let robot = &self.robots[robot_id];
+        Ok(self.snapshot(robot_id, robot, 0))
+    }
+
+    pub fn unregister(&mut self, robot_id: &str) -> Result<(), LocusError> {
+        self.robots
+            .remove(robot_id)
+            .map(|_| ())
+            .ok_or_else(|| self.not_found(robot_id))
+    }
+
+    /// Validates and applies one frame. A rejected frame changes nothing.
+    pub fn apply_frame(
+        &mut self,
+        robot_id: &str,
+        input: &FrameInput,
+        receive_time_us: u64,
+    ) -> Result<FrameOutcome, LocusError> {
+        let Some(robot) = self.robots.get(robot_id) else {
+            return Err(self.not_found(robot_id));
+        };
+        if let Some(last) = robot.last_sequence
+            && input.sequence <= last
+        {
+            return Err(LocusError::invalid(
+                "sequence",
+                format!(
+                    "{} is not after the robot's last sequence {last}",
+                    input.sequence
+                ),
+            ));
+        }
+        if robot.frames > 0 && input.capture_time_us < robot.last_capture_time_us {
+            return Err(LocusError::invalid(
+                "capture_time_us",
+                format!(
+                    "{} is before the robot's previous frame ({})",
+                    input.capture_time_us, robot.last_capture_time_us
+                ),
+            ));
+        }
+        let frame = validate_frame(
+            input,
+            &self.map,
+            self.settings.max_percepts_per_frame,
+            receive_time_us,
+        )?;
+
+        let ctx = FrameContext {
+            map: &self.map,
+            sensor_model: &self.settings.sensor_model,
+            ball: &self.ball,
+        };
+        let Some(robot) = self.robots.get_mut(robot_id) else {
+            return Err(LocusError::NotFound(robot_id.to_string()));
+        };
+        robot.localizer.apply(&frame, &ctx);
+        robot.estimate = robot.localizer.estimate();
+        robot.frames += 1;
+        robot.last_sequence = Some(frame.sequence);
+        robot.last_capture_time_us = frame.capture_time_us;
+        let pose = robot.estimate;
+        let team = robot.team.clone();
+
+        let teammates = self
+            .robots
+            .iter()
+            .filter(|(id, r)| id.as_str() != robot_id && !team.is_empty() && r.team == team)
+            .map(|(id, r)| (id.clone(), r.estimate))
+            .collect();
+        Ok(FrameOutcome {
+            sequence: frame.sequence,
+            pose,
+            ball: self.ball.clone(),
+            teammates,
+        })
+    }
+
+    /// All robots (in id order) and the ball, with up to `particles` particles each.
+    pub fn world(&self, particles: usize) -> WorldSnapshot {
+        WorldSnapshot {
+            robots: self
+                .robots
+                .iter()
+                .map(|(id, r)| self.snapshot(id, r, particles))
+                .collect(),
+            ball: self.ball.clone(),
+            ball_particles: Vec::new(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::Quality;
+    use crate::geometry::Odometry;
+    use crate::presets::four_legged_2005;
+
+    fn session() -> FieldSession {
+        FieldSession::new(
+            Arc::new(four_legged_2005()),
+            BallFusionMode::PerceptRelations,
+            SessionSettings {
+                sensor_model: SensorModel::default(),
+                motion_noise: MotionNoise::default(),
+                max_robots: 2,
+                max_percepts_per_frame: 8,
+            },
+        )
+    }
+
+    fn start() -> Option<PoseWithSigma> {
+        Some(PoseWithSigma {
+            pose: Pose2::new(0.0, 0.0, 0.0),
+            sigma_xy: 0.05,
+            sigma_theta: 0.05,
+        })
+    }
+
+    #[test]
+    fn frames_move_the_robot_and_list_teammates() {
+        let mut s = session();
+        s.register("a", "blue", LocalizerKind::Mcl, start())
+            .unwrap();
+        s.register("b", "blue", LocalizerKind::Mcl, None).unwrap();
+        let frame = FrameInput {
+            sequence: 1,
+            odometry: Odometry {
+                dx: 0.2,
+                dy: 0.0,
+                dtheta: 0.0,
+            },
+            ..Default::default()
+        };
+        let out = s.apply_frame("a", &frame, 0).unwrap();
+        assert!((out.pose.pose.x - 0.2).abs() < 1e-12);
+        assert_eq!(out.teammates.len(), 1);
+        assert_eq!(out.teammates[0].0, "b");
+        assert_eq!(out.teammates[0].1.quality, Quality::Unknown);
+    }
+
+    #[test]
+    fn rejected_frames_and_requests_change_nothing() {
+        let mut s = session();
+        s.register("a", "", LocalizerKind::Mcl, start()).unwrap();
+        let good = FrameInput {
+            sequence: 5,
+            capture_time_us: 100,
+            ..Default::default()
+        };
+        s.apply_frame("a", &good, 0).unwrap();
+        let before = s.world(0);
+        let mut bad = good.clone();
+        bad.sequence = 6;
+        bad.odometry.dx = f64::NAN;
+        assert!(matches!(
+            s.apply_frame("a", &bad, 0),
+            Err(LocusError::Frame(_))
+        ));
+        let stale = FrameInput {
+            sequence: 5,
+            ..good.clone()
+        };
+        assert!(matches!(
+            s.apply_frame("a", &stale, 0),
+            Err(LocusError::InvalidArgument { ref field, .. }) if field == "sequence"
+        ));
+        assert_eq!(s.world(0), before);
+
+        assert!(matches!(
+            s.register("a", "", LocalizerKind::Mcl, None),
+            Err(LocusError::AlreadyExists(_))
+        ));
+        s.register("b", "", LocalizerKind::Mcl, None).unwrap();
+        assert!(matches!(
+            s.register("c", "", LocalizerKind::Mcl, None),
+            Err(LocusError::ResourceExhausted(_))
+        ));
+        assert!(matches!(
+            s.apply_frame("zz", &good, 0),
+            Err(LocusError::NotFound(_))
+        ));
+        let mut p = start().unwrap();
+        p.sigma_xy = f64::NAN;
+        assert!(matches!(
+            s.reset("a", Some(p)),
+            Err(LocusError::InvalidArgument { ref field, .. }) if field == "pose.sigma_xy"
+        ));
+    }
+}
