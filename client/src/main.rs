@@ -1,1 +1,168 @@
-fn main() {}
+//! `locus`: the command-line client of the Locus server.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use locus_client::LocusClient;
+use locus_client::load::{LoadConfig, run_load};
+use std::time::Duration;
+
+/// Command-line client of the Locus localization server.
+#[derive(Debug, Parser)]
+#[command(name = "locus", version)]
+struct Cli {
+    /// Server URL.
+    #[arg(long, global = true, default_value = "http://127.0.0.1:50051")]
+    server: String,
+
+    /// Seconds to wait for the connection.
+    #[arg(long, global = true, default_value_t = 5.0)]
+    connect_timeout: f64,
+
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// List the server's fields.
+    Fields,
+    /// Show one field's map: beacons, goals, walls.
+    Field {
+        /// Field id.
+        #[arg(default_value = "default")]
+        field_id: String,
+    },
+    /// Show the robots and the ball of one field.
+    World {
+        /// Field id.
+        #[arg(default_value = "default")]
+        field_id: String,
+    },
+    /// Load generator: many streaming robots against a server on this machine
+    /// (loopback only). Creates its own fields and deletes them afterwards.
+    Load {
+        /// Fields to create.
+        #[arg(long, default_value_t = 100)]
+        fields: usize,
+        /// Robots per field, each with its own frame stream.
+        #[arg(long, default_value_t = 5)]
+        robots_per_field: usize,
+        /// Frames per second per robot.
+        #[arg(long, default_value_t = 20.0)]
+        rate: f64,
+        /// Seconds to run.
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        /// HTTP/2 connections to spread the streams over.
+        #[arg(long, default_value_t = 8)]
+        connections: usize,
+        /// Prefix of the field ids it creates.
+        #[arg(long, default_value = "load-")]
+        field_prefix: String,
+        /// Print the report as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    let timeout = Duration::from_secs_f64(cli.connect_timeout);
+    match cli.command {
+        Command::Fields => {
+            let mut client = LocusClient::connect(&cli.server, timeout).await?;
+            for f in client.list_fields().await? {
+                let map = f.map.unwrap_or_default();
+                println!(
+                    "{:<24} preset={:<18} robots={:<4} landmarks={} goals={} walls={}",
+                    f.field_id,
+                    if map.preset.is_empty() {
+                        "custom"
+                    } else {
+                        &map.preset
+                    },
+                    f.robot_count,
+                    map.landmarks.len(),
+                    map.goals.len(),
+                    map.walls.len()
+                );
+            }
+        }
+        Command::Field { field_id } => {
+            let mut client = LocusClient::connect(&cli.server, timeout).await?;
+            let f = client.get_field(&field_id).await?;
+            let map = f.map.context("server sent no map")?;
+            println!("field {} ({})", f.field_id, map.preset);
+            for l in &map.landmarks {
+                let p = l.position.unwrap_or_default();
+                println!(
+                    "  beacon {:<22} at ({:+.2}, {:+.2}) r={}",
+                    l.id, p.x, p.y, l.radius
+                );
+            }
+            for g in &map.goals {
+                let (a, b) = (
+                    g.left_post.unwrap_or_default(),
+                    g.right_post.unwrap_or_default(),
+                );
+                println!(
+                    "  goal   {:<22} posts ({:+.2}, {:+.2}) ({:+.2}, {:+.2})",
+                    g.id, a.x, a.y, b.x, b.y
+                );
+            }
+            println!("  walls  {}", map.walls.len());
+        }
+        Command::World { field_id } => {
+            let mut client = LocusClient::connect(&cli.server, timeout).await?;
+            let w = client.get_world(&field_id, 0).await?;
+            for r in &w.robots {
+                let pose = r.pose.as_ref().and_then(|p| p.pose).unwrap_or_default();
+                println!(
+                    "robot {:<16} team={:<8} frames={:<6} pose=({:+.3}, {:+.3}, {:+.3})",
+                    r.robot_id, r.team, r.frames, pose.x, pose.y, pose.theta
+                );
+            }
+            if let Some(b) = &w.ball {
+                let p = b.position.unwrap_or_default();
+                println!(
+                    "ball available={} at ({:+.3}, {:+.3}) entropy={:.2} bits",
+                    b.available, p.x, p.y, b.entropy_bits
+                );
+            }
+        }
+        Command::Load {
+            fields,
+            robots_per_field,
+            rate,
+            duration,
+            connections,
+            field_prefix,
+            json,
+        } => {
+            let cfg = LoadConfig {
+                server: cli.server.clone(),
+                fields,
+                robots_per_field,
+                rate_hz: rate,
+                duration: Duration::from_secs_f64(duration),
+                connections,
+                field_prefix,
+            };
+            let r = run_load(&cfg).await?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{} robots, {} frames in {:.1} s: {:.0} frames/s, {} errors",
+                    r.robots, r.frames, r.elapsed_s, r.frames_per_s, r.errors
+                );
+                println!(
+                    "latency p50 {} µs, p90 {} µs, p99 {} µs, max {} µs",
+                    r.latency_p50_us, r.latency_p90_us, r.latency_p99_us, r.latency_max_us
+                );
+            }
+        }
+    }
+    Ok(())
+}

@@ -108,7 +108,7 @@ mod tests {
     #[test]
     fn eigenvalue_of_rotated_covariance() {
         // diag(4, 1) rotated by 30°.
-        let r = nalgebra::Rotation2::new(0.5236).into_inner();
+        let r = nalgebra::Rotation2::new(std::f64::consts::FRAC_PI_6).into_inner();
         let m = r * Matrix2::new(4.0, 0.0, 0.0, 1.0) * r.transpose();
         assert!((largest_eigenvalue(&m) - 4.0).abs() < 1e-9);
     }

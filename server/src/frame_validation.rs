@@ -297,7 +297,8 @@ mod tests {
     #[test]
     fn each_bad_value_names_its_field() {
         let map = four_legged_2005();
-        let cases: Vec<(Box<dyn Fn(&mut FrameInput)>, &str)> = vec![
+        type Mutation = Box<dyn Fn(&mut FrameInput)>;
+        let cases: Vec<(Mutation, &str)> = vec![
             (Box::new(|f| f.odometry.dx = f64::NAN), "odometry.dx"),
             (Box::new(|f| f.odometry.dtheta = 4.0), "odometry.dtheta"),
             (

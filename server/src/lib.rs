@@ -17,4 +17,9 @@ pub mod percepts;
 pub mod presets;
 pub mod registry;
 pub mod sensor_model;
+pub mod server;
+pub mod service;
 pub mod session;
+pub mod telemetry;
+
+pub use server::{run, shutdown_signal};

@@ -1,1 +1,52 @@
-fn main() {}
+//! `locus-server`: parses flags, loads the config, sets up logging and runs the server.
+
+use anyhow::Context;
+use clap::Parser;
+use locus_server::config::ServerConfig;
+use locus_server::telemetry::{self, LogFormat};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+/// Locus: a gRPC localization server for robot teams.
+///
+/// Robots push camera frames (percepts and odometry); Locus answers with fused poses,
+/// the shared ball and the teammates. With no flags it serves the built-in field
+/// `default` (preset four-legged-2005) on 127.0.0.1:50051.
+#[derive(Debug, Parser)]
+#[command(name = "locus-server", version)]
+struct Args {
+    /// Address to listen on. Use 0.0.0.0:50051 to serve robots on the LAN.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    listen: SocketAddr,
+
+    /// TOML file with fields to create at start ([[fields]]), sensor-model parameters
+    /// ([sensor_model.*]), motion noise ([motion_noise]) and limits ([limits]).
+    /// Without [[fields]] the built-in `default` field is created.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+
+    /// Log line format on stderr; RUST_LOG sets the levels (default: info).
+    #[arg(long, value_enum, default_value = "text")]
+    log_format: LogFormat,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    telemetry::init(args.log_format);
+    let config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading config {}", path.display()))?;
+            ServerConfig::from_toml(&text)
+                .map_err(anyhow::Error::msg)
+                .with_context(|| format!("in config {}", path.display()))?
+        }
+        None => ServerConfig::default(),
+    };
+    let listener = tokio::net::TcpListener::bind(args.listen)
+        .await
+        .with_context(|| format!("binding {}", args.listen))?;
+    tracing::info!(addr = %listener.local_addr()?, fields = config.fields.len(), "locus-server listening");
+    locus_server::run(listener, config, locus_server::shutdown_signal()).await
+}

@@ -1,0 +1,235 @@
+//! The load generator: many robots, each with its own frame stream at a fixed rate,
+//! against a server on this machine. Reports throughput and latency percentiles.
+//!
+//! It creates its own fields (`load-0`, `load-1`, …), deletes them afterwards, and
+//! refuses any server address that is not loopback.
+
+use crate::frames::{Pose, ball_percept, flag_percept};
+use crate::{LocusClient, RobotSpec, proto};
+use anyhow::{Context, bail};
+use hdrhistogram::Histogram;
+use std::net::IpAddr;
+use std::time::{Duration, Instant};
+use tokio::task::JoinSet;
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct LoadConfig {
+    pub server: String,
+    pub fields: usize,
+    pub robots_per_field: usize,
+    /// Frames per second per robot.
+    pub rate_hz: f64,
+    pub duration: Duration,
+    /// HTTP/2 connections the robots' streams are spread over.
+    pub connections: usize,
+    pub field_prefix: String,
+}
+
+/// What was measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LoadReport {
+    pub robots: usize,
+    pub frames: u64,
+    pub errors: u64,
+    pub elapsed_s: f64,
+    pub frames_per_s: f64,
+    pub latency_p50_us: u64,
+    pub latency_p90_us: u64,
+    pub latency_p99_us: u64,
+    pub latency_max_us: u64,
+}
+
+/// Accepts only loopback hosts (127.0.0.0/8, ::1, localhost).
+pub fn check_loopback(url: &str) -> anyhow::Result<()> {
+    let uri: tonic::transport::Uri = url.parse().context("parsing --server")?;
+    let host = uri.host().unwrap_or("");
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    let ok = host == "localhost" || host.parse::<IpAddr>().is_ok_and(|ip| ip.is_loopback());
+    if !ok {
+        bail!("the load generator only targets loopback (127.0.0.1, ::1, localhost), not '{host}'");
+    }
+    Ok(())
+}
+
+fn new_histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 60_000_000, 3).expect("static histogram bounds are valid")
+}
+
+/// A robot walking a circle of radius 1 m around the centre, seeing the ball and the
+/// first two beacons with exact percepts.
+fn frame_at(
+    field_id: &str,
+    robot_id: &str,
+    sequence: u64,
+    phase: f64,
+    map: &proto::FieldMap,
+) -> (proto::Frame, Pose) {
+    let t = phase + sequence as f64 * 0.01;
+    let pose = Pose {
+        x: t.cos(),
+        y: t.sin(),
+        theta: crate::frames::normalize(t + std::f64::consts::FRAC_PI_2),
+    };
+    let prev_t = t - 0.01;
+    let prev = Pose {
+        x: prev_t.cos(),
+        y: prev_t.sin(),
+        theta: crate::frames::normalize(prev_t + std::f64::consts::FRAC_PI_2),
+    };
+    let frame = proto::Frame {
+        field_id: field_id.to_string(),
+        robot_id: robot_id.to_string(),
+        sequence,
+        capture_time_us: sequence * 33_333,
+        odometry: Some(prev.odometry_to(&pose)),
+        ball: Some(ball_percept(&pose, 0.3, 0.2)),
+        flags: map
+            .landmarks
+            .iter()
+            .take(2)
+            .filter_map(|l| flag_percept(&pose, l))
+            .collect(),
+        ..Default::default()
+    };
+    (frame, pose)
+}
+
+async fn robot_loop(
+    mut client: LocusClient,
+    field_id: String,
+    robot_id: String,
+    map: proto::FieldMap,
+    period: Duration,
+    deadline: Instant,
+    phase: f64,
+) -> (Histogram<u64>, u64) {
+    let mut hist = new_histogram();
+    let mut errors = 0;
+    let mut stream = match client.open_frame_stream().await {
+        Ok(s) => s,
+        Err(_) => return (hist, 1),
+    };
+    let mut ticks = tokio::time::interval(period);
+    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut sequence = 0;
+    loop {
+        ticks.tick().await;
+        if Instant::now() >= deadline {
+            break;
+        }
+        sequence += 1;
+        let (frame, _) = frame_at(&field_id, &robot_id, sequence, phase, &map);
+        let sent = Instant::now();
+        match stream.exchange(frame).await {
+            Ok(_) => {
+                let _ = hist.record(sent.elapsed().as_micros().max(1) as u64);
+            }
+            Err(_) => {
+                errors += 1;
+                break;
+            }
+        }
+    }
+    stream.finish();
+    (hist, errors)
+}
+
+/// Runs the load and cleans up its fields.
+pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
+    check_loopback(&cfg.server)?;
+    if cfg.rate_hz <= 0.0 || !cfg.rate_hz.is_finite() {
+        bail!("--rate must be > 0");
+    }
+    let timeout = Duration::from_secs(5);
+    let mut clients = Vec::new();
+    for _ in 0..cfg.connections.max(1) {
+        clients.push(LocusClient::connect(&cfg.server, timeout).await?);
+    }
+    let mut admin = clients[0].clone();
+    let mut fields = Vec::new();
+    for f in 0..cfg.fields {
+        let id = format!("{}{f}", cfg.field_prefix);
+        let field = admin
+            .create_field(
+                &id,
+                "four-legged-2005",
+                proto::BallFusionMode::PerceptRelations,
+            )
+            .await
+            .with_context(|| format!("creating field {id}"))?;
+        for r in 0..cfg.robots_per_field {
+            admin
+                .register_robot(&RobotSpec {
+                    field_id: id.clone(),
+                    robot_id: format!("r{r}"),
+                    team: "load".into(),
+                    localizer: proto::LocalizerKind::Mcl,
+                    initial_pose: None,
+                })
+                .await?;
+        }
+        fields.push((id, field.map.unwrap_or_default()));
+    }
+
+    let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
+    let start = Instant::now();
+    let deadline = start + cfg.duration;
+    let mut tasks = JoinSet::new();
+    let mut n = 0usize;
+    for (id, map) in &fields {
+        for r in 0..cfg.robots_per_field {
+            let client = clients[n % clients.len()].clone();
+            let phase = n as f64 * 0.37;
+            tasks.spawn(robot_loop(
+                client,
+                id.clone(),
+                format!("r{r}"),
+                map.clone(),
+                period,
+                deadline,
+                phase,
+            ));
+            n += 1;
+        }
+    }
+    let mut total = new_histogram();
+    let mut errors = 0;
+    while let Some(joined) = tasks.join_next().await {
+        let (hist, e) = joined.context("robot task panicked")?;
+        total.add(&hist).context("merging histograms")?;
+        errors += e;
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    for (id, _) in &fields {
+        let _ = admin.delete_field(id).await;
+    }
+    let frames = total.len();
+    Ok(LoadReport {
+        robots: n,
+        frames,
+        errors,
+        elapsed_s: elapsed,
+        frames_per_s: frames as f64 / elapsed,
+        latency_p50_us: total.value_at_quantile(0.50),
+        latency_p90_us: total.value_at_quantile(0.90),
+        latency_p99_us: total.value_at_quantile(0.99),
+        latency_max_us: total.max(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_loopback_targets_are_accepted() {
+        assert!(check_loopback("http://127.0.0.1:50051").is_ok());
+        assert!(check_loopback("http://127.1.2.3:1").is_ok());
+        assert!(check_loopback("http://[::1]:50051").is_ok());
+        assert!(check_loopback("http://localhost:50051").is_ok());
+        assert!(check_loopback("http://192.168.1.10:50051").is_err());
+        assert!(check_loopback("http://10.0.0.1:50051").is_err());
+        assert!(check_loopback("http://example.com:50051").is_err());
+    }
+}

@@ -1,0 +1,342 @@
+//! The `locus.v1.Localization` gRPC service: request checks, conversion and status
+//! codes around the domain core. No filter math lives here.
+
+pub mod convert;
+pub mod status;
+
+use crate::error::LocusError;
+use crate::ids::check_id;
+use crate::registry::{FieldHandle, MapSource, Registry};
+use convert::*;
+use locus_proto::v1 as pb;
+use locus_proto::v1::localization_server::Localization;
+use status::{missing, to_status};
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokio::sync::mpsc;
+use tokio_stream::Stream;
+use tokio_stream::wrappers::ReceiverStream;
+use tokio_util::sync::CancellationToken;
+use tonic::{Request, Response, Status, Streaming};
+use tracing::{Instrument, debug, info, info_span};
+
+/// Estimates buffered per frame stream before the server stops reading frames.
+const STREAM_BUFFER: usize = 16;
+
+/// Microseconds since the Unix epoch.
+pub fn now_us() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64)
+}
+
+pub struct LocalizationService {
+    registry: Arc<Registry>,
+    shutdown: CancellationToken,
+}
+
+impl LocalizationService {
+    /// `shutdown` ends open streams (with OK) when cancelled.
+    pub fn new(registry: Arc<Registry>, shutdown: CancellationToken) -> Self {
+        Self { registry, shutdown }
+    }
+
+    fn field(&self, field_id: &str) -> Result<Arc<FieldHandle>, Status> {
+        check_id("field_id", field_id).map_err(|e| to_status(e.into()))?;
+        self.registry.get(field_id).map_err(to_status)
+    }
+
+    fn field_message(handle: &FieldHandle) -> pb::Field {
+        pb::Field {
+            field_id: handle.id.clone(),
+            map: Some(map_to_proto(&handle.map)),
+            ball_fusion: fusion_to_proto(handle.fusion),
+            robot_count: handle.robot_count() as u32,
+        }
+    }
+
+    fn particle_sample(&self, requested: u32) -> Result<usize, Status> {
+        let max = self.registry.config().limits.max_particle_sample;
+        if requested > max {
+            return Err(to_status(LocusError::invalid(
+                "particle_sample",
+                format!("{requested} is more than the limit of {max}"),
+            )));
+        }
+        Ok(requested as usize)
+    }
+}
+
+/// Validates and applies one frame on an already looked-up field.
+fn apply_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
+    check_id("robot_id", &frame.robot_id).map_err(|e| to_status(e.into()))?;
+    let input = frame_from_proto(frame).map_err(to_status)?;
+    let outcome = handle
+        .with_session(|s| s.apply_frame(&frame.robot_id, &input, now_us()))
+        .map_err(to_status)?;
+    Ok(pb::Estimate {
+        field_id: handle.id.clone(),
+        robot_id: frame.robot_id.clone(),
+        sequence: outcome.sequence,
+        pose: Some(pose_estimate(&outcome.pose)),
+        ball: Some(ball_estimate(&outcome.ball)),
+        teammates: outcome
+            .teammates
+            .iter()
+            .map(|(id, pose)| pb::Teammate {
+                robot_id: id.clone(),
+                pose: Some(pose_estimate(pose)),
+            })
+            .collect(),
+    })
+}
+
+type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl Localization for LocalizationService {
+    async fn create_field(
+        &self,
+        request: Request<pb::CreateFieldRequest>,
+    ) -> Result<Response<pb::Field>, Status> {
+        let req = request.into_inner();
+        let fusion = fusion_from_proto(req.ball_fusion).map_err(to_status)?;
+        let source = match req.source {
+            Some(pb::create_field_request::Source::Preset(name)) => MapSource::Preset(name),
+            Some(pb::create_field_request::Source::Map(map)) => {
+                MapSource::Map(map_from_proto(map).map_err(to_status)?)
+            }
+            None => return Err(to_status(missing("source (preset or map)"))),
+        };
+        let handle = self
+            .registry
+            .create_field(&req.field_id, source, fusion)
+            .map_err(to_status)?;
+        info!(field_id = %handle.id, "field created");
+        Ok(Response::new(Self::field_message(&handle)))
+    }
+
+    async fn get_field(
+        &self,
+        request: Request<pb::GetFieldRequest>,
+    ) -> Result<Response<pb::Field>, Status> {
+        let handle = self.field(&request.get_ref().field_id)?;
+        Ok(Response::new(Self::field_message(&handle)))
+    }
+
+    async fn list_fields(
+        &self,
+        _request: Request<pb::ListFieldsRequest>,
+    ) -> Result<Response<pb::ListFieldsResponse>, Status> {
+        let fields = self
+            .registry
+            .list()
+            .iter()
+            .map(|h| Self::field_message(h))
+            .collect();
+        Ok(Response::new(pb::ListFieldsResponse { fields }))
+    }
+
+    async fn delete_field(
+        &self,
+        request: Request<pb::DeleteFieldRequest>,
+    ) -> Result<Response<pb::DeleteFieldResponse>, Status> {
+        let id = &request.get_ref().field_id;
+        check_id("field_id", id).map_err(|e| to_status(e.into()))?;
+        self.registry.delete(id).map_err(to_status)?;
+        info!(field_id = %id, "field deleted");
+        Ok(Response::new(pb::DeleteFieldResponse {}))
+    }
+
+    async fn register_robot(
+        &self,
+        request: Request<pb::RegisterRobotRequest>,
+    ) -> Result<Response<pb::RegisterRobotResponse>, Status> {
+        let req = request.into_inner();
+        let handle = self.field(&req.field_id)?;
+        let kind = localizer_from_proto(req.localizer).map_err(to_status)?;
+        let initial = req
+            .initial_pose
+            .map(|p| pose_with_sigma_from_proto(p, "initial_pose"))
+            .transpose()
+            .map_err(to_status)?;
+        let robot = handle
+            .with_session(|s| s.register(&req.robot_id, &req.team, kind, initial))
+            .map_err(to_status)?;
+        info!(field_id = %handle.id, robot_id = %req.robot_id, ?kind, "robot registered");
+        Ok(Response::new(pb::RegisterRobotResponse {
+            robot: Some(robot_state(&handle.id, &robot)),
+        }))
+    }
+
+    async fn reset_robot(
+        &self,
+        request: Request<pb::ResetRobotRequest>,
+    ) -> Result<Response<pb::ResetRobotResponse>, Status> {
+        let req = request.into_inner();
+        let handle = self.field(&req.field_id)?;
+        check_id("robot_id", &req.robot_id).map_err(|e| to_status(e.into()))?;
+        let pose = req
+            .pose
+            .map(|p| pose_with_sigma_from_proto(p, "pose"))
+            .transpose()
+            .map_err(to_status)?;
+        let robot = handle
+            .with_session(|s| s.reset(&req.robot_id, pose))
+            .map_err(to_status)?;
+        Ok(Response::new(pb::ResetRobotResponse {
+            robot: Some(robot_state(&handle.id, &robot)),
+        }))
+    }
+
+    async fn unregister_robot(
+        &self,
+        request: Request<pb::UnregisterRobotRequest>,
+    ) -> Result<Response<pb::UnregisterRobotResponse>, Status> {
+        let req = request.into_inner();
+        let handle = self.field(&req.field_id)?;
+        check_id("robot_id", &req.robot_id).map_err(|e| to_status(e.into()))?;
+        handle
+            .with_session(|s| s.unregister(&req.robot_id))
+            .map_err(to_status)?;
+        info!(field_id = %handle.id, robot_id = %req.robot_id, "robot unregistered");
+        Ok(Response::new(pb::UnregisterRobotResponse {}))
+    }
+
+    async fn push_frame(
+        &self,
+        request: Request<pb::Frame>,
+    ) -> Result<Response<pb::Estimate>, Status> {
+        let frame = request.into_inner();
+        let _span = tracing::debug_span!(
+            "push_frame",
+            field_id = %frame.field_id,
+            robot_id = %frame.robot_id,
+            sequence = frame.sequence
+        )
+        .entered();
+        let handle = self.field(&frame.field_id)?;
+        apply_frame(&handle, &frame).map(Response::new)
+    }
+
+    type StreamFramesStream = ResponseStream<pb::Estimate>;
+
+    async fn stream_frames(
+        &self,
+        request: Request<Streaming<pb::Frame>>,
+    ) -> Result<Response<Self::StreamFramesStream>, Status> {
+        let mut inbound = request.into_inner();
+        let (tx, rx) = mpsc::channel(STREAM_BUFFER);
+        let registry = self.registry.clone();
+        let shutdown = self.shutdown.clone();
+        let task = async move {
+            // The (field, robot) the first frame named; every later frame must match.
+            let mut bound: Option<(Arc<FieldHandle>, String)> = None;
+            loop {
+                let next = tokio::select! {
+                    _ = shutdown.cancelled() => break,
+                    next = inbound.message() => next,
+                };
+                let frame = match next {
+                    Ok(Some(frame)) => frame,
+                    Ok(None) => break,
+                    Err(status) => {
+                        debug!(%status, "frame stream ended by the client");
+                        break;
+                    }
+                };
+                let result = match &bound {
+                    None => check_id("field_id", &frame.field_id)
+                        .map_err(|e| to_status(e.into()))
+                        .and_then(|()| registry.get(&frame.field_id).map_err(to_status))
+                        .and_then(|handle| {
+                            let estimate = apply_frame(&handle, &frame)?;
+                            bound = Some((handle, frame.robot_id.clone()));
+                            Ok(estimate)
+                        }),
+                    Some((handle, robot_id)) => {
+                        if frame.field_id != handle.id {
+                            Err(to_status(LocusError::invalid(
+                                "field_id",
+                                format!(
+                                    "'{}' differs from this stream's field '{}'",
+                                    frame.field_id, handle.id
+                                ),
+                            )))
+                        } else if &frame.robot_id != robot_id {
+                            Err(to_status(LocusError::invalid(
+                                "robot_id",
+                                format!(
+                                    "'{}' differs from this stream's robot '{robot_id}'",
+                                    frame.robot_id
+                                ),
+                            )))
+                        } else {
+                            apply_frame(handle, &frame)
+                        }
+                    }
+                };
+                let failed = result.is_err();
+                if tx.send(result).await.is_err() || failed {
+                    break;
+                }
+            }
+        };
+        tokio::spawn(task.instrument(info_span!("stream_frames")));
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn get_world(
+        &self,
+        request: Request<pb::GetWorldRequest>,
+    ) -> Result<Response<pb::World>, Status> {
+        let req = request.into_inner();
+        let handle = self.field(&req.field_id)?;
+        let n = self.particle_sample(req.particle_sample)?;
+        let snapshot = handle.with_session(|s| Ok(s.world(n))).map_err(to_status)?;
+        Ok(Response::new(world(&handle.id, &snapshot, now_us())))
+    }
+
+    type WatchWorldStream = ResponseStream<pb::World>;
+
+    async fn watch_world(
+        &self,
+        request: Request<pb::WatchWorldRequest>,
+    ) -> Result<Response<Self::WatchWorldStream>, Status> {
+        let req = request.into_inner();
+        let handle = self.field(&req.field_id)?;
+        let n = self.particle_sample(req.particle_sample)?;
+        let max_rate = self.registry.config().limits.max_watch_rate_hz;
+        if !req.rate_hz.is_finite() || req.rate_hz <= 0.0 || req.rate_hz > max_rate {
+            return Err(to_status(LocusError::invalid(
+                "rate_hz",
+                format!("{} must be in (0, {max_rate}]", req.rate_hz),
+            )));
+        }
+        let period = Duration::from_secs_f64(1.0 / req.rate_hz);
+        let (tx, rx) = mpsc::channel(4);
+        let shutdown = self.shutdown.clone();
+        let task = async move {
+            let mut ticks = tokio::time::interval(period);
+            ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            loop {
+                tokio::select! {
+                    _ = shutdown.cancelled() => break,
+                    _ = tx.closed() => break,
+                    _ = ticks.tick() => {}
+                }
+                let item = handle
+                    .with_session(|s| Ok(s.world(n)))
+                    .map(|w| world(&handle.id, &w, now_us()))
+                    .map_err(to_status);
+                let failed = item.is_err();
+                if tx.send(item).await.is_err() || failed {
+                    break;
+                }
+            }
+        };
+        tokio::spawn(task.instrument(info_span!("watch_world", field_id = %req.field_id)));
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+}
