@@ -16,6 +16,7 @@ pub mod localizer;
 pub mod percepts;
 pub mod presets;
 pub mod registry;
+pub mod relations;
 pub mod sensor_model;
 pub mod server;
 pub mod service;

@@ -1,0 +1,472 @@
+//! Percept relations (Göhring & Burkhard §II.B): a ball and a landmark seen in one image
+//! constrain the ball to a locus on the field, whatever the robot's pose.
+//!
+//! * flag + ball: a circle of radius d_bf around the flag (law of cosines);
+//! * goal + ball: the robot lies on the inscribed-angle arc through both posts, its
+//!   heading follows from a post bearing, and the ball sweeps a spiral-like curve;
+//! * a well-localized robot's own ball percept: a point (beyond the paper).
+//!
+//! Each relation carries its σ for the Gaussian likelihood of the shortest distance δ
+//! from a ball hypothesis to the locus.
+
+use crate::field_map::FieldMap;
+use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
+use crate::percepts::{BallPercept, FlagPercept, GoalPercept};
+use crate::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
+
+/// Vertices sampled along the goal+ball locus. The chord error at this density is far
+/// below the relation's σ (a few mm on a 4-legged field).
+pub const GOAL_LOCUS_VERTICES: usize = 48;
+
+/// A locus: where the relation puts the ball.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Locus {
+    /// Circle around `centre`.
+    Circle { centre: Vec2, radius: f64 },
+    /// A sampled curve; segment i joins vertex i and i+1 when both are valid.
+    Polyline(Polyline),
+    /// A single point.
+    Point(Vec2),
+}
+
+/// A ball constraint with its likelihood σ (m).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Relation {
+    pub locus: Locus,
+    pub sigma: f64,
+}
+
+/// A sampled curve with possibly missing pieces (vertices outside the carpet).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Polyline {
+    pub xs: Vec<f64>,
+    pub ys: Vec<f64>,
+    pub valid: Vec<bool>,
+}
+
+impl Polyline {
+    /// Shortest distance from `p` to the valid part of the curve (∞ if none).
+    ///
+    /// Finds the nearest valid vertex, then the exact distance to the segments on either
+    /// side of it: exact except where two far-apart pieces of the curve come within one
+    /// vertex spacing of each other.
+    pub fn distance(&self, p: Vec2) -> f64 {
+        let mut best = f64::INFINITY;
+        let mut best_i = usize::MAX;
+        for i in 0..self.xs.len() {
+            let dx = self.xs[i] - p.x;
+            let dy = self.ys[i] - p.y;
+            let d2 = dx * dx + dy * dy;
+            if self.valid[i] && d2 < best {
+                best = d2;
+                best_i = i;
+            }
+        }
+        if best_i == usize::MAX {
+            return f64::INFINITY;
+        }
+        let mut d = best.sqrt();
+        for (a, b) in [(best_i.wrapping_sub(1), best_i), (best_i, best_i + 1)] {
+            if a < self.xs.len() && b < self.xs.len() && self.valid[a] && self.valid[b] {
+                d = d.min(segment_distance(
+                    p,
+                    Vec2::new(self.xs[a], self.ys[a]),
+                    Vec2::new(self.xs[b], self.ys[b]),
+                ));
+            }
+        }
+        d
+    }
+
+    /// Valid vertices, for drawing samples from the locus.
+    pub fn valid_points(&self) -> impl Iterator<Item = Vec2> + '_ {
+        (0..self.xs.len())
+            .filter(|&i| self.valid[i])
+            .map(|i| Vec2::new(self.xs[i], self.ys[i]))
+    }
+}
+
+/// Distance from `p` to the segment a–b.
+pub fn segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
+    let ab = b - a;
+    let len2 = ab.norm_squared();
+    let t = if len2 > 0.0 {
+        ((p - a).dot(&ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a + ab * t - p).norm()
+}
+
+impl Locus {
+    /// Shortest distance from a ball hypothesis to the locus.
+    pub fn distance(&self, p: Vec2) -> f64 {
+        match self {
+            Locus::Circle { centre, radius } => ((p - centre).norm() - radius).abs(),
+            Locus::Polyline(line) => line.distance(p),
+            Locus::Point(q) => (p - q).norm(),
+        }
+    }
+}
+
+/// The ball–flag distance from one image (law of cosines) and its σ.
+pub fn flag_ball_relation(
+    map: &FieldMap,
+    flag: &FlagPercept,
+    ball: &BallPercept,
+    sensors: &SensorModel,
+) -> Relation {
+    let centre = map.landmarks[flag.landmark].pos();
+    let (db, df) = (ball.distance, flag.distance);
+    let dbeta = normalize_angle(ball.bearing - flag.bearing());
+    let radius = (db * db + df * df - 2.0 * db * df * dbeta.cos())
+        .max(0.0)
+        .sqrt();
+    // σ of d_bf: Table 1's relation σ, scaled with the ball's viewing distance, plus the
+    // effect of the angle-difference error through the law of cosines.
+    let dist_part = sensors.flag_ball.distance_sigma_m * db / sensors.ball.reference_distance_m;
+    let ang_part =
+        db * df * dbeta.sin().abs() / radius.max(1e-3) * sensors.flag_ball.angle_sigma_rad;
+    Relation {
+        locus: Locus::Circle { centre, radius },
+        sigma: dist_part.hypot(ang_part).max(MIN_DISTANCE_SIGMA),
+    }
+}
+
+/// Circle through both posts on which a robot sees them `gamma` apart, on the side of
+/// the chord from which the right post appears to the right (smaller bearing).
+/// Returns (centre, radius).
+pub fn inscribed_circle(left: Vec2, right: Vec2, gamma: f64) -> (Vec2, f64) {
+    let chord = left - right;
+    let c = chord.norm();
+    let e = chord / c;
+    let n = Vec2::new(-e.y, e.x);
+    let mid = 0.5 * (left + right);
+    let radius = c / (2.0 * gamma.sin().abs());
+    (mid + n * (c / (2.0 * gamma.tan())), radius)
+}
+
+/// Robot positions consistent with seeing the posts at these bearings: `count` points
+/// of the inscribed circle's valid arc, evenly spaced from the left post to the right
+/// post (counter-clockwise about the centre), ends excluded.
+pub fn inscribed_arc(left: Vec2, right: Vec2, gamma: f64, count: usize) -> Vec<Vec2> {
+    let (centre, radius, a_left, span) = arc_parameters(left, right, gamma);
+    (1..=count)
+        .map(|i| {
+            let a = a_left + span * i as f64 / (count + 1) as f64;
+            centre + radius * Vec2::new(a.cos(), a.sin())
+        })
+        .collect()
+}
+
+/// (centre, radius, angle of the left post about the centre, counter-clockwise span of
+/// the valid arc).
+fn arc_parameters(left: Vec2, right: Vec2, gamma: f64) -> (Vec2, f64, f64, f64) {
+    let (centre, radius) = inscribed_circle(left, right, gamma);
+    let a_right = (right - centre).y.atan2((right - centre).x);
+    let a_left = (left - centre).y.atan2((left - centre).x);
+    let span = (a_right - a_left).rem_euclid(std::f64::consts::TAU);
+    (centre, radius, a_left, span)
+}
+
+/// Samples used to find the parts of the arc that lie on the carpet.
+const ARC_SCAN_SAMPLES: usize = 512;
+
+/// Up to `count` points of the valid arc where the robot stands on (or within `margin`
+/// of) the carpet, evenly spread over those parts. A `None` separates two parts.
+pub fn inscribed_arc_on(
+    left: Vec2,
+    right: Vec2,
+    gamma: f64,
+    count: usize,
+    carpet: &Rect,
+    margin: f64,
+) -> Vec<Option<Vec2>> {
+    let (centre, _radius, _a_left, span) = arc_parameters(left, right, gamma);
+    let step = span / (ARC_SCAN_SAMPLES + 1) as f64;
+    let (s, c) = step.sin_cos();
+    // Rotate the centre→left-post vector step by step (no trigonometry per sample).
+    let mut v = left - centre;
+    let mut inside: Vec<(usize, Vec2)> = Vec::with_capacity(ARC_SCAN_SAMPLES);
+    for i in 1..=ARC_SCAN_SAMPLES {
+        v = Vec2::new(c * v.x - s * v.y, s * v.x + c * v.y);
+        let p = centre + v;
+        if on_carpet(carpet, p, margin) {
+            inside.push((i, p));
+        }
+    }
+    if inside.is_empty() || count == 0 {
+        return Vec::new();
+    }
+    let n = inside.len();
+    let picks = count.min(n);
+    let stride = n.div_ceil(picks);
+    let mut out = Vec::with_capacity(picks + 4);
+    let mut last_index: Option<usize> = None;
+    for j in 0..picks {
+        let k = if picks == 1 {
+            0
+        } else {
+            j * (n - 1) / (picks - 1)
+        };
+        let (i, p) = inside[k];
+        if let Some(prev) = last_index
+            && i - prev > stride + 1
+        {
+            out.push(None);
+        }
+        out.push(Some(p));
+        last_index = Some(i);
+    }
+    out
+}
+
+/// The heading a robot at `p` must have to see `post` at `bearing`.
+pub fn heading_from_post(p: Vec2, post: Vec2, bearing: f64) -> f64 {
+    let d = post - p;
+    normalize_angle(d.y.atan2(d.x) - bearing)
+}
+
+/// The goal+ball relation: the spiral-like locus of the ball as the robot sweeps the
+/// inscribed arc of the two posts. `None` unless both posts were seen.
+pub fn goal_ball_relation(
+    map: &FieldMap,
+    goal: &GoalPercept,
+    ball: &BallPercept,
+    sensors: &SensorModel,
+) -> Option<Relation> {
+    let (bl, br) = (goal.left_post_bearing?, goal.right_post_bearing?);
+    let g = &map.goals[goal.goal];
+    let (left, right) = (g.left(), g.right());
+    let gamma = normalize_angle(bl - br);
+    if gamma <= 1e-4 {
+        return None;
+    }
+    let carpet = &map.carpet;
+    let arc = inscribed_arc_on(left, right, gamma, GOAL_LOCUS_VERTICES, carpet, 0.3);
+    let mut line = Polyline::default();
+    for p in arc {
+        let Some(p) = p else {
+            // A gap between two parts of the arc on the carpet.
+            let (x, y) = (line.xs.last().copied(), line.ys.last().copied());
+            line.xs.push(x.unwrap_or(0.0));
+            line.ys.push(y.unwrap_or(0.0));
+            line.valid.push(false);
+            continue;
+        };
+        let theta = circular_mean2(
+            heading_from_post(p, left, bl),
+            heading_from_post(p, right, br),
+        );
+        let b = Pose2::new(p.x, p.y, theta).to_field(Vec2::new(
+            ball.distance * ball.bearing.cos(),
+            ball.distance * ball.bearing.sin(),
+        ));
+        line.xs.push(b.x);
+        line.ys.push(b.y);
+        line.valid
+            .push(on_carpet(carpet, p, 0.3) && on_carpet(carpet, b, 0.3));
+    }
+    let dist_part =
+        sensors.goal_ball.distance_sigma_m * ball.distance / sensors.ball.reference_distance_m;
+    let ang_part = ball.distance * sensors.goal_ball.angle_sigma_rad;
+    Some(Relation {
+        locus: Locus::Polyline(line),
+        sigma: dist_part.hypot(ang_part).max(MIN_DISTANCE_SIGMA),
+    })
+}
+
+/// A localized robot's own ball percept as a point relation. σ combines the ball
+/// percept's noise with the robot's pose uncertainty (σ_xy, σ_θ).
+pub fn own_ball_relation(
+    pose: &Pose2,
+    sigma_xy: f64,
+    sigma_theta: f64,
+    ball: &BallPercept,
+    sensors: &SensorModel,
+) -> Relation {
+    let point = pose.to_field(Vec2::new(
+        ball.distance * ball.bearing.cos(),
+        ball.distance * ball.bearing.sin(),
+    ));
+    let radial = sensors.ball.distance_sigma(ball.distance);
+    let lateral = ball.distance * sensors.ball.angle_sigma_rad.hypot(sigma_theta);
+    Relation {
+        locus: Locus::Point(point),
+        sigma: (radial.max(lateral)).hypot(sigma_xy),
+    }
+}
+
+fn on_carpet(carpet: &Rect, p: Vec2, margin: f64) -> bool {
+    p.x >= carpet.x_min - margin
+        && p.x <= carpet.x_max + margin
+        && p.y >= carpet.y_min - margin
+        && p.y <= carpet.y_max + margin
+}
+
+fn circular_mean2(a: f64, b: f64) -> f64 {
+    normalize_angle(a + 0.5 * normalize_angle(b - a))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::presets::four_legged_2005;
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    fn exact_ball(pose: &Pose2, ball: Vec2) -> BallPercept {
+        let r = pose.to_robot(ball);
+        BallPercept {
+            bearing: r.y.atan2(r.x),
+            distance: r.norm(),
+        }
+    }
+
+    fn exact_flag(map: &FieldMap, pose: &Pose2, landmark: usize) -> FlagPercept {
+        let l = &map.landmarks[landmark];
+        let r = pose.to_robot(l.pos());
+        let half = (l.radius / r.norm()).asin();
+        let b = r.y.atan2(r.x);
+        FlagPercept {
+            landmark,
+            left_bearing: normalize_angle(b + half),
+            right_bearing: normalize_angle(b - half),
+            distance: r.norm(),
+        }
+    }
+
+    fn random_pose(rng: &mut StdRng, map: &FieldMap) -> Pose2 {
+        let c = &map.field_lines;
+        Pose2::new(
+            rng.random_range(c.x_min..c.x_max),
+            rng.random_range(c.y_min..c.y_max),
+            rng.random_range(-3.14..3.14),
+        )
+    }
+
+    #[test]
+    fn flag_circle_passes_through_the_true_ball() {
+        let map = four_legged_2005();
+        let sensors = SensorModel::default();
+        let mut rng = StdRng::seed_from_u64(7);
+        for _ in 0..500 {
+            let pose = random_pose(&mut rng, &map);
+            let ball = Vec2::new(rng.random_range(-2.5..2.5), rng.random_range(-1.7..1.7));
+            let lm = rng.random_range(0..map.landmarks.len());
+            let rel = flag_ball_relation(
+                &map,
+                &exact_flag(&map, &pose, lm),
+                &exact_ball(&pose, ball),
+                &sensors,
+            );
+            assert!(rel.locus.distance(ball) < 1e-9, "{rel:?}");
+            assert!(rel.sigma >= MIN_DISTANCE_SIGMA);
+        }
+    }
+
+    #[test]
+    fn inscribed_arc_sees_the_posts_at_gamma() {
+        let map = four_legged_2005();
+        let g = &map.goals[0];
+        for gamma in [0.1, 0.5, 1.2, 2.0] {
+            for p in inscribed_arc(g.left(), g.right(), gamma, 20) {
+                let pose = Pose2::new(p.x, p.y, 0.0);
+                let seen = normalize_angle(pose.bearing_to(g.left()) - pose.bearing_to(g.right()));
+                assert!(
+                    (seen - gamma).abs() < 1e-9,
+                    "gamma {gamma} seen {seen} at {p:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn goal_locus_passes_through_the_true_ball() {
+        let map = four_legged_2005();
+        let sensors = SensorModel::default();
+        let mut rng = StdRng::seed_from_u64(11);
+        let mut checked = 0;
+        while checked < 300 {
+            let pose = random_pose(&mut rng, &map);
+            let gi = rng.random_range(0..2);
+            let g = &map.goals[gi];
+            let (bl, br) = (pose.bearing_to(g.left()), pose.bearing_to(g.right()));
+            // Only poses in front of the goal see its posts left-of-right.
+            if normalize_angle(bl - br) <= 0.05 {
+                continue;
+            }
+            let ball = Vec2::new(rng.random_range(-2.5..2.5), rng.random_range(-1.7..1.7));
+            let percept = GoalPercept {
+                goal: gi,
+                left_post_bearing: Some(bl),
+                right_post_bearing: Some(br),
+            };
+            let rel = goal_ball_relation(&map, &percept, &exact_ball(&pose, ball), &sensors)
+                .expect("both posts seen");
+            let Locus::Polyline(line) = &rel.locus else {
+                panic!("goal locus is a polyline")
+            };
+            // The true robot lies on the arc between two samples; the locus passes
+            // within the chord error of the true ball.
+            let d = rel.locus.distance(ball);
+            let spacing = (0..line.xs.len() - 1)
+                .filter(|&i| line.valid[i] && line.valid[i + 1])
+                .map(|i| (line.xs[i + 1] - line.xs[i]).hypot(line.ys[i + 1] - line.ys[i]))
+                .fold(0.0, f64::max);
+            assert!(
+                d <= 0.05 * spacing + 1e-3,
+                "δ {d} with vertex spacing {spacing}"
+            );
+            assert!(spacing < 0.4, "vertex spacing {spacing}");
+            checked += 1;
+        }
+    }
+
+    #[test]
+    fn polyline_distance_agrees_with_brute_force() {
+        let map = four_legged_2005();
+        let sensors = SensorModel::default();
+        let pose = Pose2::new(1.0, 0.3, 0.2);
+        let g = &map.goals[0];
+        let percept = GoalPercept {
+            goal: 0,
+            left_post_bearing: Some(pose.bearing_to(g.left())),
+            right_post_bearing: Some(pose.bearing_to(g.right())),
+        };
+        let ball = exact_ball(&pose, Vec2::new(1.8, -0.4));
+        let rel = goal_ball_relation(&map, &percept, &ball, &sensors).unwrap();
+        let Locus::Polyline(line) = &rel.locus else {
+            panic!()
+        };
+        let mut rng = StdRng::seed_from_u64(3);
+        for _ in 0..2000 {
+            let p = Vec2::new(rng.random_range(-3.0..3.0), rng.random_range(-2.0..2.0));
+            let brute = (0..line.xs.len() - 1)
+                .filter(|&i| line.valid[i] && line.valid[i + 1])
+                .map(|i| {
+                    segment_distance(
+                        p,
+                        Vec2::new(line.xs[i], line.ys[i]),
+                        Vec2::new(line.xs[i + 1], line.ys[i + 1]),
+                    )
+                })
+                .fold(f64::INFINITY, f64::min);
+            let fast = line.distance(p);
+            // Exact unless another piece of the curve is within one vertex spacing.
+            assert!(fast >= brute - 1e-12);
+            assert!(fast - brute < 0.02, "fast {fast} brute {brute} at {p:?}");
+        }
+    }
+
+    #[test]
+    fn circle_and_point_distances() {
+        let c = Locus::Circle {
+            centre: Vec2::new(1.0, 1.0),
+            radius: 0.5,
+        };
+        assert!((c.distance(Vec2::new(1.0, 2.0)) - 0.5).abs() < 1e-12);
+        assert!((c.distance(Vec2::new(1.0, 1.0)) - 0.5).abs() < 1e-12);
+        assert!((Locus::Point(Vec2::zeros()).distance(Vec2::new(3.0, 4.0)) - 5.0).abs() < 1e-12);
+    }
+}
