@@ -4,6 +4,7 @@
 //! types: field maps, percepts, sensor models, localizers and field sessions.
 //! `service` converts between protobuf messages and domain types; `server` runs it.
 
+pub mod ball_model;
 pub mod config;
 pub mod entropy;
 pub mod error;
@@ -13,10 +14,12 @@ pub mod frame_validation;
 pub mod geometry;
 pub mod ids;
 pub mod localizer;
+pub mod particle_summary;
 pub mod percepts;
 pub mod presets;
 pub mod registry;
 pub mod relations;
+pub mod resampling;
 pub mod sensor_model;
 pub mod server;
 pub mod service;

@@ -1,0 +1,502 @@
+//! The shared ball model of one field (Göhring & Burkhard §III.A): a particle filter
+//! over the ball's position and velocity, fed by the percept relations of every robot
+//! of the field. Sensor fusion: every relation reweights the same particle set.
+//!
+//! Beyond the paper: a rolling ball with constant rolling deceleration, frames applied
+//! at their capture time (late frames up to `max_frame_age_s` are weighted at the
+//! ball position retrodicted to their capture time), and sensor resetting from the
+//! relations' loci driven by the short/long-term average likelihood.
+
+use crate::entropy::BALL_CELL_XY;
+use crate::estimate::{BallEstimate, BallMode};
+use crate::geometry::{Rect, Vec2};
+use crate::particle_summary::{entropy_bits, find_modes};
+use crate::relations::{Locus, Relation};
+use crate::resampling::systematic;
+use nalgebra::Matrix2;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+/// Ball filter settings (`[ball_model]` in the server config).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BallModelParams {
+    pub particles: usize,
+    /// Rolling deceleration, m/s².
+    pub deceleration_mps2: f64,
+    /// Random walk of the velocity, m/s per √s.
+    pub velocity_noise: f64,
+    /// Random walk of the position, m per √s.
+    pub position_noise: f64,
+    /// Jitter added after resampling, m and m/s.
+    pub roughening_m: f64,
+    pub roughening_mps: f64,
+    /// Share of new particles (at start and on injection) that move; the rest are still.
+    pub moving_fraction: f64,
+    /// Largest speed of a new moving particle, m/s.
+    pub max_initial_speed: f64,
+    /// Share of particles replaced every update: uniform over the carpet.
+    pub random_fraction: f64,
+    /// Most particles replaced by samples from the relations' loci when the average
+    /// likelihood drops (w_fast < w_slow).
+    pub max_reset_fraction: f64,
+    /// EMA rates of the short- and long-term average likelihood.
+    pub alpha_fast: f64,
+    pub alpha_slow: f64,
+    /// Frames older than this (behind the newest applied frame) are not used, s.
+    pub max_frame_age_s: f64,
+    /// Modes below this weight are not reported.
+    pub mode_weight_threshold: f64,
+    /// Mean-shift radius of a mode, m.
+    pub mode_radius_m: f64,
+    /// A robot's own ball percept becomes a relation when its pose σ_xy and σ_θ are
+    /// at most these.
+    pub own_ball_max_sigma_xy: f64,
+    pub own_ball_max_sigma_theta: f64,
+    pub seed: u64,
+}
+
+impl Default for BallModelParams {
+    fn default() -> Self {
+        Self {
+            particles: 1000,
+            deceleration_mps2: 0.4,
+            velocity_noise: 0.3,
+            position_noise: 0.02,
+            roughening_m: 0.008,
+            roughening_mps: 0.02,
+            moving_fraction: 0.5,
+            max_initial_speed: 2.0,
+            random_fraction: 0.005,
+            max_reset_fraction: 0.2,
+            alpha_fast: 0.2,
+            alpha_slow: 0.02,
+            max_frame_age_s: 0.5,
+            mode_weight_threshold: 0.1,
+            mode_radius_m: 0.3,
+            own_ball_max_sigma_xy: 0.15,
+            own_ball_max_sigma_theta: 0.1,
+            seed: 0x10C5,
+        }
+    }
+}
+
+impl BallModelParams {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.particles == 0 || self.particles > 100_000 {
+            return Err("ball_model.particles must be in 1..=100000".into());
+        }
+        for (name, v) in [
+            ("deceleration_mps2", self.deceleration_mps2),
+            ("velocity_noise", self.velocity_noise),
+            ("position_noise", self.position_noise),
+            ("roughening_m", self.roughening_m),
+            ("roughening_mps", self.roughening_mps),
+            ("max_initial_speed", self.max_initial_speed),
+            ("max_frame_age_s", self.max_frame_age_s),
+            ("mode_radius_m", self.mode_radius_m),
+            ("own_ball_max_sigma_xy", self.own_ball_max_sigma_xy),
+            ("own_ball_max_sigma_theta", self.own_ball_max_sigma_theta),
+        ] {
+            if !v.is_finite() || v < 0.0 {
+                return Err(format!("ball_model.{name}: {v} must be >= 0"));
+            }
+        }
+        for (name, v) in [
+            ("moving_fraction", self.moving_fraction),
+            ("random_fraction", self.random_fraction),
+            ("max_reset_fraction", self.max_reset_fraction),
+            ("alpha_fast", self.alpha_fast),
+            ("alpha_slow", self.alpha_slow),
+            ("mode_weight_threshold", self.mode_weight_threshold),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("ball_model.{name}: {v} must be in [0, 1]"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What one update did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UpdateOutcome {
+    Applied,
+    /// No relation in the frame.
+    NothingToApply,
+    /// The frame was older than `max_frame_age_s`.
+    TooOld,
+}
+
+/// Position and velocity after `dt` s of rolling with constant deceleration `a`
+/// (negative `dt` retrodicts a moving ball).
+#[inline]
+pub fn roll(x: f64, y: f64, vx: f64, vy: f64, dt: f64, a: f64) -> (f64, f64, f64, f64) {
+    let s = vx.hypot(vy);
+    if s <= 1e-9 {
+        return (x, y, 0.0, 0.0);
+    }
+    let (ux, uy) = (vx / s, vy / s);
+    if dt >= 0.0 {
+        let t = if a > 0.0 { dt.min(s / a) } else { dt };
+        let d = s * t - 0.5 * a * t * t;
+        let s2 = (s - a * t).max(0.0);
+        (x + ux * d, y + uy * d, ux * s2, uy * s2)
+    } else {
+        let t = -dt;
+        let d = s * t + 0.5 * a * t * t;
+        let s2 = s + a * t;
+        (x - ux * d, y - uy * d, ux * s2, uy * s2)
+    }
+}
+
+pub struct BallModel {
+    params: BallModelParams,
+    carpet: Rect,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    vxs: Vec<f64>,
+    vys: Vec<f64>,
+    /// Capture time (µs) the particles describe; None before the first relation.
+    time_us: Option<u64>,
+    last_update_us: u64,
+    w_fast: f64,
+    w_slow: f64,
+    rng: StdRng,
+    // Scratch buffers, kept to avoid allocating per update.
+    log_w: Vec<f64>,
+    weights: Vec<f64>,
+    picks: Vec<usize>,
+    /// Relations applied so far.
+    pub relations_applied: u64,
+}
+
+impl BallModel {
+    pub fn new(params: BallModelParams, carpet: Rect, seed: u64) -> Self {
+        let n = params.particles;
+        let mut m = Self {
+            params,
+            carpet,
+            xs: vec![0.0; n],
+            ys: vec![0.0; n],
+            vxs: vec![0.0; n],
+            vys: vec![0.0; n],
+            time_us: None,
+            last_update_us: 0,
+            w_fast: 0.0,
+            w_slow: 0.0,
+            rng: StdRng::seed_from_u64(seed),
+            log_w: Vec::with_capacity(n),
+            weights: Vec::with_capacity(n),
+            picks: Vec::with_capacity(n),
+            relations_applied: 0,
+        };
+        for i in 0..n {
+            m.randomize(i);
+        }
+        m
+    }
+
+    fn random_velocity(&mut self) -> (f64, f64) {
+        if self.rng.random::<f64>() >= self.params.moving_fraction {
+            return (0.0, 0.0);
+        }
+        let speed = self.params.max_initial_speed * self.rng.random::<f64>().sqrt();
+        let dir = self.rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        (speed * dir.cos(), speed * dir.sin())
+    }
+
+    /// Particle `i` anywhere on the carpet.
+    fn randomize(&mut self, i: usize) {
+        let c = self.carpet;
+        self.xs[i] = self.rng.random_range(c.x_min..c.x_max);
+        self.ys[i] = self.rng.random_range(c.y_min..c.y_max);
+        (self.vxs[i], self.vys[i]) = self.random_velocity();
+    }
+
+    fn gauss(&mut self) -> f64 {
+        StandardNormal.sample(&mut self.rng)
+    }
+
+    /// Particle `i` drawn from a relation's locus, σ-blurred.
+    fn from_locus(&mut self, i: usize, relation: &Relation) -> bool {
+        let p = match &relation.locus {
+            Locus::Circle { centre, radius } => {
+                let a = self.rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+                centre + Vec2::new(a.cos(), a.sin()) * *radius
+            }
+            Locus::Point(p) => *p,
+            Locus::Polyline(line) => {
+                let valid: Vec<Vec2> = line.valid_points().collect();
+                if valid.is_empty() {
+                    return false;
+                }
+                valid[self.rng.random_range(0..valid.len())]
+            }
+        };
+        let (gx, gy) = (self.gauss(), self.gauss());
+        let q = p + Vec2::new(gx, gy) * relation.sigma;
+        if !self.carpet.contains(q) {
+            return false;
+        }
+        self.xs[i] = q.x;
+        self.ys[i] = q.y;
+        (self.vxs[i], self.vys[i]) = self.random_velocity();
+        true
+    }
+
+    /// Moves every particle `dt` s forward: rolling plus random walk.
+    fn predict(&mut self, dt: f64) {
+        let a = self.params.deceleration_mps2;
+        // Noise grows with √dt, capped so a long silence does not scatter the ball.
+        let sq = dt.min(1.0).sqrt();
+        let (sp, sv) = (self.params.position_noise * sq, self.params.velocity_noise * sq);
+        for i in 0..self.xs.len() {
+            let (x, y, vx, vy) = roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], dt, a);
+            let (n1, n2, n3, n4) = (self.gauss(), self.gauss(), self.gauss(), self.gauss());
+            let moving = vx != 0.0 || vy != 0.0;
+            self.xs[i] = x + sp * n1;
+            self.ys[i] = y + sp * n2;
+            // A still ball stays still; a rolling one wanders in velocity.
+            if moving {
+                self.vxs[i] = vx + sv * n3;
+                self.vys[i] = vy + sv * n4;
+            }
+            self.clamp(i);
+        }
+    }
+
+    fn clamp(&mut self, i: usize) {
+        let c = &self.carpet;
+        if self.xs[i] < c.x_min || self.xs[i] > c.x_max {
+            self.xs[i] = self.xs[i].clamp(c.x_min, c.x_max);
+            self.vxs[i] = -0.5 * self.vxs[i];
+        }
+        if self.ys[i] < c.y_min || self.ys[i] > c.y_max {
+            self.ys[i] = self.ys[i].clamp(c.y_min, c.y_max);
+            self.vys[i] = -0.5 * self.vys[i];
+        }
+    }
+
+    /// Applies the relations of one frame captured at `capture_us` (common clock).
+    pub fn update(
+        &mut self,
+        relations: &[Relation],
+        capture_us: u64,
+        receive_us: u64,
+    ) -> UpdateOutcome {
+        if relations.is_empty() {
+            return UpdateOutcome::NothingToApply;
+        }
+        let now = self.time_us.unwrap_or(capture_us);
+        let age = if capture_us >= now {
+            let dt = (capture_us - now) as f64 * 1e-6;
+            if dt > 0.0 {
+                self.predict(dt);
+            }
+            self.time_us = Some(capture_us);
+            0.0
+        } else {
+            let age = (now - capture_us) as f64 * 1e-6;
+            if age > self.params.max_frame_age_s {
+                return UpdateOutcome::TooOld;
+            }
+            age
+        };
+
+        let n = self.xs.len();
+        let a = self.params.deceleration_mps2;
+        self.log_w.clear();
+        for i in 0..n {
+            let (x, y) = if age > 0.0 {
+                let (x, y, _, _) = roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], -age, a);
+                (x, y)
+            } else {
+                (self.xs[i], self.ys[i])
+            };
+            let p = Vec2::new(x, y);
+            let mut lw = 0.0;
+            for r in relations {
+                let d = r.locus.distance(p) / r.sigma;
+                lw -= 0.5 * d * d;
+            }
+            self.log_w.push(lw);
+        }
+        let max = self.log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        self.weights.clear();
+        let mut sum_likelihood = 0.0;
+        for &lw in &self.log_w {
+            self.weights.push((lw - max).exp());
+            sum_likelihood += lw.exp();
+        }
+        let w_avg = sum_likelihood / n as f64;
+        if self.relations_applied == 0 {
+            self.w_fast = w_avg;
+            self.w_slow = w_avg;
+        } else {
+            self.w_fast += self.params.alpha_fast * (w_avg - self.w_fast);
+            self.w_slow += self.params.alpha_slow * (w_avg - self.w_slow);
+        }
+
+        if max.is_finite() {
+            systematic(&self.weights, n, &mut self.rng, &mut self.picks);
+            let (xs, ys, vxs, vys) = (
+                self.picks.iter().map(|&j| self.xs[j]).collect::<Vec<_>>(),
+                self.picks.iter().map(|&j| self.ys[j]).collect::<Vec<_>>(),
+                self.picks.iter().map(|&j| self.vxs[j]).collect::<Vec<_>>(),
+                self.picks.iter().map(|&j| self.vys[j]).collect::<Vec<_>>(),
+            );
+            self.xs = xs;
+            self.ys = ys;
+            self.vxs = vxs;
+            self.vys = vys;
+        }
+        let (rm, rv) = (self.params.roughening_m, self.params.roughening_mps);
+        for i in 0..n {
+            let (n1, n2) = (self.gauss(), self.gauss());
+            self.xs[i] += rm * n1;
+            self.ys[i] += rm * n2;
+            if self.vxs[i] != 0.0 || self.vys[i] != 0.0 {
+                let (n3, n4) = (self.gauss(), self.gauss());
+                self.vxs[i] += rv * n3;
+                self.vys[i] += rv * n4;
+            }
+            self.clamp(i);
+        }
+
+        // Diversity: a few uniform particles always, and sensor resetting from the
+        // relations' loci while the recent likelihood is below the long-term one.
+        let reset = if self.w_slow > 0.0 {
+            (1.0 - self.w_fast / self.w_slow).clamp(0.0, self.params.max_reset_fraction)
+        } else {
+            0.0
+        };
+        let n_reset = (reset * n as f64).round() as usize;
+        let n_random = (self.params.random_fraction * n as f64).round() as usize;
+        for _ in 0..n_reset {
+            let i = self.rng.random_range(0..n);
+            let r = &relations[self.rng.random_range(0..relations.len())];
+            if !self.from_locus(i, r) {
+                self.randomize(i);
+            }
+        }
+        for _ in 0..n_random {
+            let i = self.rng.random_range(0..n);
+            self.randomize(i);
+        }
+        self.relations_applied += relations.len() as u64;
+        self.last_update_us = self.last_update_us.max(receive_us);
+        UpdateOutcome::Applied
+    }
+
+    /// The belief in summary form: dominant mode, all significant modes, entropy.
+    pub fn estimate(&self) -> BallEstimate {
+        if self.relations_applied == 0 {
+            return BallEstimate::unavailable();
+        }
+        let ws = vec![1.0; self.xs.len()];
+        let modes = find_modes(
+            &self.xs,
+            &self.ys,
+            &ws,
+            BALL_CELL_XY,
+            self.params.mode_radius_m,
+            4,
+            self.params.mode_weight_threshold,
+        );
+        let entropy = entropy_bits(&self.xs, &self.ys, &ws, BALL_CELL_XY);
+        let Some(top) = modes.first() else {
+            return BallEstimate {
+                available: true,
+                position: Vec2::new(mean(&self.xs), mean(&self.ys)),
+                velocity: Vec2::zeros(),
+                covariance: Matrix2::from_diagonal_element(1e3),
+                modes: Vec::new(),
+                entropy_bits: entropy,
+                last_update_us: self.last_update_us,
+            };
+        };
+        let velocity = top
+            .members
+            .iter()
+            .fold(Vec2::zeros(), |acc, &i| acc + Vec2::new(self.vxs[i], self.vys[i]))
+            / top.members.len() as f64;
+        BallEstimate {
+            available: true,
+            position: top.mean,
+            velocity,
+            covariance: top.covariance,
+            modes: modes
+                .iter()
+                .map(|m| BallMode {
+                    position: m.mean,
+                    covariance: m.covariance,
+                    weight: m.weight,
+                })
+                .collect(),
+            entropy_bits: entropy,
+            last_update_us: self.last_update_us,
+        }
+    }
+
+    /// Up to `n` particles (evenly strided), equal weights.
+    pub fn sample(&self, n: usize) -> Vec<(Vec2, f64)> {
+        let len = self.xs.len();
+        let n = n.min(len);
+        if n == 0 {
+            return Vec::new();
+        }
+        (0..n)
+            .map(|k| {
+                let i = k * len / n;
+                (Vec2::new(self.xs[i], self.ys[i]), 1.0 / n as f64)
+            })
+            .collect()
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::presets::four_legged_2005;
+
+    #[test]
+    fn rolling_stops_under_friction_and_retrodicts() {
+        let (x, y, vx, vy) = roll(0.0, 0.0, 1.0, 0.0, 1.0, 0.4);
+        assert!((x - 0.8).abs() < 1e-12 && y == 0.0);
+        assert!((vx - 0.6).abs() < 1e-12 && vy == 0.0);
+        let (bx, _, bvx, _) = roll(x, y, vx, vy, -1.0, 0.4);
+        assert!(bx.abs() < 1e-12 && (bvx - 1.0).abs() < 1e-12);
+        // 1 m/s stops after 2.5 s having covered 1.25 m.
+        let (x, _, vx, _) = roll(0.0, 0.0, 1.0, 0.0, 10.0, 0.4);
+        assert!((x - 1.25).abs() < 1e-12 && vx == 0.0);
+    }
+
+    #[test]
+    fn two_point_relations_pull_a_static_ball_in() {
+        let map = four_legged_2005();
+        let mut m = BallModel::new(BallModelParams::default(), map.carpet, 1);
+        assert!(!m.estimate().available);
+        let truth = Vec2::new(0.5, -0.3);
+        let rel = [Relation {
+            locus: Locus::Point(truth),
+            sigma: 0.1,
+        }];
+        for k in 0..30 {
+            m.update(&rel, k * 33_000, k);
+        }
+        let e = m.estimate();
+        assert!(e.available);
+        assert!((e.position - truth).norm() < 0.05, "{:?}", e.position);
+        assert!(e.velocity.norm() < 0.2, "{:?}", e.velocity);
+        // A frame older than the age limit is not used.
+        assert_eq!(m.update(&rel, 0, 99), UpdateOutcome::TooOld);
+        assert_eq!(m.update(&[], 2_000_000, 99), UpdateOutcome::NothingToApply);
+    }
+}

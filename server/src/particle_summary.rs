@@ -1,0 +1,164 @@
+//! Summaries of weighted 2-D point sets (ball particles, the positions of pose
+//! particles): modes by mean shift from the densest histogram cell, and the histogram
+//! entropy in bits.
+
+use crate::entropy::histogram_entropy_bits;
+use crate::geometry::Vec2;
+use nalgebra::Matrix2;
+use std::collections::HashMap;
+
+/// One mode: weighted mean and covariance of the points that belong to it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mode {
+    pub mean: Vec2,
+    pub covariance: Matrix2<f64>,
+    /// Share of the total weight, (0, 1].
+    pub weight: f64,
+    /// Indices of its points.
+    pub members: Vec<usize>,
+}
+
+fn cell_of(x: f64, y: f64, cell: f64) -> (i64, i64) {
+    ((x / cell).floor() as i64, (y / cell).floor() as i64)
+}
+
+/// Histogram entropy (bits) of the points on square cells of side `cell`.
+pub fn entropy_bits(xs: &[f64], ys: &[f64], ws: &[f64], cell: f64) -> f64 {
+    let mut hist: HashMap<(i64, i64), f64> = HashMap::with_capacity(xs.len());
+    for i in 0..xs.len() {
+        *hist.entry(cell_of(xs[i], ys[i], cell)).or_default() += ws[i];
+    }
+    histogram_entropy_bits(hist.into_values())
+}
+
+/// Up to `max_modes` modes, heaviest first. Each starts at the heaviest histogram cell
+/// (side `cell`) of the points not yet assigned, moves by mean shift (points within
+/// `radius`), and claims those points. Stops when the remaining weight is below
+/// `min_weight` of the total.
+pub fn find_modes(
+    xs: &[f64],
+    ys: &[f64],
+    ws: &[f64],
+    cell: f64,
+    radius: f64,
+    max_modes: usize,
+    min_weight: f64,
+) -> Vec<Mode> {
+    let total: f64 = ws.iter().sum();
+    if total <= 0.0 || xs.is_empty() {
+        return Vec::new();
+    }
+    let mut assigned = vec![false; xs.len()];
+    let mut modes = Vec::new();
+    let r2 = radius * radius;
+    while modes.len() < max_modes {
+        let mut hist: HashMap<(i64, i64), f64> = HashMap::new();
+        let mut left = 0.0;
+        for i in 0..xs.len() {
+            if !assigned[i] {
+                *hist.entry(cell_of(xs[i], ys[i], cell)).or_default() += ws[i];
+                left += ws[i];
+            }
+        }
+        if left / total < min_weight {
+            break;
+        }
+        let Some((&(cx, cy), _)) = hist.iter().max_by(|a, b| a.1.total_cmp(b.1)) else {
+            break;
+        };
+        let mut centre = Vec2::new((cx as f64 + 0.5) * cell, (cy as f64 + 0.5) * cell);
+        let mut members = Vec::new();
+        for _ in 0..5 {
+            members.clear();
+            let mut sum = Vec2::zeros();
+            let mut w = 0.0;
+            for i in 0..xs.len() {
+                let d2 = (xs[i] - centre.x).powi(2) + (ys[i] - centre.y).powi(2);
+                if !assigned[i] && d2 <= r2 {
+                    members.push(i);
+                    sum += Vec2::new(xs[i], ys[i]) * ws[i];
+                    w += ws[i];
+                }
+            }
+            if w <= 0.0 {
+                break;
+            }
+            let next = sum / w;
+            let moved = (next - centre).norm();
+            centre = next;
+            if moved < 1e-3 {
+                break;
+            }
+        }
+        if members.is_empty() {
+            break;
+        }
+        let mut w = 0.0;
+        let mut mean = Vec2::zeros();
+        for &i in &members {
+            assigned[i] = true;
+            mean += Vec2::new(xs[i], ys[i]) * ws[i];
+            w += ws[i];
+        }
+        if w <= 0.0 {
+            continue;
+        }
+        mean /= w;
+        let mut cov = Matrix2::zeros();
+        for &i in &members {
+            let d = Vec2::new(xs[i], ys[i]) - mean;
+            cov += d * d.transpose() * ws[i];
+        }
+        cov /= w;
+        let weight = w / total;
+        if weight < min_weight {
+            continue;
+        }
+        modes.push(Mode {
+            mean,
+            covariance: cov,
+            weight,
+            members,
+        });
+    }
+    modes.sort_by(|a, b| b.weight.total_cmp(&a.weight));
+    modes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand::rngs::StdRng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn two_blobs_give_two_modes_with_their_weights() {
+        let mut rng = StdRng::seed_from_u64(1);
+        let n = Normal::new(0.0, 0.05).unwrap();
+        let (mut xs, mut ys) = (Vec::new(), Vec::new());
+        for i in 0..1000 {
+            let (cx, cy) = if i < 700 { (1.0, 0.5) } else { (-1.0, -0.5) };
+            xs.push(cx + n.sample(&mut rng));
+            ys.push(cy + n.sample(&mut rng));
+        }
+        let ws = vec![1.0; 1000];
+        let modes = find_modes(&xs, &ys, &ws, 0.1, 0.3, 4, 0.05);
+        assert_eq!(modes.len(), 2);
+        assert!((modes[0].mean - Vec2::new(1.0, 0.5)).norm() < 0.02);
+        assert!((modes[0].weight - 0.7).abs() < 0.01);
+        assert!((modes[1].mean - Vec2::new(-1.0, -0.5)).norm() < 0.02);
+        let sx = modes[0].covariance[(0, 0)].sqrt();
+        assert!((sx - 0.05).abs() < 0.01, "σx {sx}");
+    }
+
+    #[test]
+    fn entropy_of_spread_points_exceeds_that_of_a_blob() {
+        let xs: Vec<f64> = (0..100).map(|i| i as f64 * 0.1 + 0.05).collect();
+        let ys = vec![0.05; 100];
+        let ws = vec![1.0; 100];
+        assert!((entropy_bits(&xs, &ys, &ws, 0.1) - 100f64.log2()).abs() < 1e-9);
+        let blob = vec![0.05; 100];
+        assert_eq!(entropy_bits(&blob, &ys, &ws, 0.1), 0.0);
+    }
+}
