@@ -204,7 +204,9 @@ impl BallModel {
             return (0.0, 0.0);
         }
         let speed = self.params.max_initial_speed * self.rng.random::<f64>().sqrt();
-        let dir = self.rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        let dir = self
+            .rng
+            .random_range(-std::f64::consts::PI..std::f64::consts::PI);
         (speed * dir.cos(), speed * dir.sin())
     }
 
@@ -224,7 +226,9 @@ impl BallModel {
     fn from_locus(&mut self, i: usize, relation: &Relation) -> bool {
         let p = match &relation.locus {
             Locus::Circle { centre, radius } => {
-                let a = self.rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+                let a = self
+                    .rng
+                    .random_range(-std::f64::consts::PI..std::f64::consts::PI);
                 centre + Vec2::new(a.cos(), a.sin()) * *radius
             }
             Locus::Point(p) => *p,
@@ -252,7 +256,10 @@ impl BallModel {
         let a = self.params.deceleration_mps2;
         // Noise grows with √dt, capped so a long silence does not scatter the ball.
         let sq = dt.min(1.0).sqrt();
-        let (sp, sv) = (self.params.position_noise * sq, self.params.velocity_noise * sq);
+        let (sp, sv) = (
+            self.params.position_noise * sq,
+            self.params.velocity_noise * sq,
+        );
         for i in 0..self.xs.len() {
             let (x, y, vx, vy) = roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], dt, a);
             let (n1, n2, n3, n4) = (self.gauss(), self.gauss(), self.gauss(), self.gauss());
@@ -418,11 +425,9 @@ impl BallModel {
                 last_update_us: self.last_update_us,
             };
         };
-        let velocity = top
-            .members
-            .iter()
-            .fold(Vec2::zeros(), |acc, &i| acc + Vec2::new(self.vxs[i], self.vys[i]))
-            / top.members.len() as f64;
+        let velocity = top.members.iter().fold(Vec2::zeros(), |acc, &i| {
+            acc + Vec2::new(self.vxs[i], self.vys[i])
+        }) / top.members.len() as f64;
         BallEstimate {
             available: true,
             position: top.mean,

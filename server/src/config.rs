@@ -1,8 +1,10 @@
 //! Server configuration (TOML): fields to create at start, sensor model, limits.
 
+use crate::ball_model::BallModelParams;
 use crate::field_map::FieldMap;
 use crate::ids::check_id;
 use crate::localizer::dead_reckoning::MotionNoise;
+use crate::localizer::mcl::MclParams;
 use crate::presets::{self, FOUR_LEGGED_2005};
 use crate::sensor_model::SensorModel;
 use crate::session::BallFusionMode;
@@ -97,6 +99,11 @@ pub struct ServerConfig {
     pub limits: Limits,
     pub sensor_model: SensorModel,
     pub motion_noise: MotionNoise,
+    pub ball_model: BallModelParams,
+    pub mcl: MclParams,
+    /// Base seed of every filter's random generator (mixed with field and robot ids),
+    /// so a run with the same frames gives the same estimates.
+    pub seed: u64,
     pub fields: Vec<FieldConfig>,
 }
 
@@ -106,6 +113,9 @@ impl Default for ServerConfig {
             limits: Limits::default(),
             sensor_model: SensorModel::default(),
             motion_noise: MotionNoise::default(),
+            ball_model: BallModelParams::default(),
+            mcl: MclParams::default(),
+            seed: 0x10C05,
             fields: default_fields(),
         }
     }
@@ -135,6 +145,8 @@ impl ServerConfig {
             return Err("limits.shutdown_grace_s must be >= 0".into());
         }
         self.sensor_model.validate()?;
+        self.ball_model.validate()?;
+        self.mcl.validate()?;
         let mut seen = HashSet::new();
         for f in &self.fields {
             check_id("fields.id", &f.id).map_err(|e| format!("{}: {}", e.field, e.reason))?;

@@ -112,6 +112,9 @@ impl Registry {
         let settings = SessionSettings {
             sensor_model: self.config.sensor_model,
             motion_noise: self.config.motion_noise,
+            ball_model: self.config.ball_model,
+            mcl: self.config.mcl,
+            seed: crate::session::seed_for(self.config.seed, field_id),
             max_robots: limits.max_robots_per_field,
             max_percepts_per_frame: limits.max_percepts_per_frame,
         };

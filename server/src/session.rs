@@ -2,15 +2,19 @@
 //! ball belief. A session is updated serially (one frame at a time, behind the lock in
 //! `registry::FieldHandle`); different fields are independent.
 
+use crate::ball_model::{BallModel, BallModelParams, UpdateOutcome};
+use crate::belief_merge::{EgoBall, field_points, merged_estimate};
 use crate::error::LocusError;
-use crate::estimate::{BallEstimate, PoseEstimate};
+use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::field_map::FieldMap;
 use crate::frame_validation::validate_frame;
 use crate::geometry::{Pose2, Vec2};
 use crate::ids::check_id;
 use crate::localizer::dead_reckoning::{DeadReckoning, MotionNoise};
+use crate::localizer::mcl::{Mcl, MclParams};
 use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, SelfLocalizer};
-use crate::percepts::FrameInput;
+use crate::percepts::{Frame, FrameInput};
+use crate::relations::{Relation, flag_ball_relation, goal_ball_relation, own_ball_relation};
 use crate::sensor_model::SensorModel;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -33,6 +37,10 @@ pub enum BallFusionMode {
 pub struct SessionSettings {
     pub sensor_model: SensorModel,
     pub motion_noise: MotionNoise,
+    pub ball_model: BallModelParams,
+    pub mcl: MclParams,
+    /// Seeds every random generator of the session (with the field and robot ids).
+    pub seed: u64,
     pub max_robots: usize,
     pub max_percepts_per_frame: usize,
 }
@@ -46,6 +54,8 @@ struct RobotSession {
     frames: u64,
     last_sequence: Option<u64>,
     last_capture_time_us: u64,
+    /// The robot's egocentric ball, for BELIEF_MERGE.
+    ego_ball: EgoBall,
 }
 
 /// A robot as GetWorld and RegisterRobot report it.
@@ -78,12 +88,32 @@ pub struct WorldSnapshot {
     pub ball_particles: Vec<(Vec2, f64)>,
 }
 
+/// The field's ball belief: the percept-relation filter or the merged baseline.
+enum BallBelief {
+    Relations(Box<BallModel>),
+    Merged(Vec<(Vec2, f64)>),
+}
+
 pub struct FieldSession {
     map: Arc<FieldMap>,
     fusion: BallFusionMode,
     settings: SessionSettings,
     robots: BTreeMap<String, RobotSession>,
+    belief: BallBelief,
+    /// The ball estimate after the last frame, shared with every Estimate.
     ball: BallEstimate,
+    /// Frames whose ball relations were too old for the ball model.
+    pub stale_ball_frames: u64,
+}
+
+/// A stable 64-bit seed from a base seed and a name (FNV-1a).
+pub fn seed_for(base: u64, name: &str) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64 ^ base;
+    for b in name.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
 }
 
 /// Checks a start or reset pose: finite, near the carpet, positive σ.
@@ -121,12 +151,21 @@ pub fn validate_pose(field: &str, p: &PoseWithSigma, map: &FieldMap) -> Result<(
 
 impl FieldSession {
     pub fn new(map: Arc<FieldMap>, fusion: BallFusionMode, settings: SessionSettings) -> Self {
+        let belief =
+            match fusion {
+                BallFusionMode::PerceptRelations => BallBelief::Relations(Box::new(
+                    BallModel::new(settings.ball_model, map.carpet, settings.seed),
+                )),
+                BallFusionMode::BeliefMerge => BallBelief::Merged(Vec::new()),
+            };
         Self {
             map,
             fusion,
             settings,
             robots: BTreeMap::new(),
+            belief,
             ball: BallEstimate::unavailable(),
+            stale_ball_frames: 0,
         }
     }
 
@@ -148,13 +187,27 @@ impl FieldSession {
         ))
     }
 
-    fn make_localizer(&self, initial: Option<PoseWithSigma>) -> Box<dyn SelfLocalizer> {
-        // Until the percept-driven filters land, both kinds dead-reckon on odometry.
-        Box::new(DeadReckoning::new(
-            self.map.carpet,
-            self.settings.motion_noise,
-            initial,
-        ))
+    fn make_localizer(
+        &self,
+        robot_id: &str,
+        kind: LocalizerKind,
+        initial: Option<PoseWithSigma>,
+    ) -> Box<dyn SelfLocalizer> {
+        match kind {
+            LocalizerKind::Mcl => Box::new(Mcl::new(
+                self.settings.mcl,
+                self.settings.motion_noise,
+                self.map.carpet,
+                seed_for(self.settings.seed, robot_id),
+                initial,
+            )),
+            // The border-line Kalman filter is not built yet: odometry only.
+            LocalizerKind::BorderKalman => Box::new(DeadReckoning::new(
+                self.map.carpet,
+                self.settings.motion_noise,
+                initial,
+            )),
+        }
     }
 
     fn snapshot(&self, robot_id: &str, r: &RobotSession, particles: usize) -> RobotSnapshot {
@@ -199,8 +252,9 @@ impl FieldSession {
                 self.settings.max_robots
             )));
         }
-        let localizer = self.make_localizer(initial);
+        let localizer = self.make_localizer(robot_id, kind, initial);
         let robot = RobotSession {
+            ego_ball: EgoBall::default(),
             team: team.to_string(),
             kind,
             estimate: localizer.estimate(),
@@ -288,8 +342,13 @@ impl FieldSession {
         robot.frames += 1;
         robot.last_sequence = Some(frame.sequence);
         robot.last_capture_time_us = frame.capture_time_us;
+        robot.ego_ball.predict(&frame.odometry);
+        if let Some(b) = &frame.ball {
+            robot.ego_ball.update(b, &self.settings.sensor_model);
+        }
         let pose = robot.estimate;
         let team = robot.team.clone();
+        self.update_ball(&frame, &pose);
 
         let teammates = self
             .robots
@@ -305,6 +364,81 @@ impl FieldSession {
         })
     }
 
+    /// The percept relations of one frame; with a confident pose, the robot's own ball
+    /// percept is one more.
+    fn relations(&self, frame: &Frame, pose: &PoseEstimate) -> Vec<Relation> {
+        let Some(ball) = &frame.ball else {
+            return Vec::new();
+        };
+        let sm = &self.settings.sensor_model;
+        let mut out: Vec<Relation> = frame
+            .flags
+            .iter()
+            .map(|f| flag_ball_relation(&self.map, f, ball, sm))
+            .collect();
+        out.extend(
+            frame
+                .goals
+                .iter()
+                .filter_map(|g| goal_ball_relation(&self.map, g, ball, sm)),
+        );
+        let p = &self.settings.ball_model;
+        let sigma_xy = largest_eigenvalue(&pose.covariance.fixed_view::<2, 2>(0, 0).into_owned())
+            .max(0.0)
+            .sqrt();
+        let sigma_theta = pose.covariance[(2, 2)].max(0.0).sqrt();
+        if pose.quality >= Quality::Ok
+            && sigma_xy <= p.own_ball_max_sigma_xy
+            && sigma_theta <= p.own_ball_max_sigma_theta
+        {
+            out.push(own_ball_relation(
+                &pose.pose,
+                sigma_xy,
+                sigma_theta,
+                ball,
+                sm,
+            ));
+        }
+        out
+    }
+
+    fn update_ball(&mut self, frame: &Frame, pose: &PoseEstimate) {
+        match self.fusion {
+            BallFusionMode::PerceptRelations => {
+                let relations = self.relations(frame, pose);
+                let BallBelief::Relations(model) = &mut self.belief else {
+                    return;
+                };
+                match model.update(&relations, frame.capture_time_us, frame.receive_time_us) {
+                    UpdateOutcome::Applied => self.ball = model.estimate(),
+                    UpdateOutcome::TooOld => self.stale_ball_frames += 1,
+                    UpdateOutcome::NothingToApply => {}
+                }
+            }
+            BallFusionMode::BeliefMerge => {
+                if frame.ball.is_none() {
+                    return;
+                }
+                let samples = self.settings.ball_model.particles;
+                let per_robot: Vec<Vec<(Vec2, f64)>> = self
+                    .robots
+                    .values()
+                    .filter(|r| r.ego_ball.seen)
+                    .map(|r| field_points(&r.ego_ball, &r.localizer.sample_particles(samples)))
+                    .collect();
+                let p = &self.settings.ball_model;
+                let (estimate, points) = merged_estimate(
+                    &per_robot,
+                    frame.receive_time_us,
+                    p.mode_radius_m,
+                    p.mode_weight_threshold,
+                );
+                self.ball = estimate;
+                self.belief = BallBelief::Merged(points);
+            }
+        }
+    }
+
     /// All robots (in id order) and the ball, with up to `particles` particles each.
     pub fn world(&self, particles: usize) -> WorldSnapshot {
         WorldSnapshot {
@@ -314,7 +448,13 @@ impl FieldSession {
                 .map(|(id, r)| self.snapshot(id, r, particles))
                 .collect(),
             ball: self.ball.clone(),
-            ball_particles: Vec::new(),
+            ball_particles: match &self.belief {
+                BallBelief::Relations(model) => model.sample(particles),
+                BallBelief::Merged(points) => {
+                    let n = particles.min(points.len());
+                    (0..n).map(|k| points[k * points.len() / n]).collect()
+                }
+            },
         }
     }
 }
@@ -333,6 +473,9 @@ mod tests {
             SessionSettings {
                 sensor_model: SensorModel::default(),
                 motion_noise: MotionNoise::default(),
+                ball_model: BallModelParams::default(),
+                mcl: MclParams::default(),
+                seed: 1,
                 max_robots: 2,
                 max_percepts_per_frame: 8,
             },
@@ -363,7 +506,7 @@ mod tests {
             ..Default::default()
         };
         let out = s.apply_frame("a", &frame, 0).unwrap();
-        assert!((out.pose.pose.x - 0.2).abs() < 1e-12);
+        assert!((out.pose.pose.x - 0.2).abs() < 0.03, "{:?}", out.pose);
         assert_eq!(out.teammates.len(), 1);
         assert_eq!(out.teammates[0].0, "b");
         assert_eq!(out.teammates[0].1.quality, Quality::Unknown);

@@ -195,7 +195,11 @@ async fn two_robots_stream_frames_and_read_the_world() {
         .reset_robot("lab", "a", start_pose(2.0, 1.0, 0.0))
         .await
         .unwrap();
-    assert_eq!(r.pose.unwrap().pose.unwrap().x, 2.0);
+    let reset = r.pose.unwrap().pose.unwrap();
+    assert!(
+        (reset.x - 2.0).abs() < 0.02 && (reset.y - 1.0).abs() < 0.02,
+        "{reset:?}"
+    );
     let r = c.reset_robot("lab", "a", None).await.unwrap();
     assert_eq!(r.pose.unwrap().quality, proto::Quality::Unknown as i32);
     c.unregister_robot("lab", "c").await.unwrap();

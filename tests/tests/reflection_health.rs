@@ -45,9 +45,11 @@ async fn reflection_v1_and_v1alpha_list_the_localization_service() {
     let mut va = ra::server_reflection_client::ServerReflectionClient::new(ch);
     let req = ra::ServerReflectionRequest {
         host: String::new(),
-        message_request: Some(ra::server_reflection_request::MessageRequest::FileContainingSymbol(
-            "locus.v1.Frame".into(),
-        )),
+        message_request: Some(
+            ra::server_reflection_request::MessageRequest::FileContainingSymbol(
+                "locus.v1.Frame".into(),
+            ),
+        ),
     };
     let mut resp = va
         .server_reflection_info(tokio_stream::iter([req]))

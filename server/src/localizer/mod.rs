@@ -1,6 +1,7 @@
 //! Self-localizers: one per robot, chosen at registration.
 
 pub mod dead_reckoning;
+pub mod mcl;
 
 use crate::estimate::{BallEstimate, PoseEstimate};
 use crate::field_map::FieldMap;

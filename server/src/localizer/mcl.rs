@@ -1,0 +1,638 @@
+//! Monte-Carlo self-localization over (x, y, θ) (Göhring & Burkhard §III.B, after
+//! Röfer & Jüngel): odometry motion model with noise, bearings of flag edges and goal
+//! posts, flag distance, the goal's inscribed angle, and the distance and bearing to
+//! the field's modeled ball once that is confident. Sensor resetting driven by the
+//! short- and long-term average likelihood (w_fast / w_slow) recovers a kidnapped robot.
+
+use super::dead_reckoning::MotionNoise;
+use super::{FrameContext, PoseWithSigma, SelfLocalizer};
+use crate::entropy::{POSE_CELL_THETA, POSE_CELL_XY, histogram_entropy_bits};
+use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
+use crate::field_map::FieldMap;
+use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
+use crate::particle_summary::find_modes;
+use crate::percepts::Frame;
+use crate::relations::{heading_from_post, inscribed_arc};
+use crate::resampling::{effective_sample_size, systematic};
+use crate::sensor_model::SensorModel;
+use nalgebra::{Matrix3, Vector3};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::f64::consts::PI;
+
+/// MCL settings (`[mcl]` in the server config).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MclParams {
+    pub particles: usize,
+    /// Resample when the effective sample size falls below this share of the particles.
+    pub resample_below_ess: f64,
+    /// EMA rates of the short- and long-term average likelihood.
+    pub alpha_fast: f64,
+    pub alpha_slow: f64,
+    /// Most particles replaced per update by sensor resetting.
+    pub max_reset_fraction: f64,
+    /// Jitter after resampling, m and rad.
+    pub roughening_m: f64,
+    pub roughening_rad: f64,
+    /// Use the field's modeled ball as a landmark.
+    pub use_modeled_ball: bool,
+    /// ... once its dominant mode's σ (m, larger axis) is at most this,
+    pub ball_max_sigma_m: f64,
+    /// ... and the dominant mode holds at least this share of the ball belief.
+    pub ball_min_mode_weight: f64,
+    /// Mean-shift radius of the dominant pose cluster, m.
+    pub cluster_radius_m: f64,
+    pub seed: u64,
+}
+
+impl Default for MclParams {
+    fn default() -> Self {
+        Self {
+            particles: 300,
+            resample_below_ess: 0.5,
+            alpha_fast: 0.1,
+            alpha_slow: 0.01,
+            max_reset_fraction: 0.1,
+            roughening_m: 0.02,
+            roughening_rad: 0.01,
+            use_modeled_ball: true,
+            ball_max_sigma_m: 0.25,
+            ball_min_mode_weight: 0.6,
+            cluster_radius_m: 0.5,
+            seed: 0x5E1F,
+        }
+    }
+}
+
+impl MclParams {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.particles == 0 || self.particles > 100_000 {
+            return Err("mcl.particles must be in 1..=100000".into());
+        }
+        for (name, v) in [
+            ("resample_below_ess", self.resample_below_ess),
+            ("alpha_fast", self.alpha_fast),
+            ("alpha_slow", self.alpha_slow),
+            ("max_reset_fraction", self.max_reset_fraction),
+            ("ball_min_mode_weight", self.ball_min_mode_weight),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("mcl.{name}: {v} must be in [0, 1]"));
+            }
+        }
+        for (name, v) in [
+            ("roughening_m", self.roughening_m),
+            ("roughening_rad", self.roughening_rad),
+            ("ball_max_sigma_m", self.ball_max_sigma_m),
+            ("cluster_radius_m", self.cluster_radius_m),
+        ] {
+            if !v.is_finite() || v < 0.0 {
+                return Err(format!("mcl.{name}: {v} must be >= 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Angle error via the exact identity tan(e/2) = cross / (|r| + dot) for a unit
+/// direction `(c, s)` and a vector `r`: 2·tan(e/2) equals e to 0.3 % for |e| < 0.2 rad
+/// and grows without bound toward e = ±π, so no atan2 is needed per particle.
+#[inline]
+fn angle_error(c: f64, s: f64, rx: f64, ry: f64, r_norm: f64) -> f64 {
+    let cross = c * ry - s * rx;
+    let dot = c * rx + s * ry;
+    let den = r_norm + dot;
+    if den <= 1e-12 {
+        return 1e6;
+    }
+    2.0 * cross / den
+}
+
+/// One observation in a form that is cheap to evaluate for every particle.
+#[derive(Debug, Clone, Copy)]
+enum Observation {
+    /// Bearing (as a unit direction in the robot frame) to a field point, and optionally
+    /// a measured distance with its σ.
+    Point {
+        target: Vec2,
+        cos_b: f64,
+        sin_b: f64,
+        sigma_b: f64,
+        distance: Option<(f64, f64)>,
+    },
+    /// The inscribed angle γ between two posts (left − right bearing).
+    Inscribed {
+        left: Vec2,
+        right: Vec2,
+        gamma: f64,
+        sigma: f64,
+    },
+}
+
+pub struct Mcl {
+    params: MclParams,
+    noise: MotionNoise,
+    carpet: Rect,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    ts: Vec<f64>,
+    ws: Vec<f64>,
+    w_fast: f64,
+    w_slow: f64,
+    updates: u64,
+    rng: StdRng,
+    estimate: PoseEstimate,
+    observations: Vec<Observation>,
+    picks: Vec<usize>,
+    /// Whether the last frame's update used the modeled ball.
+    pub used_ball: bool,
+}
+
+fn gauss(rng: &mut StdRng) -> f64 {
+    StandardNormal.sample(rng)
+}
+
+impl Mcl {
+    pub fn new(
+        params: MclParams,
+        noise: MotionNoise,
+        carpet: Rect,
+        seed: u64,
+        initial: Option<PoseWithSigma>,
+    ) -> Self {
+        let n = params.particles;
+        let mut m = Self {
+            params,
+            noise,
+            carpet,
+            xs: vec![0.0; n],
+            ys: vec![0.0; n],
+            ts: vec![0.0; n],
+            ws: vec![1.0 / n as f64; n],
+            w_fast: 0.0,
+            w_slow: 0.0,
+            updates: 0,
+            rng: StdRng::seed_from_u64(seed),
+            estimate: PoseEstimate {
+                pose: Pose2::default(),
+                covariance: Matrix3::identity(),
+                entropy_bits: 0.0,
+                quality: Quality::Unknown,
+            },
+            observations: Vec::new(),
+            picks: Vec::with_capacity(n),
+            used_ball: false,
+        };
+        m.reset(initial);
+        m
+    }
+
+    fn randomize(&mut self, i: usize) {
+        let c = self.carpet;
+        self.xs[i] = self.rng.random_range(c.x_min..c.x_max);
+        self.ys[i] = self.rng.random_range(c.y_min..c.y_max);
+        self.ts[i] = self.rng.random_range(-PI..PI);
+    }
+
+    fn motion(&mut self, frame: &Frame) {
+        let odo = frame.odometry;
+        let (st, sr) = self.noise.sigmas(&odo);
+        for i in 0..self.xs.len() {
+            let dx = odo.dx + st * gauss(&mut self.rng);
+            let dy = odo.dy + st * gauss(&mut self.rng);
+            let dt = odo.dtheta + sr * gauss(&mut self.rng);
+            let (s, c) = self.ts[i].sin_cos();
+            self.xs[i] = (self.xs[i] + c * dx - s * dy).clamp(self.carpet.x_min, self.carpet.x_max);
+            self.ys[i] = (self.ys[i] + s * dx + c * dy).clamp(self.carpet.y_min, self.carpet.y_max);
+            self.ts[i] = normalize_angle(self.ts[i] + dt);
+        }
+    }
+
+    /// The frame's percepts as observations (and whether the modeled ball is among them).
+    fn observations(
+        &mut self,
+        frame: &Frame,
+        map: &FieldMap,
+        sm: &SensorModel,
+        ball: &BallEstimate,
+    ) {
+        self.observations.clear();
+        self.used_ball = false;
+        for f in &frame.flags {
+            let target = map.landmarks[f.landmark].pos();
+            let b = f.bearing();
+            self.observations.push(Observation::Point {
+                target,
+                cos_b: b.cos(),
+                sin_b: b.sin(),
+                // The centre bearing is the mean of two edges.
+                sigma_b: sm.flag.angle_sigma_rad / std::f64::consts::SQRT_2,
+                distance: Some((f.distance, sm.flag.distance_sigma(f.distance))),
+            });
+        }
+        for g in &frame.goals {
+            let goal = &map.goals[g.goal];
+            for (post, bearing) in [
+                (goal.left(), g.left_post_bearing),
+                (goal.right(), g.right_post_bearing),
+            ] {
+                if let Some(b) = bearing {
+                    self.observations.push(Observation::Point {
+                        target: post,
+                        cos_b: b.cos(),
+                        sin_b: b.sin(),
+                        sigma_b: sm.goal.angle_sigma_rad,
+                        distance: None,
+                    });
+                }
+            }
+            if let (Some(l), Some(r)) = (g.left_post_bearing, g.right_post_bearing) {
+                self.observations.push(Observation::Inscribed {
+                    left: goal.left(),
+                    right: goal.right(),
+                    gamma: normalize_angle(l - r),
+                    // Errors common to the image cancel in a difference.
+                    sigma: sm
+                        .goal_ball
+                        .angle_sigma_rad
+                        .max(sm.goal.angle_sigma_rad / 2.0),
+                });
+            }
+        }
+        if let (Some(percept), true) = (frame.ball, self.params.use_modeled_ball)
+            && ball_is_confident(ball, &self.params)
+        {
+            let sigma_ball = largest_eigenvalue(&ball.covariance).max(0.0).sqrt();
+            let d = percept.distance;
+            let sd = sm.ball.distance_sigma(d).hypot(sigma_ball);
+            let sb = sm.ball.angle_sigma_rad.hypot(sigma_ball / d.max(0.1));
+            self.observations.push(Observation::Point {
+                target: ball.position,
+                cos_b: percept.bearing.cos(),
+                sin_b: percept.bearing.sin(),
+                sigma_b: sb,
+                distance: Some((d, sd)),
+            });
+            self.used_ball = true;
+        }
+    }
+
+    fn log_likelihood(&self, i: usize) -> f64 {
+        let (x, y) = (self.xs[i], self.ys[i]);
+        let (s, c) = self.ts[i].sin_cos();
+        let mut lw = 0.0;
+        for o in &self.observations {
+            match *o {
+                Observation::Point {
+                    target,
+                    cos_b,
+                    sin_b,
+                    sigma_b,
+                    distance,
+                } => {
+                    let (fx, fy) = (target.x - x, target.y - y);
+                    // Robot-frame vector to the target.
+                    let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
+                    let r = rx.hypot(ry);
+                    let e = angle_error(cos_b, sin_b, rx, ry, r) / sigma_b;
+                    lw -= 0.5 * e * e;
+                    if let Some((d, sd)) = distance {
+                        let e = (r - d) / sd;
+                        lw -= 0.5 * e * e;
+                    }
+                }
+                Observation::Inscribed {
+                    left,
+                    right,
+                    gamma,
+                    sigma,
+                } => {
+                    let (lx, ly) = (left.x - x, left.y - y);
+                    let (qx, qy) = (right.x - x, right.y - y);
+                    // Angle from the right post to the left post, seen from (x, y).
+                    let seen = (qx * ly - qy * lx).atan2(qx * lx + qy * ly);
+                    let e = (seen - gamma) / sigma;
+                    lw -= 0.5 * e * e;
+                }
+            }
+        }
+        lw
+    }
+
+    /// A pose consistent with one of this frame's landmark observations, if any.
+    fn sensor_reset_pose(
+        &mut self,
+        frame: &Frame,
+        map: &FieldMap,
+        sm: &SensorModel,
+    ) -> Option<Pose2> {
+        let choices = frame.flags.len() + frame.goals.len();
+        if choices == 0 {
+            return None;
+        }
+        let k = self.rng.random_range(0..choices);
+        if k < frame.flags.len() {
+            let f = &frame.flags[k];
+            let centre = map.landmarks[f.landmark].pos();
+            let d = f.distance + sm.flag.distance_sigma(f.distance) * gauss(&mut self.rng);
+            let a = self.rng.random_range(-PI..PI);
+            let p = centre + Vec2::new(a.cos(), a.sin()) * d.max(0.05);
+            let theta = heading_from_post(p, centre, f.bearing())
+                + sm.flag.angle_sigma_rad * gauss(&mut self.rng);
+            return Some(Pose2::new(p.x, p.y, normalize_angle(theta)));
+        }
+        let g = &frame.goals[k - frame.flags.len()];
+        let goal = &map.goals[g.goal];
+        let (l, r) = (g.left_post_bearing?, g.right_post_bearing?);
+        let gamma = normalize_angle(l - r) + sm.goal.angle_sigma_rad * gauss(&mut self.rng);
+        if gamma <= 1e-3 {
+            return None;
+        }
+        let arc = inscribed_arc(goal.left(), goal.right(), gamma, 64);
+        let p = arc[self.rng.random_range(0..arc.len())];
+        let theta = heading_from_post(p, goal.left(), l);
+        Some(Pose2::new(p.x, p.y, theta))
+    }
+
+    fn resample(&mut self) {
+        let n = self.xs.len();
+        systematic(&self.ws, n, &mut self.rng, &mut self.picks);
+        let xs: Vec<f64> = self.picks.iter().map(|&j| self.xs[j]).collect();
+        let ys: Vec<f64> = self.picks.iter().map(|&j| self.ys[j]).collect();
+        let ts: Vec<f64> = self.picks.iter().map(|&j| self.ts[j]).collect();
+        self.xs = xs;
+        self.ys = ys;
+        self.ts = ts;
+        let (rm, rr) = (self.params.roughening_m, self.params.roughening_rad);
+        for i in 0..n {
+            self.xs[i] += rm * gauss(&mut self.rng);
+            self.ys[i] += rm * gauss(&mut self.rng);
+            self.ts[i] = normalize_angle(self.ts[i] + rr * gauss(&mut self.rng));
+        }
+        self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
+    }
+
+    fn summarize(&mut self) {
+        let n = self.xs.len();
+        let modes = find_modes(
+            &self.xs,
+            &self.ys,
+            &self.ws,
+            0.2,
+            self.params.cluster_radius_m,
+            1,
+            0.0,
+        );
+        let members: Vec<usize> = match modes.first() {
+            Some(m) => m.members.clone(),
+            None => (0..n).collect(),
+        };
+        let w: f64 = members.iter().map(|&i| self.ws[i]).sum::<f64>().max(1e-300);
+        let (mut mx, mut my, mut ms, mut mc) = (0.0, 0.0, 0.0, 0.0);
+        for &i in &members {
+            let wi = self.ws[i] / w;
+            mx += wi * self.xs[i];
+            my += wi * self.ys[i];
+            ms += wi * self.ts[i].sin();
+            mc += wi * self.ts[i].cos();
+        }
+        let mt = ms.atan2(mc);
+        let mut cov = Matrix3::zeros();
+        for &i in &members {
+            let wi = self.ws[i] / w;
+            let d = Vector3::new(
+                self.xs[i] - mx,
+                self.ys[i] - my,
+                normalize_angle(self.ts[i] - mt),
+            );
+            cov += d * d.transpose() * wi;
+        }
+        // Particles outside the dominant cluster make the belief multi-modal: the
+        // estimate is no better than the share of weight it holds.
+        let share: f64 = w / self.ws.iter().sum::<f64>().max(1e-300);
+        let quality = if share < 0.5 {
+            Quality::Unknown
+        } else {
+            Quality::from_covariance(&cov)
+        };
+        self.estimate = PoseEstimate {
+            pose: Pose2::new(mx, my, mt),
+            covariance: cov,
+            entropy_bits: self.entropy_bits(),
+            quality,
+        };
+    }
+
+    fn entropy_bits(&self) -> f64 {
+        let mut hist: HashMap<(i64, i64, i64), f64> = HashMap::with_capacity(self.xs.len());
+        for i in 0..self.xs.len() {
+            let key = (
+                (self.xs[i] / POSE_CELL_XY).floor() as i64,
+                (self.ys[i] / POSE_CELL_XY).floor() as i64,
+                ((self.ts[i] + PI) / POSE_CELL_THETA).floor() as i64,
+            );
+            *hist.entry(key).or_default() += self.ws[i];
+        }
+        histogram_entropy_bits(hist.into_values())
+    }
+}
+
+/// The modeled ball is trustworthy enough to localize against.
+pub fn ball_is_confident(ball: &BallEstimate, params: &MclParams) -> bool {
+    ball.available
+        && ball
+            .modes
+            .first()
+            .is_some_and(|m| m.weight >= params.ball_min_mode_weight)
+        && largest_eigenvalue(&ball.covariance).sqrt() <= params.ball_max_sigma_m
+}
+
+impl SelfLocalizer for Mcl {
+    fn apply(&mut self, frame: &Frame, ctx: &FrameContext<'_>) {
+        self.motion(frame);
+        self.observations(frame, ctx.map, ctx.sensor_model, ctx.ball);
+        if !self.observations.is_empty() {
+            let n = self.xs.len();
+            let n_obs = self.observations.len() as f64;
+            let mut lws = Vec::with_capacity(n);
+            for i in 0..n {
+                lws.push(self.log_likelihood(i));
+            }
+            let max = lws.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            // Average per-observation likelihood, comparable across frames with
+            // different numbers of observations.
+            let w_avg = lws.iter().map(|lw| (lw / n_obs).exp()).sum::<f64>() / n as f64;
+            if self.updates == 0 {
+                self.w_fast = w_avg;
+                self.w_slow = w_avg;
+            } else {
+                self.w_fast += self.params.alpha_fast * (w_avg - self.w_fast);
+                self.w_slow += self.params.alpha_slow * (w_avg - self.w_slow);
+            }
+            self.updates += 1;
+            for i in 0..n {
+                self.ws[i] *= (lws[i] - max).exp();
+            }
+            let total: f64 = self.ws.iter().sum();
+            if total > 0.0 && total.is_finite() {
+                self.ws.iter_mut().for_each(|w| *w /= total);
+            } else {
+                self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
+            }
+            if effective_sample_size(&self.ws) < self.params.resample_below_ess * n as f64 {
+                self.resample();
+            }
+            let reset = if self.w_slow > 0.0 {
+                (1.0 - self.w_fast / self.w_slow).clamp(0.0, self.params.max_reset_fraction)
+            } else {
+                0.0
+            };
+            let n_reset = (reset * n as f64).round() as usize;
+            for _ in 0..n_reset {
+                let i = self.rng.random_range(0..n);
+                match self.sensor_reset_pose(frame, ctx.map, ctx.sensor_model) {
+                    Some(p) if self.carpet.contains(p.position()) => {
+                        self.xs[i] = p.x;
+                        self.ys[i] = p.y;
+                        self.ts[i] = p.theta;
+                    }
+                    _ => self.randomize(i),
+                }
+                self.ws[i] = 1.0 / n as f64;
+            }
+            if n_reset > 0 {
+                let total: f64 = self.ws.iter().sum();
+                self.ws.iter_mut().for_each(|w| *w /= total);
+            }
+        }
+        self.summarize();
+    }
+
+    fn estimate(&self) -> PoseEstimate {
+        self.estimate
+    }
+
+    fn reset(&mut self, pose: Option<PoseWithSigma>) {
+        let n = self.xs.len();
+        for i in 0..n {
+            match pose {
+                Some(p) => {
+                    self.xs[i] = p.pose.x + p.sigma_xy * gauss(&mut self.rng);
+                    self.ys[i] = p.pose.y + p.sigma_xy * gauss(&mut self.rng);
+                    self.ts[i] =
+                        normalize_angle(p.pose.theta + p.sigma_theta * gauss(&mut self.rng));
+                }
+                None => self.randomize(i),
+            }
+            self.ws[i] = 1.0 / n as f64;
+        }
+        self.updates = 0;
+        self.summarize();
+    }
+
+    fn sample_particles(&self, n: usize) -> Vec<(Pose2, f64)> {
+        let len = self.xs.len();
+        let n = n.min(len);
+        (0..n)
+            .map(|k| {
+                let i = k * len / n.max(1);
+                (Pose2::new(self.xs[i], self.ys[i], self.ts[i]), self.ws[i])
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Odometry;
+    use crate::percepts::{FlagPercept, GoalPercept};
+    use crate::presets::four_legged_2005;
+
+    #[test]
+    fn angle_error_matches_atan2_for_small_errors() {
+        for e in [-0.2f64, -0.05, 0.0, 0.01, 0.1, 0.2] {
+            let b = 0.7;
+            let r = 2.5;
+            let (rx, ry) = (r * (b + e).cos(), r * (b + e).sin());
+            let got = angle_error(b.cos(), b.sin(), rx, ry, r);
+            assert!((got - e).abs() <= 0.004 * e.abs() + 1e-12, "{e}: {got}");
+        }
+        // Behind the robot the error is huge, not small.
+        assert!(angle_error(1.0, 0.0, -1.0, 1e-9, 1.0).abs() > 100.0);
+    }
+
+    fn exact_frame(map: &FieldMap, pose: &Pose2, sequence: u64, odometry: Odometry) -> Frame {
+        let flags = (0..map.landmarks.len())
+            .map(|i| {
+                let l = &map.landmarks[i];
+                let r = pose.to_robot(l.pos());
+                let b = r.y.atan2(r.x);
+                let half = (l.radius / r.norm()).asin();
+                FlagPercept {
+                    landmark: i,
+                    left_bearing: normalize_angle(b + half),
+                    right_bearing: normalize_angle(b - half),
+                    distance: r.norm(),
+                }
+            })
+            .collect();
+        let goals = (0..map.goals.len())
+            .map(|g| GoalPercept {
+                goal: g,
+                left_post_bearing: Some(pose.bearing_to(map.goals[g].left())),
+                right_post_bearing: Some(pose.bearing_to(map.goals[g].right())),
+            })
+            .filter(|g| {
+                normalize_angle(g.left_post_bearing.unwrap() - g.right_post_bearing.unwrap()) > 0.0
+            })
+            .collect();
+        Frame {
+            sequence,
+            odometry,
+            flags,
+            goals,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn global_localization_from_exact_landmarks() {
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let ball = BallEstimate::unavailable();
+        let ctx = FrameContext {
+            map: &map,
+            sensor_model: &sm,
+            ball: &ball,
+        };
+        let mut mcl = Mcl::new(
+            MclParams::default(),
+            MotionNoise::default(),
+            map.carpet,
+            3,
+            None,
+        );
+        assert_eq!(mcl.estimate().quality, Quality::Unknown);
+        let truth = Pose2::new(0.4, -0.6, 0.3);
+        for k in 0..40 {
+            mcl.apply(&exact_frame(&map, &truth, k, Odometry::default()), &ctx);
+        }
+        let e = mcl.estimate();
+        assert!(
+            (e.pose.position() - truth.position()).norm() < 0.1,
+            "{:?}",
+            e.pose
+        );
+        assert!(
+            normalize_angle(e.pose.theta - truth.theta).abs() < 0.05,
+            "{:?}",
+            e.pose
+        );
+        assert_ne!(e.quality, Quality::Unknown);
+    }
+}
