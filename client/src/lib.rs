@@ -4,6 +4,7 @@
 
 pub mod frames;
 pub mod load;
+pub mod noise;
 
 pub use locus_proto::v1 as proto;
 

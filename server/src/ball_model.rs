@@ -11,8 +11,8 @@ use crate::entropy::BALL_CELL_XY;
 use crate::estimate::{BallEstimate, BallMode};
 use crate::geometry::{Rect, Vec2};
 use crate::particle_summary::{entropy_bits, find_modes};
-use crate::relations::{Locus, Relation};
-use crate::resampling::systematic;
+use crate::relations::{Locus, OUTLIER_Z2, Relation};
+use crate::resampling::{effective_sample_size, systematic};
 use nalgebra::Matrix2;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -39,9 +39,17 @@ pub struct BallModelParams {
     pub max_initial_speed: f64,
     /// Share of particles replaced every update: uniform over the carpet.
     pub random_fraction: f64,
+    /// Resample when the effective sample size falls below this share of the particles.
+    pub resample_below_ess: f64,
+    /// Share of particles replaced every update by samples from the relations' loci, so
+    /// a second consistent place is never lost for want of particles there.
+    pub locus_fraction: f64,
     /// Most particles replaced by samples from the relations' loci when the average
     /// likelihood drops (w_fast < w_slow).
     pub max_reset_fraction: f64,
+    /// Average per-relation likelihood of a converged filter; w_slow starts here, so
+    /// the first frames fill the particle set from their loci.
+    pub expected_likelihood: f64,
     /// EMA rates of the short- and long-term average likelihood.
     pub alpha_fast: f64,
     pub alpha_slow: f64,
@@ -67,14 +75,17 @@ impl Default for BallModelParams {
             position_noise: 0.02,
             roughening_m: 0.008,
             roughening_mps: 0.02,
-            moving_fraction: 0.5,
+            moving_fraction: 0.2,
             max_initial_speed: 2.0,
             random_fraction: 0.005,
+            resample_below_ess: 0.5,
+            locus_fraction: 0.02,
             max_reset_fraction: 0.2,
+            expected_likelihood: 0.5,
             alpha_fast: 0.2,
             alpha_slow: 0.02,
             max_frame_age_s: 0.5,
-            mode_weight_threshold: 0.1,
+            mode_weight_threshold: 0.05,
             mode_radius_m: 0.3,
             own_ball_max_sigma_xy: 0.15,
             own_ball_max_sigma_theta: 0.1,
@@ -107,7 +118,10 @@ impl BallModelParams {
         for (name, v) in [
             ("moving_fraction", self.moving_fraction),
             ("random_fraction", self.random_fraction),
+            ("resample_below_ess", self.resample_below_ess),
+            ("locus_fraction", self.locus_fraction),
             ("max_reset_fraction", self.max_reset_fraction),
+            ("expected_likelihood", self.expected_likelihood),
             ("alpha_fast", self.alpha_fast),
             ("alpha_slow", self.alpha_slow),
             ("mode_weight_threshold", self.mode_weight_threshold),
@@ -159,6 +173,8 @@ pub struct BallModel {
     ys: Vec<f64>,
     vxs: Vec<f64>,
     vys: Vec<f64>,
+    /// Normalized importance weights, kept across updates until resampling.
+    ws: Vec<f64>,
     /// Capture time (µs) the particles describe; None before the first relation.
     time_us: Option<u64>,
     last_update_us: u64,
@@ -167,7 +183,6 @@ pub struct BallModel {
     rng: StdRng,
     // Scratch buffers, kept to avoid allocating per update.
     log_w: Vec<f64>,
-    weights: Vec<f64>,
     picks: Vec<usize>,
     /// Relations applied so far.
     pub relations_applied: u64,
@@ -183,13 +198,13 @@ impl BallModel {
             ys: vec![0.0; n],
             vxs: vec![0.0; n],
             vys: vec![0.0; n],
+            ws: vec![1.0 / n as f64; n],
             time_us: None,
             last_update_us: 0,
             w_fast: 0.0,
             w_slow: 0.0,
             rng: StdRng::seed_from_u64(seed),
             log_w: Vec::with_capacity(n),
-            weights: Vec::with_capacity(n),
             picks: Vec::with_capacity(n),
             relations_applied: 0,
         };
@@ -223,7 +238,7 @@ impl BallModel {
     }
 
     /// Particle `i` drawn from a relation's locus, σ-blurred.
-    fn from_locus(&mut self, i: usize, relation: &Relation) -> bool {
+    fn place_on_locus(&mut self, i: usize, relation: &Relation) -> bool {
         let p = match &relation.locus {
             Locus::Circle { centre, radius } => {
                 let a = self
@@ -279,11 +294,35 @@ impl BallModel {
         let c = &self.carpet;
         if self.xs[i] < c.x_min || self.xs[i] > c.x_max {
             self.xs[i] = self.xs[i].clamp(c.x_min, c.x_max);
-            self.vxs[i] = -0.5 * self.vxs[i];
+            self.vxs[i] *= -0.5;
         }
         if self.ys[i] < c.y_min || self.ys[i] > c.y_max {
             self.ys[i] = self.ys[i].clamp(c.y_min, c.y_max);
-            self.vys[i] = -0.5 * self.vys[i];
+            self.vys[i] *= -0.5;
+        }
+    }
+
+    /// Systematic resampling, then roughening so copies spread out.
+    fn resample(&mut self) {
+        let n = self.xs.len();
+        systematic(&self.ws, n, &mut self.rng, &mut self.picks);
+        let pick = |v: &[f64], picks: &[usize]| picks.iter().map(|&j| v[j]).collect::<Vec<_>>();
+        self.xs = pick(&self.xs, &self.picks);
+        self.ys = pick(&self.ys, &self.picks);
+        self.vxs = pick(&self.vxs, &self.picks);
+        self.vys = pick(&self.vys, &self.picks);
+        self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
+        let (rm, rv) = (self.params.roughening_m, self.params.roughening_mps);
+        for i in 0..n {
+            let (n1, n2) = (self.gauss(), self.gauss());
+            self.xs[i] += rm * n1;
+            self.ys[i] += rm * n2;
+            if self.vxs[i] != 0.0 || self.vys[i] != 0.0 {
+                let (n3, n4) = (self.gauss(), self.gauss());
+                self.vxs[i] += rv * n3;
+                self.vys[i] += rv * n4;
+            }
+            self.clamp(i);
         }
     }
 
@@ -326,51 +365,35 @@ impl BallModel {
             let p = Vec2::new(x, y);
             let mut lw = 0.0;
             for r in relations {
-                let d = r.locus.distance(p) / r.sigma;
-                lw -= 0.5 * d * d;
+                lw -= 0.5 * r.z2(p).min(OUTLIER_Z2);
             }
             self.log_w.push(lw);
         }
         let max = self.log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        self.weights.clear();
         let mut sum_likelihood = 0.0;
-        for &lw in &self.log_w {
-            self.weights.push((lw - max).exp());
-            sum_likelihood += lw.exp();
+        let mut total = 0.0;
+        for i in 0..n {
+            let lw = self.log_w[i];
+            sum_likelihood += (lw / relations.len() as f64).exp();
+            self.ws[i] *= (lw - max).exp();
+            total += self.ws[i];
         }
         let w_avg = sum_likelihood / n as f64;
         if self.relations_applied == 0 {
             self.w_fast = w_avg;
-            self.w_slow = w_avg;
+            self.w_slow = self.params.expected_likelihood.max(w_avg);
         } else {
             self.w_fast += self.params.alpha_fast * (w_avg - self.w_fast);
             self.w_slow += self.params.alpha_slow * (w_avg - self.w_slow);
         }
-
-        if max.is_finite() {
-            systematic(&self.weights, n, &mut self.rng, &mut self.picks);
-            let (xs, ys, vxs, vys) = (
-                self.picks.iter().map(|&j| self.xs[j]).collect::<Vec<_>>(),
-                self.picks.iter().map(|&j| self.ys[j]).collect::<Vec<_>>(),
-                self.picks.iter().map(|&j| self.vxs[j]).collect::<Vec<_>>(),
-                self.picks.iter().map(|&j| self.vys[j]).collect::<Vec<_>>(),
-            );
-            self.xs = xs;
-            self.ys = ys;
-            self.vxs = vxs;
-            self.vys = vys;
+        if total > 0.0 && total.is_finite() {
+            self.ws.iter_mut().for_each(|w| *w /= total);
+        } else {
+            self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
         }
-        let (rm, rv) = (self.params.roughening_m, self.params.roughening_mps);
-        for i in 0..n {
-            let (n1, n2) = (self.gauss(), self.gauss());
-            self.xs[i] += rm * n1;
-            self.ys[i] += rm * n2;
-            if self.vxs[i] != 0.0 || self.vys[i] != 0.0 {
-                let (n3, n4) = (self.gauss(), self.gauss());
-                self.vxs[i] += rv * n3;
-                self.vys[i] += rv * n4;
-            }
-            self.clamp(i);
+        let resampled = effective_sample_size(&self.ws) < self.params.resample_below_ess * n as f64;
+        if resampled {
+            self.resample();
         }
 
         // Diversity: a few uniform particles always, and sensor resetting from the
@@ -380,18 +403,35 @@ impl BallModel {
         } else {
             0.0
         };
-        let n_reset = (reset * n as f64).round() as usize;
-        let n_random = (self.params.random_fraction * n as f64).round() as usize;
+        // New particles join with the average weight, which is only fair right after a
+        // resampling (all weights equal); otherwise they would outweigh the set.
+        let steady = if resampled {
+            self.params.locus_fraction
+        } else {
+            0.0
+        };
+        let n_reset = ((reset + steady) * n as f64).round() as usize;
+        let n_random = if resampled {
+            (self.params.random_fraction * n as f64).round() as usize
+        } else {
+            0
+        };
         for _ in 0..n_reset {
             let i = self.rng.random_range(0..n);
             let r = &relations[self.rng.random_range(0..relations.len())];
-            if !self.from_locus(i, r) {
+            if !self.place_on_locus(i, r) {
                 self.randomize(i);
             }
+            self.ws[i] = 1.0 / n as f64;
         }
         for _ in 0..n_random {
             let i = self.rng.random_range(0..n);
             self.randomize(i);
+            self.ws[i] = 1.0 / n as f64;
+        }
+        if n_reset + n_random > 0 {
+            let total: f64 = self.ws.iter().sum();
+            self.ws.iter_mut().for_each(|w| *w /= total);
         }
         self.relations_applied += relations.len() as u64;
         self.last_update_us = self.last_update_us.max(receive_us);
@@ -403,17 +443,17 @@ impl BallModel {
         if self.relations_applied == 0 {
             return BallEstimate::unavailable();
         }
-        let ws = vec![1.0; self.xs.len()];
+        let ws = &self.ws;
         let modes = find_modes(
             &self.xs,
             &self.ys,
-            &ws,
+            ws,
             BALL_CELL_XY,
             self.params.mode_radius_m,
             4,
             self.params.mode_weight_threshold,
         );
-        let entropy = entropy_bits(&self.xs, &self.ys, &ws, BALL_CELL_XY);
+        let entropy = entropy_bits(&self.xs, &self.ys, ws, BALL_CELL_XY);
         let Some(top) = modes.first() else {
             return BallEstimate {
                 available: true,
@@ -456,7 +496,7 @@ impl BallModel {
         (0..n)
             .map(|k| {
                 let i = k * len / n;
-                (Vec2::new(self.xs[i], self.ys[i]), 1.0 / n as f64)
+                (Vec2::new(self.xs[i], self.ys[i]), self.ws[i])
             })
             .collect()
     }
@@ -492,6 +532,7 @@ mod tests {
         let rel = [Relation {
             locus: Locus::Point(truth),
             sigma: 0.1,
+            lateral_sigma: 0.1,
         }];
         for k in 0..30 {
             m.update(&rel, k * 33_000, k);

@@ -18,6 +18,12 @@ use crate::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
 /// below the relation's σ (a few mm on a 4-legged field).
 pub const GOAL_LOCUS_VERTICES: usize = 48;
 
+/// Smallest σ across a goal locus's view rays, m. Kept small on purpose: a wider σ
+/// across the rays lets places where the locus runs along the rays (and so fits any
+/// ball distance) outweigh the true crossing (measured in simulation: with 3 cm the
+/// true mode of Experiment B lost almost all its mass; with the angle σ it keeps it).
+pub const MIN_LATERAL_SIGMA: f64 = 0.005;
+
 /// A locus: where the relation puts the ball.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Locus {
@@ -29,22 +35,101 @@ pub enum Locus {
     Point(Vec2),
 }
 
+/// Squared z-score at which a measurement counts as an outlier: beyond it the
+/// likelihood stays flat (a Gaussian plus a uniform outlier floor), so one bad
+/// percept cannot outweigh many good ones.
+pub const OUTLIER_Z2: f64 = 16.0;
+
+/// −log-likelihood contribution of a measurement error of `z` standard deviations.
+#[inline]
+pub fn robust_cost(z: f64) -> f64 {
+    0.5 * (z * z).min(OUTLIER_Z2)
+}
+
 /// A ball constraint with its likelihood σ (m).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Relation {
     pub locus: Locus,
+    /// σ of the distance to the locus; for a goal locus, σ along the view ray.
     pub sigma: f64,
+    /// For a goal locus: σ across the view ray (the ball–post angle error).
+    pub lateral_sigma: f64,
 }
 
-/// A sampled curve with possibly missing pieces (vertices outside the carpet).
+impl Relation {
+    /// Squared normalized error z² of a ball hypothesis: (δ/σ)² for circles and points;
+    /// for the goal locus the Mahalanobis distance with σ along and across each
+    /// vertex's view ray, because a wrong ball distance moves the ball along its ray
+    /// (which may cross the locus or slide along it).
+    #[inline]
+    pub fn z2(&self, p: Vec2) -> f64 {
+        match &self.locus {
+            Locus::Polyline(line) if !line.ux.is_empty() => {
+                line.mahalanobis2(p, self.sigma, self.lateral_sigma)
+            }
+            locus => {
+                let z = locus.distance(p) / self.sigma;
+                z * z
+            }
+        }
+    }
+}
+
+/// A sampled curve with possibly missing pieces (vertices outside the carpet), and
+/// optionally the unit view-ray direction belonging to each vertex.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Polyline {
     pub xs: Vec<f64>,
     pub ys: Vec<f64>,
     pub valid: Vec<bool>,
+    pub ux: Vec<f64>,
+    pub uy: Vec<f64>,
 }
 
 impl Polyline {
+    /// Squared Mahalanobis distance from `p` to the curve, with σ `along` each vertex's
+    /// view ray and `across` it: the best vertex, then the exact minimum on the four
+    /// segments around it (each measured in the metric of its start vertex).
+    pub fn mahalanobis2(&self, p: Vec2, along: f64, across: f64) -> f64 {
+        let (ia, ic) = (1.0 / (along * along), 1.0 / (across * across));
+        let mut best = f64::INFINITY;
+        let mut best_i = usize::MAX;
+        for i in 0..self.xs.len() {
+            let (ex, ey) = (p.x - self.xs[i], p.y - self.ys[i]);
+            let (ux, uy) = (self.ux[i], self.uy[i]);
+            let a = ex * ux + ey * uy;
+            let c = ex * uy - ey * ux;
+            let m = a * a * ia + c * c * ic;
+            if self.valid[i] && m < best {
+                best = m;
+                best_i = i;
+            }
+        }
+        if best_i == usize::MAX {
+            return f64::INFINITY;
+        }
+        for i in best_i.saturating_sub(2)..(best_i + 2).min(self.xs.len() - 1) {
+            let j = i + 1;
+            if !(self.valid[i] && self.valid[j]) {
+                continue;
+            }
+            let (ux, uy) = (self.ux[i], self.uy[i]);
+            let inner = |x: (f64, f64), y: (f64, f64)| {
+                (x.0 * ux + x.1 * uy) * (y.0 * ux + y.1 * uy) * ia
+                    + (x.0 * uy - x.1 * ux) * (y.0 * uy - y.1 * ux) * ic
+            };
+            let e = (p.x - self.xs[i], p.y - self.ys[i]);
+            let sv = (self.xs[j] - self.xs[i], self.ys[j] - self.ys[i]);
+            let ss = inner(sv, sv);
+            if ss > 0.0 {
+                let t = (inner(e, sv) / ss).clamp(0.0, 1.0);
+                let d = (e.0 - t * sv.0, e.1 - t * sv.1);
+                best = best.min(inner(d, d));
+            }
+        }
+        best
+    }
+
     /// Shortest distance from `p` to the valid part of the curve (∞ if none).
     ///
     /// Finds the nearest valid vertex, then the exact distance to the segments on either
@@ -122,14 +207,15 @@ pub fn flag_ball_relation(
     let radius = (db * db + df * df - 2.0 * db * df * dbeta.cos())
         .max(0.0)
         .sqrt();
-    // σ of d_bf: Table 1's relation σ, scaled with the ball's viewing distance, plus the
-    // effect of the angle-difference error through the law of cosines.
-    let dist_part = sensors.flag_ball.distance_sigma_m * db / sensors.ball.reference_distance_m;
-    let ang_part =
-        db * df * dbeta.sin().abs() / radius.max(1e-3) * sensors.flag_ball.angle_sigma_rad;
+    // σ of d_bf: Table 1's measured σ of the ball–flag distance, as the paper uses it.
+    // It is deliberately not rescaled by this image's measured distances: a σ computed
+    // from the same noisy distances gives short (under-measured) radii small σ and
+    // biases the fused ball toward the flags by a few per cent of d_bf.
+    let sigma = sensors.flag_ball.distance_sigma_m;
     Relation {
         locus: Locus::Circle { centre, radius },
-        sigma: dist_part.hypot(ang_part).max(MIN_DISTANCE_SIGMA),
+        sigma: sigma.max(MIN_DISTANCE_SIGMA),
+        lateral_sigma: sigma.max(MIN_DISTANCE_SIGMA),
     }
 }
 
@@ -251,6 +337,8 @@ pub fn goal_ball_relation(
             let (x, y) = (line.xs.last().copied(), line.ys.last().copied());
             line.xs.push(x.unwrap_or(0.0));
             line.ys.push(y.unwrap_or(0.0));
+            line.ux.push(1.0);
+            line.uy.push(0.0);
             line.valid.push(false);
             continue;
         };
@@ -264,15 +352,21 @@ pub fn goal_ball_relation(
         ));
         line.xs.push(b.x);
         line.ys.push(b.y);
+        let ray = (theta + ball.bearing).sin_cos();
+        line.ux.push(ray.1);
+        line.uy.push(ray.0);
         line.valid
             .push(on_carpet(carpet, p, 0.3) && on_carpet(carpet, b, 0.3));
     }
-    let dist_part =
-        sensors.goal_ball.distance_sigma_m * ball.distance / sensors.ball.reference_distance_m;
-    let ang_part = ball.distance * sensors.goal_ball.angle_sigma_rad;
+    // Along the view ray: Table 1's σ of the ball–goal relation (fixed, like the flag
+    // relation's, so that it does not depend on this image's noisy ball distance).
+    // Across it: the ball–post angle error at the ball's distance.
+    let along = sensors.goal_ball.distance_sigma_m;
+    let across = (ball.distance * sensors.goal_ball.angle_sigma_rad).max(MIN_LATERAL_SIGMA);
     Some(Relation {
         locus: Locus::Polyline(line),
-        sigma: dist_part.hypot(ang_part).max(MIN_DISTANCE_SIGMA),
+        sigma: along.max(MIN_DISTANCE_SIGMA),
+        lateral_sigma: across,
     })
 }
 
@@ -291,9 +385,11 @@ pub fn own_ball_relation(
     ));
     let radial = sensors.ball.distance_sigma(ball.distance);
     let lateral = ball.distance * sensors.ball.angle_sigma_rad.hypot(sigma_theta);
+    let sigma = (radial.max(lateral)).hypot(sigma_xy);
     Relation {
         locus: Locus::Point(point),
-        sigma: (radial.max(lateral)).hypot(sigma_xy),
+        sigma,
+        lateral_sigma: sigma,
     }
 }
 
@@ -341,7 +437,7 @@ mod tests {
         Pose2::new(
             rng.random_range(c.x_min..c.x_max),
             rng.random_range(c.y_min..c.y_max),
-            rng.random_range(-3.14..3.14),
+            rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
         )
     }
 
@@ -456,6 +552,72 @@ mod tests {
             // Exact unless another piece of the curve is within one vertex spacing.
             assert!(fast >= brute - 1e-12);
             assert!(fast - brute < 0.02, "fast {fast} brute {brute} at {p:?}");
+        }
+    }
+
+    #[test]
+    fn mahalanobis_distance_agrees_with_fine_sampling() {
+        let map = four_legged_2005();
+        let sensors = SensorModel::default();
+        let pose = Pose2::new(0.8, -0.2, 0.2);
+        let g = &map.goals[0];
+        let percept = GoalPercept {
+            goal: 0,
+            left_post_bearing: Some(pose.bearing_to(g.left())),
+            right_post_bearing: Some(pose.bearing_to(g.right())),
+        };
+        let truth = Vec2::new(1.8, 0.3);
+        let rel = goal_ball_relation(&map, &percept, &exact_ball(&pose, truth), &sensors).unwrap();
+        assert!(rel.z2(truth) < 0.01, "z² at the truth {}", rel.z2(truth));
+        // A ball 0.175 m farther along the view ray is one σ off, not many.
+        let ray = (truth - pose.position()).normalize();
+        let along = rel.z2(truth + ray * rel.sigma);
+        assert!((0.5..=1.1).contains(&along), "z² along the ray {along}");
+        let Locus::Polyline(line) = &rel.locus else {
+            panic!()
+        };
+        let mut rng = StdRng::seed_from_u64(4);
+        for _ in 0..300 {
+            let p = Vec2::new(rng.random_range(0.5..3.0), rng.random_range(-1.0..1.5));
+            // Brute force: every vertex's metric on its segments, finely sampled.
+            let mut brute = f64::INFINITY;
+            for i in 0..line.xs.len() {
+                if !line.valid[i] {
+                    continue;
+                }
+                let (ev, _) = (p - Vec2::new(line.xs[i], line.ys[i]), ());
+                let a = ev.x * line.ux[i] + ev.y * line.uy[i];
+                let c = ev.x * line.uy[i] - ev.y * line.ux[i];
+                brute = brute.min((a / rel.sigma).powi(2) + (c / rel.lateral_sigma).powi(2));
+                let j = i + 1;
+                if j >= line.xs.len() || !line.valid[j] {
+                    continue;
+                }
+                for k in 0..=200 {
+                    let t = k as f64 / 200.0;
+                    let q = Vec2::new(
+                        line.xs[i] + t * (line.xs[j] - line.xs[i]),
+                        line.ys[i] + t * (line.ys[j] - line.ys[i]),
+                    );
+                    let e = p - q;
+                    let a = e.x * line.ux[i] + e.y * line.uy[i];
+                    let c = e.x * line.uy[i] - e.y * line.ux[i];
+                    brute = brute.min((a / rel.sigma).powi(2) + (c / rel.lateral_sigma).powi(2));
+                }
+            }
+            let fast = rel.z2(p);
+            // Sampling only approximates the true minimum from above.
+            assert!(
+                fast >= brute * (1.0 - 1e-3) - 2e-3,
+                "fast {fast} brute {brute}"
+            );
+            // Within 3σ (where the likelihood matters) the search finds the minimum.
+            if brute < 9.0 {
+                assert!(
+                    fast - brute < 0.05 + 0.02 * brute,
+                    "fast {fast} brute {brute} at {p:?}"
+                );
+            }
         }
     }
 

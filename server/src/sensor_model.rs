@@ -3,6 +3,12 @@
 //! Defaults are Table 1 of Göhring & Burkhard: the σ of a distance was measured at one
 //! reference distance and is scaled in proportion to the distance here; angle σ are
 //! absolute. The server config can override any entry (`[sensor_model.ball]` …).
+//!
+//! How the relation rows are used: their angle σ is the σ of the angle between ball
+//! and landmark in one image. The σ of a relation's locus distance is derived by error
+//! propagation from the single-percept rows (see `relations`); the relation rows'
+//! distance σ are the measured values that propagation reproduces (about 0.2 m in the
+//! paper's setup), kept so that calibration can be compared with them.
 
 use serde::{Deserialize, Serialize};
 

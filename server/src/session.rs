@@ -364,8 +364,8 @@ impl FieldSession {
         })
     }
 
-    /// The percept relations of one frame; with a confident pose, the robot's own ball
-    /// percept is one more.
+    /// The percept relations of one frame; with a confident pose and two landmarks in
+    /// view, the robot's own ball percept is one more.
     fn relations(&self, frame: &Frame, pose: &PoseEstimate) -> Vec<Relation> {
         let Some(ball) = &frame.ball else {
             return Vec::new();
@@ -387,7 +387,16 @@ impl FieldSession {
             .max(0.0)
             .sqrt();
         let sigma_theta = pose.covariance[(2, 2)].max(0.0).sqrt();
-        if pose.quality >= Quality::Ok
+        // Only when this image holds two landmarks, so the pose rests on landmarks and
+        // not on the modeled ball (which would feed the ball model its own output).
+        let landmarks = frame.flags.len()
+            + frame
+                .goals
+                .iter()
+                .filter(|g| g.left_post_bearing.is_some() && g.right_post_bearing.is_some())
+                .count();
+        if landmarks >= 2
+            && pose.quality >= Quality::Ok
             && sigma_xy <= p.own_ball_max_sigma_xy
             && sigma_theta <= p.own_ball_max_sigma_theta
         {

@@ -61,3 +61,61 @@ impl Drop for TestServer {
         }
     }
 }
+
+/// A simulated robot standing still in front of landmarks, for the paper's experiments.
+pub mod experiments {
+    use locus_client::frames::Pose;
+    use locus_client::noise::{ImageNoise, NoiseModel};
+    use locus_client::proto;
+    use rand::Rng;
+
+    /// What one simulated robot looks at.
+    #[derive(Debug, Clone)]
+    pub struct Viewer {
+        pub robot_id: String,
+        pub pose: Pose,
+        pub flags: Vec<String>,
+        pub goals: Vec<String>,
+        pub sees_ball: bool,
+    }
+
+    /// One noisy frame of `viewer` looking at the ball at (bx, by).
+    #[allow(clippy::too_many_arguments)]
+    pub fn frame(
+        map: &proto::FieldMap,
+        viewer: &Viewer,
+        field_id: &str,
+        sequence: u64,
+        capture_time_us: u64,
+        ball: (f64, f64),
+        odometry: proto::Odometry,
+        noise: NoiseModel,
+        rng: &mut impl Rng,
+    ) -> proto::Frame {
+        let img = ImageNoise::new(noise, rng);
+        let pose = &viewer.pose;
+        proto::Frame {
+            field_id: field_id.to_string(),
+            robot_id: viewer.robot_id.clone(),
+            sequence,
+            capture_time_us,
+            odometry: Some(odometry),
+            ball: viewer
+                .sees_ball
+                .then(|| img.ball(pose, ball.0, ball.1, rng)),
+            flags: map
+                .landmarks
+                .iter()
+                .filter(|l| viewer.flags.contains(&l.id))
+                .filter_map(|l| img.flag(pose, l, rng))
+                .collect(),
+            goals: map
+                .goals
+                .iter()
+                .filter(|g| viewer.goals.contains(&g.id))
+                .filter_map(|g| img.goal(pose, g, rng))
+                .collect(),
+            ..Default::default()
+        }
+    }
+}

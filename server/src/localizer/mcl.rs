@@ -12,7 +12,7 @@ use crate::field_map::FieldMap;
 use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use crate::particle_summary::find_modes;
 use crate::percepts::Frame;
-use crate::relations::{heading_from_post, inscribed_arc};
+use crate::relations::{heading_from_post, inscribed_arc, robust_cost};
 use crate::resampling::{effective_sample_size, systematic};
 use crate::sensor_model::SensorModel;
 use nalgebra::{Matrix3, Vector3};
@@ -35,6 +35,9 @@ pub struct MclParams {
     pub alpha_slow: f64,
     /// Most particles replaced per update by sensor resetting.
     pub max_reset_fraction: f64,
+    /// Average per-observation likelihood of a localized filter; w_slow starts here, so
+    /// a filter that starts (or is reset) lost fills its particles from the observations.
+    pub expected_likelihood: f64,
     /// Jitter after resampling, m and rad.
     pub roughening_m: f64,
     pub roughening_rad: f64,
@@ -56,7 +59,8 @@ impl Default for MclParams {
             resample_below_ess: 0.5,
             alpha_fast: 0.1,
             alpha_slow: 0.01,
-            max_reset_fraction: 0.1,
+            max_reset_fraction: 0.5,
+            expected_likelihood: 0.3,
             roughening_m: 0.02,
             roughening_rad: 0.01,
             use_modeled_ball: true,
@@ -78,6 +82,7 @@ impl MclParams {
             ("alpha_fast", self.alpha_fast),
             ("alpha_slow", self.alpha_slow),
             ("max_reset_fraction", self.max_reset_fraction),
+            ("expected_likelihood", self.expected_likelihood),
             ("ball_min_mode_weight", self.ball_min_mode_weight),
         ] {
             if !(0.0..=1.0).contains(&v) {
@@ -298,11 +303,9 @@ impl Mcl {
                     // Robot-frame vector to the target.
                     let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
                     let r = rx.hypot(ry);
-                    let e = angle_error(cos_b, sin_b, rx, ry, r) / sigma_b;
-                    lw -= 0.5 * e * e;
+                    lw -= robust_cost(angle_error(cos_b, sin_b, rx, ry, r) / sigma_b);
                     if let Some((d, sd)) = distance {
-                        let e = (r - d) / sd;
-                        lw -= 0.5 * e * e;
+                        lw -= robust_cost((r - d) / sd);
                     }
                 }
                 Observation::Inscribed {
@@ -315,8 +318,7 @@ impl Mcl {
                     let (qx, qy) = (right.x - x, right.y - y);
                     // Angle from the right post to the left post, seen from (x, y).
                     let seen = (qx * ly - qy * lx).atan2(qx * lx + qy * ly);
-                    let e = (seen - gamma) / sigma;
-                    lw -= 0.5 * e * e;
+                    lw -= robust_cost((seen - gamma) / sigma);
                 }
             }
         }
@@ -468,14 +470,14 @@ impl SelfLocalizer for Mcl {
             let w_avg = lws.iter().map(|lw| (lw / n_obs).exp()).sum::<f64>() / n as f64;
             if self.updates == 0 {
                 self.w_fast = w_avg;
-                self.w_slow = w_avg;
+                self.w_slow = self.params.expected_likelihood.max(w_avg);
             } else {
                 self.w_fast += self.params.alpha_fast * (w_avg - self.w_fast);
                 self.w_slow += self.params.alpha_slow * (w_avg - self.w_slow);
             }
             self.updates += 1;
-            for i in 0..n {
-                self.ws[i] *= (lws[i] - max).exp();
+            for (w, lw) in self.ws.iter_mut().zip(&lws) {
+                *w *= (lw - max).exp();
             }
             let total: f64 = self.ws.iter().sum();
             if total > 0.0 && total.is_finite() {
