@@ -14,7 +14,7 @@ use crate::particle_summary::{entropy_bits, find_modes};
 use crate::relations::{Locus, OUTLIER_Z2, Relation};
 use crate::resampling::{effective_sample_size, systematic};
 use nalgebra::Matrix2;
-use rand::rngs::StdRng;
+use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -180,7 +180,7 @@ pub struct BallModel {
     last_update_us: u64,
     w_fast: f64,
     w_slow: f64,
-    rng: StdRng,
+    rng: SmallRng,
     // Scratch buffers, kept to avoid allocating per update.
     log_w: Vec<f64>,
     picks: Vec<usize>,
@@ -203,7 +203,7 @@ impl BallModel {
             last_update_us: 0,
             w_fast: 0.0,
             w_slow: 0.0,
-            rng: StdRng::seed_from_u64(seed),
+            rng: SmallRng::seed_from_u64(seed),
             log_w: Vec::with_capacity(n),
             picks: Vec::with_capacity(n),
             relations_applied: 0,

@@ -5,7 +5,7 @@
 use crate::entropy::histogram_entropy_bits;
 use crate::geometry::Vec2;
 use nalgebra::Matrix2;
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 /// One mode: weighted mean and covariance of the points that belong to it.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,7 +24,8 @@ fn cell_of(x: f64, y: f64, cell: f64) -> (i64, i64) {
 
 /// Histogram entropy (bits) of the points on square cells of side `cell`.
 pub fn entropy_bits(xs: &[f64], ys: &[f64], ws: &[f64], cell: f64) -> f64 {
-    let mut hist: HashMap<(i64, i64), f64> = HashMap::with_capacity(xs.len());
+    let mut hist: HashMap<(i64, i64), f64> =
+        HashMap::with_capacity_and_hasher(xs.len(), Default::default());
     for i in 0..xs.len() {
         *hist.entry(cell_of(xs[i], ys[i], cell)).or_default() += ws[i];
     }
@@ -52,7 +53,7 @@ pub fn find_modes(
     let mut modes = Vec::new();
     let r2 = radius * radius;
     while modes.len() < max_modes {
-        let mut hist: HashMap<(i64, i64), f64> = HashMap::new();
+        let mut hist: HashMap<(i64, i64), f64> = HashMap::default();
         let mut left = 0.0;
         for i in 0..xs.len() {
             if !assigned[i] {

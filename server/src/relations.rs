@@ -84,9 +84,39 @@ pub struct Polyline {
     pub valid: Vec<bool>,
     pub ux: Vec<f64>,
     pub uy: Vec<f64>,
+    /// Per vertex, the quadratic form a·ex² + b·ex·ey + c·ey² of the Mahalanobis metric
+    /// (σ along and across its ray), with invalid vertices moved far away, so the
+    /// vertex search runs without branches.
+    qa: Vec<f64>,
+    qb: Vec<f64>,
+    qc: Vec<f64>,
+    qx: Vec<f64>,
+    qy: Vec<f64>,
 }
 
 impl Polyline {
+    /// Precomputes the per-vertex quadratic forms for `mahalanobis2` with these σ.
+    pub fn prepare_metric(&mut self, along: f64, across: f64) {
+        let (ia, ic) = (1.0 / (along * along), 1.0 / (across * across));
+        let n = self.xs.len();
+        (self.qa, self.qb, self.qc) = (
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        );
+        (self.qx, self.qy) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for i in 0..n {
+            let (ux, uy) = (self.ux[i], self.uy[i]);
+            // (e·u)²/σa² + (e×u)²/σc² expanded in ex, ey.
+            self.qa.push(ux * ux * ia + uy * uy * ic);
+            self.qb.push(2.0 * ux * uy * (ia - ic));
+            self.qc.push(uy * uy * ia + ux * ux * ic);
+            let far = if self.valid[i] { 0.0 } else { 1e6 };
+            self.qx.push(self.xs[i] + far);
+            self.qy.push(self.ys[i] + far);
+        }
+    }
+
     /// Squared Mahalanobis distance from `p` to the curve, with σ `along` each vertex's
     /// view ray and `across` it: the best vertex, then the exact minimum on the four
     /// segments around it (each measured in the metric of its start vertex).
@@ -94,18 +124,29 @@ impl Polyline {
         let (ia, ic) = (1.0 / (along * along), 1.0 / (across * across));
         let mut best = f64::INFINITY;
         let mut best_i = usize::MAX;
-        for i in 0..self.xs.len() {
-            let (ex, ey) = (p.x - self.xs[i], p.y - self.ys[i]);
-            let (ux, uy) = (self.ux[i], self.uy[i]);
-            let a = ex * ux + ey * uy;
-            let c = ex * uy - ey * ux;
-            let m = a * a * ia + c * c * ic;
-            if self.valid[i] && m < best {
-                best = m;
-                best_i = i;
+        if self.qa.len() == self.xs.len() {
+            for i in 0..self.qa.len() {
+                let (ex, ey) = (p.x - self.qx[i], p.y - self.qy[i]);
+                let m = self.qa[i] * ex * ex + self.qb[i] * ex * ey + self.qc[i] * ey * ey;
+                if m < best {
+                    best = m;
+                    best_i = i;
+                }
+            }
+        } else {
+            for i in 0..self.xs.len() {
+                let (ex, ey) = (p.x - self.xs[i], p.y - self.ys[i]);
+                let (ux, uy) = (self.ux[i], self.uy[i]);
+                let a = ex * ux + ey * uy;
+                let c = ex * uy - ey * ux;
+                let m = a * a * ia + c * c * ic;
+                if self.valid[i] && m < best {
+                    best = m;
+                    best_i = i;
+                }
             }
         }
-        if best_i == usize::MAX {
+        if best_i == usize::MAX || !self.valid[best_i] {
             return f64::INFINITY;
         }
         for i in best_i.saturating_sub(2)..(best_i + 2).min(self.xs.len() - 1) {
@@ -363,9 +404,11 @@ pub fn goal_ball_relation(
     // Across it: the ball–post angle error at the ball's distance.
     let along = sensors.goal_ball.distance_sigma_m;
     let across = (ball.distance * sensors.goal_ball.angle_sigma_rad).max(MIN_LATERAL_SIGMA);
+    let along = along.max(MIN_DISTANCE_SIGMA);
+    line.prepare_metric(along, across);
     Some(Relation {
         locus: Locus::Polyline(line),
-        sigma: along.max(MIN_DISTANCE_SIGMA),
+        sigma: along,
         lateral_sigma: across,
     })
 }

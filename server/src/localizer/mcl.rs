@@ -16,11 +16,11 @@ use crate::relations::{heading_from_post, inscribed_arc, robust_cost};
 use crate::resampling::{effective_sample_size, systematic};
 use crate::sensor_model::SensorModel;
 use nalgebra::{Matrix3, Vector3};
-use rand::rngs::StdRng;
+use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
+use rustc_hash::FxHashMap as HashMap;
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
 use std::f64::consts::PI;
 
 /// MCL settings (`[mcl]` in the server config).
@@ -133,7 +133,8 @@ enum Observation {
     Inscribed {
         left: Vec2,
         right: Vec2,
-        gamma: f64,
+        cos_g: f64,
+        sin_g: f64,
         sigma: f64,
     },
 }
@@ -149,7 +150,7 @@ pub struct Mcl {
     w_fast: f64,
     w_slow: f64,
     updates: u64,
-    rng: StdRng,
+    rng: SmallRng,
     estimate: PoseEstimate,
     observations: Vec<Observation>,
     picks: Vec<usize>,
@@ -157,7 +158,7 @@ pub struct Mcl {
     pub used_ball: bool,
 }
 
-fn gauss(rng: &mut StdRng) -> f64 {
+fn gauss(rng: &mut SmallRng) -> f64 {
     StandardNormal.sample(rng)
 }
 
@@ -181,7 +182,7 @@ impl Mcl {
             w_fast: 0.0,
             w_slow: 0.0,
             updates: 0,
-            rng: StdRng::seed_from_u64(seed),
+            rng: SmallRng::seed_from_u64(seed),
             estimate: PoseEstimate {
                 pose: Pose2::default(),
                 covariance: Matrix3::identity(),
@@ -256,10 +257,12 @@ impl Mcl {
                 }
             }
             if let (Some(l), Some(r)) = (g.left_post_bearing, g.right_post_bearing) {
+                let gamma = normalize_angle(l - r);
                 self.observations.push(Observation::Inscribed {
                     left: goal.left(),
                     right: goal.right(),
-                    gamma: normalize_angle(l - r),
+                    cos_g: gamma.cos(),
+                    sin_g: gamma.sin(),
                     // Errors common to the image cancel in a difference.
                     sigma: sm
                         .goal_ball
@@ -302,7 +305,7 @@ impl Mcl {
                     let (fx, fy) = (target.x - x, target.y - y);
                     // Robot-frame vector to the target.
                     let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
-                    let r = rx.hypot(ry);
+                    let r = (rx * rx + ry * ry).sqrt();
                     lw -= robust_cost(angle_error(cos_b, sin_b, rx, ry, r) / sigma_b);
                     if let Some((d, sd)) = distance {
                         lw -= robust_cost((r - d) / sd);
@@ -311,14 +314,17 @@ impl Mcl {
                 Observation::Inscribed {
                     left,
                     right,
-                    gamma,
+                    cos_g,
+                    sin_g,
                     sigma,
                 } => {
                     let (lx, ly) = (left.x - x, left.y - y);
                     let (qx, qy) = (right.x - x, right.y - y);
-                    // Angle from the right post to the left post, seen from (x, y).
-                    let seen = (qx * ly - qy * lx).atan2(qx * lx + qy * ly);
-                    lw -= robust_cost((seen - gamma) / sigma);
+                    // Angle from the right post to the left post, seen from (x, y),
+                    // compared with γ without an atan2.
+                    let (dot, cross) = (qx * lx + qy * ly, qx * ly - qy * lx);
+                    let norm = (dot * dot + cross * cross).sqrt();
+                    lw -= robust_cost(angle_error(cos_g, sin_g, dot, cross, norm) / sigma);
                 }
             }
         }
@@ -430,7 +436,8 @@ impl Mcl {
     }
 
     fn entropy_bits(&self) -> f64 {
-        let mut hist: HashMap<(i64, i64, i64), f64> = HashMap::with_capacity(self.xs.len());
+        let mut hist: HashMap<(i64, i64, i64), f64> =
+            HashMap::with_capacity_and_hasher(self.xs.len(), Default::default());
         for i in 0..self.xs.len() {
             let key = (
                 (self.xs[i] / POSE_CELL_XY).floor() as i64,

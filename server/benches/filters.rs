@@ -1,0 +1,144 @@
+//! Filter update costs: the ball model with 1000 particles and one flag + one goal
+//! relation, the cost per particle per relation of each kind, and MCL with 300
+//! particles, four landmark observations and the modeled ball.
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use locus_server::ball_model::{BallModel, BallModelParams};
+use locus_server::estimate::{BallEstimate, BallMode};
+use locus_server::geometry::{Odometry, Pose2, Vec2, normalize_angle};
+use locus_server::localizer::dead_reckoning::MotionNoise;
+use locus_server::localizer::mcl::{Mcl, MclParams};
+use locus_server::localizer::{FrameContext, PoseWithSigma, SelfLocalizer};
+use locus_server::percepts::{BallPercept, FlagPercept, Frame, GoalPercept};
+use locus_server::presets::four_legged_2005;
+use locus_server::relations::{Relation, flag_ball_relation, goal_ball_relation};
+use locus_server::sensor_model::SensorModel;
+use nalgebra::Matrix2;
+use std::hint::black_box;
+
+fn flag(map: &locus_server::field_map::FieldMap, pose: &Pose2, i: usize) -> FlagPercept {
+    let l = &map.landmarks[i];
+    let r = pose.to_robot(l.pos());
+    let (b, half) = (r.y.atan2(r.x), (l.radius / r.norm()).asin());
+    FlagPercept {
+        landmark: i,
+        left_bearing: normalize_angle(b + half),
+        right_bearing: normalize_angle(b - half),
+        distance: r.norm(),
+    }
+}
+
+fn ball_percept(pose: &Pose2, ball: Vec2) -> BallPercept {
+    let r = pose.to_robot(ball);
+    BallPercept {
+        bearing: r.y.atan2(r.x),
+        distance: r.norm(),
+    }
+}
+
+fn relations() -> (Relation, Relation) {
+    let map = four_legged_2005();
+    let sm = SensorModel::default();
+    let ball = Vec2::new(1.8, 0.3);
+    let p1 = Pose2::new(0.2, 0.5, 0.35);
+    let p2 = Pose2::new(0.8, -0.2, 0.2);
+    let g = &map.goals[0];
+    let goal = GoalPercept {
+        goal: 0,
+        left_post_bearing: Some(p2.bearing_to(g.left())),
+        right_post_bearing: Some(p2.bearing_to(g.right())),
+    };
+    (
+        flag_ball_relation(&map, &flag(&map, &p1, 0), &ball_percept(&p1, ball), &sm),
+        goal_ball_relation(&map, &goal, &ball_percept(&p2, ball), &sm).expect("goal seen"),
+    )
+}
+
+fn ball_model(c: &mut Criterion) {
+    let map = four_legged_2005();
+    let (flag_rel, goal_rel) = relations();
+    let both = [flag_rel.clone(), goal_rel.clone()];
+    let mut model = BallModel::new(BallModelParams::default(), map.carpet, 1);
+    let mut t = 0u64;
+    c.bench_function("ball update, 1000 particles, flag + goal relation", |b| {
+        b.iter(|| {
+            t += 33_333;
+            black_box(model.update(black_box(&both), t, t));
+        })
+    });
+    // Cost of evaluating one relation for every particle (no resampling).
+    let mut group = c.benchmark_group("relation z² per 1000 particles");
+    let points: Vec<Vec2> = (0..1000)
+        .map(|i| {
+            Vec2::new(
+                -3.0 + 6.0 * (i % 40) as f64 / 40.0,
+                -2.0 + 4.0 * (i / 40) as f64 / 25.0,
+            )
+        })
+        .collect();
+    for (name, rel) in [("flag", &flag_rel), ("goal", &goal_rel)] {
+        group.bench_with_input(BenchmarkId::from_parameter(name), rel, |b, rel| {
+            b.iter(|| points.iter().map(|p| rel.z2(*p)).sum::<f64>())
+        });
+    }
+    group.finish();
+}
+
+fn mcl(c: &mut Criterion) {
+    let map = four_legged_2005();
+    let sm = SensorModel::default();
+    let truth = Pose2::new(0.4, -0.3, 0.8);
+    let g = &map.goals[0];
+    let frame = Frame {
+        sequence: 1,
+        odometry: Odometry {
+            dx: 0.01,
+            dy: 0.0,
+            dtheta: 0.01,
+        },
+        ball: Some(ball_percept(&truth, Vec2::new(1.0, 0.2))),
+        flags: vec![flag(&map, &truth, 0), flag(&map, &truth, 2)],
+        goals: vec![GoalPercept {
+            goal: 0,
+            left_post_bearing: Some(truth.bearing_to(g.left())),
+            right_post_bearing: Some(truth.bearing_to(g.right())),
+        }],
+        ..Default::default()
+    };
+    let ball = BallEstimate {
+        available: true,
+        position: Vec2::new(1.0, 0.2),
+        covariance: Matrix2::identity() * 0.003,
+        modes: vec![BallMode {
+            position: Vec2::new(1.0, 0.2),
+            covariance: Matrix2::identity() * 0.003,
+            weight: 1.0,
+        }],
+        ..BallEstimate::unavailable()
+    };
+    let ctx = FrameContext {
+        map: &map,
+        sensor_model: &sm,
+        ball: &ball,
+    };
+    let start = PoseWithSigma {
+        pose: truth,
+        sigma_xy: 0.1,
+        sigma_theta: 0.1,
+    };
+    let mut mcl = Mcl::new(
+        MclParams::default(),
+        MotionNoise::default(),
+        map.carpet,
+        1,
+        Some(start),
+    );
+    // Two flags, two goal posts (plus the inscribed angle) and the ball.
+    c.bench_function(
+        "mcl update, 300 particles, 4 landmark observations + ball",
+        |b| b.iter(|| mcl.apply(black_box(&frame), &ctx)),
+    );
+}
+
+criterion_group!(benches, ball_model, mcl);
+criterion_main!(benches);
