@@ -30,7 +30,7 @@ pub enum Locus {
     /// Circle around `centre`.
     Circle { centre: Vec2, radius: f64 },
     /// A sampled curve; segment i joins vertex i and i+1 when both are valid.
-    Polyline(Polyline),
+    Polyline(Box<Polyline>),
     /// A single point.
     Point(Vec2),
 }
@@ -407,7 +407,7 @@ pub fn goal_ball_relation(
     let along = along.max(MIN_DISTANCE_SIGMA);
     line.prepare_metric(along, across);
     Some(Relation {
-        locus: Locus::Polyline(line),
+        locus: Locus::Polyline(Box::new(line)),
         sigma: along,
         lateral_sigma: across,
     })
