@@ -119,3 +119,79 @@ pub mod experiments {
         }
     }
 }
+
+/// A walking robot with a scanning head and a 57° camera, for self-localization tests.
+pub mod walker {
+    use locus_client::frames::{Pose, normalize};
+    use locus_client::noise::{ImageNoise, NoiseModel, noisy_odometry};
+    use locus_client::proto;
+    use rand::Rng;
+
+    /// Half the ERS-7 camera's horizontal opening angle, rad.
+    pub const HALF_FOV: f64 = 56.9 / 2.0 * std::f64::consts::PI / 180.0;
+
+    /// Whether a robot-frame bearing is inside the camera with the head panned by `pan`.
+    pub fn in_view(bearing: f64, pan: f64) -> bool {
+        normalize(bearing - pan).abs() <= HALF_FOV
+    }
+
+    /// The noisy frame of a robot at `pose` (true) whose head is panned by `pan`,
+    /// having moved from `prev` (true) since its last frame.
+    #[allow(clippy::too_many_arguments)]
+    pub fn frame(
+        map: &proto::FieldMap,
+        field_id: &str,
+        robot_id: &str,
+        sequence: u64,
+        capture_time_us: u64,
+        prev: &Pose,
+        pose: &Pose,
+        pan: f64,
+        ball: Option<(f64, f64)>,
+        noise: NoiseModel,
+        odometry_known: bool,
+        rng: &mut impl Rng,
+    ) -> proto::Frame {
+        let img = ImageNoise::new(noise, rng);
+        let odometry = if odometry_known {
+            noisy_odometry(&noise, prev.odometry_to(pose), rng)
+        } else {
+            proto::Odometry::default()
+        };
+        let flags = map
+            .landmarks
+            .iter()
+            .filter(|l| {
+                let p = l.position.unwrap_or_default();
+                in_view(pose.observe(p.x, p.y).0, pan)
+            })
+            .filter_map(|l| img.flag(pose, l, rng))
+            .collect();
+        let goals = map
+            .goals
+            .iter()
+            .filter(|g| {
+                let (l, r) = (
+                    g.left_post.unwrap_or_default(),
+                    g.right_post.unwrap_or_default(),
+                );
+                in_view(pose.observe(l.x, l.y).0, pan) && in_view(pose.observe(r.x, r.y).0, pan)
+            })
+            .filter_map(|g| img.goal(pose, g, rng))
+            .collect();
+        let ball = ball
+            .filter(|b| in_view(pose.observe(b.0, b.1).0, pan))
+            .map(|b| img.ball(pose, b.0, b.1, rng));
+        proto::Frame {
+            field_id: field_id.to_string(),
+            robot_id: robot_id.to_string(),
+            sequence,
+            capture_time_us,
+            odometry: Some(odometry),
+            ball,
+            flags,
+            goals,
+            ..Default::default()
+        }
+    }
+}

@@ -35,6 +35,9 @@ pub struct MclParams {
     pub alpha_slow: f64,
     /// Most particles replaced per update by sensor resetting.
     pub max_reset_fraction: f64,
+    /// Sensor resetting starts once w_fast < reset_ratio · w_slow (a dead band, so the
+    /// normal ups and downs of the likelihood do not scatter a localized filter).
+    pub reset_ratio: f64,
     /// Average per-observation likelihood of a localized filter; w_slow starts here, so
     /// a filter that starts (or is reset) lost fills its particles from the observations.
     pub expected_likelihood: f64,
@@ -57,9 +60,10 @@ impl Default for MclParams {
         Self {
             particles: 300,
             resample_below_ess: 0.5,
-            alpha_fast: 0.1,
+            alpha_fast: 0.2,
             alpha_slow: 0.01,
-            max_reset_fraction: 0.5,
+            max_reset_fraction: 0.3,
+            reset_ratio: 0.5,
             expected_likelihood: 0.3,
             roughening_m: 0.02,
             roughening_rad: 0.01,
@@ -82,6 +86,7 @@ impl MclParams {
             ("alpha_fast", self.alpha_fast),
             ("alpha_slow", self.alpha_slow),
             ("max_reset_fraction", self.max_reset_fraction),
+            ("reset_ratio", self.reset_ratio),
             ("expected_likelihood", self.expected_likelihood),
             ("ball_min_mode_weight", self.ball_min_mode_weight),
         ] {
@@ -496,7 +501,8 @@ impl SelfLocalizer for Mcl {
                 self.resample();
             }
             let reset = if self.w_slow > 0.0 {
-                (1.0 - self.w_fast / self.w_slow).clamp(0.0, self.params.max_reset_fraction)
+                (1.0 - self.w_fast / (self.params.reset_ratio * self.w_slow))
+                    .clamp(0.0, self.params.max_reset_fraction)
             } else {
                 0.0
             };
