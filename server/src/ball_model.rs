@@ -465,22 +465,17 @@ impl BallModel {
                 last_update_us: self.last_update_us,
             };
         };
+        // Weighted mean velocity of the dominant mode's particles.
+        let member_weight: f64 = top.members.iter().map(|&i| ws[i]).sum::<f64>().max(1e-300);
         let velocity = top.members.iter().fold(Vec2::zeros(), |acc, &i| {
-            acc + Vec2::new(self.vxs[i], self.vys[i])
-        }) / top.members.len() as f64;
+            acc + Vec2::new(self.vxs[i], self.vys[i]) * ws[i]
+        }) / member_weight;
         BallEstimate {
             available: true,
             position: top.mean,
             velocity,
             covariance: top.covariance,
-            modes: modes
-                .iter()
-                .map(|m| BallMode {
-                    position: m.mean,
-                    covariance: m.covariance,
-                    weight: m.weight,
-                })
-                .collect(),
+            modes: modes.iter().map(BallMode::from).collect(),
             entropy_bits: entropy,
             last_update_us: self.last_update_us,
         }

@@ -112,14 +112,7 @@ pub fn merged_estimate(
         position,
         velocity: Vec2::zeros(),
         covariance,
-        modes: modes
-            .iter()
-            .map(|m| BallMode {
-                position: m.mean,
-                covariance: m.covariance,
-                weight: m.weight,
-            })
-            .collect(),
+        modes: modes.iter().map(BallMode::from).collect(),
         entropy_bits: entropy,
         last_update_us,
     };

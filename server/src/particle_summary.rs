@@ -18,6 +18,16 @@ pub struct Mode {
     pub members: Vec<usize>,
 }
 
+impl From<&Mode> for crate::estimate::BallMode {
+    fn from(m: &Mode) -> Self {
+        Self {
+            position: m.mean,
+            covariance: m.covariance,
+            weight: m.weight,
+        }
+    }
+}
+
 fn cell_of(x: f64, y: f64, cell: f64) -> (i64, i64) {
     ((x / cell).floor() as i64, (y / cell).floor() as i64)
 }
