@@ -138,8 +138,8 @@ async fn robot_loop(
 /// Runs the load and cleans up its fields.
 pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
     check_loopback(&cfg.server)?;
-    if cfg.rate_hz <= 0.0 || !cfg.rate_hz.is_finite() {
-        bail!("--rate must be > 0");
+    if !(cfg.rate_hz.is_finite() && (0.01..=10_000.0).contains(&cfg.rate_hz)) {
+        bail!("--rate must be in [0.01, 10000] frames per second per robot");
     }
     let timeout = Duration::from_secs(5);
     let mut clients = Vec::new();

@@ -65,10 +65,16 @@ enum Command {
     },
 }
 
+/// A non-negative number of seconds from the command line, as a Duration.
+fn seconds(flag: &str, value: f64) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(value)
+        .map_err(|_| anyhow::anyhow!("{flag}: {value} is not a number of seconds >= 0"))
+}
+
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    let timeout = Duration::from_secs_f64(cli.connect_timeout);
+    let timeout = seconds("--connect-timeout", cli.connect_timeout)?;
     match cli.command {
         Command::Fields => {
             let mut client = LocusClient::connect(&cli.server, timeout).await?;
@@ -145,7 +151,7 @@ async fn main() -> anyhow::Result<()> {
                 fields,
                 robots_per_field,
                 rate_hz: rate,
-                duration: Duration::from_secs_f64(duration),
+                duration: seconds("--duration", duration)?,
                 connections,
                 field_prefix,
             };

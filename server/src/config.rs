@@ -141,8 +141,8 @@ impl ServerConfig {
         if !(l.max_watch_rate_hz.is_finite() && l.max_watch_rate_hz > 0.0) {
             return Err("limits.max_watch_rate_hz must be > 0".into());
         }
-        if !(l.shutdown_grace_s.is_finite() && l.shutdown_grace_s >= 0.0) {
-            return Err("limits.shutdown_grace_s must be >= 0".into());
+        if !(l.shutdown_grace_s.is_finite() && (0.0..=3600.0).contains(&l.shutdown_grace_s)) {
+            return Err("limits.shutdown_grace_s must be in [0, 3600]".into());
         }
         self.sensor_model.validate()?;
         self.ball_model.validate()?;
@@ -216,6 +216,8 @@ mod tests {
         assert!(e.contains("unknown preset 'nope'"), "{e}");
         let e = ServerConfig::from_toml("[limits]\nmax_fields = 0\n").unwrap_err();
         assert!(e.contains("max_fields"), "{e}");
+        let e = ServerConfig::from_toml("[limits]\nshutdown_grace_s = 1e30\n").unwrap_err();
+        assert!(e.contains("shutdown_grace_s"), "{e}");
         let e = ServerConfig::from_toml("bogus = 1\n").unwrap_err();
         assert!(e.contains("bogus"), "{e}");
     }

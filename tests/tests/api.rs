@@ -438,6 +438,12 @@ async fn every_validation_error_names_its_field_and_changes_nothing() {
         Code::InvalidArgument,
         "rate_hz",
     );
+    // So slow that 1/rate would overflow a Duration: rejected, not a panic.
+    expect_error(
+        c.watch_world("lab", 1e-300, 0).await,
+        Code::InvalidArgument,
+        "rate_hz",
+    );
 
     // A stream that switches robots ends with INVALID_ARGUMENT; its good frame counted.
     c.register_robot(&robot("lab", "b", "blue", None))

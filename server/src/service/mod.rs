@@ -21,6 +21,9 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{Instrument, debug, info, info_span};
 
+/// Slowest WatchWorld rate, Hz (one state every 100 s).
+pub const MIN_WATCH_RATE_HZ: f64 = 0.01;
+
 /// Estimates buffered per frame stream before the server stops reading frames.
 const STREAM_BUFFER: usize = 16;
 
@@ -308,10 +311,14 @@ impl Localization for LocalizationService {
         let handle = self.field(&req.field_id)?;
         let n = self.particle_sample(req.particle_sample)?;
         let max_rate = self.registry.config().limits.max_watch_rate_hz;
-        if !req.rate_hz.is_finite() || req.rate_hz <= 0.0 || req.rate_hz > max_rate {
+        // The lower bound keeps 1/rate a representable Duration (and a useful stream).
+        if !req.rate_hz.is_finite() || req.rate_hz < MIN_WATCH_RATE_HZ || req.rate_hz > max_rate {
             return Err(to_status(LocusError::invalid(
                 "rate_hz",
-                format!("{} must be in (0, {max_rate}]", req.rate_hz),
+                format!(
+                    "{} must be in [{MIN_WATCH_RATE_HZ}, {max_rate}]",
+                    req.rate_hz
+                ),
             )));
         }
         let period = Duration::from_secs_f64(1.0 / req.rate_hz);
