@@ -7,13 +7,11 @@
 //! ball position retrodicted to their capture time), and sensor resetting from the
 //! relations' loci driven by the short/long-term average likelihood.
 
-use crate::entropy::BALL_CELL_XY;
-use crate::estimate::{BallEstimate, BallMode};
+use crate::estimate::BallEstimate;
 use crate::geometry::{Rect, Vec2};
-use crate::particle_summary::{entropy_bits, find_modes};
+use crate::particle_summary::{ball_estimate, strided};
 use crate::relations::{Locus, OUTLIER_Z2, Relation};
 use crate::resampling::{effective_sample_size, systematic};
-use nalgebra::Matrix2;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
@@ -443,62 +441,30 @@ impl BallModel {
         if self.relations_applied == 0 {
             return BallEstimate::unavailable();
         }
-        let ws = &self.ws;
-        let modes = find_modes(
+        let (ws, vxs, vys) = (&self.ws, &self.vxs, &self.vys);
+        ball_estimate(
             &self.xs,
             &self.ys,
             ws,
-            BALL_CELL_XY,
             self.params.mode_radius_m,
-            4,
             self.params.mode_weight_threshold,
-        );
-        let entropy = entropy_bits(&self.xs, &self.ys, ws, BALL_CELL_XY);
-        let Some(top) = modes.first() else {
-            return BallEstimate {
-                available: true,
-                position: Vec2::new(mean(&self.xs), mean(&self.ys)),
-                velocity: Vec2::zeros(),
-                covariance: Matrix2::from_diagonal_element(1e3),
-                modes: Vec::new(),
-                entropy_bits: entropy,
-                last_update_us: self.last_update_us,
-            };
-        };
-        // Weighted mean velocity of the dominant mode's particles.
-        let member_weight: f64 = top.members.iter().map(|&i| ws[i]).sum::<f64>().max(1e-300);
-        let velocity = top.members.iter().fold(Vec2::zeros(), |acc, &i| {
-            acc + Vec2::new(self.vxs[i], self.vys[i]) * ws[i]
-        }) / member_weight;
-        BallEstimate {
-            available: true,
-            position: top.mean,
-            velocity,
-            covariance: top.covariance,
-            modes: modes.iter().map(BallMode::from).collect(),
-            entropy_bits: entropy,
-            last_update_us: self.last_update_us,
-        }
+            self.last_update_us,
+            // Weighted mean velocity of the dominant mode's particles.
+            |top| {
+                let w: f64 = top.members.iter().map(|&i| ws[i]).sum::<f64>().max(1e-300);
+                top.members.iter().fold(Vec2::zeros(), |acc, &i| {
+                    acc + Vec2::new(vxs[i], vys[i]) * ws[i]
+                }) / w
+            },
+        )
     }
 
-    /// Up to `n` particles (evenly strided), equal weights.
+    /// Up to `n` particles (evenly strided) with their weights.
     pub fn sample(&self, n: usize) -> Vec<(Vec2, f64)> {
-        let len = self.xs.len();
-        let n = n.min(len);
-        if n == 0 {
-            return Vec::new();
-        }
-        (0..n)
-            .map(|k| {
-                let i = k * len / n;
-                (Vec2::new(self.xs[i], self.ys[i]), self.ws[i])
-            })
+        strided(self.xs.len(), n)
+            .map(|i| (Vec2::new(self.xs[i], self.ys[i]), self.ws[i]))
             .collect()
     }
-}
-
-fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
 #[cfg(test)]

@@ -3,10 +3,9 @@
 //! belief, and the field merges the robots' distributions (belief fusion, not sensor
 //! fusion).
 
-use crate::entropy::BALL_CELL_XY;
-use crate::estimate::{BallEstimate, BallMode};
+use crate::estimate::BallEstimate;
 use crate::geometry::{Odometry, Pose2, Vec2};
-use crate::particle_summary::{entropy_bits, find_modes};
+use crate::particle_summary::ball_estimate;
 use crate::percepts::BallPercept;
 use crate::sensor_model::SensorModel;
 use nalgebra::{Matrix2, Rotation2};
@@ -95,27 +94,15 @@ pub fn merged_estimate(
     let xs: Vec<f64> = points.iter().map(|p| p.0.x).collect();
     let ys: Vec<f64> = points.iter().map(|p| p.0.y).collect();
     let ws: Vec<f64> = points.iter().map(|p| p.1).collect();
-    let modes = find_modes(&xs, &ys, &ws, BALL_CELL_XY, mode_radius, 4, mode_threshold);
-    let entropy = entropy_bits(&xs, &ys, &ws, BALL_CELL_XY);
-    let (position, covariance) = match modes.first() {
-        Some(m) => (m.mean, m.covariance),
-        None => (
-            Vec2::new(
-                xs.iter().sum::<f64>() / xs.len() as f64,
-                ys.iter().sum::<f64>() / ys.len() as f64,
-            ),
-            Matrix2::from_diagonal_element(1e3),
-        ),
-    };
-    let estimate = BallEstimate {
-        available: true,
-        position,
-        velocity: Vec2::zeros(),
-        covariance,
-        modes: modes.iter().map(BallMode::from).collect(),
-        entropy_bits: entropy,
+    let estimate = ball_estimate(
+        &xs,
+        &ys,
+        &ws,
+        mode_radius,
+        mode_threshold,
         last_update_us,
-    };
+        |_| Vec2::zeros(),
+    );
     (estimate, points)
 }
 

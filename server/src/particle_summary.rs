@@ -2,7 +2,8 @@
 //! particles): modes by mean shift from the densest histogram cell, and the histogram
 //! entropy in bits.
 
-use crate::entropy::histogram_entropy_bits;
+use crate::entropy::{BALL_CELL_XY, histogram_entropy_bits};
+use crate::estimate::{BallEstimate, BallMode};
 use crate::geometry::Vec2;
 use nalgebra::Matrix2;
 use rustc_hash::FxHashMap as HashMap;
@@ -18,13 +19,67 @@ pub struct Mode {
     pub members: Vec<usize>,
 }
 
-impl From<&Mode> for crate::estimate::BallMode {
+impl From<&Mode> for BallMode {
     fn from(m: &Mode) -> Self {
         Self {
             position: m.mean,
             covariance: m.covariance,
             weight: m.weight,
         }
+    }
+}
+
+/// Indices of up to `n` of `len` items, evenly strided, for sampling particle sets.
+pub fn strided(len: usize, n: usize) -> impl Iterator<Item = usize> {
+    let n = n.min(len);
+    (0..n).map(move |k| k * len / n)
+}
+
+/// Most modes a ball estimate reports.
+pub const MAX_BALL_MODES: usize = 4;
+
+/// A ball estimate from weighted ball points: modes (mean shift, `mode_radius`, those
+/// above `mode_threshold`), the dominant one as the estimate with `velocity_of` it,
+/// and the histogram entropy. Without any mode: the plain mean and a covariance that
+/// says "unknown".
+pub fn ball_estimate(
+    xs: &[f64],
+    ys: &[f64],
+    ws: &[f64],
+    mode_radius: f64,
+    mode_threshold: f64,
+    last_update_us: u64,
+    velocity_of: impl FnOnce(&Mode) -> Vec2,
+) -> BallEstimate {
+    let modes = find_modes(
+        xs,
+        ys,
+        ws,
+        BALL_CELL_XY,
+        mode_radius,
+        MAX_BALL_MODES,
+        mode_threshold,
+    );
+    let entropy = entropy_bits(xs, ys, ws, BALL_CELL_XY);
+    let (position, covariance, velocity) = match modes.first() {
+        Some(m) => (m.mean, m.covariance, velocity_of(m)),
+        None => {
+            let n = xs.len().max(1) as f64;
+            (
+                Vec2::new(xs.iter().sum::<f64>() / n, ys.iter().sum::<f64>() / n),
+                nalgebra::Matrix2::from_diagonal_element(1e3),
+                Vec2::zeros(),
+            )
+        }
+    };
+    BallEstimate {
+        available: true,
+        position,
+        velocity,
+        covariance,
+        modes: modes.iter().map(BallMode::from).collect(),
+        entropy_bits: entropy,
+        last_update_us,
     }
 }
 

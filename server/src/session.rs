@@ -13,6 +13,7 @@ use crate::ids::check_id;
 use crate::localizer::dead_reckoning::{DeadReckoning, MotionNoise};
 use crate::localizer::mcl::{Mcl, MclParams};
 use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, SelfLocalizer};
+use crate::particle_summary::strided;
 use crate::percepts::{Frame, FrameInput};
 use crate::relations::{Relation, flag_ball_relation, goal_ball_relation, own_ball_relation};
 use crate::sensor_model::SensorModel;
@@ -459,10 +460,9 @@ impl FieldSession {
             ball: self.ball.clone(),
             ball_particles: match &self.belief {
                 BallBelief::Relations(model) => model.sample(particles),
-                BallBelief::Merged(points) => {
-                    let n = particles.min(points.len());
-                    (0..n).map(|k| points[k * points.len() / n]).collect()
-                }
+                BallBelief::Merged(points) => strided(points.len(), particles)
+                    .map(|i| points[i])
+                    .collect(),
             },
         }
     }

@@ -10,7 +10,7 @@ use crate::entropy::{POSE_CELL_THETA, POSE_CELL_XY, histogram_entropy_bits};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::field_map::FieldMap;
 use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
-use crate::particle_summary::find_modes;
+use crate::particle_summary::{find_modes, strided};
 use crate::percepts::Frame;
 use crate::relations::{heading_from_post, inscribed_arc, robust_cost};
 use crate::resampling::{effective_sample_size, systematic};
@@ -550,13 +550,8 @@ impl SelfLocalizer for Mcl {
     }
 
     fn sample_particles(&self, n: usize) -> Vec<(Pose2, f64)> {
-        let len = self.xs.len();
-        let n = n.min(len);
-        (0..n)
-            .map(|k| {
-                let i = k * len / n.max(1);
-                (Pose2::new(self.xs[i], self.ys[i], self.ts[i]), self.ws[i])
-            })
+        strided(self.xs.len(), n)
+            .map(|i| (Pose2::new(self.xs[i], self.ys[i], self.ts[i]), self.ws[i]))
             .collect()
     }
 }
