@@ -11,7 +11,7 @@ use crate::estimate::BallEstimate;
 use crate::geometry::{Rect, Vec2};
 use crate::particle_summary::{ball_estimate, strided};
 use crate::relations::{Locus, OUTLIER_Z2, Relation};
-use crate::resampling::{effective_sample_size, systematic};
+use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
@@ -176,14 +176,14 @@ pub struct BallModel {
     /// Capture time (µs) the particles describe; None before the first relation.
     time_us: Option<u64>,
     last_update_us: u64,
-    w_fast: f64,
-    w_slow: f64,
+    averages: LikelihoodAverages,
     rng: SmallRng,
     // Scratch buffers, kept to avoid allocating per update.
     log_w: Vec<f64>,
     picks: Vec<usize>,
+    scratch: Vec<f64>,
     /// Relations applied so far.
-    pub relations_applied: u64,
+    relations_applied: u64,
 }
 
 impl BallModel {
@@ -199,11 +199,11 @@ impl BallModel {
             ws: vec![1.0 / n as f64; n],
             time_us: None,
             last_update_us: 0,
-            w_fast: 0.0,
-            w_slow: 0.0,
+            averages: LikelihoodAverages::default(),
             rng: SmallRng::seed_from_u64(seed),
             log_w: Vec::with_capacity(n),
             picks: Vec::with_capacity(n),
+            scratch: Vec::with_capacity(n),
             relations_applied: 0,
         };
         for i in 0..n {
@@ -304,11 +304,9 @@ impl BallModel {
     fn resample(&mut self) {
         let n = self.xs.len();
         systematic(&self.ws, n, &mut self.rng, &mut self.picks);
-        let pick = |v: &[f64], picks: &[usize]| picks.iter().map(|&j| v[j]).collect::<Vec<_>>();
-        self.xs = pick(&self.xs, &self.picks);
-        self.ys = pick(&self.ys, &self.picks);
-        self.vxs = pick(&self.vxs, &self.picks);
-        self.vys = pick(&self.vys, &self.picks);
+        for v in [&mut self.xs, &mut self.ys, &mut self.vxs, &mut self.vys] {
+            gather(v, &self.picks, &mut self.scratch);
+        }
         self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
         let (rm, rv) = (self.params.roughening_m, self.params.roughening_mps);
         for i in 0..n {
@@ -367,28 +365,10 @@ impl BallModel {
             }
             self.log_w.push(lw);
         }
-        let max = self.log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let mut sum_likelihood = 0.0;
-        let mut total = 0.0;
-        for i in 0..n {
-            let lw = self.log_w[i];
-            sum_likelihood += (lw / relations.len() as f64).exp();
-            self.ws[i] *= (lw - max).exp();
-            total += self.ws[i];
-        }
-        let w_avg = sum_likelihood / n as f64;
-        if self.relations_applied == 0 {
-            self.w_fast = w_avg;
-            self.w_slow = self.params.expected_likelihood.max(w_avg);
-        } else {
-            self.w_fast += self.params.alpha_fast * (w_avg - self.w_fast);
-            self.w_slow += self.params.alpha_slow * (w_avg - self.w_slow);
-        }
-        if total > 0.0 && total.is_finite() {
-            self.ws.iter_mut().for_each(|w| *w /= total);
-        } else {
-            self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
-        }
+        let w_avg = reweight(&mut self.ws, &self.log_w, relations.len());
+        let p = &self.params;
+        self.averages
+            .update(w_avg, p.alpha_fast, p.alpha_slow, p.expected_likelihood);
         let resampled = effective_sample_size(&self.ws) < self.params.resample_below_ess * n as f64;
         if resampled {
             self.resample();
@@ -396,11 +376,9 @@ impl BallModel {
 
         // Diversity: a few uniform particles always, and sensor resetting from the
         // relations' loci while the recent likelihood is below the long-term one.
-        let reset = if self.w_slow > 0.0 {
-            (1.0 - self.w_fast / self.w_slow).clamp(0.0, self.params.max_reset_fraction)
-        } else {
-            0.0
-        };
+        let reset = self
+            .averages
+            .reset_fraction(1.0, self.params.max_reset_fraction);
         // New particles join with the average weight, which is only fair right after a
         // resampling (all weights equal); otherwise they would outweigh the set.
         let steady = if resampled {

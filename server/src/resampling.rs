@@ -25,6 +25,77 @@ pub fn systematic(weights: &[f64], n: usize, rng: &mut impl Rng, out: &mut Vec<u
     }
 }
 
+/// Reorders `values` by `picks` (the output of `systematic`), reusing `scratch` so a
+/// resampling allocates nothing.
+pub fn gather(values: &mut Vec<f64>, picks: &[usize], scratch: &mut Vec<f64>) {
+    scratch.clear();
+    scratch.extend(picks.iter().map(|&j| values[j]));
+    std::mem::swap(values, scratch);
+}
+
+/// Multiplies normalized weights by the likelihoods exp(`log_w`) and renormalizes
+/// (uniform if everything underflowed). Returns the average likelihood per
+/// measurement, exp(log_w / `measurements`) averaged over particles, which is
+/// comparable across updates with different numbers of measurements.
+pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
+    let n = ws.len();
+    let max = log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let per = measurements.max(1) as f64;
+    let mut sum_likelihood = 0.0;
+    let mut total = 0.0;
+    for (w, &lw) in ws.iter_mut().zip(log_w) {
+        sum_likelihood += (lw / per).exp();
+        *w *= (lw - max).exp();
+        total += *w;
+    }
+    if total > 0.0 && total.is_finite() {
+        ws.iter_mut().for_each(|w| *w /= total);
+    } else {
+        ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
+    }
+    sum_likelihood / n.max(1) as f64
+}
+
+/// Short- and long-term averages of the likelihood (w_fast, w_slow) that drive sensor
+/// resetting: a filter whose recent likelihood falls below its long-term level has
+/// lost track and replaces some particles with samples from the measurements.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LikelihoodAverages {
+    fast: f64,
+    slow: f64,
+    started: bool,
+}
+
+impl LikelihoodAverages {
+    /// Folds in one update's average likelihood. The first update starts w_slow at no
+    /// less than `expected` (a converged filter's level), so a filter that starts lost
+    /// resets at once.
+    pub fn update(&mut self, w_avg: f64, alpha_fast: f64, alpha_slow: f64, expected: f64) {
+        if self.started {
+            self.fast += alpha_fast * (w_avg - self.fast);
+            self.slow += alpha_slow * (w_avg - self.slow);
+        } else {
+            self.fast = w_avg;
+            self.slow = expected.max(w_avg);
+            self.started = true;
+        }
+    }
+
+    /// Share of particles to replace: 1 − w_fast / (ratio · w_slow), within [0, max].
+    pub fn reset_fraction(&self, ratio: f64, max: f64) -> f64 {
+        if self.slow > 0.0 {
+            (1.0 - self.fast / (ratio * self.slow)).clamp(0.0, max)
+        } else {
+            0.0
+        }
+    }
+
+    /// Forgets the history (after a reset of the filter).
+    pub fn restart(&mut self) {
+        *self = Self::default();
+    }
+}
+
 /// Effective sample size 1 / Σ w² of normalized weights.
 pub fn effective_sample_size(weights: &[f64]) -> f64 {
     let total: f64 = weights.iter().sum();
@@ -54,5 +125,31 @@ mod tests {
             }
         }
         assert!((effective_sample_size(&[1.0; 4]) - 4.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn reweight_normalizes_and_averages_per_measurement() {
+        let mut ws = vec![0.25; 4];
+        let log_w = [0.0, -2.0, -2.0, -4.0];
+        let avg = reweight(&mut ws, &log_w, 2);
+        assert!((ws.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!((ws[0] / ws[1] - 2f64.exp()).abs() < 1e-9);
+        let expected = (1.0 + 2.0 * (-1f64).exp() + (-2f64).exp()) / 4.0;
+        assert!((avg - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_drop_in_likelihood_asks_for_resets() {
+        let mut a = LikelihoodAverages::default();
+        a.update(0.1, 0.2, 0.01, 0.5);
+        // Started lost: w_slow begins at the expected 0.5.
+        assert!((a.reset_fraction(1.0, 1.0) - 0.8).abs() < 1e-12);
+        for _ in 0..200 {
+            a.update(0.5, 0.2, 0.01, 0.5);
+        }
+        assert!(a.reset_fraction(0.5, 1.0) == 0.0);
+        a.update(0.0, 0.2, 0.01, 0.5);
+        a.update(0.0, 0.2, 0.01, 0.5);
+        assert!(a.reset_fraction(1.0, 0.3) > 0.0);
     }
 }

@@ -13,7 +13,7 @@ use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use crate::particle_summary::{find_modes, strided};
 use crate::percepts::Frame;
 use crate::relations::{heading_from_post, inscribed_arc, robust_cost};
-use crate::resampling::{effective_sample_size, systematic};
+use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
 use crate::sensor_model::SensorModel;
 use nalgebra::{Matrix3, Vector3};
 use rand::rngs::SmallRng;
@@ -152,13 +152,14 @@ pub struct Mcl {
     ys: Vec<f64>,
     ts: Vec<f64>,
     ws: Vec<f64>,
-    w_fast: f64,
-    w_slow: f64,
-    updates: u64,
+    averages: LikelihoodAverages,
     rng: SmallRng,
     estimate: PoseEstimate,
     observations: Vec<Observation>,
     picks: Vec<usize>,
+    /// Scratch buffers reused by every update.
+    log_w: Vec<f64>,
+    scratch: Vec<f64>,
     /// Whether the last frame's update used the modeled ball.
     pub used_ball: bool,
 }
@@ -184,9 +185,7 @@ impl Mcl {
             ys: vec![0.0; n],
             ts: vec![0.0; n],
             ws: vec![1.0 / n as f64; n],
-            w_fast: 0.0,
-            w_slow: 0.0,
-            updates: 0,
+            averages: LikelihoodAverages::default(),
             rng: SmallRng::seed_from_u64(seed),
             estimate: PoseEstimate {
                 pose: Pose2::default(),
@@ -196,6 +195,8 @@ impl Mcl {
             },
             observations: Vec::new(),
             picks: Vec::with_capacity(n),
+            log_w: Vec::with_capacity(n),
+            scratch: Vec::with_capacity(n),
             used_ball: false,
         };
         m.reset(initial);
@@ -374,12 +375,9 @@ impl Mcl {
     fn resample(&mut self) {
         let n = self.xs.len();
         systematic(&self.ws, n, &mut self.rng, &mut self.picks);
-        let xs: Vec<f64> = self.picks.iter().map(|&j| self.xs[j]).collect();
-        let ys: Vec<f64> = self.picks.iter().map(|&j| self.ys[j]).collect();
-        let ts: Vec<f64> = self.picks.iter().map(|&j| self.ts[j]).collect();
-        self.xs = xs;
-        self.ys = ys;
-        self.ts = ts;
+        for v in [&mut self.xs, &mut self.ys, &mut self.ts] {
+            gather(v, &self.picks, &mut self.scratch);
+        }
         let (rm, rr) = (self.params.roughening_m, self.params.roughening_rad);
         for i in 0..n {
             self.xs[i] += rm * gauss(&mut self.rng);
@@ -471,41 +469,20 @@ impl SelfLocalizer for Mcl {
         self.observations(frame, ctx.map, ctx.sensor_model, ctx.ball);
         if !self.observations.is_empty() {
             let n = self.xs.len();
-            let n_obs = self.observations.len() as f64;
-            let mut lws = Vec::with_capacity(n);
-            for i in 0..n {
-                lws.push(self.log_likelihood(i));
-            }
-            let max = lws.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            // Average per-observation likelihood, comparable across frames with
-            // different numbers of observations.
-            let w_avg = lws.iter().map(|lw| (lw / n_obs).exp()).sum::<f64>() / n as f64;
-            if self.updates == 0 {
-                self.w_fast = w_avg;
-                self.w_slow = self.params.expected_likelihood.max(w_avg);
-            } else {
-                self.w_fast += self.params.alpha_fast * (w_avg - self.w_fast);
-                self.w_slow += self.params.alpha_slow * (w_avg - self.w_slow);
-            }
-            self.updates += 1;
-            for (w, lw) in self.ws.iter_mut().zip(&lws) {
-                *w *= (lw - max).exp();
-            }
-            let total: f64 = self.ws.iter().sum();
-            if total > 0.0 && total.is_finite() {
-                self.ws.iter_mut().for_each(|w| *w /= total);
-            } else {
-                self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
-            }
+            let mut log_w = std::mem::take(&mut self.log_w);
+            log_w.clear();
+            log_w.extend((0..n).map(|i| self.log_likelihood(i)));
+            let w_avg = reweight(&mut self.ws, &log_w, self.observations.len());
+            self.log_w = log_w;
+            let p = &self.params;
+            self.averages
+                .update(w_avg, p.alpha_fast, p.alpha_slow, p.expected_likelihood);
             if effective_sample_size(&self.ws) < self.params.resample_below_ess * n as f64 {
                 self.resample();
             }
-            let reset = if self.w_slow > 0.0 {
-                (1.0 - self.w_fast / (self.params.reset_ratio * self.w_slow))
-                    .clamp(0.0, self.params.max_reset_fraction)
-            } else {
-                0.0
-            };
+            let reset = self
+                .averages
+                .reset_fraction(self.params.reset_ratio, self.params.max_reset_fraction);
             let n_reset = (reset * n as f64).round() as usize;
             for _ in 0..n_reset {
                 let i = self.rng.random_range(0..n);
@@ -545,7 +522,7 @@ impl SelfLocalizer for Mcl {
             }
             self.ws[i] = 1.0 / n as f64;
         }
-        self.updates = 0;
+        self.averages.restart();
         self.summarize();
     }
 
