@@ -10,7 +10,7 @@
 use crate::estimate::BallEstimate;
 use crate::geometry::{Rect, Vec2};
 use crate::particle_summary::{ball_estimate, strided};
-use crate::relations::{Locus, OUTLIER_Z2, Relation};
+use crate::relations::{Locus, Relation, robust_cost_z2};
 use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
@@ -361,7 +361,7 @@ impl BallModel {
             let p = Vec2::new(x, y);
             let mut lw = 0.0;
             for r in relations {
-                lw -= 0.5 * r.z2(p).min(OUTLIER_Z2);
+                lw -= robust_cost_z2(r.z2(p));
             }
             self.log_w.push(lw);
         }

@@ -43,7 +43,13 @@ pub const OUTLIER_Z2: f64 = 16.0;
 /// −log-likelihood contribution of a measurement error of `z` standard deviations.
 #[inline]
 pub fn robust_cost(z: f64) -> f64 {
-    0.5 * (z * z).min(OUTLIER_Z2)
+    robust_cost_z2(z * z)
+}
+
+/// The same, from the squared error z² (as `Relation::z2` gives it).
+#[inline]
+pub fn robust_cost_z2(z2: f64) -> f64 {
+    0.5 * z2.min(OUTLIER_Z2)
 }
 
 /// A ball constraint with its likelihood σ (m).
@@ -64,9 +70,7 @@ impl Relation {
     #[inline]
     pub fn z2(&self, p: Vec2) -> f64 {
         match &self.locus {
-            Locus::Polyline(line) if !line.ux.is_empty() => {
-                line.mahalanobis2(p, self.sigma, self.lateral_sigma)
-            }
+            Locus::Polyline(line) if line.has_metric() => line.mahalanobis2(p),
             locus => {
                 let z = locus.distance(p) / self.sigma;
                 z * z
@@ -76,7 +80,8 @@ impl Relation {
 }
 
 /// A sampled curve with possibly missing pieces (vertices outside the carpet), and
-/// optionally the unit view-ray direction belonging to each vertex.
+/// optionally the unit view-ray direction of each vertex with the metric built from
+/// them by `prepare_metric`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Polyline {
     pub xs: Vec<f64>,
@@ -92,12 +97,16 @@ pub struct Polyline {
     qc: Vec<f64>,
     qx: Vec<f64>,
     qy: Vec<f64>,
+    /// 1/σ² along and across the rays.
+    ia: f64,
+    ic: f64,
 }
 
 impl Polyline {
     /// Precomputes the per-vertex quadratic forms for `mahalanobis2` with these σ.
     pub fn prepare_metric(&mut self, along: f64, across: f64) {
         let (ia, ic) = (1.0 / (along * along), 1.0 / (across * across));
+        (self.ia, self.ic) = (ia, ic);
         let n = self.xs.len();
         (self.qa, self.qb, self.qc) = (
             Vec::with_capacity(n),
@@ -117,33 +126,24 @@ impl Polyline {
         }
     }
 
-    /// Squared Mahalanobis distance from `p` to the curve, with σ `along` each vertex's
-    /// view ray and `across` it: the best vertex, then the exact minimum on the four
-    /// segments around it (each measured in the metric of its start vertex).
-    pub fn mahalanobis2(&self, p: Vec2, along: f64, across: f64) -> f64 {
-        let (ia, ic) = (1.0 / (along * along), 1.0 / (across * across));
+    /// Whether `prepare_metric` has run, so `mahalanobis2` can be used.
+    pub fn has_metric(&self) -> bool {
+        !self.xs.is_empty() && self.qa.len() == self.xs.len()
+    }
+
+    /// Squared Mahalanobis distance from `p` to the curve in the metric of
+    /// `prepare_metric`: the best vertex, then the exact minimum on the four segments
+    /// around it (each measured in the metric of its start vertex).
+    pub fn mahalanobis2(&self, p: Vec2) -> f64 {
+        let (ia, ic) = (self.ia, self.ic);
         let mut best = f64::INFINITY;
         let mut best_i = usize::MAX;
-        if self.qa.len() == self.xs.len() {
-            for i in 0..self.qa.len() {
-                let (ex, ey) = (p.x - self.qx[i], p.y - self.qy[i]);
-                let m = self.qa[i] * ex * ex + self.qb[i] * ex * ey + self.qc[i] * ey * ey;
-                if m < best {
-                    best = m;
-                    best_i = i;
-                }
-            }
-        } else {
-            for i in 0..self.xs.len() {
-                let (ex, ey) = (p.x - self.xs[i], p.y - self.ys[i]);
-                let (ux, uy) = (self.ux[i], self.uy[i]);
-                let a = ex * ux + ey * uy;
-                let c = ex * uy - ey * ux;
-                let m = a * a * ia + c * c * ic;
-                if self.valid[i] && m < best {
-                    best = m;
-                    best_i = i;
-                }
+        for i in 0..self.qa.len() {
+            let (ex, ey) = (p.x - self.qx[i], p.y - self.qy[i]);
+            let m = self.qa[i] * ex * ex + self.qb[i] * ex * ey + self.qc[i] * ey * ey;
+            if m < best {
+                best = m;
+                best_i = i;
             }
         }
         if best_i == usize::MAX || !self.valid[best_i] {
