@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
 use std::sync::Arc;
+use tracing::debug;
 
 /// How the shared ball model combines what the robots see.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -50,8 +51,6 @@ struct RobotSession {
     team: String,
     kind: LocalizerKind,
     localizer: Box<dyn SelfLocalizer>,
-    /// The localizer's estimate after its last change, so teammates are cheap to list.
-    estimate: PoseEstimate,
     frames: u64,
     last_sequence: Option<u64>,
     last_capture_time_us: u64,
@@ -97,14 +96,17 @@ enum BallBelief {
 
 pub struct FieldSession {
     map: Arc<FieldMap>,
-    fusion: BallFusionMode,
     settings: SessionSettings,
     robots: BTreeMap<String, RobotSession>,
     belief: BallBelief,
     /// The ball estimate after the last frame, shared with every Estimate.
     ball: BallEstimate,
-    /// Frames whose ball relations were too old for the ball model.
-    pub stale_ball_frames: u64,
+}
+
+fn robot_not_found(robot_id: &str) -> LocusError {
+    LocusError::NotFound(format!(
+        "robot_id: robot '{robot_id}' is not registered on this field"
+    ))
 }
 
 /// A stable 64-bit seed from a base seed and a name (FNV-1a).
@@ -161,31 +163,15 @@ impl FieldSession {
             };
         Self {
             map,
-            fusion,
             settings,
             robots: BTreeMap::new(),
             belief,
             ball: BallEstimate::unavailable(),
-            stale_ball_frames: 0,
         }
-    }
-
-    pub fn map(&self) -> &FieldMap {
-        &self.map
-    }
-
-    pub fn fusion(&self) -> BallFusionMode {
-        self.fusion
     }
 
     pub fn robot_count(&self) -> usize {
         self.robots.len()
-    }
-
-    fn not_found(&self, robot_id: &str) -> LocusError {
-        LocusError::NotFound(format!(
-            "robot_id: robot '{robot_id}' is not registered on this field"
-        ))
     }
 
     fn make_localizer(
@@ -211,12 +197,12 @@ impl FieldSession {
         }
     }
 
-    fn snapshot(&self, robot_id: &str, r: &RobotSession, particles: usize) -> RobotSnapshot {
+    fn snapshot(robot_id: &str, r: &RobotSession, particles: usize) -> RobotSnapshot {
         RobotSnapshot {
             robot_id: robot_id.to_string(),
             team: r.team.clone(),
             kind: r.kind,
-            pose: r.estimate,
+            pose: r.localizer.estimate(),
             frames: r.frames,
             last_sequence: r.last_sequence.unwrap_or(0),
             last_capture_time_us: r.last_capture_time_us,
@@ -258,13 +244,12 @@ impl FieldSession {
             ego_ball: EgoBall::default(),
             team: team.to_string(),
             kind,
-            estimate: localizer.estimate(),
             localizer,
             frames: 0,
             last_sequence: None,
             last_capture_time_us: 0,
         };
-        let snap = self.snapshot(robot_id, &robot, 0);
+        let snap = Self::snapshot(robot_id, &robot, 0);
         self.robots.insert(robot_id.to_string(), robot);
         Ok(snap)
     }
@@ -278,19 +263,17 @@ impl FieldSession {
             validate_pose("pose", p, &self.map)?;
         }
         let Some(robot) = self.robots.get_mut(robot_id) else {
-            return Err(self.not_found(robot_id));
+            return Err(robot_not_found(robot_id));
         };
         robot.localizer.reset(pose);
-        robot.estimate = robot.localizer.estimate();
-        let robot = &self.robots[robot_id];
-        Ok(self.snapshot(robot_id, robot, 0))
+        Ok(Self::snapshot(robot_id, robot, 0))
     }
 
     pub fn unregister(&mut self, robot_id: &str) -> Result<(), LocusError> {
         self.robots
             .remove(robot_id)
             .map(|_| ())
-            .ok_or_else(|| self.not_found(robot_id))
+            .ok_or_else(|| robot_not_found(robot_id))
     }
 
     /// Validates and applies one frame. A rejected frame changes nothing.
@@ -300,8 +283,8 @@ impl FieldSession {
         input: &FrameInput,
         receive_time_us: u64,
     ) -> Result<FrameOutcome, LocusError> {
-        let Some(robot) = self.robots.get(robot_id) else {
-            return Err(self.not_found(robot_id));
+        let Some(robot) = self.robots.get_mut(robot_id) else {
+            return Err(robot_not_found(robot_id));
         };
         if let Some(last) = robot.last_sequence
             && input.sequence <= last
@@ -335,11 +318,7 @@ impl FieldSession {
             sensor_model: &self.settings.sensor_model,
             ball: &self.ball,
         };
-        let Some(robot) = self.robots.get_mut(robot_id) else {
-            return Err(LocusError::NotFound(robot_id.to_string()));
-        };
         robot.localizer.apply(&frame, &ctx);
-        robot.estimate = robot.localizer.estimate();
         robot.frames += 1;
         robot.last_sequence = Some(frame.sequence);
         robot.last_capture_time_us = frame.capture_time_us;
@@ -347,15 +326,15 @@ impl FieldSession {
         if let Some(b) = &frame.ball {
             robot.ego_ball.update(b, &self.settings.sensor_model);
         }
-        let pose = robot.estimate;
-        let team = robot.team.clone();
+        let pose = robot.localizer.estimate();
         self.update_ball(&frame, &pose);
 
+        let team = self.robots.get(robot_id).map_or("", |r| r.team.as_str());
         let teammates = self
             .robots
             .iter()
             .filter(|(id, r)| id.as_str() != robot_id && !team.is_empty() && r.team == team)
-            .map(|(id, r)| (id.clone(), r.estimate))
+            .map(|(id, r)| (id.clone(), r.localizer.estimate()))
             .collect();
         Ok(FrameOutcome {
             sequence: frame.sequence,
@@ -413,19 +392,24 @@ impl FieldSession {
     }
 
     fn update_ball(&mut self, frame: &Frame, pose: &PoseEstimate) {
-        match self.fusion {
-            BallFusionMode::PerceptRelations => {
+        match &self.belief {
+            BallBelief::Relations(_) => {
                 let relations = self.relations(frame, pose);
                 let BallBelief::Relations(model) = &mut self.belief else {
                     return;
                 };
                 match model.update(&relations, frame.capture_time_us, frame.receive_time_us) {
                     UpdateOutcome::Applied => self.ball = model.estimate(),
-                    UpdateOutcome::TooOld => self.stale_ball_frames += 1,
+                    UpdateOutcome::TooOld => {
+                        debug!(
+                            sequence = frame.sequence,
+                            "ball relations too old, not used"
+                        )
+                    }
                     UpdateOutcome::NothingToApply => {}
                 }
             }
-            BallFusionMode::BeliefMerge => {
+            BallBelief::Merged(_) => {
                 if frame.ball.is_none() {
                     return;
                 }
@@ -455,7 +439,7 @@ impl FieldSession {
             robots: self
                 .robots
                 .iter()
-                .map(|(id, r)| self.snapshot(id, r, particles))
+                .map(|(id, r)| Self::snapshot(id, r, particles))
                 .collect(),
             ball: self.ball.clone(),
             ball_particles: match &self.belief {

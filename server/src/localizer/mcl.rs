@@ -160,8 +160,6 @@ pub struct Mcl {
     /// Scratch buffers reused by every update.
     log_w: Vec<f64>,
     scratch: Vec<f64>,
-    /// Whether the last frame's update used the modeled ball.
-    pub used_ball: bool,
 }
 
 fn gauss(rng: &mut SmallRng) -> f64 {
@@ -197,7 +195,6 @@ impl Mcl {
             picks: Vec::with_capacity(n),
             log_w: Vec::with_capacity(n),
             scratch: Vec::with_capacity(n),
-            used_ball: false,
         };
         m.reset(initial);
         m
@@ -224,7 +221,7 @@ impl Mcl {
         }
     }
 
-    /// The frame's percepts as observations (and whether the modeled ball is among them).
+    /// The frame's percepts as observations.
     fn observations(
         &mut self,
         frame: &Frame,
@@ -233,7 +230,6 @@ impl Mcl {
         ball: &BallEstimate,
     ) {
         self.observations.clear();
-        self.used_ball = false;
         for f in &frame.flags {
             let target = map.landmarks[f.landmark].pos();
             let b = f.bearing();
@@ -291,7 +287,6 @@ impl Mcl {
                 sigma_b: sb,
                 distance: Some((d, sd)),
             });
-            self.used_ball = true;
         }
     }
 
