@@ -67,12 +67,7 @@ impl FieldConfig {
     pub fn resolve_map(&self) -> Result<FieldMap, String> {
         let at = format!("fields[id={}]", self.id);
         match (&self.preset, &self.map) {
-            (Some(name), None) => presets::preset(name).ok_or_else(|| {
-                format!(
-                    "{at}.preset: unknown preset '{name}' (known: {})",
-                    presets::PRESET_NAMES.join(", ")
-                )
-            }),
+            (Some(name), None) => presets::lookup(name).map_err(|e| format!("{at}.preset: {e}")),
             (None, Some(map)) => {
                 map.validate().map_err(|e| format!("{at}.{e}"))?;
                 Ok(map.clone())

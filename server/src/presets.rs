@@ -19,6 +19,16 @@ pub fn preset(name: &str) -> Option<FieldMap> {
     }
 }
 
+/// The preset with this name, or a message that lists the known ones.
+pub fn lookup(name: &str) -> Result<FieldMap, String> {
+    preset(name).ok_or_else(|| {
+        format!(
+            "unknown preset '{name}' (known: {})",
+            PRESET_NAMES.join(", ")
+        )
+    })
+}
+
 fn beacon(id: &str, x: f64, y: f64, top: Color, bottom: Color) -> Landmark {
     Landmark {
         id: id.to_string(),

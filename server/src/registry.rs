@@ -94,15 +94,9 @@ impl Registry {
     ) -> Result<Arc<FieldHandle>, LocusError> {
         check_id("field_id", field_id)?;
         let map = match source {
-            MapSource::Preset(name) => presets::preset(&name).ok_or_else(|| {
-                LocusError::invalid(
-                    "preset",
-                    format!(
-                        "unknown preset '{name}' (known: {})",
-                        presets::PRESET_NAMES.join(", ")
-                    ),
-                )
-            })?,
+            MapSource::Preset(name) => {
+                presets::lookup(&name).map_err(|e| LocusError::invalid("preset", e))?
+            }
             MapSource::Map(map) => {
                 map.validate()?;
                 map
