@@ -46,8 +46,7 @@ impl LocalizationService {
     }
 
     fn field(&self, field_id: &str) -> Result<Arc<FieldHandle>, Status> {
-        check_id("field_id", field_id).map_err(|e| to_status(e.into()))?;
-        self.registry.get(field_id).map_err(to_status)
+        lookup_field(&self.registry, field_id)
     }
 
     fn field_message(handle: &FieldHandle) -> pb::Field {
@@ -71,9 +70,21 @@ impl LocalizationService {
     }
 }
 
+/// INVALID_ARGUMENT naming `field` unless `id` follows the id rules.
+fn valid_id(field: &str, id: &str) -> Result<(), Status> {
+    check_id(field, id).map_err(|e| to_status(e.into()))
+}
+
+/// The field with this id: INVALID_ARGUMENT for a malformed id, NOT_FOUND for an
+/// unknown one.
+fn lookup_field(registry: &Registry, field_id: &str) -> Result<Arc<FieldHandle>, Status> {
+    valid_id("field_id", field_id)?;
+    registry.get(field_id).map_err(to_status)
+}
+
 /// Validates and applies one frame on an already looked-up field.
 fn apply_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
-    check_id("robot_id", &frame.robot_id).map_err(|e| to_status(e.into()))?;
+    valid_id("robot_id", &frame.robot_id)?;
     let input = frame_from_proto(frame).map_err(to_status)?;
     let outcome = handle
         .with_session(|s| s.apply_frame(&frame.robot_id, &input, now_us()))
@@ -146,7 +157,7 @@ impl Localization for LocalizationService {
         request: Request<pb::DeleteFieldRequest>,
     ) -> Result<Response<pb::DeleteFieldResponse>, Status> {
         let id = &request.get_ref().field_id;
-        check_id("field_id", id).map_err(|e| to_status(e.into()))?;
+        valid_id("field_id", id)?;
         self.registry.delete(id).map_err(to_status)?;
         info!(field_id = %id, "field deleted");
         Ok(Response::new(pb::DeleteFieldResponse {}))
@@ -179,7 +190,7 @@ impl Localization for LocalizationService {
     ) -> Result<Response<pb::ResetRobotResponse>, Status> {
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
-        check_id("robot_id", &req.robot_id).map_err(|e| to_status(e.into()))?;
+        valid_id("robot_id", &req.robot_id)?;
         let pose = req
             .pose
             .map(|p| pose_with_sigma_from_proto(p, "pose"))
@@ -199,7 +210,7 @@ impl Localization for LocalizationService {
     ) -> Result<Response<pb::UnregisterRobotResponse>, Status> {
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
-        check_id("robot_id", &req.robot_id).map_err(|e| to_status(e.into()))?;
+        valid_id("robot_id", &req.robot_id)?;
         handle
             .with_session(|s| s.unregister(&req.robot_id))
             .map_err(to_status)?;
@@ -250,14 +261,11 @@ impl Localization for LocalizationService {
                     }
                 };
                 let result = match &bound {
-                    None => check_id("field_id", &frame.field_id)
-                        .map_err(|e| to_status(e.into()))
-                        .and_then(|()| registry.get(&frame.field_id).map_err(to_status))
-                        .and_then(|handle| {
-                            let estimate = apply_frame(&handle, &frame)?;
-                            bound = Some((handle, frame.robot_id.clone()));
-                            Ok(estimate)
-                        }),
+                    None => lookup_field(&registry, &frame.field_id).and_then(|handle| {
+                        let estimate = apply_frame(&handle, &frame)?;
+                        bound = Some((handle, frame.robot_id.clone()));
+                        Ok(estimate)
+                    }),
                     Some((handle, robot_id)) => {
                         if frame.field_id != handle.id {
                             Err(to_status(LocusError::invalid(
