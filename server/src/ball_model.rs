@@ -9,6 +9,7 @@
 
 use crate::estimate::BallEstimate;
 use crate::geometry::{Rect, Vec2};
+use crate::params::{check_non_negative, check_particles, check_unit_interval};
 use crate::particle_summary::{ball_estimate, strided};
 use crate::relations::{Locus, Relation, robust_cost_z2};
 use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
@@ -94,40 +95,36 @@ impl Default for BallModelParams {
 
 impl BallModelParams {
     pub fn validate(&self) -> Result<(), String> {
-        if self.particles == 0 || self.particles > 100_000 {
-            return Err("ball_model.particles must be in 1..=100000".into());
-        }
-        for (name, v) in [
-            ("deceleration_mps2", self.deceleration_mps2),
-            ("velocity_noise", self.velocity_noise),
-            ("position_noise", self.position_noise),
-            ("roughening_m", self.roughening_m),
-            ("roughening_mps", self.roughening_mps),
-            ("max_initial_speed", self.max_initial_speed),
-            ("max_frame_age_s", self.max_frame_age_s),
-            ("mode_radius_m", self.mode_radius_m),
-            ("own_ball_max_sigma_xy", self.own_ball_max_sigma_xy),
-            ("own_ball_max_sigma_theta", self.own_ball_max_sigma_theta),
-        ] {
-            if !v.is_finite() || v < 0.0 {
-                return Err(format!("ball_model.{name}: {v} must be >= 0"));
-            }
-        }
-        for (name, v) in [
-            ("moving_fraction", self.moving_fraction),
-            ("random_fraction", self.random_fraction),
-            ("resample_below_ess", self.resample_below_ess),
-            ("locus_fraction", self.locus_fraction),
-            ("max_reset_fraction", self.max_reset_fraction),
-            ("expected_likelihood", self.expected_likelihood),
-            ("alpha_fast", self.alpha_fast),
-            ("alpha_slow", self.alpha_slow),
-            ("mode_weight_threshold", self.mode_weight_threshold),
-        ] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(format!("ball_model.{name}: {v} must be in [0, 1]"));
-            }
-        }
+        check_particles("ball_model", self.particles)?;
+        check_non_negative(
+            "ball_model",
+            &[
+                ("deceleration_mps2", self.deceleration_mps2),
+                ("velocity_noise", self.velocity_noise),
+                ("position_noise", self.position_noise),
+                ("roughening_m", self.roughening_m),
+                ("roughening_mps", self.roughening_mps),
+                ("max_initial_speed", self.max_initial_speed),
+                ("max_frame_age_s", self.max_frame_age_s),
+                ("mode_radius_m", self.mode_radius_m),
+                ("own_ball_max_sigma_xy", self.own_ball_max_sigma_xy),
+                ("own_ball_max_sigma_theta", self.own_ball_max_sigma_theta),
+            ],
+        )?;
+        check_unit_interval(
+            "ball_model",
+            &[
+                ("moving_fraction", self.moving_fraction),
+                ("random_fraction", self.random_fraction),
+                ("resample_below_ess", self.resample_below_ess),
+                ("locus_fraction", self.locus_fraction),
+                ("max_reset_fraction", self.max_reset_fraction),
+                ("expected_likelihood", self.expected_likelihood),
+                ("alpha_fast", self.alpha_fast),
+                ("alpha_slow", self.alpha_slow),
+                ("mode_weight_threshold", self.mode_weight_threshold),
+            ],
+        )?;
         Ok(())
     }
 }

@@ -15,6 +15,7 @@ pub mod frame_validation;
 pub mod geometry;
 pub mod ids;
 pub mod localizer;
+pub mod params;
 pub mod particle_summary;
 pub mod percepts;
 pub mod presets;

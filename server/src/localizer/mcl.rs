@@ -10,6 +10,7 @@ use crate::entropy::{POSE_CELL_THETA, POSE_CELL_XY, histogram_entropy_bits};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::field_map::FieldMap;
 use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
+use crate::params::{check_non_negative, check_particles, check_unit_interval};
 use crate::particle_summary::{find_modes, strided};
 use crate::percepts::Frame;
 use crate::relations::{heading_from_post, inscribed_arc, robust_cost};
@@ -78,32 +79,28 @@ impl Default for MclParams {
 
 impl MclParams {
     pub fn validate(&self) -> Result<(), String> {
-        if self.particles == 0 || self.particles > 100_000 {
-            return Err("mcl.particles must be in 1..=100000".into());
-        }
-        for (name, v) in [
-            ("resample_below_ess", self.resample_below_ess),
-            ("alpha_fast", self.alpha_fast),
-            ("alpha_slow", self.alpha_slow),
-            ("max_reset_fraction", self.max_reset_fraction),
-            ("reset_ratio", self.reset_ratio),
-            ("expected_likelihood", self.expected_likelihood),
-            ("ball_min_mode_weight", self.ball_min_mode_weight),
-        ] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(format!("mcl.{name}: {v} must be in [0, 1]"));
-            }
-        }
-        for (name, v) in [
-            ("roughening_m", self.roughening_m),
-            ("roughening_rad", self.roughening_rad),
-            ("ball_max_sigma_m", self.ball_max_sigma_m),
-            ("cluster_radius_m", self.cluster_radius_m),
-        ] {
-            if !v.is_finite() || v < 0.0 {
-                return Err(format!("mcl.{name}: {v} must be >= 0"));
-            }
-        }
+        check_particles("mcl", self.particles)?;
+        check_unit_interval(
+            "mcl",
+            &[
+                ("resample_below_ess", self.resample_below_ess),
+                ("alpha_fast", self.alpha_fast),
+                ("alpha_slow", self.alpha_slow),
+                ("max_reset_fraction", self.max_reset_fraction),
+                ("reset_ratio", self.reset_ratio),
+                ("expected_likelihood", self.expected_likelihood),
+                ("ball_min_mode_weight", self.ball_min_mode_weight),
+            ],
+        )?;
+        check_non_negative(
+            "mcl",
+            &[
+                ("roughening_m", self.roughening_m),
+                ("roughening_rad", self.roughening_rad),
+                ("ball_max_sigma_m", self.ball_max_sigma_m),
+                ("cluster_radius_m", self.cluster_radius_m),
+            ],
+        )?;
         Ok(())
     }
 }
