@@ -140,6 +140,7 @@ impl ServerConfig {
             return Err("limits.shutdown_grace_s must be in [0, 3600]".into());
         }
         self.sensor_model.validate()?;
+        self.motion_noise.validate()?;
         self.ball_model.validate()?;
         self.mcl.validate()?;
         let mut seen = HashSet::new();
@@ -213,6 +214,8 @@ mod tests {
         assert!(e.contains("max_fields"), "{e}");
         let e = ServerConfig::from_toml("[limits]\nshutdown_grace_s = 1e30\n").unwrap_err();
         assert!(e.contains("shutdown_grace_s"), "{e}");
+        let e = ServerConfig::from_toml("[motion_noise]\ntranslation_per_m = -0.1\n").unwrap_err();
+        assert!(e.contains("motion_noise.translation_per_m"), "{e}");
         let e = ServerConfig::from_toml("bogus = 1\n").unwrap_err();
         assert!(e.contains("bogus"), "{e}");
     }

@@ -41,6 +41,20 @@ impl Default for MotionNoise {
 }
 
 impl MotionNoise {
+    /// Every σ finite and ≥ 0, so no NaN can reach a particle.
+    pub fn validate(&self) -> Result<(), String> {
+        crate::params::check_non_negative(
+            "motion_noise",
+            &[
+                ("translation_per_m", self.translation_per_m),
+                ("rotation_per_rad", self.rotation_per_rad),
+                ("rotation_per_m", self.rotation_per_m),
+                ("translation_floor_m", self.translation_floor_m),
+                ("rotation_floor_rad", self.rotation_floor_rad),
+            ],
+        )
+    }
+
     /// (σ_translation, σ_rotation) for one odometry step.
     pub fn sigmas(&self, odometry: &Odometry) -> (f64, f64) {
         let t = odometry.translation();
