@@ -12,12 +12,19 @@ pub enum Quality {
     Good,
 }
 
+/// (σ_xy, σ_θ) of a pose covariance: σ_xy along the position's larger axis.
+pub fn pose_sigmas(cov: &Matrix3<f64>) -> (f64, f64) {
+    let xy = cov.fixed_view::<2, 2>(0, 0).into_owned();
+    (
+        largest_eigenvalue(&xy).max(0.0).sqrt(),
+        cov[(2, 2)].max(0.0).sqrt(),
+    )
+}
+
 impl Quality {
     /// GOOD: σ_xy ≤ 0.10 m and σ_θ ≤ 0.10 rad; OK: ≤ 0.30 m and ≤ 0.30 rad; POOR: σ_xy ≤ 1 m.
     pub fn from_covariance(cov: &Matrix3<f64>) -> Quality {
-        let xy = cov.fixed_view::<2, 2>(0, 0).into_owned();
-        let sigma_xy = largest_eigenvalue(&xy).max(0.0).sqrt();
-        let sigma_t = cov[(2, 2)].max(0.0).sqrt();
+        let (sigma_xy, sigma_t) = pose_sigmas(cov);
         if !sigma_xy.is_finite() || !sigma_t.is_finite() {
             Quality::Unknown
         } else if sigma_xy <= 0.10 && sigma_t <= 0.10 {

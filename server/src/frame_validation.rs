@@ -68,6 +68,21 @@ fn check(field: impl Fn() -> String, value: f64, min: f64, max: f64) -> Result<f
     Ok(value)
 }
 
+/// The angle from `right` counter-clockwise to `left`, which must be in (0, π): the
+/// left edge (or post) of an object has the larger bearing.
+fn left_of_right(field: String, what: &str, left: f64, right: f64) -> Result<f64, FrameError> {
+    let width = crate::geometry::normalize_angle(left - right);
+    if width <= 0.0 || width >= PI {
+        return Err(FrameError::Invalid {
+            field,
+            reason: format!(
+                "left {what} ({left}) must be counter-clockwise of the right {what} ({right}) by less than π"
+            ),
+        });
+    }
+    Ok(width)
+}
+
 fn bearing(field: impl Fn() -> String, value: f64) -> Result<f64, FrameError> {
     check(field, value, -PI, PI)
 }
@@ -129,15 +144,7 @@ pub fn validate_frame(
         let left = bearing(|| format!("flags[{i}].left_bearing"), f.left_bearing)?;
         let right = bearing(|| format!("flags[{i}].right_bearing"), f.right_bearing)?;
         // Edges may straddle ±π, so compare through the wrapped width.
-        let width = crate::geometry::normalize_angle(left - right);
-        if width <= 0.0 || width >= PI {
-            return Err(FrameError::Invalid {
-                field: format!("flags[{i}].left_bearing"),
-                reason: format!(
-                    "left edge ({left}) must be counter-clockwise of the right edge ({right}) by less than π"
-                ),
-            });
-        }
+        let width = left_of_right(format!("flags[{i}].left_bearing"), "edge", left, right)?;
         let d = match f.distance {
             Some(d) => distance(|| format!("flags[{i}].distance"), d)?,
             None => {
@@ -186,15 +193,7 @@ pub fn validate_frame(
             .map(|b| bearing(|| format!("goals[{i}].right_post_bearing"), b))
             .transpose()?;
         if let (Some(l), Some(r)) = (left, right) {
-            let width = crate::geometry::normalize_angle(l - r);
-            if width <= 0.0 || width >= PI {
-                return Err(FrameError::Invalid {
-                    field: format!("goals[{i}].left_post_bearing"),
-                    reason: format!(
-                        "left post ({l}) must be counter-clockwise of the right post ({r}) by less than π"
-                    ),
-                });
-            }
+            left_of_right(format!("goals[{i}].left_post_bearing"), "post", l, r)?;
         }
         goals.push(GoalPercept {
             goal,

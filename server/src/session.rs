@@ -5,7 +5,7 @@
 use crate::ball_model::{BallModel, BallModelParams, UpdateOutcome};
 use crate::belief_merge::{EgoBall, field_points, merged_estimate};
 use crate::error::LocusError;
-use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
+use crate::estimate::{BallEstimate, PoseEstimate, Quality, pose_sigmas};
 use crate::field_map::FieldMap;
 use crate::frame_validation::validate_frame;
 use crate::geometry::{Pose2, Vec2};
@@ -363,10 +363,7 @@ impl FieldSession {
                 .filter_map(|g| goal_ball_relation(&self.map, g, ball, sm)),
         );
         let p = &self.settings.ball_model;
-        let sigma_xy = largest_eigenvalue(&pose.covariance.fixed_view::<2, 2>(0, 0).into_owned())
-            .max(0.0)
-            .sqrt();
-        let sigma_theta = pose.covariance[(2, 2)].max(0.0).sqrt();
+        let (sigma_xy, sigma_theta) = pose_sigmas(&pose.covariance);
         // Only when this image holds two landmarks, so the pose rests on landmarks and
         // not on the modeled ball (which would feed the ball model its own output).
         let landmarks = frame.flags.len()
