@@ -277,13 +277,16 @@ pub fn inscribed_circle(left: Vec2, right: Vec2, gamma: f64) -> (Vec2, f64) {
 /// of the inscribed circle's valid arc, evenly spaced from the left post to the right
 /// post (counter-clockwise about the centre), ends excluded.
 pub fn inscribed_arc(left: Vec2, right: Vec2, gamma: f64, count: usize) -> Vec<Vec2> {
-    let (centre, radius, a_left, span) = arc_parameters(left, right, gamma);
     (1..=count)
-        .map(|i| {
-            let a = a_left + span * i as f64 / (count + 1) as f64;
-            centre + radius * Vec2::new(a.cos(), a.sin())
-        })
+        .map(|i| inscribed_arc_point(left, right, gamma, i, count))
         .collect()
+}
+
+/// Point `i` (1..=count) of `inscribed_arc`, without building the others.
+pub fn inscribed_arc_point(left: Vec2, right: Vec2, gamma: f64, i: usize, count: usize) -> Vec2 {
+    let (centre, radius, a_left, span) = arc_parameters(left, right, gamma);
+    let a = a_left + span * i as f64 / (count + 1) as f64;
+    centre + radius * Vec2::new(a.cos(), a.sin())
 }
 
 /// (centre, radius, angle of the left post about the centre, counter-clockwise span of

@@ -13,7 +13,7 @@ use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use crate::params::{check_non_negative, check_particles, check_unit_interval};
 use crate::particle_summary::{find_modes, strided};
 use crate::percepts::Frame;
-use crate::relations::{heading_from_post, inscribed_arc, robust_cost};
+use crate::relations::{heading_from_post, inscribed_arc_point, robust_cost};
 use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
 use crate::sensor_model::SensorModel;
 use nalgebra::{Matrix3, Vector3};
@@ -358,8 +358,9 @@ impl Mcl {
         if gamma <= 1e-3 {
             return None;
         }
-        let arc = inscribed_arc(goal.left(), goal.right(), gamma, 64);
-        let p = arc[self.rng.random_range(0..arc.len())];
+        const ARC_SAMPLES: usize = 64;
+        let i = 1 + self.rng.random_range(0..ARC_SAMPLES);
+        let p = inscribed_arc_point(goal.left(), goal.right(), gamma, i, ARC_SAMPLES);
         let theta = heading_from_post(p, goal.left(), l);
         Some(Pose2::new(p.x, p.y, theta))
     }
