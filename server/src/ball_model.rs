@@ -243,11 +243,15 @@ impl BallModel {
             }
             Locus::Point(p) => *p,
             Locus::Polyline(line) => {
-                let valid: Vec<Vec2> = line.valid_points().collect();
-                if valid.is_empty() {
+                let count = line.valid.iter().filter(|v| **v).count();
+                if count == 0 {
                     return false;
                 }
-                valid[self.rng.random_range(0..valid.len())]
+                let k = self.rng.random_range(0..count);
+                match line.valid_points().nth(k) {
+                    Some(p) => p,
+                    None => return false,
+                }
             }
         };
         let (gx, gy) = (self.gauss(), self.gauss());
