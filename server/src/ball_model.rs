@@ -7,6 +7,7 @@
 //! ball position retrodicted to their capture time), and sensor resetting from the
 //! relations' loci driven by the short/long-term average likelihood.
 
+use crate::ball_track::BallTrack;
 use crate::estimate::BallEstimate;
 use crate::geometry::{Rect, Vec2};
 use crate::params::{check_non_negative, check_particles, check_unit_interval};
@@ -32,8 +33,12 @@ pub struct BallModelParams {
     /// Jitter added after resampling, m and m/s.
     pub roughening_m: f64,
     pub roughening_mps: f64,
-    /// Share of new particles (at start and on injection) that move; the rest are still.
+    /// Share of new particles (at start and on injection) that move with a random
+    /// velocity; the rest are still, or (injected while the ball rolls) drawn around
+    /// the velocity of the dominant mode's Kalman track.
     pub moving_fraction: f64,
+    /// Acceleration noise of the dominant mode's Kalman track, m/s².
+    pub track_accel_sigma: f64,
     /// Largest speed of a new moving particle, m/s.
     pub max_initial_speed: f64,
     /// Share of particles replaced every update: uniform over the carpet.
@@ -75,6 +80,7 @@ impl Default for BallModelParams {
             roughening_m: 0.008,
             roughening_mps: 0.02,
             moving_fraction: 0.2,
+            track_accel_sigma: 0.03,
             max_initial_speed: 2.0,
             random_fraction: 0.005,
             resample_below_ess: 0.5,
@@ -106,6 +112,7 @@ impl BallModelParams {
                 ("roughening_mps", self.roughening_mps),
                 ("max_initial_speed", self.max_initial_speed),
                 ("max_frame_age_s", self.max_frame_age_s),
+                ("track_accel_sigma", self.track_accel_sigma),
                 ("mode_radius_m", self.mode_radius_m),
                 ("own_ball_max_sigma_xy", self.own_ball_max_sigma_xy),
                 ("own_ball_max_sigma_theta", self.own_ball_max_sigma_theta),
@@ -181,7 +188,22 @@ pub struct BallModel {
     scratch: Vec<f64>,
     /// Relations applied so far.
     relations_applied: u64,
+    /// The estimate after the last applied update.
+    current: BallEstimate,
+    /// Kalman track of the dominant mode: the reported velocity and the velocity
+    /// proposal of new particles.
+    track: BallTrack,
 }
+
+/// The track reports its velocity after this many fixes.
+const TRACK_MIN_UPDATES: u32 = 5;
+/// The track starts when the dominant mode has this weight and at most this
+/// position variance (m², trace).
+const TRACK_START_WEIGHT: f64 = 0.5;
+const TRACK_START_VARIANCE: f64 = 0.02;
+/// The mode at the track stays the reported one while it has this share of the
+/// heaviest mode's weight.
+const TRACK_RIVAL_SHARE: f64 = 0.5;
 
 impl BallModel {
     pub fn new(params: BallModelParams, carpet: Rect, seed: u64) -> Self {
@@ -202,6 +224,8 @@ impl BallModel {
             picks: Vec::with_capacity(n),
             scratch: Vec::with_capacity(n),
             relations_applied: 0,
+            current: BallEstimate::unavailable(),
+            track: BallTrack::default(),
         };
         for i in 0..n {
             m.randomize(i);
@@ -209,8 +233,18 @@ impl BallModel {
         m
     }
 
-    fn random_velocity(&mut self) -> (f64, f64) {
-        if self.rng.random::<f64>() >= self.params.moving_fraction {
+    /// The velocity of a new particle: random, or else still or (`track`: injected
+    /// while the ball rolls) drawn around the track's velocity with σ `track.1`.
+    fn new_velocity(&mut self, track: Option<(Vec2, f64)>) -> (f64, f64) {
+        let u = self.rng.random::<f64>();
+        if u >= self.params.moving_fraction {
+            // A rolling ball's track takes the still particles' share: a still
+            // particle placed on this frame's locus would keep up with a rolling ball
+            // for a few frames and win against the moving ones.
+            if let Some((v, sigma)) = track {
+                let (g1, g2) = (self.gauss(), self.gauss());
+                return (v.x + sigma * g1, v.y + sigma * g2);
+            }
             return (0.0, 0.0);
         }
         let speed = self.params.max_initial_speed * self.rng.random::<f64>().sqrt();
@@ -225,7 +259,7 @@ impl BallModel {
         let c = self.carpet;
         self.xs[i] = self.rng.random_range(c.x_min..c.x_max);
         self.ys[i] = self.rng.random_range(c.y_min..c.y_max);
-        (self.vxs[i], self.vys[i]) = self.random_velocity();
+        (self.vxs[i], self.vys[i]) = self.new_velocity(None);
     }
 
     fn gauss(&mut self) -> f64 {
@@ -233,7 +267,12 @@ impl BallModel {
     }
 
     /// Particle `i` drawn from a relation's locus, σ-blurred.
-    fn place_on_locus(&mut self, i: usize, relation: &Relation) -> bool {
+    fn place_on_locus(
+        &mut self,
+        i: usize,
+        relation: &Relation,
+        track: Option<(Vec2, f64)>,
+    ) -> bool {
         let p = match &relation.locus {
             Locus::Circle { centre, radius } => {
                 let a = self
@@ -261,7 +300,7 @@ impl BallModel {
         }
         self.xs[i] = q.x;
         self.ys[i] = q.y;
-        (self.vxs[i], self.vys[i]) = self.random_velocity();
+        (self.vxs[i], self.vys[i]) = self.new_velocity(track);
         true
     }
 
@@ -393,10 +432,20 @@ impl BallModel {
         } else {
             0
         };
+        // Only a rolling ball's track proposes velocities; for a still one the
+        // random and still shares do better.
+        let track = self
+            .track
+            .velocity()
+            .filter(|_| self.track.moving())
+            .map(|(v, cov)| {
+                // At least a few cm/s of spread, so particles around the track compete.
+                (v, (0.5 * cov.trace()).sqrt().max(0.03))
+            });
         for _ in 0..n_reset {
             let i = self.rng.random_range(0..n);
             let r = &relations[self.rng.random_range(0..relations.len())];
-            if !self.place_on_locus(i, r) {
+            if !self.place_on_locus(i, r, track) {
                 self.randomize(i);
             }
             self.ws[i] = 1.0 / n as f64;
@@ -412,14 +461,58 @@ impl BallModel {
         }
         self.relations_applied += relations.len() as u64;
         self.last_update_us = self.last_update_us.max(receive_us);
+        self.current = self.summarize();
+        // Late frames would need the track retrodicted; they only reweight particles.
+        // The track starts once the particles agree on one place (before that the
+        // mode wanders and its early fixes would bias the fitted velocity).
+        let settled = self.current.modes.first().is_some_and(|m| {
+            m.weight >= TRACK_START_WEIGHT && m.covariance.trace() <= TRACK_START_VARIANCE
+        });
+        if age == 0.0
+            && (settled || self.track.started())
+            && let Some(t) = self.time_us
+        {
+            self.track.update(
+                relations,
+                t,
+                self.current.position,
+                2.0 * self.params.mode_radius_m,
+                a,
+                self.params.track_accel_sigma,
+            );
+            // A rolling ball: the track refines the dominant mode (whose mean also
+            // counts the still particles the ball leaves behind), and a dominant mode
+            // that flickers to a rival cluster for a frame does not move the reported
+            // ball while the track's own mode is nearly as heavy. A still ball keeps
+            // the particles' mode, which holds more than one frame's fix.
+            if let Some((p, v)) = self.track.estimate(TRACK_MIN_UPDATES) {
+                let top = self.current.modes.first().map_or(0.0, |m| m.weight);
+                let near = self.current.modes.iter().position(|m| {
+                    (m.position - p).norm() <= self.params.mode_radius_m
+                        && m.weight >= TRACK_RIVAL_SHARE * top
+                });
+                match near {
+                    Some(k) if self.track.moving() => {
+                        self.current.modes.swap(0, k);
+                        self.current.position = p;
+                        self.current.covariance = self.current.modes[0].covariance;
+                        self.current.velocity = v;
+                    }
+                    Some(0) => self.current.velocity = v,
+                    _ => {}
+                }
+            }
+        }
         UpdateOutcome::Applied
     }
 
-    /// The belief in summary form: dominant mode, all significant modes, entropy.
+    /// The belief in summary form (dominant mode, all significant modes, entropy)
+    /// after the last applied update.
     pub fn estimate(&self) -> BallEstimate {
-        if self.relations_applied == 0 {
-            return BallEstimate::unavailable();
-        }
+        self.current.clone()
+    }
+
+    fn summarize(&self) -> BallEstimate {
         let (ws, vxs, vys) = (&self.ws, &self.vxs, &self.vys);
         ball_estimate(
             &self.xs,

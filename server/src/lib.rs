@@ -5,6 +5,7 @@
 //! `service` converts between protobuf messages and domain types; `server` runs it.
 
 pub mod ball_model;
+pub mod ball_track;
 pub mod belief_merge;
 pub mod config;
 pub mod entropy;
