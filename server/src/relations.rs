@@ -79,6 +79,11 @@ impl Relation {
     }
 }
 
+/// Vertices per chunk of the vectorized vertex search.
+const VERTEX_CHUNK: usize = 8;
+/// Offset that moves invalid and padding vertices out of every search, m.
+const FAR_M: f64 = 1e6;
+
 /// A sampled curve with possibly missing pieces (vertices outside the carpet), and
 /// optionally the unit view-ray direction of each vertex with the metric built from
 /// them by `prepare_metric`.
@@ -91,22 +96,41 @@ pub struct Polyline {
     pub uy: Vec<f64>,
     /// Per vertex, the quadratic form a·ex² + b·ex·ey + c·ey² of the Mahalanobis metric
     /// (σ along and across its ray), with invalid vertices moved far away, so the
-    /// vertex search runs without branches.
-    qa: Vec<f64>,
-    qb: Vec<f64>,
-    qc: Vec<f64>,
-    qx: Vec<f64>,
-    qy: Vec<f64>,
-    /// 1/σ² along and across the rays.
-    ia: f64,
-    ic: f64,
+    /// vertex search runs without branches. f32: the search only picks the vertex,
+    /// the distance itself is computed in f64.
+    qa: Vec<f32>,
+    qb: Vec<f32>,
+    qc: Vec<f32>,
+    qx: Vec<f32>,
+    qy: Vec<f32>,
+    /// Per vertex, the same form in f64 and the segment to the next vertex in it.
+    metric: Vec<VertexMetric>,
+}
+
+/// The Mahalanobis form of one vertex (a·ex² + b·ex·ey + c·ey²) and, measured in it,
+/// the segment to the next vertex: M·s, s·M·s and its inverse (0: no segment).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct VertexMetric {
+    a: f64,
+    b: f64,
+    c: f64,
+    msx: f64,
+    msy: f64,
+    ss: f64,
+    inv_ss: f64,
+}
+
+impl VertexMetric {
+    #[inline]
+    fn form(&self, ex: f64, ey: f64) -> f64 {
+        self.a * ex * ex + self.b * ex * ey + self.c * ey * ey
+    }
 }
 
 impl Polyline {
     /// Precomputes the per-vertex quadratic forms for `mahalanobis2` with these σ.
     pub fn prepare_metric(&mut self, along: f64, across: f64) {
         let (ia, ic) = (1.0 / (along * along), 1.0 / (across * across));
-        (self.ia, self.ic) = (ia, ic);
         let n = self.xs.len();
         (self.qa, self.qb, self.qc) = (
             Vec::with_capacity(n),
@@ -114,59 +138,99 @@ impl Polyline {
             Vec::with_capacity(n),
         );
         (self.qx, self.qy) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        self.metric = Vec::with_capacity(n);
         for i in 0..n {
             let (ux, uy) = (self.ux[i], self.uy[i]);
             // (e·u)²/σa² + (e×u)²/σc² expanded in ex, ey.
-            self.qa.push(ux * ux * ia + uy * uy * ic);
-            self.qb.push(2.0 * ux * uy * (ia - ic));
-            self.qc.push(uy * uy * ia + ux * ux * ic);
-            let far = if self.valid[i] { 0.0 } else { 1e6 };
-            self.qx.push(self.xs[i] + far);
-            self.qy.push(self.ys[i] + far);
+            let (a, b, c) = (
+                ux * ux * ia + uy * uy * ic,
+                2.0 * ux * uy * (ia - ic),
+                uy * uy * ia + ux * ux * ic,
+            );
+            let mut m = VertexMetric {
+                a,
+                b,
+                c,
+                ..Default::default()
+            };
+            if i + 1 < n && self.valid[i] && self.valid[i + 1] {
+                let (sx, sy) = (self.xs[i + 1] - self.xs[i], self.ys[i + 1] - self.ys[i]);
+                (m.msx, m.msy) = (a * sx + 0.5 * b * sy, 0.5 * b * sx + c * sy);
+                m.ss = sx * m.msx + sy * m.msy;
+                m.inv_ss = if m.ss > 0.0 { 1.0 / m.ss } else { 0.0 };
+            }
+            self.metric.push(m);
+            self.qa.push(a as f32);
+            self.qb.push(b as f32);
+            self.qc.push(c as f32);
+            let far = if self.valid[i] { 0.0 } else { FAR_M };
+            self.qx.push((self.xs[i] + far) as f32);
+            self.qy.push((self.ys[i] + far) as f32);
+        }
+        // Padding to whole chunks: far-away vertices that never win.
+        while self.qa.len() % VERTEX_CHUNK != 0 {
+            self.qa.push(1.0);
+            self.qb.push(0.0);
+            self.qc.push(1.0);
+            self.qx.push(FAR_M as f32);
+            self.qy.push(FAR_M as f32);
         }
     }
 
     /// Whether `prepare_metric` has run, so `mahalanobis2` can be used.
     pub fn has_metric(&self) -> bool {
-        !self.xs.is_empty() && self.qa.len() == self.xs.len()
+        !self.xs.is_empty() && self.metric.len() == self.xs.len()
     }
 
     /// Squared Mahalanobis distance from `p` to the curve in the metric of
     /// `prepare_metric`: the best vertex, then the exact minimum on the four segments
     /// around it (each measured in the metric of its start vertex).
     pub fn mahalanobis2(&self, p: Vec2) -> f64 {
-        let (ia, ic) = (self.ia, self.ic);
-        let mut best = f64::INFINITY;
-        let mut best_i = usize::MAX;
-        for i in 0..self.qa.len() {
-            let (ex, ey) = (p.x - self.qx[i], p.y - self.qy[i]);
-            let m = self.qa[i] * ex * ex + self.qb[i] * ex * ey + self.qc[i] * ey * ey;
-            if m < best {
-                best = m;
-                best_i = i;
+        let (px, py) = (p.x as f32, p.y as f32);
+        // Per lane of fixed-size chunks the best value and its chunk, updated without
+        // branches so the compiler vectorizes the search; then the best lane.
+        let mut lane_best = [f32::INFINITY; VERTEX_CHUNK];
+        let mut lane_chunk = [0u32; VERTEX_CHUNK];
+        let chunks = self
+            .qa
+            .chunks_exact(VERTEX_CHUNK)
+            .zip(self.qb.chunks_exact(VERTEX_CHUNK))
+            .zip(self.qc.chunks_exact(VERTEX_CHUNK))
+            .zip(self.qx.chunks_exact(VERTEX_CHUNK))
+            .zip(self.qy.chunks_exact(VERTEX_CHUNK));
+        for (c, ((((qa, qb), qc), qx), qy)) in chunks.enumerate() {
+            for k in 0..VERTEX_CHUNK {
+                let (ex, ey) = (px - qx[k], py - qy[k]);
+                let m = qa[k] * ex * ex + qb[k] * ex * ey + qc[k] * ey * ey;
+                let better = m < lane_best[k];
+                lane_best[k] = if better { m } else { lane_best[k] };
+                lane_chunk[k] = if better { c as u32 } else { lane_chunk[k] };
             }
         }
-        if best_i == usize::MAX || !self.valid[best_i] {
+        let mut best = f32::INFINITY;
+        let mut best_i = usize::MAX;
+        for k in 0..VERTEX_CHUNK {
+            if lane_best[k] < best {
+                best = lane_best[k];
+                best_i = lane_chunk[k] as usize * VERTEX_CHUNK + k;
+            }
+        }
+        if best_i >= self.xs.len() || !self.valid[best_i] {
             return f64::INFINITY;
         }
+        let m = &self.metric[best_i];
+        let mut best = m.form(p.x - self.xs[best_i], p.y - self.ys[best_i]);
+        // The segments around it, each in its start vertex's metric:
+        // |e − t·s|² = e·e − 2t·(e·s) + t²·(s·s), t clamped to the segment.
         for i in best_i.saturating_sub(2)..(best_i + 2).min(self.xs.len() - 1) {
-            let j = i + 1;
-            if !(self.valid[i] && self.valid[j]) {
+            let m = &self.metric[i];
+            if m.inv_ss == 0.0 {
                 continue;
             }
-            let (ux, uy) = (self.ux[i], self.uy[i]);
-            let inner = |x: (f64, f64), y: (f64, f64)| {
-                (x.0 * ux + x.1 * uy) * (y.0 * ux + y.1 * uy) * ia
-                    + (x.0 * uy - x.1 * ux) * (y.0 * uy - y.1 * ux) * ic
-            };
-            let e = (p.x - self.xs[i], p.y - self.ys[i]);
-            let sv = (self.xs[j] - self.xs[i], self.ys[j] - self.ys[i]);
-            let ss = inner(sv, sv);
-            if ss > 0.0 {
-                let t = (inner(e, sv) / ss).clamp(0.0, 1.0);
-                let d = (e.0 - t * sv.0, e.1 - t * sv.1);
-                best = best.min(inner(d, d));
-            }
+            let (ex, ey) = (p.x - self.xs[i], p.y - self.ys[i]);
+            let es = ex * m.msx + ey * m.msy;
+            let t = (es * m.inv_ss).clamp(0.0, 1.0);
+            best = best.min(m.form(ex, ey) - 2.0 * t * es + t * t * m.ss);
         }
         best
     }

@@ -33,6 +33,9 @@ pub fn gather(values: &mut Vec<f64>, picks: &[usize], scratch: &mut Vec<f64>) {
     std::mem::swap(values, scratch);
 }
 
+/// Likelihood ratios below e^this (≈ 1e-26) to the best particle count as zero.
+const NEGLIGIBLE_LOG_RATIO: f64 = -60.0;
+
 /// Multiplies normalized weights by the likelihoods exp(`log_w`) and renormalizes
 /// (uniform if everything underflowed). Returns the average likelihood per
 /// measurement, exp(log_w / `measurements`) averaged over particles, which is
@@ -45,7 +48,14 @@ pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
     let mut total = 0.0;
     for (w, &lw) in ws.iter_mut().zip(log_w) {
         sum_likelihood += (lw / per).exp();
-        *w *= (lw - max).exp();
+        // Far below the best particle the factor is nil; skipping exp there avoids
+        // libm's slow underflow path, which cost more than all other exp calls.
+        let d = lw - max;
+        *w *= if d > NEGLIGIBLE_LOG_RATIO {
+            d.exp()
+        } else {
+            0.0
+        };
         total += *w;
     }
     if total > 0.0 && total.is_finite() {
