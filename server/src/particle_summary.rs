@@ -51,16 +51,17 @@ pub fn ball_estimate(
     last_update_us: u64,
     velocity_of: impl FnOnce(&Mode) -> Vec2,
 ) -> BallEstimate {
-    let modes = find_modes(
+    let bins = CellBins::new(xs, ys, BALL_CELL_XY);
+    let modes = modes_in(
         xs,
         ys,
         ws,
-        BALL_CELL_XY,
+        &bins,
         mode_radius,
         MAX_BALL_MODES,
         mode_threshold,
     );
-    let entropy = entropy_bits(xs, ys, ws, BALL_CELL_XY);
+    let entropy = histogram_entropy_bits(bins.histogram(ws, |_| true));
     let (position, covariance, velocity) = match modes.first() {
         Some(m) => (m.mean, m.covariance, velocity_of(m)),
         None => {
@@ -87,14 +88,87 @@ fn cell_of(x: f64, y: f64, cell: f64) -> (i64, i64) {
     ((x / cell).floor() as i64, (y / cell).floor() as i64)
 }
 
+/// Largest bounding grid indexed directly; larger spreads fall back to hashing.
+const DENSE_MAX_CELLS: usize = 1 << 16;
+
+/// The histogram cell of every point as a compact bin index, computed once so the
+/// repeated histograms of the mode search and the entropy need no hashing.
+pub struct CellBins {
+    of_point: Vec<u32>,
+    cells: Vec<(i64, i64)>,
+    cell: f64,
+}
+
+impl CellBins {
+    pub fn new(xs: &[f64], ys: &[f64], cell: f64) -> Self {
+        let keys: Vec<(i64, i64)> = xs
+            .iter()
+            .zip(ys)
+            .map(|(&x, &y)| cell_of(x, y, cell))
+            .collect();
+        let (mut x0, mut x1, mut y0, mut y1) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
+        for &(kx, ky) in &keys {
+            (x0, x1, y0, y1) = (x0.min(kx), x1.max(kx), y0.min(ky), y1.max(ky));
+        }
+        let mut cells = Vec::new();
+        let mut of_point = Vec::with_capacity(keys.len());
+        let span = |a: i64, b: i64| usize::try_from(b.saturating_sub(a)).ok()?.checked_add(1);
+        let dense = match (span(x0, x1), span(y0, y1)) {
+            (Some(nx), Some(ny)) => nx
+                .checked_mul(ny)
+                .filter(|&c| c <= DENSE_MAX_CELLS)
+                .map(|c| (nx, c)),
+            _ => None,
+        };
+        if let Some((nx, count)) = dense {
+            let mut table = vec![u32::MAX; count];
+            for &(kx, ky) in &keys {
+                let slot = &mut table[(kx - x0) as usize + (ky - y0) as usize * nx];
+                if *slot == u32::MAX {
+                    *slot = cells.len() as u32;
+                    cells.push((kx, ky));
+                }
+                of_point.push(*slot);
+            }
+        } else {
+            let mut table: HashMap<(i64, i64), u32> = HashMap::default();
+            for &k in &keys {
+                let next = cells.len() as u32;
+                let bin = *table.entry(k).or_insert_with(|| {
+                    cells.push(k);
+                    next
+                });
+                of_point.push(bin);
+            }
+        }
+        Self {
+            of_point,
+            cells,
+            cell,
+        }
+    }
+
+    /// Weight per bin of the points `include` accepts.
+    pub fn histogram(&self, ws: &[f64], include: impl Fn(usize) -> bool) -> Vec<f64> {
+        let mut hist = vec![0.0; self.cells.len()];
+        for (i, (&bin, &w)) in self.of_point.iter().zip(ws).enumerate() {
+            if include(i) {
+                hist[bin as usize] += w;
+            }
+        }
+        hist
+    }
+
+    /// Centre of bin `bin`.
+    fn centre(&self, bin: usize) -> Vec2 {
+        let (cx, cy) = self.cells[bin];
+        Vec2::new((cx as f64 + 0.5) * self.cell, (cy as f64 + 0.5) * self.cell)
+    }
+}
+
 /// Histogram entropy (bits) of the points on square cells of side `cell`.
 pub fn entropy_bits(xs: &[f64], ys: &[f64], ws: &[f64], cell: f64) -> f64 {
-    let mut hist: HashMap<(i64, i64), f64> =
-        HashMap::with_capacity_and_hasher(xs.len(), Default::default());
-    for i in 0..xs.len() {
-        *hist.entry(cell_of(xs[i], ys[i], cell)).or_default() += ws[i];
-    }
-    histogram_entropy_bits(hist.into_values())
+    histogram_entropy_bits(CellBins::new(xs, ys, cell).histogram(ws, |_| true))
 }
 
 /// Up to `max_modes` modes, heaviest first. Each starts at the heaviest histogram cell
@@ -110,6 +184,19 @@ pub fn find_modes(
     max_modes: usize,
     min_weight: f64,
 ) -> Vec<Mode> {
+    let bins = CellBins::new(xs, ys, cell);
+    modes_in(xs, ys, ws, &bins, radius, max_modes, min_weight)
+}
+
+fn modes_in(
+    xs: &[f64],
+    ys: &[f64],
+    ws: &[f64],
+    bins: &CellBins,
+    radius: f64,
+    max_modes: usize,
+    min_weight: f64,
+) -> Vec<Mode> {
     let total: f64 = ws.iter().sum();
     if total <= 0.0 || xs.is_empty() {
         return Vec::new();
@@ -118,21 +205,15 @@ pub fn find_modes(
     let mut modes = Vec::new();
     let r2 = radius * radius;
     while modes.len() < max_modes {
-        let mut hist: HashMap<(i64, i64), f64> = HashMap::default();
-        let mut left = 0.0;
-        for i in 0..xs.len() {
-            if !assigned[i] {
-                *hist.entry(cell_of(xs[i], ys[i], cell)).or_default() += ws[i];
-                left += ws[i];
-            }
-        }
+        let hist = bins.histogram(ws, |i| !assigned[i]);
+        let left: f64 = hist.iter().sum();
         if left / total < min_weight {
             break;
         }
-        let Some((&(cx, cy), _)) = hist.iter().max_by(|a, b| a.1.total_cmp(b.1)) else {
+        let Some((densest, _)) = hist.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
             break;
         };
-        let mut centre = Vec2::new((cx as f64 + 0.5) * cell, (cy as f64 + 0.5) * cell);
+        let mut centre = bins.centre(densest);
         let mut members = Vec::new();
         for _ in 0..5 {
             members.clear();

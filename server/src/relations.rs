@@ -168,7 +168,7 @@ impl Polyline {
             self.qy.push((self.ys[i] + far) as f32);
         }
         // Padding to whole chunks: far-away vertices that never win.
-        while self.qa.len() % VERTEX_CHUNK != 0 {
+        while !self.qa.len().is_multiple_of(VERTEX_CHUNK) {
             self.qa.push(1.0);
             self.qb.push(0.0);
             self.qc.push(1.0);
