@@ -3,6 +3,7 @@
 //! the border-line vision).
 
 pub mod frames;
+pub mod lines;
 pub mod load;
 pub mod noise;
 

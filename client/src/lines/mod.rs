@@ -1,0 +1,13 @@
+//! Border-line vision of a robot with one frontal camera on a walled field (Marando,
+//! Piaggio & Scalzo): the camera model and its floor table, classified images, a
+//! renderer of the walled field, and the extractor of border-line segments.
+
+pub mod camera;
+pub mod extract;
+pub mod image;
+pub mod render;
+
+pub use camera::Camera;
+pub use extract::{ExtractParams, Extraction, Extractor, Rejection, Segment};
+pub use image::{Class, ClassImage};
+pub use render::Scene;
