@@ -176,7 +176,11 @@ mod tests {
         assert!(cam.floor_point(0.0, 120.0).is_none());
         let (x, y) = cam.floor_point(160.0, 120.0).unwrap();
         assert!((x - 0.6 / 31f64.to_radians().tan()).abs() < 1e-9 && y.abs() < 1e-9);
-        assert!((cam.bearing(160.0, 0.0) - (120.0f64 / 260.0).atan()).abs() < 0.05);
+        // The left edge of the centre row: the tilt shortens the ray's forward part.
+        let (_, b) = cam.undistort(160.0, 0.0);
+        let expected = (-b).atan2(31f64.to_radians().cos());
+        assert!((cam.bearing(160.0, 0.0) - expected).abs() < 1e-9);
+        assert!(expected > 0.4, "{expected}");
     }
 
     #[test]
