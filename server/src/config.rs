@@ -3,6 +3,7 @@
 use crate::ball_model::BallModelParams;
 use crate::field_map::FieldMap;
 use crate::ids::check_id;
+use crate::localizer::border_kalman::BorderKalmanParams;
 use crate::localizer::dead_reckoning::MotionNoise;
 use crate::localizer::mcl::MclParams;
 use crate::presets::{self, FOUR_LEGGED_2005};
@@ -96,6 +97,7 @@ pub struct ServerConfig {
     pub motion_noise: MotionNoise,
     pub ball_model: BallModelParams,
     pub mcl: MclParams,
+    pub border_kalman: BorderKalmanParams,
     /// Base seed of every filter's random generator (mixed with field and robot ids),
     /// so a run with the same frames gives the same estimates.
     pub seed: u64,
@@ -110,6 +112,7 @@ impl Default for ServerConfig {
             motion_noise: MotionNoise::default(),
             ball_model: BallModelParams::default(),
             mcl: MclParams::default(),
+            border_kalman: BorderKalmanParams::default(),
             seed: 0x10C05,
             fields: default_fields(),
         }
@@ -143,6 +146,7 @@ impl ServerConfig {
         self.motion_noise.validate()?;
         self.ball_model.validate()?;
         self.mcl.validate()?;
+        self.border_kalman.validate()?;
         let mut seen = HashSet::new();
         for f in &self.fields {
             check_id("fields.id", &f.id).map_err(|e| format!("{}: {}", e.field, e.reason))?;

@@ -108,6 +108,7 @@ impl Registry {
             motion_noise: self.config.motion_noise,
             ball_model: self.config.ball_model,
             mcl: self.config.mcl,
+            border_kalman: self.config.border_kalman,
             seed: crate::session::seed_for(self.config.seed, field_id),
             max_robots: limits.max_robots_per_field,
             max_percepts_per_frame: limits.max_percepts_per_frame,

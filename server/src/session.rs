@@ -10,7 +10,8 @@ use crate::field_map::FieldMap;
 use crate::frame_validation::validate_frame;
 use crate::geometry::{Pose2, Vec2};
 use crate::ids::check_id;
-use crate::localizer::dead_reckoning::{DeadReckoning, MotionNoise};
+use crate::localizer::border_kalman::{BorderKalman, BorderKalmanParams, BorderUpdate};
+use crate::localizer::dead_reckoning::MotionNoise;
 use crate::localizer::mcl::{Mcl, MclParams};
 use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, SelfLocalizer};
 use crate::particle_summary::strided;
@@ -41,6 +42,7 @@ pub struct SessionSettings {
     pub motion_noise: MotionNoise,
     pub ball_model: BallModelParams,
     pub mcl: MclParams,
+    pub border_kalman: BorderKalmanParams,
     /// Seeds every random generator of the session (with the field and robot ids).
     pub seed: u64,
     pub max_robots: usize,
@@ -188,12 +190,19 @@ impl FieldSession {
                 seed_for(self.settings.seed, robot_id),
                 initial,
             )),
-            // The border-line Kalman filter is not built yet: odometry only.
-            LocalizerKind::BorderKalman => Box::new(DeadReckoning::new(
-                self.map.carpet,
-                self.settings.motion_noise,
-                initial,
-            )),
+            LocalizerKind::BorderKalman | LocalizerKind::BorderFixedGain => {
+                Box::new(BorderKalman::new(
+                    &self.map,
+                    self.settings.border_kalman,
+                    if kind == LocalizerKind::BorderKalman {
+                        BorderUpdate::Ekf
+                    } else {
+                        BorderUpdate::FixedGain
+                    },
+                    self.settings.motion_noise,
+                    initial,
+                ))
+            }
         }
     }
 
@@ -465,6 +474,7 @@ mod tests {
                 motion_noise: MotionNoise::default(),
                 ball_model: BallModelParams::default(),
                 mcl: MclParams::default(),
+                border_kalman: BorderKalmanParams::default(),
                 seed: 1,
                 max_robots: 2,
                 max_percepts_per_frame: 8,

@@ -82,76 +82,88 @@ impl DeadReckoning {
         s.reset(initial);
         s
     }
+}
 
-    /// Covariance of a uniform belief over the carpet and all headings.
-    fn uniform_covariance(&self) -> Matrix3<f64> {
-        Matrix3::from_diagonal(&Vector3::new(
-            self.carpet.width().powi(2) / 12.0,
-            self.carpet.height().powi(2) / 12.0,
-            (2.0 * PI).powi(2) / 12.0,
-        ))
+/// Pushes a Gaussian pose belief through one odometry step (EKF prediction): the
+/// motion model every localizer shares.
+pub fn predict_gaussian(
+    pose: &mut Pose2,
+    cov: &mut Matrix3<f64>,
+    odo: &Odometry,
+    noise: &MotionNoise,
+) {
+    let (s, c) = pose.theta.sin_cos();
+    // Jacobians of pose.moved(odo) with respect to the pose and to the odometry.
+    let f = Matrix3::new(
+        1.0,
+        0.0,
+        -s * odo.dx - c * odo.dy,
+        0.0,
+        1.0,
+        c * odo.dx - s * odo.dy,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let g = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+    let (sigma_t, sigma_r) = noise.sigmas(odo);
+    let q = Matrix3::from_diagonal(&Vector3::new(
+        sigma_t * sigma_t,
+        sigma_t * sigma_t,
+        sigma_r * sigma_r,
+    ));
+    *cov = f * *cov * f.transpose() + g * q * g.transpose();
+    *pose = pose.moved(odo);
+}
+
+/// The Gaussian belief a given pose with its σ starts.
+pub fn gaussian_belief(p: &PoseWithSigma) -> (Pose2, Matrix3<f64>) {
+    let v = p.sigma_xy * p.sigma_xy;
+    (
+        p.pose,
+        Matrix3::from_diagonal(&Vector3::new(v, v, p.sigma_theta * p.sigma_theta)),
+    )
+}
+
+/// The estimate of a Gaussian belief, or of "anywhere on the carpet" without one.
+pub fn gaussian_estimate(belief: Option<&(Pose2, Matrix3<f64>)>, carpet: &Rect) -> PoseEstimate {
+    let area = carpet.width() * carpet.height();
+    match belief {
+        Some((pose, cov)) => PoseEstimate {
+            pose: *pose,
+            covariance: *cov,
+            entropy_bits: pose_gaussian_entropy_bits(cov, area),
+            quality: Quality::from_covariance(cov),
+        },
+        None => {
+            let c = carpet.centre();
+            PoseEstimate {
+                pose: Pose2::new(c.x, c.y, 0.0),
+                covariance: Matrix3::from_diagonal(&Vector3::new(
+                    carpet.width().powi(2) / 12.0,
+                    carpet.height().powi(2) / 12.0,
+                    (2.0 * PI).powi(2) / 12.0,
+                )),
+                entropy_bits: uniform_pose_entropy_bits(area),
+                quality: Quality::Unknown,
+            }
+        }
     }
 }
 
 impl SelfLocalizer for DeadReckoning {
     fn apply(&mut self, frame: &Frame, _ctx: &FrameContext<'_>) {
-        let Some((pose, cov)) = self.belief.as_mut() else {
-            return;
-        };
-        let odo = &frame.odometry;
-        let (s, c) = pose.theta.sin_cos();
-        // Jacobians of pose.moved(odo) with respect to the pose and to the odometry.
-        let f = Matrix3::new(
-            1.0,
-            0.0,
-            -s * odo.dx - c * odo.dy,
-            0.0,
-            1.0,
-            c * odo.dx - s * odo.dy,
-            0.0,
-            0.0,
-            1.0,
-        );
-        let g = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
-        let (sigma_t, sigma_r) = self.noise.sigmas(odo);
-        let q = Matrix3::from_diagonal(&Vector3::new(
-            sigma_t * sigma_t,
-            sigma_t * sigma_t,
-            sigma_r * sigma_r,
-        ));
-        *cov = f * *cov * f.transpose() + g * q * g.transpose();
-        *pose = pose.moved(odo);
-    }
-
-    fn estimate(&self) -> PoseEstimate {
-        let area = self.carpet.width() * self.carpet.height();
-        match &self.belief {
-            Some((pose, cov)) => PoseEstimate {
-                pose: *pose,
-                covariance: *cov,
-                entropy_bits: pose_gaussian_entropy_bits(cov, area),
-                quality: Quality::from_covariance(cov),
-            },
-            None => {
-                let c = self.carpet.centre();
-                PoseEstimate {
-                    pose: Pose2::new(c.x, c.y, 0.0),
-                    covariance: self.uniform_covariance(),
-                    entropy_bits: uniform_pose_entropy_bits(area),
-                    quality: Quality::Unknown,
-                }
-            }
+        if let Some((pose, cov)) = self.belief.as_mut() {
+            predict_gaussian(pose, cov, &frame.odometry, &self.noise);
         }
     }
 
+    fn estimate(&self) -> PoseEstimate {
+        gaussian_estimate(self.belief.as_ref(), &self.carpet)
+    }
+
     fn reset(&mut self, pose: Option<PoseWithSigma>) {
-        self.belief = pose.map(|p| {
-            let v = p.sigma_xy * p.sigma_xy;
-            (
-                p.pose,
-                Matrix3::from_diagonal(&Vector3::new(v, v, p.sigma_theta * p.sigma_theta)),
-            )
-        });
+        self.belief = pose.as_ref().map(gaussian_belief);
     }
 }
 

@@ -1,5 +1,6 @@
 //! Self-localizers: one per robot, chosen at registration.
 
+pub mod border_kalman;
 pub mod dead_reckoning;
 pub mod mcl;
 
@@ -14,8 +15,10 @@ use crate::sensor_model::SensorModel;
 pub enum LocalizerKind {
     /// Monte-Carlo localization from flags, goals and the modeled ball.
     Mcl,
-    /// Kalman filter on border lines.
+    /// Kalman filter (EKF) on border lines.
     BorderKalman,
+    /// Border lines with the paper's fixed gains.
+    BorderFixedGain,
 }
 
 /// A pose with its standard deviations, to start or reset a localizer.

@@ -191,6 +191,7 @@ pub fn localizer_from_proto(v: i32) -> Result<LocalizerKind, LocusError> {
     match pb::LocalizerKind::try_from(v).map_err(|_| unknown_enum("localizer", v))? {
         pb::LocalizerKind::Unspecified | pb::LocalizerKind::Mcl => Ok(LocalizerKind::Mcl),
         pb::LocalizerKind::BorderKalman => Ok(LocalizerKind::BorderKalman),
+        pb::LocalizerKind::BorderFixedGain => Ok(LocalizerKind::BorderFixedGain),
     }
 }
 
@@ -198,6 +199,7 @@ pub fn localizer_to_proto(k: LocalizerKind) -> i32 {
     (match k {
         LocalizerKind::Mcl => pb::LocalizerKind::Mcl,
         LocalizerKind::BorderKalman => pb::LocalizerKind::BorderKalman,
+        LocalizerKind::BorderFixedGain => pb::LocalizerKind::BorderFixedGain,
     }) as i32
 }
 
