@@ -62,7 +62,7 @@ impl Default for ExtractParams {
             min_points: 10,
             max_slope: 3.0,
             min_length_m: 0.4,
-            max_range_m: 3.5,
+            max_range_m: 4.5,
             right_angle_tolerance_rad: 10f64.to_radians(),
             merge_angle_rad: 3f64.to_radians(),
             merge_offset_m: 0.06,

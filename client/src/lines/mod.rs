@@ -3,9 +3,12 @@
 //! renderer of the walled field, and the extractor of border-line segments.
 
 pub mod camera;
+pub mod drive;
 pub mod extract;
 pub mod image;
+pub mod percepts;
 pub mod render;
+pub mod run;
 
 pub use camera::Camera;
 pub use extract::{ExtractParams, Extraction, Extractor, Rejection, Segment};

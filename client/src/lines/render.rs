@@ -2,7 +2,7 @@
 //! walls with writing on them, goal boxes, and pixel noise — so the simulator and the
 //! tests feed the extractor real pixels rather than ready-made segments.
 
-use super::camera::Camera;
+use super::camera::{Camera, Ray};
 use super::image::{Class, ClassImage};
 use crate::frames::Pose;
 use crate::proto;
@@ -212,13 +212,26 @@ impl Scene {
         noise: f64,
         rng: &mut impl Rng,
     ) -> ClassImage {
-        let mut img = ClassImage::new(camera.width, camera.height);
+        self.render_with(&RayTable::new(camera, 1), pose, noise, rng)
+    }
+
+    /// `render` through precomputed rays, drawing only the table's columns (the others
+    /// stay `Other`): what the simulator uses for every frame.
+    pub fn render_with(
+        &self,
+        rays: &RayTable,
+        pose: &Pose,
+        noise: f64,
+        rng: &mut impl Rng,
+    ) -> ClassImage {
+        let cam = &rays.camera;
+        let mut img = ClassImage::new(cam.width, cam.height);
         let (s, c) = pose.theta.sin_cos();
-        let origin = [pose.x, pose.y, camera.height_m];
+        let origin = [pose.x, pose.y, cam.height_m];
         const NOISE_CLASSES: [Class; 4] = [Class::Other, Class::Green, Class::White, Class::Black];
-        for v in 0..camera.height {
-            for u in 0..camera.width {
-                let r = camera.ray(u as f64 + 0.5, v as f64 + 0.5);
+        for (k, &v) in rays.columns.iter().enumerate() {
+            for u in 0..cam.width {
+                let r = rays.rays[k * cam.width + u];
                 let dir = [c * r[0] - s * r[1], s * r[0] + c * r[1], r[2]];
                 let mut class = self.trace(origin, dir);
                 if noise > 0.0 && rng.random::<f64>() < noise {
@@ -228,6 +241,32 @@ impl Scene {
             }
         }
         img
+    }
+}
+
+/// The viewing ray of every pixel centre in every `step`-th column of a camera, so
+/// rendering many frames does not invert the lens distortion per pixel each time.
+#[derive(Debug, Clone)]
+pub struct RayTable {
+    camera: Camera,
+    columns: Vec<usize>,
+    rays: Vec<Ray>,
+}
+
+impl RayTable {
+    pub fn new(camera: &Camera, step: usize) -> Self {
+        let columns: Vec<usize> = (0..camera.height).step_by(step.max(1)).collect();
+        let mut rays = Vec::with_capacity(columns.len() * camera.width);
+        for &v in &columns {
+            for u in 0..camera.width {
+                rays.push(camera.ray(u as f64 + 0.5, v as f64 + 0.5));
+            }
+        }
+        Self {
+            camera: *camera,
+            columns,
+            rays,
+        }
     }
 }
 
