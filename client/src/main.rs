@@ -4,7 +4,10 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use locus_client::LocusClient;
 use locus_client::load::{LoadConfig, run_load};
+use std::path::PathBuf;
 use std::time::Duration;
+
+mod commands;
 
 /// Command-line client of the Locus localization server.
 #[derive(Debug, Parser)]
@@ -31,6 +34,53 @@ enum Command {
         /// Field id.
         #[arg(default_value = "default")]
         field_id: String,
+    },
+    /// Create a field from a preset (four-legged-2005, middle-size-2001).
+    CreateField {
+        field_id: String,
+        #[arg(long, default_value = "four-legged-2005")]
+        preset: String,
+        /// Ball fusion: relations (percept relations) or merge (belief merge).
+        #[arg(long, default_value = "relations", value_parser = ["relations", "merge"])]
+        ball_fusion: String,
+    },
+    /// Delete a field and its robots.
+    DeleteField { field_id: String },
+    /// Draw what the border-line camera sees from a pose on a walled field (PNG or PPM
+    /// by the extension of --out).
+    Render {
+        /// A field with walls.
+        #[arg(long, default_value = "walled")]
+        field: String,
+        /// Robot pose: x, y (m), θ (rad), field frame.
+        #[arg(long, allow_hyphen_values = true)]
+        x: f64,
+        #[arg(long, allow_hyphen_values = true)]
+        y: f64,
+        #[arg(long, allow_hyphen_values = true, default_value_t = 0.0)]
+        theta: f64,
+        /// Share of pixels replaced by random classes.
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Camera model (TOML with height_m, tilt_rad, focal_px, k1, width, height);
+        /// default: 0.6 m high, 31° down, 260 px, k1 = −0.12, 320 × 240.
+        #[arg(long)]
+        camera: Option<PathBuf>,
+        #[arg(long, default_value = "view.png")]
+        out: PathBuf,
+    },
+    /// Extract the border lines of a colour-classified picture (PNG or PPM, drawn in
+    /// the class colours `locus render` uses): segments in the robot frame and the
+    /// bearing of a visible goal.
+    Lines {
+        image: PathBuf,
+        #[arg(long)]
+        camera: Option<PathBuf>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
     },
     /// Show the robots and the ball of one field.
     World {
@@ -118,6 +168,48 @@ async fn main() -> anyhow::Result<()> {
                 );
             }
             println!("  walls  {}", map.walls.len());
+        }
+        Command::CreateField {
+            field_id,
+            preset,
+            ball_fusion,
+        } => {
+            let mut client = LocusClient::connect(&cli.server, timeout).await?;
+            let mode = if ball_fusion == "merge" {
+                locus_client::proto::BallFusionMode::BeliefMerge
+            } else {
+                locus_client::proto::BallFusionMode::PerceptRelations
+            };
+            client.create_field(&field_id, &preset, mode).await?;
+            println!("created field {field_id} ({preset})");
+        }
+        Command::DeleteField { field_id } => {
+            let mut client = LocusClient::connect(&cli.server, timeout).await?;
+            client.delete_field(&field_id).await?;
+            println!("deleted field {field_id}");
+        }
+        Command::Render {
+            field,
+            x,
+            y,
+            theta,
+            noise,
+            seed,
+            camera,
+            out,
+        } => {
+            let cam = commands::lines::camera(camera.as_deref())?;
+            let mut client = LocusClient::connect(&cli.server, timeout).await?;
+            let pose = locus_client::frames::Pose { x, y, theta };
+            commands::lines::render(&mut client, &field, pose, noise, seed, cam, &out).await?;
+        }
+        Command::Lines {
+            image,
+            camera,
+            json,
+        } => {
+            let cam = commands::lines::camera(camera.as_deref())?;
+            commands::lines::lines(&image, cam, json)?;
         }
         Command::World { field_id } => {
             let mut client = LocusClient::connect(&cli.server, timeout).await?;
