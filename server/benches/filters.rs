@@ -6,10 +6,11 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use locus_server::ball_model::{BallModel, BallModelParams};
 use locus_server::estimate::{BallEstimate, BallMode};
 use locus_server::geometry::{Odometry, Pose2, Vec2, normalize_angle};
+use locus_server::localizer::border_kalman::{BorderKalman, BorderKalmanParams, BorderUpdate};
 use locus_server::localizer::dead_reckoning::MotionNoise;
 use locus_server::localizer::mcl::{Mcl, MclParams};
 use locus_server::localizer::{FrameContext, PoseWithSigma, SelfLocalizer};
-use locus_server::percepts::{BallPercept, FlagPercept, Frame, GoalPercept};
+use locus_server::percepts::{BallPercept, FlagPercept, Frame, GoalPercept, LineSegment};
 use locus_server::presets::four_legged_2005;
 use locus_server::relations::{Relation, flag_ball_relation, goal_ball_relation};
 use locus_server::sensor_model::SensorModel;
@@ -140,5 +141,56 @@ fn mcl(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, ball_model, mcl);
+/// One border-line update: odometry, two wall lines, EKF and the fixed-gain rule.
+fn border_kalman(c: &mut Criterion) {
+    let map = locus_server::presets::middle_size_2001();
+    let sm = SensorModel::default();
+    let truth = Pose2::new(3.0, 1.4, 0.6);
+    let seen = |a: (f64, f64), b: (f64, f64)| LineSegment {
+        start: truth.to_robot(Vec2::new(a.0, a.1)),
+        end: truth.to_robot(Vec2::new(b.0, b.1)),
+    };
+    let frame = Frame {
+        sequence: 1,
+        odometry: Odometry {
+            dx: 0.05,
+            dy: 0.0,
+            dtheta: 0.01,
+        },
+        border_lines: vec![seen((4.5, 0.8), (4.5, 2.0)), seen((3.6, 2.5), (4.3, 2.5))],
+        ..Default::default()
+    };
+    let ball = BallEstimate::unavailable();
+    let ctx = FrameContext {
+        map: &map,
+        sensor_model: &sm,
+        ball: &ball,
+    };
+    for (name, update) in [("ekf", BorderUpdate::Ekf), ("fixed gain", BorderUpdate::FixedGain)] {
+        let mut f = BorderKalman::new(
+            &map,
+            BorderKalmanParams::default(),
+            update,
+            MotionNoise::default(),
+            Some(PoseWithSigma {
+                pose: truth,
+                sigma_xy: 0.05,
+                sigma_theta: 0.05,
+            }),
+        );
+        c.bench_function(&format!("border update ({name}), two lines"), |b| {
+            b.iter(|| {
+                f.apply(black_box(&frame), &ctx);
+                // Undo the motion so the filter stays where the lines are.
+                f.reset(Some(PoseWithSigma {
+                    pose: truth,
+                    sigma_xy: 0.05,
+                    sigma_theta: 0.05,
+                }));
+            })
+        });
+    }
+}
+
+criterion_group!(benches, ball_model, mcl, border_kalman);
 criterion_main!(benches);
