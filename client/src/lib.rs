@@ -46,6 +46,8 @@ pub struct RobotSpec {
     pub team: String,
     pub localizer: proto::LocalizerKind,
     pub initial_pose: Option<proto::PoseWithSigma>,
+    /// MCL only: never use the field's modeled ball (with/without comparisons).
+    pub ignore_modeled_ball: bool,
 }
 
 /// A typed client; cheap to clone (clones share one HTTP/2 connection).
@@ -152,6 +154,7 @@ impl LocusClient {
             team: spec.team.clone(),
             localizer: spec.localizer as i32,
             initial_pose: spec.initial_pose,
+            ignore_modeled_ball: spec.ignore_modeled_ball,
         };
         let resp = self.inner.register_robot(req).await?.into_inner();
         resp.robot

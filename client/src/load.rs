@@ -166,6 +166,7 @@ pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
                     team: "load".into(),
                     localizer: proto::LocalizerKind::Mcl,
                     initial_pose: None,
+                    ignore_modeled_ball: false,
                 })
                 .await?;
         }

@@ -166,7 +166,10 @@ fn border_kalman(c: &mut Criterion) {
         sensor_model: &sm,
         ball: &ball,
     };
-    for (name, update) in [("ekf", BorderUpdate::Ekf), ("fixed gain", BorderUpdate::FixedGain)] {
+    for (name, update) in [
+        ("ekf", BorderUpdate::Ekf),
+        ("fixed gain", BorderUpdate::FixedGain),
+    ] {
         let mut f = BorderKalman::new(
             &map,
             BorderKalmanParams::default(),

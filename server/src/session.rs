@@ -49,6 +49,25 @@ pub struct SessionSettings {
     pub max_percepts_per_frame: usize,
 }
 
+/// How a robot's localizer is set up at registration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotSetup {
+    pub kind: LocalizerKind,
+    pub initial: Option<PoseWithSigma>,
+    /// MCL never uses the modeled ball (for with/without comparisons).
+    pub ignore_modeled_ball: bool,
+}
+
+impl RobotSetup {
+    pub fn new(kind: LocalizerKind, initial: Option<PoseWithSigma>) -> Self {
+        Self {
+            kind,
+            initial,
+            ignore_modeled_ball: false,
+        }
+    }
+}
+
 struct RobotSession {
     team: String,
     kind: LocalizerKind,
@@ -181,10 +200,14 @@ impl FieldSession {
         robot_id: &str,
         kind: LocalizerKind,
         initial: Option<PoseWithSigma>,
+        ignore_modeled_ball: bool,
     ) -> Box<dyn SelfLocalizer> {
         match kind {
             LocalizerKind::Mcl => Box::new(Mcl::new(
-                self.settings.mcl,
+                MclParams {
+                    use_modeled_ball: self.settings.mcl.use_modeled_ball && !ignore_modeled_ball,
+                    ..self.settings.mcl
+                },
                 self.settings.motion_noise,
                 self.map.carpet,
                 seed_for(self.settings.seed, robot_id),
@@ -227,9 +250,13 @@ impl FieldSession {
         &mut self,
         robot_id: &str,
         team: &str,
-        kind: LocalizerKind,
-        initial: Option<PoseWithSigma>,
+        setup: RobotSetup,
     ) -> Result<RobotSnapshot, LocusError> {
+        let RobotSetup {
+            kind,
+            initial,
+            ignore_modeled_ball,
+        } = setup;
         check_id("robot_id", robot_id)?;
         if !team.is_empty() {
             check_id("team", team)?;
@@ -248,7 +275,7 @@ impl FieldSession {
                 self.settings.max_robots
             )));
         }
-        let localizer = self.make_localizer(robot_id, kind, initial);
+        let localizer = self.make_localizer(robot_id, kind, initial, ignore_modeled_ball);
         let robot = RobotSession {
             ego_ball: EgoBall::default(),
             team: team.to_string(),
@@ -493,9 +520,10 @@ mod tests {
     #[test]
     fn frames_move_the_robot_and_list_teammates() {
         let mut s = session();
-        s.register("a", "blue", LocalizerKind::Mcl, start())
+        s.register("a", "blue", RobotSetup::new(LocalizerKind::Mcl, start()))
             .unwrap();
-        s.register("b", "blue", LocalizerKind::Mcl, None).unwrap();
+        s.register("b", "blue", RobotSetup::new(LocalizerKind::Mcl, None))
+            .unwrap();
         let frame = FrameInput {
             sequence: 1,
             odometry: Odometry {
@@ -515,7 +543,8 @@ mod tests {
     #[test]
     fn rejected_frames_and_requests_change_nothing() {
         let mut s = session();
-        s.register("a", "", LocalizerKind::Mcl, start()).unwrap();
+        s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, start()))
+            .unwrap();
         let good = FrameInput {
             sequence: 5,
             capture_time_us: 100,
@@ -541,12 +570,13 @@ mod tests {
         assert_eq!(s.world(0), before);
 
         assert!(matches!(
-            s.register("a", "", LocalizerKind::Mcl, None),
+            s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, None)),
             Err(LocusError::AlreadyExists(_))
         ));
-        s.register("b", "", LocalizerKind::Mcl, None).unwrap();
+        s.register("b", "", RobotSetup::new(LocalizerKind::Mcl, None))
+            .unwrap();
         assert!(matches!(
-            s.register("c", "", LocalizerKind::Mcl, None),
+            s.register("c", "", RobotSetup::new(LocalizerKind::Mcl, None)),
             Err(LocusError::ResourceExhausted(_))
         ));
         assert!(matches!(

@@ -39,6 +39,7 @@ fn robot(field: &str, id: &str, team: &str, pose: Option<proto::PoseWithSigma>) 
         team: team.into(),
         localizer: proto::LocalizerKind::Mcl,
         initial_pose: pose,
+        ignore_modeled_ball: false,
     }
 }
 

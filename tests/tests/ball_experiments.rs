@@ -48,6 +48,7 @@ async fn run(viewers: &[Viewer], ball: (f64, f64), frames: u64, seed: u64) -> Ou
                 team: "blue".into(),
                 localizer: proto::LocalizerKind::Mcl,
                 initial_pose: None,
+                ignore_modeled_ball: false,
             })
             .await
             .unwrap();

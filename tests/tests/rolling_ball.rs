@@ -67,6 +67,7 @@ async fn rolling_ball_velocity_and_position() {
                 sigma_xy: 0.05,
                 sigma_theta: 0.05,
             }),
+            ignore_modeled_ball: false,
         })
         .await
         .unwrap();

@@ -22,6 +22,7 @@ fn register(field: &str, id: &str) -> RobotSpec {
         team: "blue".into(),
         localizer: proto::LocalizerKind::Mcl,
         initial_pose: None,
+        ignore_modeled_ball: false,
     }
 }
 

@@ -141,6 +141,7 @@ pub async fn run_border(
                     sigma_xy: 0.05,
                     sigma_theta: 0.05,
                 }),
+                ignore_modeled_ball: false,
             })
             .await?;
         streams.push(client.open_frame_stream().await?);

@@ -7,6 +7,7 @@ pub mod status;
 use crate::error::LocusError;
 use crate::ids::check_id;
 use crate::registry::{FieldHandle, MapSource, Registry};
+use crate::session::RobotSetup;
 use convert::*;
 use locus_proto::v1 as pb;
 use locus_proto::v1::localization_server::Localization;
@@ -176,7 +177,17 @@ impl Localization for LocalizationService {
             .transpose()
             .map_err(to_status)?;
         let robot = handle
-            .with_session(|s| s.register(&req.robot_id, &req.team, kind, initial))
+            .with_session(|s| {
+                s.register(
+                    &req.robot_id,
+                    &req.team,
+                    RobotSetup {
+                        kind,
+                        initial,
+                        ignore_modeled_ball: req.ignore_modeled_ball,
+                    },
+                )
+            })
             .map_err(to_status)?;
         info!(field_id = %handle.id, robot_id = %req.robot_id, ?kind, "robot registered");
         Ok(Response::new(pb::RegisterRobotResponse {
