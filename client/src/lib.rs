@@ -6,6 +6,7 @@ pub mod frames;
 pub mod lines;
 pub mod load;
 pub mod noise;
+pub mod sim;
 
 pub use locus_proto::v1 as proto;
 
@@ -34,6 +35,8 @@ pub enum ClientError {
     ConnectTimeout { url: String, timeout: Duration },
     #[error("the frame stream is closed")]
     StreamClosed,
+    #[error("{0}")]
+    Invalid(String),
     #[error(transparent)]
     Status(#[from] tonic::Status),
 }

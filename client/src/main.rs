@@ -82,6 +82,9 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Simulated robots driving the server: scenarios, accuracy report, plots; or
+    /// `sim calibrate` to measure the sensor model.
+    Sim(commands::sim::SimArgs),
     /// Show the robots and the ball of one field.
     World {
         /// Field id.
@@ -211,6 +214,7 @@ async fn main() -> anyhow::Result<()> {
             let cam = commands::lines::camera(camera.as_deref())?;
             commands::lines::lines(&image, cam, json)?;
         }
+        Command::Sim(args) => commands::sim::sim(&cli.server, args).await?,
         Command::World { field_id } => {
             let mut client = LocusClient::connect(&cli.server, timeout).await?;
             let w = client.get_world(&field_id, 0).await?;

@@ -1,3 +1,4 @@
 //! Subcommands of the `locus` binary that need more than a few lines.
 
 pub mod lines;
+pub mod sim;

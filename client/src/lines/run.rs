@@ -61,8 +61,8 @@ impl BorderRun {
 /// One method's errors over the run.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PoseTrack {
-    /// (time s, position error m, heading error rad) per frame.
-    pub errors: Vec<(f64, f64, f64)>,
+    /// (time s, position error m, heading error rad, pose entropy bits) per frame.
+    pub errors: Vec<(f64, f64, f64, f64)>,
     /// Over the frames outside the recovery windows (from each crash until recovered).
     pub rmse_m: f64,
     pub heading_rmse_rad: f64,
@@ -178,6 +178,7 @@ pub async fn run_border(
                 step.time_s,
                 (est.x - step.truth.x).hypot(est.y - step.truth.y),
                 normalize(est.theta - step.truth.theta).abs(),
+                entropy,
             ));
         }
     }
@@ -188,7 +189,7 @@ pub async fn run_border(
         client.unregister_robot(&run.field_id, id).await?;
     }
     let summarize =
-        |errors: Vec<(f64, f64, f64)>, entropy: f64| summarize(errors, entropy, &steps, run);
+        |errors: Vec<(f64, f64, f64, f64)>, entropy: f64| summarize(errors, entropy, &steps, run);
     let mut tracks = tracks.into_iter();
     Ok(BorderReport {
         ekf: summarize(tracks.next().unwrap_or_default(), entropies[0]),
@@ -199,12 +200,12 @@ pub async fn run_border(
 }
 
 fn summarize(
-    errors: Vec<(f64, f64, f64)>,
+    errors: Vec<(f64, f64, f64, f64)>,
     entropy: f64,
     steps: &[DriveStep],
     run: &BorderRun,
 ) -> PoseTrack {
-    let ok = |e: &(f64, f64, f64)| e.1 <= run.recovered_m && e.2 <= run.recovered_rad;
+    let ok = |e: &(f64, f64, f64, f64)| e.1 <= run.recovered_m && e.2 <= run.recovered_rad;
     let mut recovery_s = Vec::new();
     let mut excluded = vec![false; errors.len()];
     for (k, step) in steps.iter().enumerate() {
@@ -216,7 +217,7 @@ fn summarize(
         excluded[k..until].iter_mut().for_each(|x| *x = true);
         recovery_s.push(back.map(|j| errors[j].0 - step.time_s));
     }
-    let kept: Vec<&(f64, f64, f64)> = errors
+    let kept: Vec<&(f64, f64, f64, f64)> = errors
         .iter()
         .zip(&excluded)
         .filter(|(_, x)| !**x)

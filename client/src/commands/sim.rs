@@ -1,0 +1,144 @@
+//! `locus sim`: run a scenario and report, or calibrate the sensor model.
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use locus_client::noise::NoiseModel;
+use locus_client::sim::calibrate::{calibrate, to_toml};
+use locus_client::sim::plot::write_plots;
+use locus_client::sim::report::{print_table, write_csv};
+use locus_client::sim::scenarios::Scenario;
+use locus_client::sim::{SimOptions, run};
+use std::path::PathBuf;
+
+/// Simulated robots against the server: a scenario, a report, plots.
+#[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct SimArgs {
+    #[command(subcommand)]
+    pub action: Option<SimAction>,
+    /// What to simulate. Each named scenario creates the fields it needs (with their
+    /// preset and ball-fusion mode) and deletes them afterwards; `free` runs robots on
+    /// the existing field given by --field.
+    #[arg(value_enum, default_value = "free")]
+    pub scenario: Scenario,
+    /// Field for the free scenario.
+    #[arg(long, default_value = "default")]
+    pub field: String,
+    /// Robots for the free and match scenarios (default 4 and 5).
+    #[arg(long)]
+    pub robots: Option<usize>,
+    /// Simulated seconds (default per scenario: experiments 2–3 s, match/free 20 s,
+    /// kidnap 10 s, border 120 s).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Frames per second per robot (default 30; border 10).
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// Pace frames to the wall clock instead of sending them as fast as the server
+    /// answers (lockstep).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Probability that a frame is dropped (its odometry goes with the next one).
+    #[arg(long, default_value_t = 0.0)]
+    pub drop: f64,
+    /// Probability that a frame is delayed until the robot's next capture time.
+    #[arg(long, default_value_t = 0.0)]
+    pub delay: f64,
+    /// Seed of every random choice: the same seed gives the same run.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print the report as one JSON object (documented in the README).
+    #[arg(long)]
+    pub json: bool,
+    /// Write the time series as CSV files (ball.csv, robots.csv) into this directory.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// Write PNG and SVG plots of error and entropy over time into this directory.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SimAction {
+    /// Measure the σ of single percepts and of percept relations from simulated
+    /// frames (as the paper's Table 1) and write them as a server config file.
+    Calibrate {
+        /// Simulated images to measure.
+        #[arg(long, default_value_t = 50_000)]
+        frames: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output file (load it with `locus-server --config FILE`).
+        #[arg(long, default_value = "sensor-model.toml")]
+        out: PathBuf,
+    },
+}
+
+pub async fn sim(server: &str, a: SimArgs) -> anyhow::Result<()> {
+    if let Some(SimAction::Calibrate { frames, seed, out }) = a.action {
+        anyhow::ensure!(frames >= 100, "--frames must be at least 100");
+        let c = calibrate(NoiseModel::default(), frames, seed);
+        std::fs::write(&out, to_toml(&c, frames, seed))
+            .with_context(|| format!("writing {}", out.display()))?;
+        for (name, s) in [
+            ("ball", c.ball),
+            ("flag", c.flag),
+            ("goal", c.goal),
+            ("flag-ball", c.flag_ball),
+            ("goal-ball", c.goal_ball),
+        ] {
+            println!(
+                "{name:<10} distance σ {:.4} m at {:.2} m, angle σ {:.4} rad ({} samples)",
+                s.distance_sigma_m, s.reference_distance_m, s.angle_sigma_rad, s.samples
+            );
+        }
+        println!("wrote {}", out.display());
+        return Ok(());
+    }
+    for (flag, p) in [("--drop", a.drop), ("--delay", a.delay)] {
+        anyhow::ensure!((0.0..=1.0).contains(&p), "{flag} must be in [0, 1]");
+    }
+    if let Some(d) = a.duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0 && d <= 3600.0,
+            "--duration must be in (0, 3600] s"
+        );
+    }
+    if let Some(r) = a.rate {
+        anyhow::ensure!(
+            r.is_finite() && (0.5..=200.0).contains(&r),
+            "--rate must be in [0.5, 200] Hz"
+        );
+    }
+    if let Some(n) = a.robots {
+        anyhow::ensure!((1..=64).contains(&n), "--robots must be in 1..=64");
+    }
+    let opts = SimOptions {
+        server: server.into(),
+        field_id: a.field,
+        scenario: a.scenario,
+        robots: a.robots,
+        duration_s: a.duration,
+        rate_hz: a.rate,
+        realtime: a.realtime,
+        drop_probability: a.drop,
+        delay_probability: a.delay,
+        seed: a.seed,
+        progress: !a.json,
+    };
+    let report = run(&opts).await?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_table(&report);
+    }
+    if let Some(dir) = &a.csv {
+        write_csv(&report, dir).with_context(|| format!("writing CSV into {}", dir.display()))?;
+    }
+    if let Some(dir) = &a.plot {
+        let subject = locus_client::sim::plot_subject(a.scenario);
+        write_plots(&report, subject, dir)
+            .map_err(|e| anyhow::anyhow!("plotting into {}: {e}", dir.display()))?;
+    }
+    Ok(())
+}

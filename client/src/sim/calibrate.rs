@@ -1,0 +1,173 @@
+//! `locus sim calibrate`: measures the σ of single percepts and of percept relations
+//! from simulated frames, as the paper measured its Table 1, and writes them as the
+//! `[sensor_model]` of a server config file.
+
+use crate::frames::{Pose, normalize};
+use crate::noise::{ImageNoise, NoiseModel};
+use crate::proto;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// σ at a reference distance, as the server's sensor model states them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sigma {
+    pub reference_distance_m: f64,
+    pub distance_sigma_m: f64,
+    pub angle_sigma_rad: f64,
+    pub samples: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Calibration {
+    pub ball: Sigma,
+    pub flag: Sigma,
+    pub goal: Sigma,
+    pub flag_ball: Sigma,
+    pub goal_ball: Sigma,
+}
+
+fn sd(v: &[f64]) -> f64 {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt()
+}
+
+/// Relation σ are taken where the true relation distance is within this of the
+/// reference (Table 1's 0.5 m), m.
+const BIN_M: f64 = 0.15;
+
+/// Measures everything from `frames` simulated images with random robot and ball
+/// positions on the four-legged field's geometry (flag radius 0.05 m).
+pub fn calibrate(noise: NoiseModel, frames: usize, seed: u64) -> Calibration {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let flag = proto::Landmark {
+        id: "flag".into(),
+        position: Some(proto::Vec2 { x: 0.0, y: 0.0 }),
+        radius: 0.05,
+        ..Default::default()
+    };
+    let goal = proto::Goal {
+        id: "goal".into(),
+        left_post: Some(proto::Vec2 { x: 0.0, y: 0.4 }),
+        right_post: Some(proto::Vec2 { x: 0.0, y: -0.4 }),
+        ..Default::default()
+    };
+    let (mut ball_d, mut ball_a, mut flag_d, mut flag_a, mut post_a) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut fb_d, mut fb_a, mut gb_d, mut gb_a) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..frames {
+        // A robot 0.5–3 m in front of the landmarks, looking at them.
+        let (x, y) = (rng.random_range(0.5..3.0), rng.random_range(-1.0..1.0));
+        let pose = Pose {
+            x,
+            y,
+            theta: normalize((-y).atan2(-x) + rng.random_range(-0.2..0.2)),
+        };
+        // The ball near the landmarks, so relation distances cover the reference.
+        let (bx, by) = (rng.random_range(0.0..1.2), rng.random_range(-0.8..0.8));
+        let img = ImageNoise::new(noise, &mut rng);
+        let (tb, td) = pose.observe(bx, by);
+        let b = img.ball(&pose, bx, by, &mut rng);
+        ball_d.push(b.distance / td - 1.0);
+        ball_a.push(normalize(b.bearing - tb));
+        let (tfb, tfd) = pose.observe(0.0, 0.0);
+        if let Some(f) = img.flag(&pose, &flag, &mut rng) {
+            let fb = normalize(f.right_bearing + 0.5 * normalize(f.left_bearing - f.right_bearing));
+            let fd = f.distance.unwrap_or(tfd);
+            flag_d.push(fd / tfd - 1.0);
+            flag_a.push(normalize(fb - tfb));
+            let true_rel = bx.hypot(by);
+            if (true_rel - 0.5).abs() <= BIN_M {
+                let d = (b.distance.powi(2) + fd * fd
+                    - 2.0 * b.distance * fd * normalize(b.bearing - fb).cos())
+                .max(0.0)
+                .sqrt();
+                fb_d.push(d - true_rel);
+                fb_a.push(normalize((b.bearing - fb) - (tb - tfb)));
+            }
+        }
+        if let Some(g) = img.goal(&pose, &goal, &mut rng) {
+            let (tl, _) = pose.observe(0.0, 0.4);
+            if let Some(l) = g.left_post_bearing {
+                post_a.push(normalize(l - tl));
+                let true_rel = bx.hypot(by - 0.4);
+                if (true_rel - 0.5).abs() <= BIN_M {
+                    gb_a.push(normalize((b.bearing - l) - (tb - tl)));
+                    gb_d.push(b.distance - td);
+                }
+            }
+        }
+    }
+    let mk = |reference: f64, d: &[f64], a: &[f64], relative: bool| Sigma {
+        reference_distance_m: reference,
+        distance_sigma_m: if relative { sd(d) * reference } else { sd(d) },
+        angle_sigma_rad: sd(a),
+        samples: a.len(),
+    };
+    Calibration {
+        ball: mk(1.5, &ball_d, &ball_a, true),
+        flag: mk(2.0, &flag_d, &flag_a, true),
+        // Goals give bearings only; their distance σ keeps Table 1's value.
+        goal: Sigma {
+            distance_sigma_m: 0.025,
+            ..mk(2.0, &[], &post_a, false)
+        },
+        flag_ball: mk(0.5, &fb_d, &fb_a, false),
+        goal_ball: mk(0.5, &gb_d, &gb_a, false),
+    }
+}
+
+/// The calibration as a server config file (`locus-server --config FILE`).
+pub fn to_toml(c: &Calibration, frames: usize, seed: u64) -> String {
+    let mut out = format!(
+        "# Sensor model measured by `locus sim calibrate` from {frames} simulated images (seed {seed}).\n\
+         # Distance σ scale with the distance from the reference; angles in rad.\n"
+    );
+    for (name, s) in [
+        ("ball", c.ball),
+        ("flag", c.flag),
+        ("goal", c.goal),
+        ("flag_ball", c.flag_ball),
+        ("goal_ball", c.goal_ball),
+    ] {
+        out.push_str(&format!(
+            "\n[sensor_model.{name}]  # {} samples\nreference_distance_m = {:.3}\ndistance_sigma_m = {:.4}\nangle_sigma_rad = {:.5}\n",
+            s.samples,
+            s.reference_distance_m,
+            s.distance_sigma_m.max(1e-4),
+            s.angle_sigma_rad.max(1e-5)
+        ));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn calibration_recovers_the_noise_model() {
+        let c = calibrate(NoiseModel::default(), 20_000, 1);
+        // The default noise model matches Table 1 for single percepts.
+        assert!(
+            (c.ball.angle_sigma_rad - 0.015).abs() < 0.001,
+            "{:?}",
+            c.ball
+        );
+        assert!(
+            (c.flag.angle_sigma_rad - 0.019).abs() < 0.001,
+            "{:?}",
+            c.flag
+        );
+        assert!(
+            (c.ball.distance_sigma_m / 1.5 - 0.113).abs() < 0.01,
+            "{:?}",
+            c.ball
+        );
+        // Relations: the common image errors cancel in the angle difference.
+        assert!(c.flag_ball.angle_sigma_rad < 0.009, "{:?}", c.flag_ball);
+        assert!(c.flag_ball.samples > 500);
+        let text = to_toml(&c, 20_000, 1);
+        assert!(text.contains("[sensor_model.goal_ball]"));
+    }
+}

@@ -1,0 +1,213 @@
+//! Drives the server as a team of robots would: every simulated robot has its own
+//! connection and one frame stream per compared method, and sends a frame at each of
+//! its capture times — in simulated time as fast as the server answers (lockstep), or
+//! paced to the wall clock. Frames may be dropped (the odometry then adds up into the
+//! next one) or delayed (sent after the robot's next capture time).
+
+use super::world::{AiboCamera, SimBall, SimRobot, compose, percepts};
+use crate::frames::{Pose, normalize};
+use crate::noise::{ImageNoise, NoiseModel};
+use crate::{ClientError, FrameStream, LocusClient, proto};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use std::time::{Duration, Instant};
+
+/// One compared method: the field the frames go to and each sim robot's id there.
+#[derive(Debug, Clone)]
+pub struct Target {
+    pub field_id: String,
+    pub robot_ids: Vec<String>,
+}
+
+#[derive(Debug, Clone)]
+pub struct EngineOptions {
+    pub server: String,
+    pub realtime: bool,
+    pub drop_probability: f64,
+    pub delay_probability: f64,
+    pub noise: NoiseModel,
+    pub camera: AiboCamera,
+    pub progress: bool,
+    pub seed: u64,
+}
+
+/// One Estimate the server returned, against the truth at the frame's capture time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub time_s: f64,
+    pub method: usize,
+    pub robot: usize,
+    pub pose_error_m: f64,
+    pub heading_error_rad: f64,
+    pub pose_entropy_bits: f64,
+    /// None while the ball model has no estimate.
+    pub ball_error_m: Option<f64>,
+    pub ball_entropy_bits: Option<f64>,
+}
+
+struct Outgoing {
+    frame: proto::Frame,
+    time_s: f64,
+    truth: Pose,
+    ball: (f64, f64),
+}
+
+/// Streams every robot's frames to every target and returns what came back.
+pub async fn run_engine(
+    map: &proto::FieldMap,
+    robots: &[SimRobot],
+    ball: &SimBall,
+    targets: &[Target],
+    opts: &EngineOptions,
+) -> Result<Vec<Sample>, ClientError> {
+    // Each robot its own connection, with one stream per method.
+    let mut streams: Vec<Vec<FrameStream>> = Vec::new();
+    for _ in robots {
+        let mut c = LocusClient::connect(&opts.server, Duration::from_secs(5)).await?;
+        let mut per = Vec::new();
+        for _ in targets {
+            per.push(c.open_frame_stream().await?);
+        }
+        streams.push(per);
+    }
+    // All capture times in order.
+    let mut events: Vec<(f64, usize, usize)> = robots
+        .iter()
+        .enumerate()
+        .flat_map(|(r, robot)| {
+            (0..robot.steps.len()).map(move |k| (robot.offset_s + robot.steps[k].time_s, r, k))
+        })
+        .collect();
+    events.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let bar = if opts.progress {
+        let b = ProgressBar::new(events.len() as u64);
+        b.set_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} frames {elapsed_precise} ETA {eta}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let mut rng = StdRng::seed_from_u64(opts.seed);
+    let mut current: Vec<Pose> = robots
+        .iter()
+        .map(|r| {
+            r.steps.first().map_or(
+                Pose {
+                    x: 0.0,
+                    y: 0.0,
+                    theta: 0.0,
+                },
+                |s| s.truth,
+            )
+        })
+        .collect();
+    let mut pending: Vec<Option<proto::Odometry>> = vec![None; robots.len()];
+    let mut held: Vec<Option<Outgoing>> = (0..robots.len()).map(|_| None).collect();
+    let mut sequence = vec![0u64; robots.len()];
+    let mut samples = Vec::new();
+    let start = Instant::now();
+    for &(t, r, k) in &events {
+        let step = robots[r].steps[k];
+        current[r] = step.truth;
+        let odometry = match pending[r].take() {
+            Some(p) => compose(p, step.odometry),
+            None => step.odometry,
+        };
+        if rng.random::<f64>() < opts.drop_probability {
+            pending[r] = Some(odometry);
+            bar.inc(1);
+            continue;
+        }
+        let others: Vec<Pose> = current
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| *i != r)
+            .map(|(_, p)| *p)
+            .collect();
+        let (ball_at, _) = ball.at(t);
+        let img = ImageNoise::new(opts.noise, &mut rng);
+        let pan = robots[r].head.pan(t);
+        let (b, flags, goals) = percepts(
+            map,
+            &opts.camera,
+            &robots[r].view,
+            &step.truth,
+            pan,
+            ball_at,
+            &others,
+            &img,
+            &mut rng,
+        );
+        sequence[r] += 1;
+        let out = Outgoing {
+            frame: proto::Frame {
+                sequence: sequence[r],
+                capture_time_us: (t * 1e6).round() as u64,
+                odometry: Some(odometry),
+                ball: b,
+                flags,
+                goals,
+                ..Default::default()
+            },
+            time_s: t,
+            truth: step.truth,
+            ball: ball_at,
+        };
+        if opts.realtime {
+            let due = start + Duration::from_secs_f64(t.max(0.0));
+            tokio::time::sleep_until(due.into()).await;
+        }
+        let mut to_send = Vec::new();
+        to_send.extend(held[r].take());
+        if rng.random::<f64>() < opts.delay_probability {
+            held[r] = Some(out);
+        } else {
+            to_send.push(out);
+        }
+        for o in to_send {
+            for (m, target) in targets.iter().enumerate() {
+                let mut frame = o.frame.clone();
+                frame.field_id = target.field_id.clone();
+                frame.robot_id = target.robot_ids[r].clone();
+                let e = streams[r][m].exchange(frame).await?;
+                samples.push(sample(&e, &o, m, r));
+            }
+        }
+        bar.inc(1);
+    }
+    for per in &mut streams {
+        for s in per {
+            s.finish();
+        }
+    }
+    bar.finish_and_clear();
+    Ok(samples)
+}
+
+fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sample {
+    let pose = e.pose.unwrap_or_default();
+    let p = pose.pose.unwrap_or_default();
+    let (ball_error_m, ball_entropy_bits) = match &e.ball {
+        Some(b) if b.available => {
+            let q = b.position.unwrap_or_default();
+            (
+                Some((q.x - o.ball.0).hypot(q.y - o.ball.1)),
+                Some(b.entropy_bits),
+            )
+        }
+        _ => (None, None),
+    };
+    Sample {
+        time_s: o.time_s,
+        method,
+        robot,
+        pose_error_m: (p.x - o.truth.x).hypot(p.y - o.truth.y),
+        heading_error_rad: normalize(p.theta - o.truth.theta).abs(),
+        pose_entropy_bits: pose.entropy_bits,
+        ball_error_m,
+        ball_entropy_bits,
+    }
+}

@@ -1,0 +1,224 @@
+//! The simulated multi-robot client (`locus sim`): a real gRPC client that drives the
+//! server as a team of robots would and measures how well it localizes them.
+
+pub mod calibrate;
+pub mod engine;
+pub mod plot;
+pub mod report;
+pub mod scenarios;
+pub mod world;
+
+use crate::frames::Pose;
+use crate::lines::run::{BorderReport, BorderRun, PoseTrack, run_border};
+use crate::noise::NoiseModel;
+use crate::{ClientError, LocusClient, RobotSpec, proto};
+use engine::{EngineOptions, run_engine};
+use report::{BallReport, MethodReport, MethodSeries, Report, RobotReport, method_report};
+use scenarios::{Plan, PlanOptions, Scenario, plan};
+use std::time::Duration;
+use world::AiboCamera;
+
+/// Everything `locus sim` was asked for.
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    pub server: String,
+    pub field_id: String,
+    pub scenario: Scenario,
+    pub robots: Option<usize>,
+    pub duration_s: Option<f64>,
+    pub rate_hz: Option<f64>,
+    pub realtime: bool,
+    pub drop_probability: f64,
+    pub delay_probability: f64,
+    pub seed: u64,
+    pub progress: bool,
+}
+
+fn initial(p: Option<Pose>) -> Option<proto::PoseWithSigma> {
+    p.map(|p| proto::PoseWithSigma {
+        pose: Some(proto::Pose2 {
+            x: p.x,
+            y: p.y,
+            theta: p.theta,
+        }),
+        sigma_xy: 0.1,
+        sigma_theta: 0.1,
+    })
+}
+
+/// Runs a scenario against the server and returns its report. Fields the scenario
+/// creates are deleted afterwards, also when the run fails.
+pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
+    let (default_duration, default_rate) = o.scenario.defaults();
+    let duration_s = o.duration_s.unwrap_or(default_duration);
+    let rate_hz = o.rate_hz.unwrap_or(default_rate);
+    let mut client = LocusClient::connect(&o.server, Duration::from_secs(5)).await?;
+    if o.scenario == Scenario::Border {
+        return run_border_scenario(&mut client, o, duration_s, rate_hz).await;
+    }
+    let area = if o.scenario == Scenario::Free {
+        let f = client.get_field(&o.field_id).await?;
+        let r = f
+            .map
+            .and_then(|m| m.field_lines.or(m.carpet))
+            .unwrap_or_default();
+        (r.x_min, r.x_max, r.y_min, r.y_max)
+    } else {
+        (-2.7, 2.7, -1.8, 1.8)
+    };
+    let popts = PlanOptions {
+        field_id: o.field_id.clone(),
+        robots: o.robots,
+        duration_s,
+        rate_hz,
+        seed: o.seed,
+    };
+    let Some(plan) = plan(o.scenario, &popts, area) else {
+        return Err(ClientError::Invalid("scenario has no plan".into()));
+    };
+    for m in plan.methods.iter().filter(|m| !m.existing) {
+        // A field left over from an interrupted run with the same seed.
+        let _ = client.delete_field(&m.target.field_id).await;
+        client
+            .create_field(&m.target.field_id, &m.preset, m.fusion)
+            .await?;
+    }
+    let result = run_plan(&mut client, o, &plan, duration_s).await;
+    for m in &plan.methods {
+        if m.existing {
+            for id in &m.target.robot_ids {
+                let _ = client.unregister_robot(&m.target.field_id, id).await;
+            }
+        } else {
+            let _ = client.delete_field(&m.target.field_id).await;
+        }
+    }
+    result
+}
+
+async fn run_plan(
+    client: &mut LocusClient,
+    o: &SimOptions,
+    plan: &Plan,
+    duration_s: f64,
+) -> Result<Report, ClientError> {
+    for m in &plan.methods {
+        for (r, reg) in m.registrations.iter().enumerate() {
+            client
+                .register_robot(&RobotSpec {
+                    field_id: m.target.field_id.clone(),
+                    robot_id: m.target.robot_ids[r].clone(),
+                    team: "blue".into(),
+                    localizer: reg.localizer,
+                    initial_pose: initial(reg.initial_pose),
+                    ignore_modeled_ball: reg.ignore_modeled_ball,
+                })
+                .await?;
+        }
+    }
+    let field = client.get_field(&plan.methods[0].target.field_id).await?;
+    let map = field.map.unwrap_or_default();
+    let targets: Vec<_> = plan.methods.iter().map(|m| m.target.clone()).collect();
+    let eopts = EngineOptions {
+        server: o.server.clone(),
+        realtime: o.realtime,
+        drop_probability: o.drop_probability,
+        delay_probability: o.delay_probability,
+        noise: NoiseModel::default(),
+        camera: AiboCamera::default(),
+        progress: o.progress,
+        seed: o.seed,
+    };
+    let samples = run_engine(&map, &plan.robots, &plan.ball, &targets, &eopts).await?;
+    let mut reports = Vec::new();
+    let mut series = Vec::new();
+    for (i, m) in plan.methods.iter().enumerate() {
+        let (r, s) = method_report(&samples, i, &m.name, &plan.robot_ids, plan.disturbed_at);
+        reports.push(r);
+        series.push(s);
+    }
+    let mut reports = reports.into_iter();
+    Ok(Report {
+        scenario: o.scenario.name().into(),
+        seed: o.seed,
+        duration_s,
+        frames: samples.len(),
+        main: reports.next().unwrap_or_default(),
+        baseline: reports.next(),
+        series,
+    })
+}
+
+fn track_report(id: &str, t: &PoseTrack) -> RobotReport {
+    RobotReport {
+        id: id.into(),
+        pose_rmse_m: t.rmse_m,
+        heading_rmse_rad: t.heading_rmse_rad,
+        final_error_m: t.final_error_m,
+        convergence_s: t.recovery_s.last().copied().flatten(),
+        final_entropy_bits: t.final_entropy_bits,
+    }
+}
+
+fn track_series(method: &str, id: &str, t: &PoseTrack) -> MethodSeries {
+    MethodSeries {
+        method: method.into(),
+        ball: Vec::new(),
+        robots: vec![(
+            id.into(),
+            t.errors.iter().map(|e| (e.0, e.1, e.2, e.3)).collect(),
+        )],
+    }
+}
+
+/// The border scenario: the walled field, one robot per update method on identical
+/// rendered frames (see `lines::run`).
+async fn run_border_scenario(
+    client: &mut LocusClient,
+    o: &SimOptions,
+    duration_s: f64,
+    rate_hz: f64,
+) -> Result<Report, ClientError> {
+    let field_id = format!("sim-border-{}", o.seed);
+    let _ = client.delete_field(&field_id).await;
+    client
+        .create_field(
+            &field_id,
+            "middle-size-2001",
+            proto::BallFusionMode::PerceptRelations,
+        )
+        .await?;
+    let mut run = BorderRun::standard(&field_id, o.seed);
+    run.duration_s = duration_s;
+    run.rate_hz = rate_hz;
+    let result = run_border(client, &run).await;
+    let _ = client.delete_field(&field_id).await;
+    let r: BorderReport = result?;
+    let method = |name: &str, t: &PoseTrack| MethodReport {
+        method: name.into(),
+        ball: BallReport::default(),
+        robots: vec![track_report("border-robot", t)],
+    };
+    Ok(Report {
+        scenario: "border".into(),
+        seed: o.seed,
+        duration_s,
+        frames: r.frames,
+        main: method("ekf", &r.ekf),
+        baseline: Some(method("fixed gain", &r.fixed_gain)),
+        series: vec![
+            track_series("ekf", "border-robot", &r.ekf),
+            track_series("fixed gain", "border-robot", &r.fixed_gain),
+        ],
+    })
+}
+
+/// What a scenario's plot shows: the ball for experiments A and B, robot r1 for C and
+/// the kidnapped or border robot, every robot otherwise.
+pub fn plot_subject(s: Scenario) -> plot::Subject {
+    match s {
+        Scenario::ExperimentA | Scenario::ExperimentB => plot::Subject::Ball,
+        Scenario::ExperimentC | Scenario::Kidnap | Scenario::Border => plot::Subject::Robot(0),
+        Scenario::Match | Scenario::Free => plot::Subject::Robots,
+    }
+}

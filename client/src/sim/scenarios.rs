@@ -1,0 +1,439 @@
+//! The named scenarios: what fields they need, which robots move how and see what,
+//! the ball, and which methods they compare.
+
+use super::engine::Target;
+use super::plot::Subject;
+use super::world::{HeadScan, SimBall, SimRobot, View};
+use crate::frames::Pose;
+use crate::lines::drive::{Crash, DrivePlan, DriveStep, OdometryDrift, Route, drive};
+use crate::noise::NoiseModel;
+use crate::proto;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// A scenario by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Scenario {
+    /// Robots on an existing field (--field), random walks, rolling ball.
+    Free,
+    /// The paper's Experiment A: two robots, one flag each, and the ball.
+    ExperimentA,
+    /// Experiment B: one robot sees a flag, the other a goal, both the ball.
+    ExperimentB,
+    /// Experiment C: self-localization with and without the modeled ball.
+    ExperimentC,
+    /// Five robots walking, heads scanning, the ball kicked around.
+    Match,
+    /// One walking robot carried 2 m and turned 90° halfway through.
+    Kidnap,
+    /// Border-line robots on the walled field, EKF against fixed gains.
+    Border,
+}
+
+impl Scenario {
+    pub fn name(self) -> &'static str {
+        match self {
+            Scenario::Free => "free",
+            Scenario::ExperimentA => "experiment-a",
+            Scenario::ExperimentB => "experiment-b",
+            Scenario::ExperimentC => "experiment-c",
+            Scenario::Match => "match",
+            Scenario::Kidnap => "kidnap",
+            Scenario::Border => "border",
+        }
+    }
+
+    /// Default duration (s) and frame rate (Hz).
+    pub fn defaults(self) -> (f64, f64) {
+        match self {
+            Scenario::ExperimentA | Scenario::ExperimentB => (2.0, 30.0),
+            Scenario::ExperimentC => (3.0, 30.0),
+            Scenario::Match | Scenario::Free => (20.0, 30.0),
+            Scenario::Kidnap => (10.0, 30.0),
+            Scenario::Border => (120.0, 10.0),
+        }
+    }
+}
+
+/// How a robot is registered on one method's field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Registration {
+    pub localizer: proto::LocalizerKind,
+    pub initial_pose: Option<Pose>,
+    pub ignore_modeled_ball: bool,
+}
+
+/// One compared method: a field (created by the scenario unless `existing`), and how
+/// each robot is registered there.
+#[derive(Debug, Clone)]
+pub struct Method {
+    pub name: String,
+    pub target: Target,
+    pub preset: String,
+    pub fusion: proto::BallFusionMode,
+    pub existing: bool,
+    pub registrations: Vec<Registration>,
+}
+
+/// Everything a run needs.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub robots: Vec<SimRobot>,
+    pub robot_ids: Vec<String>,
+    pub ball: SimBall,
+    pub methods: Vec<Method>,
+    /// Convergence is counted from here (a kidnapping), s.
+    pub disturbed_at: f64,
+    pub subject: Subject,
+}
+
+/// Scenario settings from the command line.
+#[derive(Debug, Clone)]
+pub struct PlanOptions {
+    pub field_id: String,
+    pub robots: Option<usize>,
+    pub duration_s: f64,
+    pub rate_hz: f64,
+    pub seed: u64,
+}
+
+fn still(pose: Pose, o: &PlanOptions) -> Vec<DriveStep> {
+    let n = (o.duration_s * o.rate_hz).round() as usize;
+    (1..=n)
+        .map(|k| DriveStep {
+            time_s: k as f64 / o.rate_hz,
+            truth: pose,
+            odometry: proto::Odometry::default(),
+            crashed: false,
+        })
+        .collect()
+}
+
+fn walking(
+    route: &Route,
+    start: Pose,
+    o: &PlanOptions,
+    crashes: Vec<Crash>,
+    rng: &mut StdRng,
+) -> Vec<DriveStep> {
+    let plan = DrivePlan {
+        duration_s: o.duration_s,
+        rate_hz: o.rate_hz,
+        crashes,
+        drift: OdometryDrift {
+            scale_error: 0.02,
+            heading_drift_per_m: 0.02,
+        },
+        noise: NoiseModel::default(),
+    };
+    drive(route, start, &plan, rng)
+}
+
+/// A random route inside `area` (x_min, x_max, y_min, y_max), walked by a legged robot.
+fn random_route(area: (f64, f64, f64, f64), rng: &mut StdRng) -> Route {
+    Route {
+        waypoints: (0..12)
+            .map(|_| {
+                (
+                    rng.random_range(area.0..area.1),
+                    rng.random_range(area.2..area.3),
+                )
+            })
+            .collect(),
+        speed_mps: 0.25,
+        turn_rate: 1.5,
+        reach_m: 0.15,
+    }
+}
+
+fn viewer(
+    id: &str,
+    pose: Pose,
+    flags: &[&str],
+    goals: &[&str],
+    o: &PlanOptions,
+    rate_offset: f64,
+) -> SimRobot {
+    SimRobot {
+        id: id.into(),
+        steps: still(pose, o),
+        rate_hz: o.rate_hz,
+        offset_s: rate_offset,
+        view: View::Only {
+            flags: flags.iter().map(|s| s.to_string()).collect(),
+            goals: goals.iter().map(|s| s.to_string()).collect(),
+            ball: true,
+        },
+        head: HeadScan::default(),
+        initial_pose: None,
+    }
+}
+
+fn mcl(initial: Option<Pose>, ignore_modeled_ball: bool) -> Registration {
+    Registration {
+        localizer: proto::LocalizerKind::Mcl,
+        initial_pose: initial,
+        ignore_modeled_ball,
+    }
+}
+
+fn method(
+    name: &str,
+    field_id: String,
+    preset: &str,
+    fusion: proto::BallFusionMode,
+    robots: &[SimRobot],
+    ignore_modeled_ball: bool,
+) -> Method {
+    Method {
+        name: name.into(),
+        target: Target {
+            field_id,
+            robot_ids: robots.iter().map(|r| r.id.clone()).collect(),
+        },
+        preset: preset.into(),
+        fusion,
+        existing: false,
+        registrations: robots
+            .iter()
+            .map(|r| mcl(r.initial_pose, ignore_modeled_ball))
+            .collect(),
+    }
+}
+
+const FOUR_LEGGED: &str = "four-legged-2005";
+
+/// Builds the plan of `scenario`; None for `Border`, which has its own run
+/// (`lines::run`). `area`: the field-line rectangle of the field the free scenario
+/// runs on.
+pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> Option<Plan> {
+    let mut rng = StdRng::seed_from_u64(o.seed ^ 0x5151);
+    let prefix = format!("sim-{}-{}", scenario.name(), o.seed);
+    let relations = proto::BallFusionMode::PerceptRelations;
+    let merge = proto::BallFusionMode::BeliefMerge;
+    let pose = |x, y, theta| Pose { x, y, theta };
+    Some(match scenario {
+        Scenario::Border => return None,
+        Scenario::ExperimentA | Scenario::ExperimentB | Scenario::ExperimentC => {
+            let (robots, ball) = match scenario {
+                Scenario::ExperimentB => (
+                    vec![
+                        viewer(
+                            "r1",
+                            pose(0.2, 0.5, 0.35),
+                            &["sky-blue-over-pink"],
+                            &[],
+                            o,
+                            0.0,
+                        ),
+                        viewer(
+                            "r2",
+                            pose(0.8, -0.2, 0.2),
+                            &[],
+                            &["sky-blue-goal"],
+                            o,
+                            0.001,
+                        ),
+                    ],
+                    (1.8, 0.3),
+                ),
+                _ => (
+                    vec![
+                        viewer(
+                            "r1",
+                            pose(-0.5, -0.4, 1.5),
+                            &["yellow-over-pink"],
+                            &[],
+                            o,
+                            0.0,
+                        ),
+                        viewer(
+                            "r2",
+                            pose(0.5, -0.4, 1.6),
+                            &["sky-blue-over-pink"],
+                            &[],
+                            o,
+                            0.001,
+                        ),
+                    ],
+                    (0.0, 0.6),
+                ),
+            };
+            let methods = if scenario == Scenario::ExperimentC {
+                vec![
+                    method(
+                        "with modeled ball",
+                        prefix.clone(),
+                        FOUR_LEGGED,
+                        relations,
+                        &robots,
+                        false,
+                    ),
+                    method(
+                        "without modeled ball",
+                        format!("{prefix}-without"),
+                        FOUR_LEGGED,
+                        relations,
+                        &robots,
+                        true,
+                    ),
+                ]
+            } else {
+                vec![
+                    method(
+                        "percept relations",
+                        prefix.clone(),
+                        FOUR_LEGGED,
+                        relations,
+                        &robots,
+                        false,
+                    ),
+                    method(
+                        "belief merge",
+                        format!("{prefix}-merge"),
+                        FOUR_LEGGED,
+                        merge,
+                        &robots,
+                        false,
+                    ),
+                ]
+            };
+            Plan {
+                robot_ids: robots.iter().map(|r| r.id.clone()).collect(),
+                robots,
+                ball: SimBall::still(ball),
+                methods,
+                disturbed_at: 0.0,
+                subject: if scenario == Scenario::ExperimentC {
+                    Subject::Robot(0)
+                } else {
+                    Subject::Ball
+                },
+            }
+        }
+        Scenario::Match | Scenario::Free => {
+            let n = o
+                .robots
+                .unwrap_or(if scenario == Scenario::Match { 5 } else { 4 })
+                .max(1);
+            let inner = (area.0 + 0.4, area.1 - 0.4, area.2 + 0.4, area.3 - 0.4);
+            let robots: Vec<SimRobot> = (0..n)
+                .map(|i| {
+                    let start = pose(
+                        rng.random_range(inner.0..inner.1),
+                        rng.random_range(inner.2..inner.3),
+                        rng.random_range(-3.1..3.1),
+                    );
+                    let route = random_route(inner, &mut rng);
+                    SimRobot {
+                        id: format!("sim-{}", i + 1),
+                        steps: walking(&route, start, o, Vec::new(), &mut rng),
+                        rate_hz: o.rate_hz,
+                        offset_s: i as f64 * 0.003,
+                        view: View::Camera,
+                        head: HeadScan {
+                            amplitude_rad: 50f64.to_radians(),
+                            period_s: 2.0 + 0.3 * i as f64,
+                        },
+                        initial_pose: Some(start),
+                    }
+                })
+                .collect();
+            let mut ball = SimBall::rolling((0.0, 0.0), (0.6, 0.3), 0.4);
+            let mut t = 4.0;
+            while t < o.duration_s {
+                let (p, _) = ball.at(t);
+                let aim = (
+                    rng.random_range(inner.0..inner.1),
+                    rng.random_range(inner.2..inner.3),
+                );
+                let (dx, dy) = (aim.0 - p.0, aim.1 - p.1);
+                let d = dx.hypot(dy).max(0.1);
+                // Fast enough to get about there under rolling friction: v² = 2·a·d.
+                let speed = (2.0 * 0.4 * d).sqrt().min(2.0);
+                ball.kick(t, (speed * dx / d, speed * dy / d));
+                t += 4.0;
+            }
+            let methods = if scenario == Scenario::Free {
+                let mut m = method(
+                    "percept relations",
+                    o.field_id.clone(),
+                    "",
+                    relations,
+                    &robots,
+                    false,
+                );
+                m.existing = true;
+                vec![m]
+            } else {
+                vec![method(
+                    "percept relations",
+                    prefix,
+                    FOUR_LEGGED,
+                    relations,
+                    &robots,
+                    false,
+                )]
+            };
+            Plan {
+                robot_ids: robots.iter().map(|r| r.id.clone()).collect(),
+                robots,
+                ball,
+                methods,
+                disturbed_at: 0.0,
+                subject: Subject::Robots,
+            }
+        }
+        Scenario::Kidnap => {
+            let centre = (-1.0, 0.0);
+            let waypoints: Vec<(f64, f64)> = (0..16)
+                .map(|k| {
+                    let a = k as f64 * std::f64::consts::TAU / 16.0;
+                    (centre.0 + 0.8 * a.cos(), centre.1 + 0.8 * a.sin())
+                })
+                .collect();
+            let route = Route {
+                waypoints,
+                speed_mps: 0.25,
+                turn_rate: 1.5,
+                reach_m: 0.15,
+            };
+            let start = pose(centre.0 + 0.8, centre.1, std::f64::consts::FRAC_PI_2);
+            let at = o.duration_s / 2.0;
+            let kidnap = Crash {
+                at_s: at,
+                dx: 2.0,
+                dy: 0.0,
+                dtheta: std::f64::consts::FRAC_PI_2,
+            };
+            let robot = SimRobot {
+                id: "walker".into(),
+                steps: walking(&route, start, o, vec![kidnap], &mut rng),
+                rate_hz: o.rate_hz,
+                offset_s: 0.0,
+                view: View::Camera,
+                head: HeadScan {
+                    amplitude_rad: 50f64.to_radians(),
+                    period_s: 2.0,
+                },
+                initial_pose: Some(start),
+            };
+            let robots = vec![robot];
+            Plan {
+                robot_ids: vec!["walker".into()],
+                methods: vec![method(
+                    "mcl",
+                    prefix,
+                    FOUR_LEGGED,
+                    relations,
+                    &robots,
+                    false,
+                )],
+                robots,
+                ball: SimBall::still((0.5, 0.5)),
+                disturbed_at: at,
+                subject: Subject::Robot(0),
+            }
+        }
+    })
+}

@@ -1,0 +1,211 @@
+//! `locus sim` against a real server: every scenario briefly, with its report checked,
+//! and the JSON, CSV and plot outputs.
+
+use locus_client::sim::plot::write_plots;
+use locus_client::sim::report::{Report, write_csv};
+use locus_client::sim::scenarios::Scenario;
+use locus_client::sim::{SimOptions, plot_subject, run};
+use locus_server::config::ServerConfig;
+use locus_tests::TestServer;
+
+fn options(server: &TestServer, scenario: Scenario, duration_s: f64) -> SimOptions {
+    SimOptions {
+        server: server.url(),
+        field_id: "default".into(),
+        scenario,
+        robots: None,
+        duration_s: Some(duration_s),
+        rate_hz: None,
+        realtime: false,
+        drop_probability: 0.0,
+        delay_probability: 0.0,
+        seed: 1,
+        progress: false,
+    }
+}
+
+fn ids(r: &Report) -> Vec<&str> {
+    r.main.robots.iter().map(|x| x.id.as_str()).collect()
+}
+
+/// After a run only the default field is left, with no robots.
+async fn assert_cleaned_up(server: &TestServer) {
+    let mut c = server.client().await;
+    let fields = c.list_fields().await.unwrap();
+    let names: Vec<&str> = fields.iter().map(|f| f.field_id.as_str()).collect();
+    assert_eq!(names, ["default"], "fields left behind");
+    assert_eq!(fields[0].robot_count, 0, "robots left behind");
+}
+
+#[tokio::test]
+async fn experiments_a_and_b_compare_relations_with_belief_merge() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    for scenario in [Scenario::ExperimentA, Scenario::ExperimentB] {
+        let r = run(&options(&server, scenario, 1.0)).await.unwrap();
+        assert_eq!(r.scenario, scenario.name());
+        assert_eq!(ids(&r), ["r1", "r2"]);
+        // Two robots, 30 frames each, to both fields.
+        assert_eq!(r.frames, 2 * 30 * 2);
+        let base = r.baseline.as_ref().expect("belief merge baseline");
+        assert_eq!(
+            (r.main.method.as_str(), base.method.as_str()),
+            ("percept relations", "belief merge")
+        );
+        let (h, hb) = (
+            r.main.ball.final_entropy_bits.unwrap(),
+            base.ball.final_entropy_bits.unwrap(),
+        );
+        println!(
+            "{}: entropy {h:.2} vs {hb:.2} bits, error {:?} m",
+            r.scenario, r.main.ball.final_error_m
+        );
+        assert!(
+            h < hb,
+            "{}: relations {h:.2} bits, merge {hb:.2} bits",
+            r.scenario
+        );
+        assert!(r.main.ball.final_error_m.unwrap() < base.ball.final_error_m.unwrap());
+        assert_eq!(r.series.len(), 2);
+        assert!(r.series[0].ball.len() >= 50);
+    }
+    assert_cleaned_up(&server).await;
+}
+
+#[tokio::test]
+async fn experiment_c_with_the_modeled_ball_localizes_r1_better() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let r = run(&options(&server, Scenario::ExperimentC, 3.0))
+        .await
+        .unwrap();
+    let base = r.baseline.as_ref().unwrap();
+    let (with, without) = (&r.main.robots[0], &base.robots[0]);
+    println!(
+        "C: r1 {:.3} m / {:.2} bits with, {:.3} m / {:.2} bits without",
+        with.final_error_m,
+        with.final_entropy_bits,
+        without.final_error_m,
+        without.final_entropy_bits
+    );
+    assert_eq!(with.id, "r1");
+    assert!(with.final_error_m < without.final_error_m);
+    assert!(with.final_entropy_bits + 1.0 < without.final_entropy_bits);
+    assert_cleaned_up(&server).await;
+}
+
+#[tokio::test]
+async fn match_and_free_runs_report_every_robot() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let r = run(&options(&server, Scenario::Match, 4.0)).await.unwrap();
+    assert_eq!(r.main.robots.len(), 5);
+    assert!(r.baseline.is_none());
+    for rb in &r.main.robots {
+        // Started at known poses with σ 0.1 m: they stay localized.
+        assert!(rb.pose_rmse_m < 0.3, "{}: {:.3} m", rb.id, rb.pose_rmse_m);
+    }
+    assert!(r.main.ball.final_error_m.is_some(), "someone saw the ball");
+    // Free: robots on the existing default field, with dropped and delayed frames.
+    let mut o = options(&server, Scenario::Free, 3.0);
+    o.robots = Some(3);
+    o.drop_probability = 0.1;
+    o.delay_probability = 0.1;
+    let r = run(&o).await.unwrap();
+    assert_eq!(ids(&r), ["sim-1", "sim-2", "sim-3"]);
+    // About 10 % of 3 × 90 frames are dropped.
+    assert!(r.frames > 200 && r.frames < 260, "{} frames", r.frames);
+    assert_cleaned_up(&server).await;
+}
+
+#[tokio::test]
+async fn kidnap_moves_the_robot_and_the_report_counts_from_it() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let r = run(&options(&server, Scenario::Kidnap, 6.0)).await.unwrap();
+    let walker = &r.series[0].robots[0].1;
+    let before = walker
+        .iter()
+        .filter(|x| x.0 > 2.0 && x.0 < 3.0)
+        .map(|x| x.1)
+        .fold(0.0, f64::max);
+    let just_after = walker.iter().find(|x| x.0 > 3.0).map(|x| x.1).unwrap();
+    println!(
+        "kidnap: error before ≤ {before:.3} m, right after {just_after:.3} m, convergence {:?}",
+        r.main.robots[0].convergence_s
+    );
+    assert!(before < 0.2, "localized before: {before:.3} m");
+    assert!(
+        just_after > 0.5,
+        "the kidnapping moved the robot: {just_after:.3} m"
+    );
+    assert_cleaned_up(&server).await;
+}
+
+#[tokio::test]
+async fn border_compares_ekf_with_fixed_gain_and_writes_json_csv_plots() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let r = run(&options(&server, Scenario::Border, 20.0))
+        .await
+        .unwrap();
+    let base = r.baseline.as_ref().unwrap();
+    assert_eq!(
+        (r.main.method.as_str(), base.method.as_str()),
+        ("ekf", "fixed gain")
+    );
+    assert!(
+        r.main.robots[0].pose_rmse_m < 0.15,
+        "{:?}",
+        r.main.robots[0]
+    );
+    assert!(
+        r.main.ball.final_error_m.is_none(),
+        "no ball on the walled field"
+    );
+    assert_cleaned_up(&server).await;
+
+    // The documented JSON shape.
+    let v = serde_json::to_value(&r).unwrap();
+    for key in [
+        "scenario",
+        "seed",
+        "method",
+        "duration_s",
+        "frames",
+        "ball",
+        "robots",
+        "baseline",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    for key in [
+        "rmse_m",
+        "final_error_m",
+        "convergence_s",
+        "final_entropy_bits",
+    ] {
+        assert!(v["ball"].get(key).is_some(), "ball.{key}");
+    }
+    for key in [
+        "id",
+        "pose_rmse_m",
+        "heading_rmse_rad",
+        "final_error_m",
+        "convergence_s",
+        "final_entropy_bits",
+    ] {
+        assert!(v["robots"][0].get(key).is_some(), "robots[0].{key}");
+        assert!(
+            v["baseline"]["robots"][0].get(key).is_some(),
+            "baseline.robots[0].{key}"
+        );
+    }
+
+    let dir = std::env::temp_dir().join(format!("locus-sim-test-{}", std::process::id()));
+    write_csv(&r, &dir).unwrap();
+    let csv = std::fs::read_to_string(dir.join("robots.csv")).unwrap();
+    assert!(csv.starts_with("time_s,method,robot,error_m,heading_error_rad,entropy_bits\n"));
+    assert_eq!(csv.lines().count(), 1 + 2 * 200);
+    write_plots(&r, plot_subject(Scenario::Border), &dir).unwrap();
+    let png = image::open(dir.join("border.png")).unwrap();
+    assert_eq!((png.width(), png.height()), (1200, 450));
+    let svg = std::fs::read_to_string(dir.join("border.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("fixed gain"));
+    std::fs::remove_dir_all(&dir).ok();
+}
