@@ -49,8 +49,12 @@ pub struct BallModelParams {
     /// a second consistent place is never lost for want of particles there.
     pub locus_fraction: f64,
     /// Most particles replaced by samples from the relations' loci when the average
-    /// likelihood drops (w_fast < w_slow).
+    /// likelihood drops (w_fast < reset_ratio · w_slow).
     pub max_reset_fraction: f64,
+    /// Resetting starts when the short-term average likelihood falls below this share
+    /// of the long-term one: one outlier image (all its relations off together) must
+    /// not scatter a converged ball over its loci.
+    pub reset_ratio: f64,
     /// Average per-relation likelihood of a converged filter; w_slow starts here, so
     /// the first frames fill the particle set from their loci.
     pub expected_likelihood: f64,
@@ -86,6 +90,7 @@ impl Default for BallModelParams {
             resample_below_ess: 0.5,
             locus_fraction: 0.02,
             max_reset_fraction: 0.2,
+            reset_ratio: 0.5,
             expected_likelihood: 0.5,
             alpha_fast: 0.2,
             alpha_slow: 0.02,
@@ -126,6 +131,7 @@ impl BallModelParams {
                 ("resample_below_ess", self.resample_below_ess),
                 ("locus_fraction", self.locus_fraction),
                 ("max_reset_fraction", self.max_reset_fraction),
+                ("reset_ratio", self.reset_ratio),
                 ("expected_likelihood", self.expected_likelihood),
                 ("alpha_fast", self.alpha_fast),
                 ("alpha_slow", self.alpha_slow),
@@ -418,7 +424,7 @@ impl BallModel {
         // relations' loci while the recent likelihood is below the long-term one.
         let reset = self
             .averages
-            .reset_fraction(1.0, self.params.max_reset_fraction);
+            .reset_fraction(self.params.reset_ratio, self.params.max_reset_fraction);
         // New particles join with the average weight, which is only fair right after a
         // resampling (all weights equal); otherwise they would outweigh the set.
         let steady = if resampled {

@@ -146,9 +146,8 @@ fn report(name: &str, ball: (f64, f64), o: &Outcome) {
 /// Experiment A: two robots in front of the two flags on the +y side, the ball between
 /// them; each sees its flag and the ball (both within a 57° camera).
 ///
-/// Known limit (recorded in the issue note): over seeds 1–20 the ball ends within
-/// 10 cm in 8, within 16 cm in 16, and 0.3–0.8 m off in 4; the entropy margin over
-/// BELIEF_MERGE holds in all. `LOCUS_SEED=N` reruns with another seed.
+/// Over seeds 1–20 (`LOCUS_SEED=N`): 16 end within 10 cm, 19 within 13 cm, one 0.27 m
+/// off; the entropy margin over BELIEF_MERGE holds in all.
 #[tokio::test]
 async fn experiment_a_two_flags() {
     let ball = (0.0, 0.6);
@@ -175,6 +174,8 @@ async fn experiment_a_two_flags() {
 
 /// Experiment B: one robot sees a flag and the ball, the other the sky-blue goal and
 /// the ball. At most two modes remain and the truth is within 15 cm of one of them.
+/// Over seeds 1–10 the dominant mode is within 7 cm in all; the 2-bit margin fails in
+/// two, where BELIEF_MERGE itself ended concentrated (2.9 and 4.0 bits).
 #[tokio::test]
 async fn experiment_b_flag_and_goal() {
     let ball = (1.8, 0.3);
