@@ -363,7 +363,8 @@ impl FieldSession {
             robot.ego_ball.update(b, &self.settings.sensor_model);
         }
         let pose = robot.localizer.estimate();
-        self.update_ball(&frame, &pose);
+        let recovering = robot.localizer.recovering();
+        self.update_ball(&frame, &pose, recovering);
 
         let team = self.robots.get(robot_id).map_or("", |r| r.team.as_str());
         let teammates = self
@@ -380,9 +381,9 @@ impl FieldSession {
         })
     }
 
-    /// The percept relations of one frame; with a confident pose and two landmarks in
-    /// view, the robot's own ball percept is one more.
-    fn relations(&self, frame: &Frame, pose: &PoseEstimate) -> Vec<Relation> {
+    /// The percept relations of one frame; with a confident pose (not recovering from
+    /// being lost) and two landmarks in view, the robot's own ball percept is one more.
+    fn relations(&self, frame: &Frame, pose: &PoseEstimate, recovering: bool) -> Vec<Relation> {
         let Some(ball) = &frame.ball else {
             return Vec::new();
         };
@@ -409,6 +410,7 @@ impl FieldSession {
                 .filter(|g| g.left_post_bearing.is_some() && g.right_post_bearing.is_some())
                 .count();
         if landmarks >= 2
+            && !recovering
             && pose.quality >= Quality::Ok
             && sigma_xy <= p.own_ball_max_sigma_xy
             && sigma_theta <= p.own_ball_max_sigma_theta
@@ -424,10 +426,10 @@ impl FieldSession {
         out
     }
 
-    fn update_ball(&mut self, frame: &Frame, pose: &PoseEstimate) {
+    fn update_ball(&mut self, frame: &Frame, pose: &PoseEstimate, recovering: bool) {
         match &self.belief {
             BallBelief::Relations(_) => {
-                let relations = self.relations(frame, pose);
+                let relations = self.relations(frame, pose, recovering);
                 let BallBelief::Relations(model) = &mut self.belief else {
                     return;
                 };

@@ -138,7 +138,12 @@ async fn kidnapped_robot_recovers_within_3s() {
     let map = c.get_field("default").await.unwrap().map.unwrap();
     c.register_robot(&register("default", "kid")).await.unwrap();
     let mut s = c.open_frame_stream().await.unwrap();
-    let mut rng = StdRng::seed_from_u64(43);
+    // LOCUS_SEED overrides the fixed seed, for sweeping many seeds by hand.
+    let seed = std::env::var("LOCUS_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(43);
+    let mut rng = StdRng::seed_from_u64(seed);
     // Stands at A turning its head for 6 s, is carried 2 m and turned 90° (no odometry
     // says so), then stands at B.
     let a = Pose {

@@ -157,7 +157,21 @@ pub struct Mcl {
     /// Scratch buffers reused by every update.
     log_w: Vec<f64>,
     scratch: Vec<f64>,
+    /// Sensor-reset candidates: pose and cumulative weight.
+    candidates: Vec<(Pose2, f64)>,
+    /// Updates since the last sensor reset.
+    since_reset: u32,
 }
+
+/// After a sensor reset the filter counts as recovering for this many updates (1 s at
+/// 30 Hz): it neither uses the modeled ball nor lets its ball percepts become
+/// relations, which after a kidnapping would lock in a wrong pose through the ball.
+const RECOVERY_UPDATES: u32 = 30;
+
+/// Candidate reset poses per seen landmark (about 0.1 m apart on a 2 m circle).
+const RESET_CANDIDATES: usize = 128;
+/// Jitter of a drawn reset pose, m.
+const RESET_JITTER_M: f64 = 0.04;
 
 fn gauss(rng: &mut SmallRng) -> f64 {
     StandardNormal.sample(rng)
@@ -192,6 +206,8 @@ impl Mcl {
             picks: Vec::with_capacity(n),
             log_w: Vec::with_capacity(n),
             scratch: Vec::with_capacity(n),
+            candidates: Vec::new(),
+            since_reset: RECOVERY_UPDATES,
         };
         m.reset(initial);
         m
@@ -271,6 +287,7 @@ impl Mcl {
             }
         }
         if let (Some(percept), true) = (frame.ball, self.params.use_modeled_ball)
+            && self.since_reset >= RECOVERY_UPDATES
             && ball_is_confident(ball, &self.params)
         {
             let sigma_ball = largest_eigenvalue(&ball.covariance).max(0.0).sqrt();
@@ -288,8 +305,12 @@ impl Mcl {
     }
 
     fn log_likelihood(&self, i: usize) -> f64 {
-        let (x, y) = (self.xs[i], self.ys[i]);
-        let (s, c) = self.ts[i].sin_cos();
+        self.log_likelihood_at(self.xs[i], self.ys[i], self.ts[i])
+    }
+
+    /// Log-likelihood of this frame's observations for a robot at (x, y, θ).
+    fn log_likelihood_at(&self, x: f64, y: f64, theta: f64) -> f64 {
+        let (s, c) = theta.sin_cos();
         let mut lw = 0.0;
         for o in &self.observations {
             match *o {
@@ -329,40 +350,72 @@ impl Mcl {
         lw
     }
 
-    /// A pose consistent with one of this frame's landmark observations, if any.
-    fn sensor_reset_pose(
-        &mut self,
-        frame: &Frame,
-        map: &FieldMap,
-        sm: &SensorModel,
-    ) -> Option<Pose2> {
-        let choices = frame.flags.len() + frame.goals.len();
-        if choices == 0 {
-            return None;
-        }
-        let k = self.rng.random_range(0..choices);
-        if k < frame.flags.len() {
-            let f = &frame.flags[k];
+    /// Candidate poses for sensor resetting with their weights: points on every seen
+    /// flag's distance circle and every seen goal's inscribed-angle arc, each headed by
+    /// that landmark's bearing, weighted by all of this frame's observations — with
+    /// two landmarks in view the weights pick out the poses that fit both.
+    fn reset_candidates(&mut self, frame: &Frame, map: &FieldMap) {
+        self.candidates.clear();
+        let offset = self.rng.random::<f64>();
+        for f in &frame.flags {
             let centre = map.landmarks[f.landmark].pos();
-            let d = f.distance + sm.flag.distance_sigma(f.distance) * gauss(&mut self.rng);
-            let a = self.rng.random_range(-PI..PI);
-            let p = centre + Vec2::new(a.cos(), a.sin()) * d.max(0.05);
-            let theta = heading_from_post(p, centre, f.bearing())
-                + sm.flag.angle_sigma_rad * gauss(&mut self.rng);
-            return Some(Pose2::new(p.x, p.y, normalize_angle(theta)));
+            let d = f.distance.max(0.05);
+            for k in 0..RESET_CANDIDATES {
+                let a = (k as f64 + offset) * std::f64::consts::TAU / RESET_CANDIDATES as f64;
+                let p = centre + Vec2::new(a.cos(), a.sin()) * d;
+                let theta = normalize_angle(heading_from_post(p, centre, f.bearing()));
+                self.candidates.push((Pose2::new(p.x, p.y, theta), 0.0));
+            }
         }
-        let g = &frame.goals[k - frame.flags.len()];
-        let goal = &map.goals[g.goal];
-        let (l, r) = (g.left_post_bearing?, g.right_post_bearing?);
-        let gamma = normalize_angle(l - r) + sm.goal.angle_sigma_rad * gauss(&mut self.rng);
-        if gamma <= 1e-3 {
+        for g in &frame.goals {
+            let goal = &map.goals[g.goal];
+            let (Some(l), Some(r)) = (g.left_post_bearing, g.right_post_bearing) else {
+                continue;
+            };
+            let gamma = normalize_angle(l - r);
+            if gamma <= 1e-3 {
+                continue;
+            }
+            for k in 1..=RESET_CANDIDATES {
+                let p = inscribed_arc_point(goal.left(), goal.right(), gamma, k, RESET_CANDIDATES);
+                let theta = heading_from_post(p, goal.left(), l);
+                self.candidates.push((Pose2::new(p.x, p.y, theta), 0.0));
+            }
+        }
+        let carpet = self.carpet;
+        self.candidates
+            .retain(|(p, _)| carpet.contains(p.position()));
+        let mut max = f64::NEG_INFINITY;
+        for k in 0..self.candidates.len() {
+            let p = self.candidates[k].0;
+            let lw = self.log_likelihood_at(p.x, p.y, p.theta);
+            self.candidates[k].1 = lw;
+            max = max.max(lw);
+        }
+        let mut total = 0.0;
+        for c in &mut self.candidates {
+            total += (c.1 - max).exp();
+            c.1 = total;
+        }
+    }
+
+    /// A reset pose drawn from the candidates by weight, jittered by about one
+    /// candidate spacing.
+    fn draw_candidate(&mut self, sm: &SensorModel) -> Option<Pose2> {
+        let total = self.candidates.last()?.1;
+        if !(total > 0.0) {
             return None;
         }
-        const ARC_SAMPLES: usize = 64;
-        let i = 1 + self.rng.random_range(0..ARC_SAMPLES);
-        let p = inscribed_arc_point(goal.left(), goal.right(), gamma, i, ARC_SAMPLES);
-        let theta = heading_from_post(p, goal.left(), l);
-        Some(Pose2::new(p.x, p.y, theta))
+        let u = self.rng.random::<f64>() * total;
+        let k = self.candidates.partition_point(|c| c.1 < u);
+        let p = self.candidates.get(k)?.0;
+        let (jx, jy) = (gauss(&mut self.rng), gauss(&mut self.rng));
+        let jt = gauss(&mut self.rng);
+        Some(Pose2::new(
+            p.x + RESET_JITTER_M * jx,
+            p.y + RESET_JITTER_M * jy,
+            normalize_angle(p.theta + sm.flag.angle_sigma_rad.max(0.01) * jt),
+        ))
     }
 
     fn resample(&mut self) {
@@ -477,9 +530,15 @@ impl SelfLocalizer for Mcl {
                 .averages
                 .reset_fraction(self.params.reset_ratio, self.params.max_reset_fraction);
             let n_reset = (reset * n as f64).round() as usize;
+            if n_reset > 0 {
+                self.reset_candidates(frame, ctx.map);
+                self.since_reset = 0;
+            } else {
+                self.since_reset = self.since_reset.saturating_add(1);
+            }
             for _ in 0..n_reset {
                 let i = self.rng.random_range(0..n);
-                match self.sensor_reset_pose(frame, ctx.map, ctx.sensor_model) {
+                match self.draw_candidate(ctx.sensor_model) {
                     Some(p) if self.carpet.contains(p.position()) => {
                         self.xs[i] = p.x;
                         self.ys[i] = p.y;
@@ -517,6 +576,10 @@ impl SelfLocalizer for Mcl {
         }
         self.averages.restart();
         self.summarize();
+    }
+
+    fn recovering(&self) -> bool {
+        self.since_reset < RECOVERY_UPDATES
     }
 
     fn sample_particles(&self, n: usize) -> Vec<(Pose2, f64)> {

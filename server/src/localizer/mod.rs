@@ -45,6 +45,11 @@ pub trait SelfLocalizer: Send {
     fn estimate(&self) -> PoseEstimate;
     /// Sets a pose, or (with `None`) goes back to global uncertainty.
     fn reset(&mut self, pose: Option<PoseWithSigma>);
+    /// Whether the filter is recovering from being lost (it reset recently): its pose
+    /// may be confidently wrong, so it must not feed the shared ball model.
+    fn recovering(&self) -> bool {
+        false
+    }
     /// Up to `n` weighted particles, for clients that draw the belief.
     fn sample_particles(&self, _n: usize) -> Vec<(Pose2, f64)> {
         Vec::new()
