@@ -403,7 +403,7 @@ impl Mcl {
     /// candidate spacing.
     fn draw_candidate(&mut self, sm: &SensorModel) -> Option<Pose2> {
         let total = self.candidates.last()?.1;
-        if !(total > 0.0) {
+        if total.is_nan() || total <= 0.0 {
             return None;
         }
         let u = self.rng.random::<f64>() * total;
