@@ -209,3 +209,15 @@ async fn border_compares_ekf_with_fixed_gain_and_writes_json_csv_plots() {
     assert!(svg.contains("<svg") && svg.contains("fixed gain"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn calibration_writes_a_config_the_server_loads() {
+    use locus_client::noise::NoiseModel;
+    use locus_client::sim::calibrate::{calibrate, to_toml};
+    let c = calibrate(NoiseModel::default(), 5_000, 2);
+    let config = ServerConfig::from_toml(&to_toml(&c, 5_000, 2)).expect("valid server config");
+    let sm = config.sensor_model;
+    assert!((sm.ball.angle_sigma_rad - c.ball.angle_sigma_rad).abs() < 1e-4);
+    assert!((sm.flag_ball.distance_sigma_m - c.flag_ball.distance_sigma_m).abs() < 1e-3);
+    assert_eq!(sm.ball.reference_distance_m, 1.5);
+}

@@ -61,6 +61,10 @@ pub struct OdometryDrift {
     pub scale_error: f64,
     /// Extra heading the odometry reports per metre driven, rad/m.
     pub heading_drift_per_m: f64,
+    /// Probability per step that the feet or wheels slip: the robot moves only
+    /// `slip_share` of what its odometry reports.
+    pub slip_probability: f64,
+    pub slip_share: f64,
 }
 
 impl Default for OdometryDrift {
@@ -68,6 +72,8 @@ impl Default for OdometryDrift {
         Self {
             scale_error: 0.03,
             heading_drift_per_m: 0.03,
+            slip_probability: 0.0,
+            slip_share: 0.3,
         }
     }
 }
@@ -115,12 +121,23 @@ pub fn drive(route: &Route, start: Pose, plan: &DrivePlan, rng: &mut impl Rng) -
         } else {
             (route.speed_mps * dt, (0.5 * err).clamp(-max_turn, max_turn))
         };
-        let next = Pose {
+        let commanded = Pose {
             x: pose.x + forward * (pose.theta + 0.5 * turn).cos(),
             y: pose.y + forward * (pose.theta + 0.5 * turn).sin(),
             theta: normalize(pose.theta + turn),
         };
-        let truth_odo = pose.odometry_to(&next);
+        // The odometry reports the commanded motion; a slip moves the robot less.
+        let truth_odo = pose.odometry_to(&commanded);
+        let next = if drift.slip_probability > 0.0 && rng.random::<f64>() < drift.slip_probability {
+            let k = drift.slip_share;
+            Pose {
+                x: pose.x + k * (commanded.x - pose.x),
+                y: pose.y + k * (commanded.y - pose.y),
+                theta: normalize(pose.theta + k * turn),
+            }
+        } else {
+            commanded
+        };
         let mut odo = noisy_odometry(noise, truth_odo, rng);
         odo.dx *= 1.0 + drift.scale_error;
         odo.dy *= 1.0 + drift.scale_error;

@@ -123,6 +123,8 @@ fn walking(
         drift: OdometryDrift {
             scale_error: 0.02,
             heading_drift_per_m: 0.02,
+            slip_probability: 0.02,
+            slip_share: 0.3,
         },
         noise: NoiseModel::default(),
     };
