@@ -46,10 +46,11 @@ pub fn calibrate(noise: NoiseModel, frames: usize, seed: u64) -> Calibration {
         radius: 0.05,
         ..Default::default()
     };
+    // Robots stand at +x looking toward −x, so the post at −y is on their left.
     let goal = proto::Goal {
         id: "goal".into(),
-        left_post: Some(proto::Vec2 { x: 0.0, y: 0.4 }),
-        right_post: Some(proto::Vec2 { x: 0.0, y: -0.4 }),
+        left_post: Some(proto::Vec2 { x: 0.0, y: -0.4 }),
+        right_post: Some(proto::Vec2 { x: 0.0, y: 0.4 }),
         ..Default::default()
     };
     let (mut ball_d, mut ball_a, mut flag_d, mut flag_a, mut post_a) =
@@ -87,10 +88,10 @@ pub fn calibrate(noise: NoiseModel, frames: usize, seed: u64) -> Calibration {
             }
         }
         if let Some(g) = img.goal(&pose, &goal, &mut rng) {
-            let (tl, _) = pose.observe(0.0, 0.4);
+            let (tl, _) = pose.observe(0.0, -0.4);
             if let Some(l) = g.left_post_bearing {
                 post_a.push(normalize(l - tl));
-                let true_rel = bx.hypot(by - 0.4);
+                let true_rel = bx.hypot(by + 0.4);
                 if (true_rel - 0.5).abs() <= BIN_M {
                     gb_a.push(normalize((b.bearing - l) - (tb - tl)));
                     gb_d.push(b.distance - td);
@@ -167,6 +168,17 @@ mod tests {
         // Relations: the common image errors cancel in the angle difference.
         assert!(c.flag_ball.angle_sigma_rad < 0.009, "{:?}", c.flag_ball);
         assert!(c.flag_ball.samples > 500);
+        assert!(
+            c.goal_ball.samples > 500 && c.goal.samples > 10_000,
+            "{:?}",
+            c.goal_ball
+        );
+        assert!(
+            (c.goal.angle_sigma_rad - 0.021).abs() < 0.001,
+            "{:?}",
+            c.goal
+        );
+        assert!(c.goal_ball.angle_sigma_rad < 0.01, "{:?}", c.goal_ball);
         let text = to_toml(&c, 20_000, 1);
         assert!(text.contains("[sensor_model.goal_ball]"));
     }
