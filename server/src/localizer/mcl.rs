@@ -148,6 +148,10 @@ pub struct Mcl {
     xs: Vec<f64>,
     ys: Vec<f64>,
     ts: Vec<f64>,
+    /// cos θ and sin θ of every particle, kept with `ts` so the sensor update needs
+    /// no trigonometry per particle.
+    cs: Vec<f64>,
+    ss: Vec<f64>,
     ws: Vec<f64>,
     averages: LikelihoodAverages,
     rng: SmallRng,
@@ -193,6 +197,8 @@ impl Mcl {
             xs: vec![0.0; n],
             ys: vec![0.0; n],
             ts: vec![0.0; n],
+            cs: vec![1.0; n],
+            ss: vec![0.0; n],
             ws: vec![1.0 / n as f64; n],
             averages: LikelihoodAverages::default(),
             rng: SmallRng::seed_from_u64(seed),
@@ -217,7 +223,16 @@ impl Mcl {
         let c = self.carpet;
         self.xs[i] = self.rng.random_range(c.x_min..c.x_max);
         self.ys[i] = self.rng.random_range(c.y_min..c.y_max);
-        self.ts[i] = self.rng.random_range(-PI..PI);
+        let t = self.rng.random_range(-PI..PI);
+        self.set_theta(i, t);
+    }
+
+    /// Sets particle `i`'s heading (wrapped) with its cosine and sine.
+    #[inline]
+    fn set_theta(&mut self, i: usize, theta: f64) {
+        let t = normalize_angle(theta);
+        self.ts[i] = t;
+        (self.ss[i], self.cs[i]) = t.sin_cos();
     }
 
     fn motion(&mut self, frame: &Frame) {
@@ -227,10 +242,10 @@ impl Mcl {
             let dx = odo.dx + st * gauss(&mut self.rng);
             let dy = odo.dy + st * gauss(&mut self.rng);
             let dt = odo.dtheta + sr * gauss(&mut self.rng);
-            let (s, c) = self.ts[i].sin_cos();
+            let (s, c) = (self.ss[i], self.cs[i]);
             self.xs[i] = (self.xs[i] + c * dx - s * dy).clamp(self.carpet.x_min, self.carpet.x_max);
             self.ys[i] = (self.ys[i] + s * dx + c * dy).clamp(self.carpet.y_min, self.carpet.y_max);
-            self.ts[i] = normalize_angle(self.ts[i] + dt);
+            self.set_theta(i, self.ts[i] + dt);
         }
     }
 
@@ -305,12 +320,17 @@ impl Mcl {
     }
 
     fn log_likelihood(&self, i: usize) -> f64 {
-        self.log_likelihood_at(self.xs[i], self.ys[i], self.ts[i])
+        self.log_likelihood_sc(self.xs[i], self.ys[i], self.ss[i], self.cs[i])
     }
 
     /// Log-likelihood of this frame's observations for a robot at (x, y, θ).
     fn log_likelihood_at(&self, x: f64, y: f64, theta: f64) -> f64 {
         let (s, c) = theta.sin_cos();
+        self.log_likelihood_sc(x, y, s, c)
+    }
+
+    /// The same with sin θ and cos θ given.
+    fn log_likelihood_sc(&self, x: f64, y: f64, s: f64, c: f64) -> f64 {
         let mut lw = 0.0;
         for o in &self.observations {
             match *o {
@@ -421,14 +441,15 @@ impl Mcl {
     fn resample(&mut self) {
         let n = self.xs.len();
         systematic(&self.ws, n, &mut self.rng, &mut self.picks);
-        for v in [&mut self.xs, &mut self.ys, &mut self.ts] {
+        for v in [&mut self.xs, &mut self.ys, &mut self.ts, &mut self.cs, &mut self.ss] {
             gather(v, &self.picks, &mut self.scratch);
         }
         let (rm, rr) = (self.params.roughening_m, self.params.roughening_rad);
         for i in 0..n {
             self.xs[i] += rm * gauss(&mut self.rng);
             self.ys[i] += rm * gauss(&mut self.rng);
-            self.ts[i] = normalize_angle(self.ts[i] + rr * gauss(&mut self.rng));
+            let t = self.ts[i] + rr * gauss(&mut self.rng);
+            self.set_theta(i, t);
         }
         self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
     }
@@ -454,8 +475,8 @@ impl Mcl {
             let wi = self.ws[i] / w;
             mx += wi * self.xs[i];
             my += wi * self.ys[i];
-            ms += wi * self.ts[i].sin();
-            mc += wi * self.ts[i].cos();
+            ms += wi * self.ss[i];
+            mc += wi * self.cs[i];
         }
         let mt = ms.atan2(mc);
         let mut cov = Matrix3::zeros();
@@ -542,7 +563,7 @@ impl SelfLocalizer for Mcl {
                     Some(p) if self.carpet.contains(p.position()) => {
                         self.xs[i] = p.x;
                         self.ys[i] = p.y;
-                        self.ts[i] = p.theta;
+                        self.set_theta(i, p.theta);
                     }
                     _ => self.randomize(i),
                 }
@@ -567,8 +588,8 @@ impl SelfLocalizer for Mcl {
                 Some(p) => {
                     self.xs[i] = p.pose.x + p.sigma_xy * gauss(&mut self.rng);
                     self.ys[i] = p.pose.y + p.sigma_xy * gauss(&mut self.rng);
-                    self.ts[i] =
-                        normalize_angle(p.pose.theta + p.sigma_theta * gauss(&mut self.rng));
+                    let t = p.pose.theta + p.sigma_theta * gauss(&mut self.rng);
+                    self.set_theta(i, t);
                 }
                 None => self.randomize(i),
             }
