@@ -159,11 +159,45 @@ impl CellBins {
         hist
     }
 
+    /// Number of bins (occupied cells).
+    pub fn len(&self) -> usize {
+        self.cells.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.cells.is_empty()
+    }
+
+    /// The bin of point `i`.
+    pub fn bin_of(&self, i: usize) -> usize {
+        self.of_point[i] as usize
+    }
+
     /// Centre of bin `bin`.
     fn centre(&self, bin: usize) -> Vec2 {
         let (cx, cy) = self.cells[bin];
         Vec2::new((cx as f64 + 0.5) * self.cell, (cy as f64 + 0.5) * self.cell)
     }
+}
+
+/// Histogram entropy (bits) of poses on cells of `cell_xy` × `cell_xy` × `cell_theta`
+/// (headings in (−π, π]).
+pub fn pose_entropy_bits(
+    xs: &[f64],
+    ys: &[f64],
+    ts: &[f64],
+    ws: &[f64],
+    cell_xy: f64,
+    cell_theta: f64,
+) -> f64 {
+    let bins = CellBins::new(xs, ys, cell_xy);
+    let per = ((std::f64::consts::TAU / cell_theta).ceil() as usize).max(1);
+    let mut hist = vec![0.0; bins.len() * per];
+    for (i, (&t, &w)) in ts.iter().zip(ws).enumerate() {
+        let tb = (((t + std::f64::consts::PI) / cell_theta).floor().max(0.0) as usize).min(per - 1);
+        hist[bins.bin_of(i) * per + tb] += w;
+    }
+    histogram_entropy_bits(hist)
 }
 
 /// Histogram entropy (bits) of the points on square cells of side `cell`.

@@ -6,12 +6,12 @@
 
 use super::dead_reckoning::MotionNoise;
 use super::{FrameContext, PoseWithSigma, SelfLocalizer};
-use crate::entropy::{POSE_CELL_THETA, POSE_CELL_XY, histogram_entropy_bits};
+use crate::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::field_map::FieldMap;
 use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use crate::params::{check_non_negative, check_particles, check_unit_interval};
-use crate::particle_summary::{find_modes, strided};
+use crate::particle_summary::{find_modes, pose_entropy_bits, strided};
 use crate::percepts::Frame;
 use crate::relations::{heading_from_post, inscribed_arc_point, robust_cost};
 use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
@@ -20,7 +20,6 @@ use nalgebra::{Matrix3, Vector3};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
-use rustc_hash::FxHashMap as HashMap;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -441,7 +440,13 @@ impl Mcl {
     fn resample(&mut self) {
         let n = self.xs.len();
         systematic(&self.ws, n, &mut self.rng, &mut self.picks);
-        for v in [&mut self.xs, &mut self.ys, &mut self.ts, &mut self.cs, &mut self.ss] {
+        for v in [
+            &mut self.xs,
+            &mut self.ys,
+            &mut self.ts,
+            &mut self.cs,
+            &mut self.ss,
+        ] {
             gather(v, &self.picks, &mut self.scratch);
         }
         let (rm, rr) = (self.params.roughening_m, self.params.roughening_rad);
@@ -506,17 +511,14 @@ impl Mcl {
     }
 
     fn entropy_bits(&self) -> f64 {
-        let mut hist: HashMap<(i64, i64, i64), f64> =
-            HashMap::with_capacity_and_hasher(self.xs.len(), Default::default());
-        for i in 0..self.xs.len() {
-            let key = (
-                (self.xs[i] / POSE_CELL_XY).floor() as i64,
-                (self.ys[i] / POSE_CELL_XY).floor() as i64,
-                ((self.ts[i] + PI) / POSE_CELL_THETA).floor() as i64,
-            );
-            *hist.entry(key).or_default() += self.ws[i];
-        }
-        histogram_entropy_bits(hist.into_values())
+        pose_entropy_bits(
+            &self.xs,
+            &self.ys,
+            &self.ts,
+            &self.ws,
+            POSE_CELL_XY,
+            POSE_CELL_THETA,
+        )
     }
 }
 
