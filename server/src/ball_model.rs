@@ -468,6 +468,7 @@ impl BallModel {
         self.relations_applied += relations.len() as u64;
         self.last_update_us = self.last_update_us.max(receive_us);
         self.current = self.summarize();
+        self.current.observed_at_us = self.time_us;
         // Late frames would need the track retrodicted; they only reweight particles.
         // The track starts once the particles agree on one place (before that the
         // mode wanders and its early fixes would bias the fitted velocity).

@@ -76,6 +76,9 @@ pub struct BallEstimate {
     pub entropy_bits: f64,
     /// Server receive time of the last frame that updated it, µs since the Unix epoch.
     pub last_update_us: u64,
+    /// Capture time (robot clock, µs) of the newest frame that updated it, where the
+    /// model keeps one: how stale the belief is for a robot's frame.
+    pub observed_at_us: Option<u64>,
 }
 
 impl BallEstimate {
@@ -89,6 +92,7 @@ impl BallEstimate {
             modes: Vec::new(),
             entropy_bits: 0.0,
             last_update_us: 0,
+            observed_at_us: None,
         }
     }
 }

@@ -81,6 +81,7 @@ pub fn ball_estimate(
         modes: modes.iter().map(BallMode::from).collect(),
         entropy_bits: entropy,
         last_update_us,
+        observed_at_us: None,
     }
 }
 

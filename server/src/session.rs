@@ -12,7 +12,7 @@ use crate::geometry::{Pose2, Vec2};
 use crate::ids::check_id;
 use crate::localizer::border_kalman::{BorderKalman, BorderKalmanParams, BorderUpdate};
 use crate::localizer::dead_reckoning::MotionNoise;
-use crate::localizer::mcl::{Mcl, MclParams};
+use crate::localizer::mcl::{Mcl, MclParams, modeled_ball_usable};
 use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, SelfLocalizer};
 use crate::particle_summary::strided;
 use crate::percepts::{Frame, FrameInput};
@@ -49,6 +49,15 @@ pub struct SessionSettings {
     pub max_percepts_per_frame: usize,
 }
 
+/// What decides whether a robot's own ball percept may become a relation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct OwnBall {
+    /// The localizer reset recently: its pose may be confidently wrong.
+    recovering: bool,
+    /// The pose of this frame used the modeled ball.
+    leaned_on_ball: bool,
+}
+
 /// How a robot's localizer is set up at registration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotSetup {
@@ -77,6 +86,8 @@ struct RobotSession {
     last_capture_time_us: u64,
     /// The robot's egocentric ball, for BELIEF_MERGE.
     ego_ball: EgoBall,
+    /// Whether its localizer may use the modeled ball (MCL without ignore_modeled_ball).
+    uses_modeled_ball: bool,
 }
 
 /// A robot as GetWorld and RegisterRobot report it.
@@ -284,6 +295,9 @@ impl FieldSession {
             frames: 0,
             last_sequence: None,
             last_capture_time_us: 0,
+            uses_modeled_ball: kind == LocalizerKind::Mcl
+                && self.settings.mcl.use_modeled_ball
+                && !ignore_modeled_ball,
         };
         let snap = Self::snapshot(robot_id, &robot, 0);
         self.robots.insert(robot_id.to_string(), robot);
@@ -363,8 +377,15 @@ impl FieldSession {
             robot.ego_ball.update(b, &self.settings.sensor_model);
         }
         let pose = robot.localizer.estimate();
-        let recovering = robot.localizer.recovering();
-        self.update_ball(&frame, &pose, recovering);
+        // Whether this frame's pose leaned on the modeled ball (then the robot's own
+        // ball percept must not go back into the ball model without landmarks of its own).
+        let leaned_on_ball = robot.uses_modeled_ball
+            && modeled_ball_usable(&self.ball, &self.settings.mcl, frame.capture_time_us);
+        let own_ball = OwnBall {
+            recovering: robot.localizer.recovering(),
+            leaned_on_ball,
+        };
+        self.update_ball(&frame, &pose, own_ball);
 
         let team = self.robots.get(robot_id).map_or("", |r| r.team.as_str());
         let teammates = self
@@ -382,8 +403,9 @@ impl FieldSession {
     }
 
     /// The percept relations of one frame; with a confident pose (not recovering from
-    /// being lost) and two landmarks in view, the robot's own ball percept is one more.
-    fn relations(&self, frame: &Frame, pose: &PoseEstimate, recovering: bool) -> Vec<Relation> {
+    /// being lost) the robot's own ball percept is one more — when this image holds two
+    /// landmarks, or the pose did not lean on the modeled ball.
+    fn relations(&self, frame: &Frame, pose: &PoseEstimate, own_ball: OwnBall) -> Vec<Relation> {
         let Some(ball) = &frame.ball else {
             return Vec::new();
         };
@@ -401,16 +423,16 @@ impl FieldSession {
         );
         let p = &self.settings.ball_model;
         let (sigma_xy, sigma_theta) = pose_sigmas(&pose.covariance);
-        // Only when this image holds two landmarks, so the pose rests on landmarks and
-        // not on the modeled ball (which would feed the ball model its own output).
+        // A pose that leaned on the modeled ball would feed the ball model its own
+        // output, unless this image's two landmarks pin the pose by themselves.
         let landmarks = frame.flags.len()
             + frame
                 .goals
                 .iter()
                 .filter(|g| g.left_post_bearing.is_some() && g.right_post_bearing.is_some())
                 .count();
-        if landmarks >= 2
-            && !recovering
+        if (landmarks >= 2 || !own_ball.leaned_on_ball)
+            && !own_ball.recovering
             && pose.quality >= Quality::Ok
             && sigma_xy <= p.own_ball_max_sigma_xy
             && sigma_theta <= p.own_ball_max_sigma_theta
@@ -426,10 +448,10 @@ impl FieldSession {
         out
     }
 
-    fn update_ball(&mut self, frame: &Frame, pose: &PoseEstimate, recovering: bool) {
+    fn update_ball(&mut self, frame: &Frame, pose: &PoseEstimate, own_ball: OwnBall) {
         match &self.belief {
             BallBelief::Relations(_) => {
-                let relations = self.relations(frame, pose, recovering);
+                let relations = self.relations(frame, pose, own_ball);
                 let BallBelief::Relations(model) = &mut self.belief else {
                     return;
                 };

@@ -48,8 +48,11 @@ pub struct MclParams {
     pub use_modeled_ball: bool,
     /// ... once its dominant mode's σ (m, larger axis) is at most this,
     pub ball_max_sigma_m: f64,
-    /// ... and the dominant mode holds at least this share of the ball belief.
+    /// ... and the dominant mode holds at least this share of the ball belief,
     pub ball_min_mode_weight: f64,
+    /// ... and a relation updated it at most this long before the frame, s (a ball
+    /// nobody has seen for a while may have been kicked away).
+    pub ball_max_age_s: f64,
     /// Mean-shift radius of the dominant pose cluster, m.
     pub cluster_radius_m: f64,
     pub seed: u64,
@@ -70,6 +73,7 @@ impl Default for MclParams {
             use_modeled_ball: true,
             ball_max_sigma_m: 0.25,
             ball_min_mode_weight: 0.6,
+            ball_max_age_s: 0.5,
             cluster_radius_m: 0.5,
             seed: 0x5E1F,
         }
@@ -97,6 +101,7 @@ impl MclParams {
                 ("roughening_m", self.roughening_m),
                 ("roughening_rad", self.roughening_rad),
                 ("ball_max_sigma_m", self.ball_max_sigma_m),
+                ("ball_max_age_s", self.ball_max_age_s),
                 ("cluster_radius_m", self.cluster_radius_m),
             ],
         )?;
@@ -164,12 +169,16 @@ pub struct Mcl {
     candidates: Vec<(Pose2, f64)>,
     /// Updates since the last sensor reset.
     since_reset: u32,
+    /// Reset to a given pose and not updated since.
+    started_localized: bool,
 }
 
 /// After a sensor reset the filter counts as recovering for this many updates (1 s at
 /// 30 Hz): it neither uses the modeled ball nor lets its ball percepts become
 /// relations, which after a kidnapping would lock in a wrong pose through the ball.
 const RECOVERY_UPDATES: u32 = 30;
+/// A reset of at least this share of the largest one starts the recovery window.
+const RECOVERY_RESET_SHARE: f64 = 0.5;
 
 /// Candidate reset poses per seen landmark (about 0.1 m apart on a 2 m circle).
 const RESET_CANDIDATES: usize = 128;
@@ -213,6 +222,7 @@ impl Mcl {
             scratch: Vec::with_capacity(n),
             candidates: Vec::new(),
             since_reset: RECOVERY_UPDATES,
+            started_localized: false,
         };
         m.reset(initial);
         m
@@ -302,7 +312,7 @@ impl Mcl {
         }
         if let (Some(percept), true) = (frame.ball, self.params.use_modeled_ball)
             && self.since_reset >= RECOVERY_UPDATES
-            && ball_is_confident(ball, &self.params)
+            && modeled_ball_usable(ball, &self.params, frame.capture_time_us)
         {
             let sigma_ball = largest_eigenvalue(&ball.covariance).max(0.0).sqrt();
             let d = percept.distance;
@@ -522,6 +532,15 @@ impl Mcl {
     }
 }
 
+/// The modeled ball is confident and fresh enough for a frame captured at
+/// `capture_time_us` to localize against.
+pub fn modeled_ball_usable(ball: &BallEstimate, params: &MclParams, capture_time_us: u64) -> bool {
+    let fresh = ball
+        .observed_at_us
+        .is_none_or(|t| capture_time_us.saturating_sub(t) as f64 <= params.ball_max_age_s * 1e6);
+    fresh && ball_is_confident(ball, params)
+}
+
 /// The modeled ball is trustworthy enough to localize against.
 pub fn ball_is_confident(ball: &BallEstimate, params: &MclParams) -> bool {
     ball.available
@@ -544,8 +563,16 @@ impl SelfLocalizer for Mcl {
             let w_avg = reweight(&mut self.ws, &log_w, self.observations.len());
             self.log_w = log_w;
             let p = &self.params;
+            // A filter started at a given pose is not lost: its long-term average
+            // starts at what it measures, not at the converged level.
+            let expected = if self.started_localized {
+                0.0
+            } else {
+                p.expected_likelihood
+            };
+            self.started_localized = false;
             self.averages
-                .update(w_avg, p.alpha_fast, p.alpha_slow, p.expected_likelihood);
+                .update(w_avg, p.alpha_fast, p.alpha_slow, expected);
             if effective_sample_size(&self.ws) < self.params.resample_below_ess * n as f64 {
                 self.resample();
             }
@@ -555,6 +582,10 @@ impl SelfLocalizer for Mcl {
             let n_reset = (reset * n as f64).round() as usize;
             if n_reset > 0 {
                 self.reset_candidates(frame, ctx.map);
+            }
+            // A large reset means the filter was lost; the small ones of a tracking
+            // filter do not count.
+            if reset >= RECOVERY_RESET_SHARE * self.params.max_reset_fraction {
                 self.since_reset = 0;
             } else {
                 self.since_reset = self.since_reset.saturating_add(1);
@@ -598,6 +629,8 @@ impl SelfLocalizer for Mcl {
             self.ws[i] = 1.0 / n as f64;
         }
         self.averages.restart();
+        self.started_localized = pose.is_some();
+        self.since_reset = RECOVERY_UPDATES;
         self.summarize();
     }
 
