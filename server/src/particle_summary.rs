@@ -206,6 +206,45 @@ pub fn entropy_bits(xs: &[f64], ys: &[f64], ws: &[f64], cell: f64) -> f64 {
     histogram_entropy_bits(CellBins::new(xs, ys, cell).histogram(ws, |_| true))
 }
 
+/// Mean shift from `start` with a flat kernel of `radius` over the points `skip` does
+/// not exclude (at most 5 steps, until it moves less than 1 mm); `members` gets the
+/// points within `radius` of the final centre, which is returned.
+pub fn mean_shift(
+    xs: &[f64],
+    ys: &[f64],
+    ws: &[f64],
+    start: Vec2,
+    radius: f64,
+    skip: impl Fn(usize) -> bool,
+    members: &mut Vec<usize>,
+) -> Vec2 {
+    let r2 = radius * radius;
+    let mut centre = start;
+    for _ in 0..5 {
+        members.clear();
+        let mut sum = Vec2::zeros();
+        let mut w = 0.0;
+        for i in 0..xs.len() {
+            let d2 = (xs[i] - centre.x).powi(2) + (ys[i] - centre.y).powi(2);
+            if !skip(i) && d2 <= r2 {
+                members.push(i);
+                sum += Vec2::new(xs[i], ys[i]) * ws[i];
+                w += ws[i];
+            }
+        }
+        if w <= 0.0 {
+            break;
+        }
+        let next = sum / w;
+        let moved = (next - centre).norm();
+        centre = next;
+        if moved < 1e-3 {
+            break;
+        }
+    }
+    centre
+}
+
 /// Up to `max_modes` modes, heaviest first. Each starts at the heaviest histogram cell
 /// (side `cell`) of the points not yet assigned, moves by mean shift (points within
 /// `radius`), and claims those points. Stops when the remaining weight is below
@@ -238,7 +277,6 @@ fn modes_in(
     }
     let mut assigned = vec![false; xs.len()];
     let mut modes = Vec::new();
-    let r2 = radius * radius;
     while modes.len() < max_modes {
         let hist = bins.histogram(ws, |i| !assigned[i]);
         let left: f64 = hist.iter().sum();
@@ -248,30 +286,16 @@ fn modes_in(
         let Some((densest, _)) = hist.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
             break;
         };
-        let mut centre = bins.centre(densest);
         let mut members = Vec::new();
-        for _ in 0..5 {
-            members.clear();
-            let mut sum = Vec2::zeros();
-            let mut w = 0.0;
-            for i in 0..xs.len() {
-                let d2 = (xs[i] - centre.x).powi(2) + (ys[i] - centre.y).powi(2);
-                if !assigned[i] && d2 <= r2 {
-                    members.push(i);
-                    sum += Vec2::new(xs[i], ys[i]) * ws[i];
-                    w += ws[i];
-                }
-            }
-            if w <= 0.0 {
-                break;
-            }
-            let next = sum / w;
-            let moved = (next - centre).norm();
-            centre = next;
-            if moved < 1e-3 {
-                break;
-            }
-        }
+        mean_shift(
+            xs,
+            ys,
+            ws,
+            bins.centre(densest),
+            radius,
+            |i| assigned[i],
+            &mut members,
+        );
         if members.is_empty() {
             break;
         }

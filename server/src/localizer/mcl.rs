@@ -11,9 +11,9 @@ use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::field_map::FieldMap;
 use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use crate::params::{check_non_negative, check_particles, check_unit_interval};
-use crate::particle_summary::{find_modes, pose_entropy_bits, strided};
+use crate::particle_summary::{find_modes, mean_shift, pose_entropy_bits, strided};
 use crate::percepts::Frame;
-use crate::relations::{heading_from_post, inscribed_arc_point, robust_cost};
+use crate::relations::{heading_from_post, inscribed_arc_point, robust_cost, robust_cost_z2};
 use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
 use crate::sensor_model::SensorModel;
 use nalgebra::{Matrix3, Vector3};
@@ -117,10 +117,9 @@ fn angle_error(c: f64, s: f64, rx: f64, ry: f64, r_norm: f64) -> f64 {
     let cross = c * ry - s * rx;
     let dot = c * rx + s * ry;
     let den = r_norm + dot;
-    if den <= 1e-12 {
-        return 1e6;
-    }
-    2.0 * cross / den
+    // A select rather than an early return, so loops over particles vectorize.
+    let e = 2.0 * cross / den.max(1e-300);
+    if den <= 1e-12 { 1e6 } else { e }
 }
 
 /// One observation in a form that is cheap to evaluate for every particle.
@@ -171,7 +170,12 @@ pub struct Mcl {
     since_reset: u32,
     /// Reset to a given pose and not updated since.
     started_localized: bool,
+    /// The dominant cluster's particles (scratch of `summarize`).
+    members: Vec<usize>,
 }
+
+/// The warm-started cluster must hold this share of the weight to be taken.
+const WARM_START_SHARE: f64 = 0.6;
 
 /// After a sensor reset the filter counts as recovering for this many updates (1 s at
 /// 30 Hz): it neither uses the modeled ball nor lets its ball percepts become
@@ -223,6 +227,7 @@ impl Mcl {
             candidates: Vec::new(),
             since_reset: RECOVERY_UPDATES,
             started_localized: false,
+            members: Vec::with_capacity(n),
         };
         m.reset(initial);
         m
@@ -328,8 +333,58 @@ impl Mcl {
         }
     }
 
-    fn log_likelihood(&self, i: usize) -> f64 {
-        self.log_likelihood_sc(self.xs[i], self.ys[i], self.ss[i], self.cs[i])
+    /// Log-likelihoods of every particle, one observation at a time: branch-free inner
+    /// loops over the particle arrays, which the compiler vectorizes. The same terms as
+    /// `log_likelihood_sc`.
+    fn log_likelihoods(&self, out: &mut Vec<f64>) {
+        let n = self.xs.len();
+        out.clear();
+        out.resize(n, 0.0);
+        let particles = || {
+            self.xs
+                .iter()
+                .zip(&self.ys)
+                .zip(self.cs.iter().zip(&self.ss))
+                .map(|((&x, &y), (&c, &s))| (x, y, c, s))
+        };
+        for o in &self.observations {
+            match *o {
+                Observation::Point {
+                    target,
+                    cos_b,
+                    sin_b,
+                    sigma_b,
+                    distance,
+                } => {
+                    // Without a distance, inv_d = 0 makes its term vanish.
+                    let (d, inv_d) = distance.map_or((0.0, 0.0), |(d, sd)| (d, 1.0 / sd));
+                    for (lw, (x, y, c, s)) in out.iter_mut().zip(particles()) {
+                        let (fx, fy) = (target.x - x, target.y - y);
+                        let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
+                        let r = (rx * rx + ry * ry).sqrt();
+                        let za = angle_error(cos_b, sin_b, rx, ry, r) / sigma_b;
+                        let zd = (r - d) * inv_d;
+                        *lw -= robust_cost_z2(za * za) + robust_cost_z2(zd * zd);
+                    }
+                }
+                Observation::Inscribed {
+                    left,
+                    right,
+                    cos_g,
+                    sin_g,
+                    sigma,
+                } => {
+                    for (lw, (x, y, _, _)) in out.iter_mut().zip(particles()) {
+                        let (lx, ly) = (left.x - x, left.y - y);
+                        let (qx, qy) = (right.x - x, right.y - y);
+                        let (dot, cross) = (qx * lx + qy * ly, qx * ly - qy * lx);
+                        let norm = (dot * dot + cross * cross).sqrt();
+                        let z = angle_error(cos_g, sin_g, dot, cross, norm) / sigma;
+                        *lw -= robust_cost_z2(z * z);
+                    }
+                }
+            }
+        }
     }
 
     /// Log-likelihood of this frame's observations for a robot at (x, y, θ).
@@ -471,19 +526,39 @@ impl Mcl {
 
     fn summarize(&mut self) {
         let n = self.xs.len();
-        let modes = find_modes(
-            &self.xs,
-            &self.ys,
-            &self.ws,
-            0.2,
-            self.params.cluster_radius_m,
-            1,
-            0.0,
-        );
-        let members: Vec<usize> = match modes.first() {
-            Some(m) => m.members.clone(),
-            None => (0..n).collect(),
+        let total: f64 = self.ws.iter().sum::<f64>().max(1e-300);
+        // A tracking filter's cluster is where it was: mean shift from the last
+        // estimate, and the full mode search only when that holds too little weight.
+        let mut members = std::mem::take(&mut self.members);
+        let warm = self.estimate.quality != Quality::Unknown && {
+            let start = self.estimate.pose.position();
+            mean_shift(
+                &self.xs,
+                &self.ys,
+                &self.ws,
+                start,
+                self.params.cluster_radius_m,
+                |_| false,
+                &mut members,
+            );
+            members.iter().map(|&i| self.ws[i]).sum::<f64>() / total >= WARM_START_SHARE
         };
+        if !warm {
+            let modes = find_modes(
+                &self.xs,
+                &self.ys,
+                &self.ws,
+                0.2,
+                self.params.cluster_radius_m,
+                1,
+                0.0,
+            );
+            members.clear();
+            match modes.first() {
+                Some(m) => members.extend_from_slice(&m.members),
+                None => members.extend(0..n),
+            }
+        }
         let w: f64 = members.iter().map(|&i| self.ws[i]).sum::<f64>().max(1e-300);
         let (mut mx, mut my, mut ms, mut mc) = (0.0, 0.0, 0.0, 0.0);
         for &i in &members {
@@ -506,7 +581,7 @@ impl Mcl {
         }
         // Particles outside the dominant cluster make the belief multi-modal: the
         // estimate is no better than the share of weight it holds.
-        let share: f64 = w / self.ws.iter().sum::<f64>().max(1e-300);
+        let share: f64 = w / total;
         let quality = if share < 0.5 {
             Quality::Unknown
         } else {
@@ -518,6 +593,7 @@ impl Mcl {
             entropy_bits: self.entropy_bits(),
             quality,
         };
+        self.members = members;
     }
 
     fn entropy_bits(&self) -> f64 {
@@ -559,7 +635,7 @@ impl SelfLocalizer for Mcl {
             let n = self.xs.len();
             let mut log_w = std::mem::take(&mut self.log_w);
             log_w.clear();
-            log_w.extend((0..n).map(|i| self.log_likelihood(i)));
+            self.log_likelihoods(&mut log_w);
             let w_avg = reweight(&mut self.ws, &log_w, self.observations.len());
             self.log_w = log_w;
             let p = &self.params;
