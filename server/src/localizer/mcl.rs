@@ -184,6 +184,9 @@ const RECOVERY_UPDATES: u32 = 30;
 /// A reset of at least this share of the largest one starts the recovery window.
 const RECOVERY_RESET_SHARE: f64 = 0.5;
 
+/// Turns below this use the rotated cosine and sine (`Mcl::turn`), rad.
+const SMALL_TURN_RAD: f64 = 0.2;
+
 /// Candidate reset poses per seen landmark (about 0.1 m apart on a 2 m circle).
 const RESET_CANDIDATES: usize = 128;
 /// Jitter of a drawn reset pose, m.
@@ -241,6 +244,34 @@ impl Mcl {
         self.set_theta(i, t);
     }
 
+    /// Turns particle `i` by `dt`: for the small turns of one frame its cosine and sine
+    /// are rotated with the Taylor series of the turn (error below 1e-10 for
+    /// |dt| < 0.2 rad) instead of recomputed, which was a tenth of an update.
+    #[inline]
+    fn turn(&mut self, i: usize, dt: f64) {
+        if dt.abs() >= SMALL_TURN_RAD {
+            self.set_theta(i, self.ts[i] + dt);
+            return;
+        }
+        let d2 = dt * dt;
+        let cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0));
+        let sd = dt * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)));
+        let (c, s) = (self.cs[i], self.ss[i]);
+        let (c2, s2) = (c * cd - s * sd, s * cd + c * sd);
+        // One Newton step back onto the unit circle keeps rounding from piling up.
+        let k = 1.5 - 0.5 * (c2 * c2 + s2 * s2);
+        (self.cs[i], self.ss[i]) = (c2 * k, s2 * k);
+        // θ is in (−π, π] and the turn small: one wrap at most.
+        let t = self.ts[i] + dt;
+        self.ts[i] = if t > PI {
+            t - std::f64::consts::TAU
+        } else if t <= -PI {
+            t + std::f64::consts::TAU
+        } else {
+            t
+        };
+    }
+
     /// Sets particle `i`'s heading (wrapped) with its cosine and sine.
     #[inline]
     fn set_theta(&mut self, i: usize, theta: f64) {
@@ -259,7 +290,7 @@ impl Mcl {
             let (s, c) = (self.ss[i], self.cs[i]);
             self.xs[i] = (self.xs[i] + c * dx - s * dy).clamp(self.carpet.x_min, self.carpet.x_max);
             self.ys[i] = (self.ys[i] + s * dx + c * dy).clamp(self.carpet.y_min, self.carpet.y_max);
-            self.set_theta(i, self.ts[i] + dt);
+            self.turn(i, dt);
         }
     }
 
@@ -518,8 +549,8 @@ impl Mcl {
         for i in 0..n {
             self.xs[i] += rm * gauss(&mut self.rng);
             self.ys[i] += rm * gauss(&mut self.rng);
-            let t = self.ts[i] + rr * gauss(&mut self.rng);
-            self.set_theta(i, t);
+            let dt = rr * gauss(&mut self.rng);
+            self.turn(i, dt);
         }
         self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
     }
@@ -724,6 +755,27 @@ impl SelfLocalizer for Mcl {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn small_turns_keep_cosine_and_sine_exact() {
+        let mut m = Mcl::new(
+            MclParams::default(),
+            MotionNoise::default(),
+            crate::presets::four_legged_2005().carpet,
+            1,
+            None,
+        );
+        let t0 = m.ts[0];
+        let mut total = t0;
+        for k in 0..10_000 {
+            let dt = 0.19 * ((k as f64) * 0.37).sin();
+            m.turn(0, dt);
+            total += dt;
+        }
+        let t = normalize_angle(total);
+        assert!((m.ts[0] - t).abs() < 1e-9);
+        assert!((m.cs[0] - t.cos()).abs() < 1e-9 && (m.ss[0] - t.sin()).abs() < 1e-9);
+    }
     use crate::geometry::Odometry;
     use crate::percepts::{FlagPercept, GoalPercept};
     use crate::presets::four_legged_2005;
