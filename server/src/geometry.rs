@@ -15,6 +15,19 @@ pub fn normalize_angle(angle: f64) -> f64 {
     a
 }
 
+/// `normalize_angle` for an angle in (−2π, 2π], such as the difference of two wrapped
+/// angles or a wrapped angle plus a small turn: one conditional wrap, no remainder.
+#[inline]
+pub fn wrap_once(a: f64) -> f64 {
+    if a > PI {
+        a - TAU
+    } else if a <= -PI {
+        a + TAU
+    } else {
+        a
+    }
+}
+
 /// Motion in the robot frame of the previous pose: translate by (dx, dy), then turn by dtheta.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Odometry {

@@ -9,7 +9,7 @@ use super::{FrameContext, PoseWithSigma, SelfLocalizer};
 use crate::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::field_map::FieldMap;
-use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
+use crate::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
 use crate::params::{check_non_negative, check_particles, check_unit_interval};
 use crate::particle_summary::{find_modes, mean_shift, pose_entropy_bits, strided};
 use crate::percepts::Frame;
@@ -262,14 +262,7 @@ impl Mcl {
         let k = 1.5 - 0.5 * (c2 * c2 + s2 * s2);
         (self.cs[i], self.ss[i]) = (c2 * k, s2 * k);
         // θ is in (−π, π] and the turn small: one wrap at most.
-        let t = self.ts[i] + dt;
-        self.ts[i] = if t > PI {
-            t - std::f64::consts::TAU
-        } else if t <= -PI {
-            t + std::f64::consts::TAU
-        } else {
-            t
-        };
+        self.ts[i] = wrap_once(self.ts[i] + dt);
     }
 
     /// Sets particle `i`'s heading (wrapped) with its cosine and sine.
@@ -603,11 +596,7 @@ impl Mcl {
         let mut cov = Matrix3::zeros();
         for &i in &members {
             let wi = self.ws[i] / w;
-            let d = Vector3::new(
-                self.xs[i] - mx,
-                self.ys[i] - my,
-                normalize_angle(self.ts[i] - mt),
-            );
+            let d = Vector3::new(self.xs[i] - mx, self.ys[i] - my, wrap_once(self.ts[i] - mt));
             cov += d * d.transpose() * wi;
         }
         // Particles outside the dominant cluster make the belief multi-modal: the
