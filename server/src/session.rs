@@ -12,7 +12,7 @@ use crate::geometry::{Pose2, Vec2};
 use crate::ids::check_id;
 use crate::localizer::border_kalman::{BorderKalman, BorderKalmanParams, BorderUpdate};
 use crate::localizer::dead_reckoning::MotionNoise;
-use crate::localizer::mcl::{Mcl, MclParams, modeled_ball_usable};
+use crate::localizer::mcl::{Mcl, MclParams};
 use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, SelfLocalizer};
 use crate::particle_summary::strided;
 use crate::percepts::{Frame, FrameInput};
@@ -86,8 +86,6 @@ struct RobotSession {
     last_capture_time_us: u64,
     /// The robot's egocentric ball, for BELIEF_MERGE.
     ego_ball: EgoBall,
-    /// Whether its localizer may use the modeled ball (MCL without ignore_modeled_ball).
-    uses_modeled_ball: bool,
 }
 
 /// A robot as GetWorld and RegisterRobot report it.
@@ -295,9 +293,6 @@ impl FieldSession {
             frames: 0,
             last_sequence: None,
             last_capture_time_us: 0,
-            uses_modeled_ball: kind == LocalizerKind::Mcl
-                && self.settings.mcl.use_modeled_ball
-                && !ignore_modeled_ball,
         };
         let snap = Self::snapshot(robot_id, &robot, 0);
         self.robots.insert(robot_id.to_string(), robot);
@@ -377,13 +372,11 @@ impl FieldSession {
             robot.ego_ball.update(b, &self.settings.sensor_model);
         }
         let pose = robot.localizer.estimate();
-        // Whether this frame's pose leaned on the modeled ball (then the robot's own
-        // ball percept must not go back into the ball model without landmarks of its own).
-        let leaned_on_ball = robot.uses_modeled_ball
-            && modeled_ball_usable(&self.ball, &self.settings.mcl, frame.capture_time_us);
+        // A pose that leaned on the modeled ball must not send the robot's own ball
+        // percept back into the ball model without landmarks of its own.
         let own_ball = OwnBall {
             recovering: robot.localizer.recovering(),
-            leaned_on_ball,
+            leaned_on_ball: robot.localizer.leans_on_modeled_ball(),
         };
         self.update_ball(&frame, &pose, own_ball);
 

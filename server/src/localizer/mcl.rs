@@ -170,6 +170,8 @@ pub struct Mcl {
     since_reset: u32,
     /// Reset to a given pose and not updated since.
     started_localized: bool,
+    /// The modeled ball was good enough to localize against in the last frame.
+    ball_usable: bool,
     /// The dominant cluster's particles (scratch of `summarize`).
     members: Vec<usize>,
 }
@@ -230,6 +232,7 @@ impl Mcl {
             candidates: Vec::new(),
             since_reset: RECOVERY_UPDATES,
             started_localized: false,
+            ball_usable: false,
             members: Vec::with_capacity(n),
         };
         m.reset(initial);
@@ -339,9 +342,10 @@ impl Mcl {
                 });
             }
         }
-        if let (Some(percept), true) = (frame.ball, self.params.use_modeled_ball)
+        self.ball_usable = self.params.use_modeled_ball
+            && modeled_ball_usable(ball, &self.params, frame.capture_time_us);
+        if let (Some(percept), true) = (frame.ball, self.ball_usable)
             && self.since_reset >= RECOVERY_UPDATES
-            && modeled_ball_usable(ball, &self.params, frame.capture_time_us)
         {
             let sigma_ball = largest_eigenvalue(&ball.covariance).max(0.0).sqrt();
             let d = percept.distance;
@@ -728,6 +732,10 @@ impl SelfLocalizer for Mcl {
         self.started_localized = pose.is_some();
         self.since_reset = RECOVERY_UPDATES;
         self.summarize();
+    }
+
+    fn leans_on_modeled_ball(&self) -> bool {
+        self.ball_usable
     }
 
     fn recovering(&self) -> bool {

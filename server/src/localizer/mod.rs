@@ -50,6 +50,11 @@ pub trait SelfLocalizer: Send {
     fn recovering(&self) -> bool {
         false
     }
+    /// Whether its pose leans on the field's modeled ball: the ball was good enough to
+    /// localize against in the last frame (used unless the filter is `recovering`).
+    fn leans_on_modeled_ball(&self) -> bool {
+        false
+    }
     /// Up to `n` weighted particles, for clients that draw the belief.
     fn sample_particles(&self, _n: usize) -> Vec<(Pose2, f64)> {
         Vec::new()
