@@ -1,13 +1,10 @@
-//! Odometry-only localization: a Gaussian pose belief pushed through the motion model.
-//!
-//! Serves robots until their percept-driven filter is in place, and is the motion model
-//! (with its noise) that the other localizers share.
+//! Dead reckoning: the odometry motion model with its noise, shared by the localizers,
+//! and the Gaussian pose belief the border-line filter pushes through it.
 
-use super::{FrameContext, PoseWithSigma, SelfLocalizer};
+use super::PoseWithSigma;
 use crate::entropy::{pose_gaussian_entropy_bits, uniform_pose_entropy_bits};
 use crate::estimate::{PoseEstimate, Quality};
 use crate::geometry::{Odometry, Pose2, Rect};
-use crate::percepts::Frame;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -62,25 +59,6 @@ impl MotionNoise {
         let sigma_r = (self.rotation_per_rad * odometry.dtheta.abs() + self.rotation_per_m * t)
             .max(self.rotation_floor_rad);
         (sigma_t, sigma_r)
-    }
-}
-
-/// A Gaussian pose belief, or "anywhere on the carpet".
-pub struct DeadReckoning {
-    carpet: Rect,
-    noise: MotionNoise,
-    belief: Option<(Pose2, Matrix3<f64>)>,
-}
-
-impl DeadReckoning {
-    pub fn new(carpet: Rect, noise: MotionNoise, initial: Option<PoseWithSigma>) -> Self {
-        let mut s = Self {
-            carpet,
-            noise,
-            belief: None,
-        };
-        s.reset(initial);
-        s
     }
 }
 
@@ -151,28 +129,10 @@ pub fn gaussian_estimate(belief: Option<&(Pose2, Matrix3<f64>)>, carpet: &Rect) 
     }
 }
 
-impl SelfLocalizer for DeadReckoning {
-    fn apply(&mut self, frame: &Frame, _ctx: &FrameContext<'_>) {
-        if let Some((pose, cov)) = self.belief.as_mut() {
-            predict_gaussian(pose, cov, &frame.odometry, &self.noise);
-        }
-    }
-
-    fn estimate(&self) -> PoseEstimate {
-        gaussian_estimate(self.belief.as_ref(), &self.carpet)
-    }
-
-    fn reset(&mut self, pose: Option<PoseWithSigma>) {
-        self.belief = pose.as_ref().map(gaussian_belief);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::BallEstimate;
     use crate::presets::four_legged_2005;
-    use crate::sensor_model::SensorModel;
 
     #[test]
     fn odometry_moves_the_pose_and_grows_the_covariance() {
@@ -182,35 +142,24 @@ mod tests {
             sigma_xy: 0.05,
             sigma_theta: 0.05,
         };
-        let mut dr = DeadReckoning::new(map.carpet, MotionNoise::default(), Some(start));
-        let ball = BallEstimate::unavailable();
-        let sensor_model = SensorModel::default();
-        let ctx = FrameContext {
-            map: &map,
-            sensor_model: &sensor_model,
-            ball: &ball,
-        };
-        let before = dr.estimate();
-        let frame = Frame {
-            odometry: Odometry {
-                dx: 0.1,
-                dy: 0.0,
-                dtheta: 0.0,
-            },
-            ..Default::default()
+        let (mut pose, mut cov) = gaussian_belief(&start);
+        let before = gaussian_estimate(Some(&(pose, cov)), &map.carpet);
+        let odometry = Odometry {
+            dx: 0.1,
+            dy: 0.0,
+            dtheta: 0.0,
         };
         for _ in 0..10 {
-            dr.apply(&frame, &ctx);
+            predict_gaussian(&mut pose, &mut cov, &odometry, &MotionNoise::default());
         }
-        let after = dr.estimate();
+        let after = gaussian_estimate(Some(&(pose, cov)), &map.carpet);
         assert!((after.pose.x - 0.0).abs() < 1e-9);
         assert!((after.pose.y - 1.0).abs() < 1e-9);
         assert!(after.covariance[(1, 1)] > before.covariance[(1, 1)]);
         assert!(after.entropy_bits > before.entropy_bits);
         assert_eq!(before.quality, Quality::Good);
 
-        dr.reset(None);
-        let global = dr.estimate();
+        let global = gaussian_estimate(None, &map.carpet);
         assert_eq!(global.quality, Quality::Unknown);
         assert!((global.entropy_bits - uniform_pose_entropy_bits(24.0)).abs() < 1e-9);
     }
