@@ -40,13 +40,8 @@ pub enum Locus {
 /// percept cannot outweigh many good ones.
 pub const OUTLIER_Z2: f64 = 16.0;
 
-/// −log-likelihood contribution of a measurement error of `z` standard deviations.
-#[inline]
-pub fn robust_cost(z: f64) -> f64 {
-    robust_cost_z2(z * z)
-}
-
-/// The same, from the squared error z² (as `Relation::z2` gives it).
+/// −log-likelihood contribution of a measurement error whose square in standard
+/// deviations is `z2` (as `Relation::z2` gives it).
 #[inline]
 pub fn robust_cost_z2(z2: f64) -> f64 {
     0.5 * z2.min(OUTLIER_Z2)

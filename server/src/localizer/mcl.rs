@@ -13,7 +13,7 @@ use crate::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
 use crate::params::{check_non_negative, check_particles, check_unit_interval};
 use crate::particle_summary::{find_modes, mean_shift, pose_entropy_bits, strided};
 use crate::percepts::Frame;
-use crate::relations::{heading_from_post, inscribed_arc_point, robust_cost, robust_cost_z2};
+use crate::relations::{heading_from_post, inscribed_arc_point, robust_cost_z2};
 use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
 use crate::sensor_model::SensorModel;
 use nalgebra::{Matrix3, Vector3};
@@ -361,18 +361,16 @@ impl Mcl {
         }
     }
 
-    /// Log-likelihoods of every particle, one observation at a time: branch-free inner
-    /// loops over the particle arrays, which the compiler vectorizes. The same terms as
-    /// `log_likelihood_sc`.
-    fn log_likelihoods(&self, out: &mut Vec<f64>) {
-        let n = self.xs.len();
+    /// Log-likelihoods of this frame's observations for the poses (x, y, cos θ, sin θ)
+    /// given as arrays, one observation at a time: branch-free inner loops the compiler
+    /// vectorizes. Used for the particles and for the sensor-reset candidates.
+    fn log_likelihoods(&self, xs: &[f64], ys: &[f64], cs: &[f64], ss: &[f64], out: &mut Vec<f64>) {
         out.clear();
-        out.resize(n, 0.0);
+        out.resize(xs.len(), 0.0);
         let particles = || {
-            self.xs
-                .iter()
-                .zip(&self.ys)
-                .zip(self.cs.iter().zip(&self.ss))
+            xs.iter()
+                .zip(ys)
+                .zip(cs.iter().zip(ss))
                 .map(|((&x, &y), (&c, &s))| (x, y, c, s))
         };
         for o in &self.observations {
@@ -415,53 +413,6 @@ impl Mcl {
         }
     }
 
-    /// Log-likelihood of this frame's observations for a robot at (x, y, θ).
-    fn log_likelihood_at(&self, x: f64, y: f64, theta: f64) -> f64 {
-        let (s, c) = theta.sin_cos();
-        self.log_likelihood_sc(x, y, s, c)
-    }
-
-    /// The same with sin θ and cos θ given.
-    fn log_likelihood_sc(&self, x: f64, y: f64, s: f64, c: f64) -> f64 {
-        let mut lw = 0.0;
-        for o in &self.observations {
-            match *o {
-                Observation::Point {
-                    target,
-                    cos_b,
-                    sin_b,
-                    sigma_b,
-                    distance,
-                } => {
-                    let (fx, fy) = (target.x - x, target.y - y);
-                    // Robot-frame vector to the target.
-                    let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
-                    let r = (rx * rx + ry * ry).sqrt();
-                    lw -= robust_cost(angle_error(cos_b, sin_b, rx, ry, r) / sigma_b);
-                    if let Some((d, sd)) = distance {
-                        lw -= robust_cost((r - d) / sd);
-                    }
-                }
-                Observation::Inscribed {
-                    left,
-                    right,
-                    cos_g,
-                    sin_g,
-                    sigma,
-                } => {
-                    let (lx, ly) = (left.x - x, left.y - y);
-                    let (qx, qy) = (right.x - x, right.y - y);
-                    // Angle from the right post to the left post, seen from (x, y),
-                    // compared with γ without an atan2.
-                    let (dot, cross) = (qx * lx + qy * ly, qx * ly - qy * lx);
-                    let norm = (dot * dot + cross * cross).sqrt();
-                    lw -= robust_cost(angle_error(cos_g, sin_g, dot, cross, norm) / sigma);
-                }
-            }
-        }
-        lw
-    }
-
     /// Candidate poses for sensor resetting with their weights: points on every seen
     /// flag's distance circle and every seen goal's inscribed-angle arc, each headed by
     /// that landmark's bearing, weighted by all of this frame's observations — with
@@ -497,11 +448,15 @@ impl Mcl {
         let carpet = self.carpet;
         self.candidates
             .retain(|(p, _)| carpet.contains(p.position()));
+        let xs: Vec<f64> = self.candidates.iter().map(|c| c.0.x).collect();
+        let ys: Vec<f64> = self.candidates.iter().map(|c| c.0.y).collect();
+        let (ss, cs): (Vec<f64>, Vec<f64>) =
+            self.candidates.iter().map(|c| c.0.theta.sin_cos()).unzip();
+        let mut log_w = Vec::new();
+        self.log_likelihoods(&xs, &ys, &cs, &ss, &mut log_w);
         let mut max = f64::NEG_INFINITY;
-        for k in 0..self.candidates.len() {
-            let p = self.candidates[k].0;
-            let lw = self.log_likelihood_at(p.x, p.y, p.theta);
-            self.candidates[k].1 = lw;
+        for (c, lw) in self.candidates.iter_mut().zip(log_w) {
+            c.1 = lw;
             max = max.max(lw);
         }
         let mut total = 0.0;
@@ -659,7 +614,7 @@ impl SelfLocalizer for Mcl {
             let n = self.xs.len();
             let mut log_w = std::mem::take(&mut self.log_w);
             log_w.clear();
-            self.log_likelihoods(&mut log_w);
+            self.log_likelihoods(&self.xs, &self.ys, &self.cs, &self.ss, &mut log_w);
             let w_avg = reweight(&mut self.ws, &log_w, self.observations.len());
             self.log_w = log_w;
             let p = &self.params;
