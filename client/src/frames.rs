@@ -12,6 +12,33 @@ pub struct Pose {
 }
 
 impl Pose {
+    /// The estimated pose and its entropy (bits) in a server `Estimate`.
+    pub fn from_estimate(e: &proto::Estimate) -> (Pose, f64) {
+        let p = e.pose.unwrap_or_default();
+        let q = p.pose.unwrap_or_default();
+        (
+            Pose {
+                x: q.x,
+                y: q.y,
+                theta: q.theta,
+            },
+            p.entropy_bits,
+        )
+    }
+
+    /// This pose with its σ, to start or reset a robot's localizer.
+    pub fn with_sigma(&self, sigma_xy: f64, sigma_theta: f64) -> proto::PoseWithSigma {
+        proto::PoseWithSigma {
+            pose: Some(proto::Pose2 {
+                x: self.x,
+                y: self.y,
+                theta: self.theta,
+            }),
+            sigma_xy,
+            sigma_theta,
+        }
+    }
+
     /// Bearing (robot frame, counter-clockwise positive) and distance of a field point.
     pub fn observe(&self, x: f64, y: f64) -> (f64, f64) {
         let (dx, dy) = (x - self.x, y - self.y);

@@ -27,17 +27,8 @@ fn register(field: &str, id: &str) -> RobotSpec {
 }
 
 fn pose_of(e: &proto::Estimate) -> (Pose, f64, i32) {
-    let p = e.pose.unwrap();
-    let q = p.pose.unwrap();
-    (
-        Pose {
-            x: q.x,
-            y: q.y,
-            theta: q.theta,
-        },
-        p.entropy_bits,
-        p.quality,
-    )
+    let (pose, entropy) = Pose::from_estimate(e);
+    (pose, entropy, e.pose.unwrap().quality)
 }
 
 fn errors(est: &Pose, truth: &Pose) -> (f64, f64) {

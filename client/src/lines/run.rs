@@ -83,19 +83,6 @@ pub struct BorderReport {
     pub frames: usize,
 }
 
-fn pose_of(e: &proto::Estimate) -> (Pose, f64) {
-    let p = e.pose.unwrap_or_default();
-    let q = p.pose.unwrap_or_default();
-    (
-        Pose {
-            x: q.x,
-            y: q.y,
-            theta: q.theta,
-        },
-        p.entropy_bits,
-    )
-}
-
 /// Runs `run` on an existing walled field: registers one robot per method, streams
 /// every frame to both, unregisters them.
 pub async fn run_border(
@@ -132,15 +119,7 @@ pub async fn run_border(
                 robot_id: id.into(),
                 team: "blue".into(),
                 localizer: kind,
-                initial_pose: Some(proto::PoseWithSigma {
-                    pose: Some(proto::Pose2 {
-                        x: start.x,
-                        y: start.y,
-                        theta: start.theta,
-                    }),
-                    sigma_xy: 0.05,
-                    sigma_theta: 0.05,
-                }),
+                initial_pose: Some(start.with_sigma(0.05, 0.05)),
                 ignore_modeled_ball: false,
             })
             .await?;
@@ -172,7 +151,7 @@ pub async fn run_border(
                 ..Default::default()
             };
             let e = streams[m].exchange(frame).await?;
-            let (est, entropy) = pose_of(&e);
+            let (est, entropy) = Pose::from_estimate(&e);
             entropies[m] = entropy;
             tracks[m].push((
                 step.time_s,

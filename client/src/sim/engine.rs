@@ -188,8 +188,7 @@ pub async fn run_engine(
 }
 
 fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sample {
-    let pose = e.pose.unwrap_or_default();
-    let p = pose.pose.unwrap_or_default();
+    let (p, pose_entropy_bits) = Pose::from_estimate(e);
     let (ball_error_m, ball_entropy_bits) = match &e.ball {
         Some(b) if b.available => {
             let q = b.position.unwrap_or_default();
@@ -206,7 +205,7 @@ fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sam
         robot,
         pose_error_m: (p.x - o.truth.x).hypot(p.y - o.truth.y),
         heading_error_rad: normalize(p.theta - o.truth.theta).abs(),
-        pose_entropy_bits: pose.entropy_bits,
+        pose_entropy_bits,
         ball_error_m,
         ball_entropy_bits,
     }

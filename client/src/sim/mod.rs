@@ -8,7 +8,6 @@ pub mod report;
 pub mod scenarios;
 pub mod world;
 
-use crate::frames::Pose;
 use crate::lines::run::{BorderReport, BorderRun, PoseTrack, run_border};
 use crate::noise::NoiseModel;
 use crate::{ClientError, LocusClient, RobotSpec, proto};
@@ -32,18 +31,6 @@ pub struct SimOptions {
     pub delay_probability: f64,
     pub seed: u64,
     pub progress: bool,
-}
-
-fn initial(p: Option<Pose>) -> Option<proto::PoseWithSigma> {
-    p.map(|p| proto::PoseWithSigma {
-        pose: Some(proto::Pose2 {
-            x: p.x,
-            y: p.y,
-            theta: p.theta,
-        }),
-        sigma_xy: 0.1,
-        sigma_theta: 0.1,
-    })
 }
 
 /// Runs a scenario against the server and returns its report. Fields the scenario
@@ -110,7 +97,7 @@ async fn run_plan(
                     robot_id: m.target.robot_ids[r].clone(),
                     team: "blue".into(),
                     localizer: reg.localizer,
-                    initial_pose: initial(reg.initial_pose),
+                    initial_pose: reg.initial_pose.map(|p| p.with_sigma(0.1, 0.1)),
                     ignore_modeled_ball: reg.ignore_modeled_ball,
                 })
                 .await?;
