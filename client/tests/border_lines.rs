@@ -1,7 +1,9 @@
 //! Border-line extraction on rendered images from known poses on the walled field.
 
 use locus_client::frames::Pose;
-use locus_client::lines::{Camera, ExtractParams, Extractor, Rejection, Scene, Segment};
+use locus_client::lines::{
+    Camera, ExtractParams, Extractor, Rejection, Scene, Segment, walled_field,
+};
 use locus_client::proto;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -10,44 +12,7 @@ const XMAX: f64 = 4.5;
 const YMAX: f64 = 2.5;
 
 fn map() -> proto::FieldMap {
-    let wall = |a: (f64, f64), b: (f64, f64)| proto::Wall {
-        start: Some(proto::Vec2 { x: a.0, y: a.1 }),
-        end: Some(proto::Vec2 { x: b.0, y: b.1 }),
-        height: 0.5,
-        color: proto::Color::White as i32,
-    };
-    let goal = |id: &str, color: proto::Color, x: f64, s: f64| proto::Goal {
-        id: id.into(),
-        color: color as i32,
-        left_post: Some(proto::Vec2 { x, y: s }),
-        right_post: Some(proto::Vec2 { x, y: -s }),
-        depth: 0.5,
-        height: 1.0,
-    };
-    proto::FieldMap {
-        preset: "middle-size-2001".into(),
-        carpet: Some(proto::Rect {
-            x_min: -XMAX,
-            x_max: XMAX,
-            y_min: -YMAX,
-            y_max: YMAX,
-        }),
-        field_lines: None,
-        ball_radius: 0.11,
-        landmarks: vec![],
-        goals: vec![
-            goal("blue-goal", proto::Color::Blue, XMAX, 1.0),
-            goal("yellow-goal", proto::Color::Yellow, -XMAX, -1.0),
-        ],
-        walls: vec![
-            wall((-XMAX, -YMAX), (XMAX, -YMAX)),
-            wall((XMAX, YMAX), (-XMAX, YMAX)),
-            wall((XMAX, -YMAX), (XMAX, -1.0)),
-            wall((XMAX, 1.0), (XMAX, YMAX)),
-            wall((-XMAX, YMAX), (-XMAX, 1.0)),
-            wall((-XMAX, -1.0), (-XMAX, -YMAX)),
-        ],
-    }
+    walled_field(XMAX, YMAX, Some(1.0))
 }
 
 /// The four wall lines as (field normal angle pointing at the wall, offset).
@@ -273,27 +238,5 @@ fn a_goal_in_view_gives_its_colour_and_bearing() {
 
 /// A room of `length` × `width` m without goals.
 fn room(length: f64, width: f64) -> proto::FieldMap {
-    let (h, w) = (length / 2.0, width / 2.0);
-    let wall = |a: (f64, f64), b: (f64, f64)| proto::Wall {
-        start: Some(proto::Vec2 { x: a.0, y: a.1 }),
-        end: Some(proto::Vec2 { x: b.0, y: b.1 }),
-        height: 0.5,
-        color: proto::Color::White as i32,
-    };
-    proto::FieldMap {
-        goals: vec![],
-        walls: vec![
-            wall((-h, -w), (h, -w)),
-            wall((h, -w), (h, w)),
-            wall((h, w), (-h, w)),
-            wall((-h, w), (-h, -w)),
-        ],
-        carpet: Some(proto::Rect {
-            x_min: -h,
-            x_max: h,
-            y_min: -w,
-            y_max: w,
-        }),
-        ..map()
-    }
+    walled_field(length / 2.0, width / 2.0, None)
 }

@@ -5,6 +5,7 @@
 pub mod camera;
 pub mod drive;
 pub mod extract;
+pub mod field;
 pub mod image;
 pub mod percepts;
 pub mod render;
@@ -12,5 +13,6 @@ pub mod run;
 
 pub use camera::Camera;
 pub use extract::{ExtractParams, Extraction, Extractor, Rejection, Segment};
+pub use field::walled_field;
 pub use image::{Class, ClassImage};
 pub use render::Scene;
