@@ -12,7 +12,7 @@ use crate::estimate::BallEstimate;
 use crate::geometry::{Rect, Vec2};
 use crate::params::{check_non_negative, check_particles, check_unit_interval};
 use crate::particle_summary::{ball_estimate, strided};
-use crate::relations::{Locus, Relation, robust_cost_z2};
+use crate::relations::{Locus, Relation};
 use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
@@ -190,6 +190,8 @@ pub struct BallModel {
     rng: SmallRng,
     // Scratch buffers, kept to avoid allocating per update.
     log_w: Vec<f64>,
+    late_xs: Vec<f64>,
+    late_ys: Vec<f64>,
     picks: Vec<usize>,
     scratch: Vec<f64>,
     /// Relations applied so far.
@@ -227,6 +229,8 @@ impl BallModel {
             averages: LikelihoodAverages::default(),
             rng: SmallRng::seed_from_u64(seed),
             log_w: Vec::with_capacity(n),
+            late_xs: Vec::with_capacity(n),
+            late_ys: Vec::with_capacity(n),
             picks: Vec::with_capacity(n),
             scratch: Vec::with_capacity(n),
             relations_applied: 0,
@@ -396,20 +400,23 @@ impl BallModel {
 
         let n = self.xs.len();
         let a = self.params.deceleration_mps2;
-        self.log_w.clear();
-        for i in 0..n {
-            let (x, y) = if age > 0.0 {
+        // A late frame weighs the ball positions retrodicted to its capture time.
+        let (px, py) = if age > 0.0 {
+            self.late_xs.clear();
+            self.late_ys.clear();
+            for i in 0..n {
                 let (x, y, _, _) = roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], -age, a);
-                (x, y)
-            } else {
-                (self.xs[i], self.ys[i])
-            };
-            let p = Vec2::new(x, y);
-            let mut lw = 0.0;
-            for r in relations {
-                lw -= robust_cost_z2(r.z2(p));
+                self.late_xs.push(x);
+                self.late_ys.push(y);
             }
-            self.log_w.push(lw);
+            (&self.late_xs, &self.late_ys)
+        } else {
+            (&self.xs, &self.ys)
+        };
+        self.log_w.clear();
+        self.log_w.resize(n, 0.0);
+        for r in relations {
+            r.subtract_costs(px, py, &mut self.log_w);
         }
         let w_avg = reweight(&mut self.ws, &self.log_w, relations.len());
         let p = &self.params;

@@ -19,6 +19,7 @@ pub mod localizer;
 pub mod params;
 pub mod particle_summary;
 pub mod percepts;
+pub mod polyline;
 pub mod presets;
 pub mod registry;
 pub mod relations;

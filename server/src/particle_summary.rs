@@ -86,7 +86,15 @@ pub fn ball_estimate(
 }
 
 fn cell_of(x: f64, y: f64, cell: f64) -> (i64, i64) {
-    ((x / cell).floor() as i64, (y / cell).floor() as i64)
+    (floor_i64(x / cell), floor_i64(y / cell))
+}
+
+/// ⌊v⌋ as an integer without a call to libm's floor (which the baseline x86-64
+/// target does not inline); the same value for every finite `v` within ±2⁶³.
+#[inline]
+fn floor_i64(v: f64) -> i64 {
+    let t = v as i64;
+    t - i64::from((t as f64) > v)
 }
 
 /// Largest bounding grid indexed directly; larger spreads fall back to hashing.
@@ -208,7 +216,7 @@ pub fn entropy_bits(xs: &[f64], ys: &[f64], ws: &[f64], cell: f64) -> f64 {
 
 /// Mean shift from `start` with a flat kernel of `radius` over the points `skip` does
 /// not exclude (at most 5 steps, until it moves less than 1 mm); `members` gets the
-/// points within `radius` of the final centre, which is returned.
+/// points within `radius` of the last step's centre, and the final centre is returned.
 pub fn mean_shift(
     xs: &[f64],
     ys: &[f64],
@@ -219,29 +227,39 @@ pub fn mean_shift(
     members: &mut Vec<usize>,
 ) -> Vec2 {
     let r2 = radius * radius;
+    // Skipped points get weight 0: the steps then run without branches (adding
+    // 0.0 leaves every sum bit for bit as it was).
+    let kept: Vec<f64> = (0..ws.len())
+        .map(|i| if skip(i) { 0.0 } else { 1.0 })
+        .collect();
     let mut centre = start;
+    let mut last = start;
     for _ in 0..5 {
-        members.clear();
-        let mut sum = Vec2::zeros();
-        let mut w = 0.0;
-        for i in 0..xs.len() {
+        last = centre;
+        let (mut sx, mut sy, mut w) = (0.0, 0.0, 0.0);
+        for i in 0..xs.len().min(ys.len()).min(ws.len()) {
             let d2 = (xs[i] - centre.x).powi(2) + (ys[i] - centre.y).powi(2);
-            if !skip(i) && d2 <= r2 {
-                members.push(i);
-                sum += Vec2::new(xs[i], ys[i]) * ws[i];
-                w += ws[i];
-            }
+            let k = if d2 <= r2 { kept[i] * ws[i] } else { 0.0 };
+            sx += xs[i] * k;
+            sy += ys[i] * k;
+            w += k;
         }
         if w <= 0.0 {
             break;
         }
-        let next = sum / w;
+        let next = Vec2::new(sx, sy) / w;
         let moved = (next - centre).norm();
         centre = next;
         if moved < 1e-3 {
             break;
         }
     }
+    members.clear();
+    members.extend(
+        (0..xs.len()).filter(|&i| {
+            kept[i] > 0.0 && (xs[i] - last.x).powi(2) + (ys[i] - last.y).powi(2) <= r2
+        }),
+    );
     centre
 }
 

@@ -12,6 +12,7 @@
 use crate::field_map::FieldMap;
 use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use crate::percepts::{BallPercept, FlagPercept, GoalPercept};
+pub use crate::polyline::{Polyline, segment_distance};
 use crate::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
 
 /// Vertices sampled along the goal+ball locus. The chord error at this density is far
@@ -72,215 +73,20 @@ impl Relation {
             }
         }
     }
-}
 
-/// Vertices per chunk of the vectorized vertex search.
-const VERTEX_CHUNK: usize = 8;
-/// Offset that moves invalid and padding vertices out of every search, m.
-const FAR_M: f64 = 1e6;
-
-/// A sampled curve with possibly missing pieces (vertices outside the carpet), and
-/// optionally the unit view-ray direction of each vertex with the metric built from
-/// them by `prepare_metric`.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Polyline {
-    pub xs: Vec<f64>,
-    pub ys: Vec<f64>,
-    pub valid: Vec<bool>,
-    pub ux: Vec<f64>,
-    pub uy: Vec<f64>,
-    /// Per vertex, the quadratic form a·ex² + b·ex·ey + c·ey² of the Mahalanobis metric
-    /// (σ along and across its ray), with invalid vertices moved far away, so the
-    /// vertex search runs without branches. f32: the search only picks the vertex,
-    /// the distance itself is computed in f64.
-    qa: Vec<f32>,
-    qb: Vec<f32>,
-    qc: Vec<f32>,
-    qx: Vec<f32>,
-    qy: Vec<f32>,
-    /// Per vertex, the same form in f64 and the segment to the next vertex in it.
-    metric: Vec<VertexMetric>,
-}
-
-/// The Mahalanobis form of one vertex (a·ex² + b·ex·ey + c·ey²) and, measured in it,
-/// the segment to the next vertex: M·s, s·M·s and its inverse (0: no segment).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-struct VertexMetric {
-    a: f64,
-    b: f64,
-    c: f64,
-    msx: f64,
-    msy: f64,
-    ss: f64,
-    inv_ss: f64,
-}
-
-impl VertexMetric {
-    #[inline]
-    fn form(&self, ex: f64, ey: f64) -> f64 {
-        self.a * ex * ex + self.b * ex * ey + self.c * ey * ey
-    }
-}
-
-impl Polyline {
-    /// Precomputes the per-vertex quadratic forms for `mahalanobis2` with these σ.
-    pub fn prepare_metric(&mut self, along: f64, across: f64) {
-        let (ia, ic) = (1.0 / (along * along), 1.0 / (across * across));
-        let n = self.xs.len();
-        (self.qa, self.qb, self.qc) = (
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-        );
-        (self.qx, self.qy) = (Vec::with_capacity(n), Vec::with_capacity(n));
-        self.metric = Vec::with_capacity(n);
-        for i in 0..n {
-            let (ux, uy) = (self.ux[i], self.uy[i]);
-            // (e·u)²/σa² + (e×u)²/σc² expanded in ex, ey.
-            let (a, b, c) = (
-                ux * ux * ia + uy * uy * ic,
-                2.0 * ux * uy * (ia - ic),
-                uy * uy * ia + ux * ux * ic,
-            );
-            let mut m = VertexMetric {
-                a,
-                b,
-                c,
-                ..Default::default()
-            };
-            if i + 1 < n && self.valid[i] && self.valid[i + 1] {
-                let (sx, sy) = (self.xs[i + 1] - self.xs[i], self.ys[i + 1] - self.ys[i]);
-                (m.msx, m.msy) = (a * sx + 0.5 * b * sy, 0.5 * b * sx + c * sy);
-                m.ss = sx * m.msx + sy * m.msy;
-                m.inv_ss = if m.ss > 0.0 { 1.0 / m.ss } else { 0.0 };
-            }
-            self.metric.push(m);
-            self.qa.push(a as f32);
-            self.qb.push(b as f32);
-            self.qc.push(c as f32);
-            let far = if self.valid[i] { 0.0 } else { FAR_M };
-            self.qx.push((self.xs[i] + far) as f32);
-            self.qy.push((self.ys[i] + far) as f32);
-        }
-        // Padding to whole chunks: far-away vertices that never win.
-        while !self.qa.len().is_multiple_of(VERTEX_CHUNK) {
-            self.qa.push(1.0);
-            self.qb.push(0.0);
-            self.qc.push(1.0);
-            self.qx.push(FAR_M as f32);
-            self.qy.push(FAR_M as f32);
-        }
-    }
-
-    /// Whether `prepare_metric` has run, so `mahalanobis2` can be used.
-    pub fn has_metric(&self) -> bool {
-        !self.xs.is_empty() && self.metric.len() == self.xs.len()
-    }
-
-    /// Squared Mahalanobis distance from `p` to the curve in the metric of
-    /// `prepare_metric`: the best vertex, then the exact minimum on the four segments
-    /// around it (each measured in the metric of its start vertex).
-    pub fn mahalanobis2(&self, p: Vec2) -> f64 {
-        let (px, py) = (p.x as f32, p.y as f32);
-        // Per lane of fixed-size chunks the best value and its chunk, updated without
-        // branches so the compiler vectorizes the search; then the best lane.
-        let mut lane_best = [f32::INFINITY; VERTEX_CHUNK];
-        let mut lane_chunk = [0u32; VERTEX_CHUNK];
-        let chunks = self
-            .qa
-            .chunks_exact(VERTEX_CHUNK)
-            .zip(self.qb.chunks_exact(VERTEX_CHUNK))
-            .zip(self.qc.chunks_exact(VERTEX_CHUNK))
-            .zip(self.qx.chunks_exact(VERTEX_CHUNK))
-            .zip(self.qy.chunks_exact(VERTEX_CHUNK));
-        for (c, ((((qa, qb), qc), qx), qy)) in chunks.enumerate() {
-            for k in 0..VERTEX_CHUNK {
-                let (ex, ey) = (px - qx[k], py - qy[k]);
-                let m = qa[k] * ex * ex + qb[k] * ex * ey + qc[k] * ey * ey;
-                let better = m < lane_best[k];
-                lane_best[k] = if better { m } else { lane_best[k] };
-                lane_chunk[k] = if better { c as u32 } else { lane_chunk[k] };
+    /// Subtracts the robust cost of this relation from `log_w[i]` for every ball
+    /// hypothesis (`xs[i]`, `ys[i]`): `Relation::z2` for a whole particle set, with the
+    /// goal locus's vertex search compiled for the widest vector unit the CPU has.
+    pub fn subtract_costs(&self, xs: &[f64], ys: &[f64], log_w: &mut [f64]) {
+        match &self.locus {
+            Locus::Polyline(line) if line.has_metric() => line.subtract_costs(xs, ys, log_w),
+            _ => {
+                for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
+                    *lw -= robust_cost_z2(self.z2(Vec2::new(x, y)));
+                }
             }
         }
-        let mut best = f32::INFINITY;
-        let mut best_i = usize::MAX;
-        for k in 0..VERTEX_CHUNK {
-            if lane_best[k] < best {
-                best = lane_best[k];
-                best_i = lane_chunk[k] as usize * VERTEX_CHUNK + k;
-            }
-        }
-        if best_i >= self.xs.len() || !self.valid[best_i] {
-            return f64::INFINITY;
-        }
-        let m = &self.metric[best_i];
-        let mut best = m.form(p.x - self.xs[best_i], p.y - self.ys[best_i]);
-        // The segments around it, each in its start vertex's metric:
-        // |e − t·s|² = e·e − 2t·(e·s) + t²·(s·s), t clamped to the segment.
-        for i in best_i.saturating_sub(2)..(best_i + 2).min(self.xs.len() - 1) {
-            let m = &self.metric[i];
-            if m.inv_ss == 0.0 {
-                continue;
-            }
-            let (ex, ey) = (p.x - self.xs[i], p.y - self.ys[i]);
-            let es = ex * m.msx + ey * m.msy;
-            let t = (es * m.inv_ss).clamp(0.0, 1.0);
-            best = best.min(m.form(ex, ey) - 2.0 * t * es + t * t * m.ss);
-        }
-        best
     }
-
-    /// Shortest distance from `p` to the valid part of the curve (∞ if none).
-    ///
-    /// Finds the nearest valid vertex, then the exact distance to the segments on either
-    /// side of it: exact except where two far-apart pieces of the curve come within one
-    /// vertex spacing of each other.
-    pub fn distance(&self, p: Vec2) -> f64 {
-        let mut best = f64::INFINITY;
-        let mut best_i = usize::MAX;
-        for i in 0..self.xs.len() {
-            let dx = self.xs[i] - p.x;
-            let dy = self.ys[i] - p.y;
-            let d2 = dx * dx + dy * dy;
-            if self.valid[i] && d2 < best {
-                best = d2;
-                best_i = i;
-            }
-        }
-        if best_i == usize::MAX {
-            return f64::INFINITY;
-        }
-        let mut d = best.sqrt();
-        for (a, b) in [(best_i.wrapping_sub(1), best_i), (best_i, best_i + 1)] {
-            if a < self.xs.len() && b < self.xs.len() && self.valid[a] && self.valid[b] {
-                d = d.min(segment_distance(
-                    p,
-                    Vec2::new(self.xs[a], self.ys[a]),
-                    Vec2::new(self.xs[b], self.ys[b]),
-                ));
-            }
-        }
-        d
-    }
-
-    /// Valid vertices, for drawing samples from the locus.
-    pub fn valid_points(&self) -> impl Iterator<Item = Vec2> + '_ {
-        (0..self.xs.len())
-            .filter(|&i| self.valid[i])
-            .map(|i| Vec2::new(self.xs[i], self.ys[i]))
-    }
-}
-
-/// Distance from `p` to the segment a–b.
-pub fn segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
-    let ab = b - a;
-    let len2 = ab.norm_squared();
-    let t = if len2 > 0.0 {
-        ((p - a).dot(&ab) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (a + ab * t - p).norm()
 }
 
 impl Locus {
@@ -716,13 +522,11 @@ mod tests {
                 fast >= brute * (1.0 - 1e-3) - 2e-3,
                 "fast {fast} brute {brute}"
             );
-            // Within 3σ (where the likelihood matters) the search finds the minimum.
-            if brute < 9.0 {
-                assert!(
-                    fast - brute < 0.05 + 0.02 * brute,
-                    "fast {fast} brute {brute} at {p:?}"
-                );
-            }
+            // Every vertex and segment is searched: never above any sample.
+            assert!(
+                fast <= brute + 1e-9 * (1.0 + brute),
+                "fast {fast} brute {brute} at {p:?}"
+            );
         }
     }
 
