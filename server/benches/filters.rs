@@ -67,8 +67,9 @@ fn ball_model(c: &mut Criterion) {
             black_box(model.update(black_box(&both), t, t));
         })
     });
-    // Cost of evaluating one relation for every particle (no resampling).
-    let mut group = c.benchmark_group("relation z² per 1000 particles");
+    // Cost of evaluating one relation for every particle (no resampling), as the
+    // filter does it: the whole particle set at once.
+    let mut group = c.benchmark_group("relation cost per 1000 particles");
     let points: Vec<Vec2> = (0..1000)
         .map(|i| {
             Vec2::new(
@@ -77,9 +78,15 @@ fn ball_model(c: &mut Criterion) {
             )
         })
         .collect();
+    let (xs, ys): (Vec<f64>, Vec<f64>) = points.iter().map(|p| (p.x, p.y)).unzip();
+    let mut log_w = vec![0.0; points.len()];
     for (name, rel) in [("flag", &flag_rel), ("goal", &goal_rel)] {
         group.bench_with_input(BenchmarkId::from_parameter(name), rel, |b, rel| {
-            b.iter(|| points.iter().map(|p| rel.z2(*p)).sum::<f64>())
+            b.iter(|| {
+                log_w.iter_mut().for_each(|w| *w = 0.0);
+                rel.subtract_costs(&xs, &ys, &mut log_w);
+                black_box(log_w[0])
+            })
         });
     }
     group.finish();

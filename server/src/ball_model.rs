@@ -156,7 +156,12 @@ pub enum UpdateOutcome {
 /// (negative `dt` retrodicts a moving ball).
 #[inline]
 pub fn roll(x: f64, y: f64, vx: f64, vy: f64, dt: f64, a: f64) -> (f64, f64, f64, f64) {
-    let s = vx.hypot(vy);
+    // A still ball (most particles) without a square root; speeds are far from
+    // overflow, so no libm hypot either.
+    if vx == 0.0 && vy == 0.0 {
+        return (x, y, 0.0, 0.0);
+    }
+    let s = (vx * vx + vy * vy).sqrt();
     if s <= 1e-9 {
         return (x, y, 0.0, 0.0);
     }
@@ -272,6 +277,7 @@ impl BallModel {
         (self.vxs[i], self.vys[i]) = self.new_velocity(None);
     }
 
+    #[inline(always)]
     fn gauss(&mut self) -> f64 {
         StandardNormal.sample(&mut self.rng)
     }
@@ -325,12 +331,12 @@ impl BallModel {
         );
         for i in 0..self.xs.len() {
             let (x, y, vx, vy) = roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], dt, a);
-            let (n1, n2, n3, n4) = (self.gauss(), self.gauss(), self.gauss(), self.gauss());
-            let moving = vx != 0.0 || vy != 0.0;
+            let (n1, n2) = (self.gauss(), self.gauss());
             self.xs[i] = x + sp * n1;
             self.ys[i] = y + sp * n2;
             // A still ball stays still; a rolling one wanders in velocity.
-            if moving {
+            if vx != 0.0 || vy != 0.0 {
+                let (n3, n4) = (self.gauss(), self.gauss());
                 self.vxs[i] = vx + sv * n3;
                 self.vys[i] = vy + sv * n4;
             }
@@ -338,6 +344,7 @@ impl BallModel {
         }
     }
 
+    #[inline]
     fn clamp(&mut self, i: usize) {
         let c = &self.carpet;
         if self.xs[i] < c.x_min || self.xs[i] > c.x_max {
@@ -469,7 +476,7 @@ impl BallModel {
             self.ws[i] = 1.0 / n as f64;
         }
         if n_reset + n_random > 0 {
-            let total: f64 = self.ws.iter().sum();
+            let total = crate::lane_math::sum(&self.ws);
             self.ws.iter_mut().for_each(|w| *w /= total);
         }
         self.relations_applied += relations.len() as u64;
@@ -537,10 +544,10 @@ impl BallModel {
             self.last_update_us,
             // Weighted mean velocity of the dominant mode's particles.
             |top| {
-                let w: f64 = top.members.iter().map(|&i| ws[i]).sum::<f64>().max(1e-300);
-                top.members.iter().fold(Vec2::zeros(), |acc, &i| {
-                    acc + Vec2::new(vxs[i], vys[i]) * ws[i]
-                }) / w
+                let [vx, vy, w] = crate::lane_math::sum_over(&top.members, |i| {
+                    [vxs[i] * ws[i], vys[i] * ws[i], ws[i]]
+                });
+                Vec2::new(vx, vy) / w.max(1e-300)
             },
         )
     }

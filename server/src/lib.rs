@@ -15,6 +15,7 @@ pub mod field_map;
 pub mod frame_validation;
 pub mod geometry;
 pub mod ids;
+pub mod lane_math;
 pub mod localizer;
 pub mod params;
 pub mod particle_summary;

@@ -5,6 +5,7 @@
 use crate::entropy::{BALL_CELL_XY, histogram_entropy_bits};
 use crate::estimate::{BallEstimate, BallMode};
 use crate::geometry::Vec2;
+use crate::lane_math::{self, LANES, min_max};
 use nalgebra::Matrix2;
 use rustc_hash::FxHashMap as HashMap;
 
@@ -52,16 +53,18 @@ pub fn ball_estimate(
     velocity_of: impl FnOnce(&Mode) -> Vec2,
 ) -> BallEstimate {
     let bins = CellBins::new(xs, ys, BALL_CELL_XY);
+    let hist = bins.histogram(ws);
+    let entropy = histogram_entropy_bits(hist.iter().copied());
     let modes = modes_in(
         xs,
         ys,
         ws,
         &bins,
+        hist,
         mode_radius,
         MAX_BALL_MODES,
         mode_threshold,
     );
-    let entropy = histogram_entropy_bits(bins.histogram(ws, |_| true));
     let (position, covariance, velocity) = match modes.first() {
         Some(m) => (m.mean, m.covariance, velocity_of(m)),
         None => {
@@ -85,8 +88,10 @@ pub fn ball_estimate(
     }
 }
 
-fn cell_of(x: f64, y: f64, cell: f64) -> (i64, i64) {
-    (floor_i64(x / cell), floor_i64(y / cell))
+/// The cell of a point, given 1 / cell side (a multiplication: two divisions per
+/// point were most of the binning's time).
+fn cell_of(x: f64, y: f64, inv_cell: f64) -> (i64, i64) {
+    (floor_i64(x * inv_cell), floor_i64(y * inv_cell))
 }
 
 /// ⌊v⌋ as an integer without a call to libm's floor (which the baseline x86-64
@@ -95,6 +100,32 @@ fn cell_of(x: f64, y: f64, cell: f64) -> (i64, i64) {
 fn floor_i64(v: f64) -> i64 {
     let t = v as i64;
     t - i64::from((t as f64) > v)
+}
+
+/// Index in the bounding grid (`origin` its lowest cell, `nx` cells per row) of every
+/// point, which lies inside it. Multiversioned: with SSE4.1 and up ⌊·⌋ is one vector
+/// instruction, in the baseline a libm call.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn grid_indices(
+    xs: &[f64],
+    ys: &[f64],
+    inv_cell: f64,
+    origin: (i64, i64),
+    nx: usize,
+    out: &mut Vec<u32>,
+) {
+    let (ox, oy, nx) = (origin.0 as f64, origin.1 as f64, nx as f64);
+    out.extend(xs.iter().zip(ys).map(|(&x, &y)| {
+        // Whole numbers in f64 until the cast; never negative, as the points lie
+        // inside the grid.
+        let kx = (x * inv_cell).floor() - ox;
+        let ky = (y * inv_cell).floor() - oy;
+        (kx + ky * nx) as u32
+    }));
 }
 
 /// Largest bounding grid indexed directly; larger spreads fall back to hashing.
@@ -110,38 +141,40 @@ pub struct CellBins {
 
 impl CellBins {
     pub fn new(xs: &[f64], ys: &[f64], cell: f64) -> Self {
-        let keys: Vec<(i64, i64)> = xs
-            .iter()
-            .zip(ys)
-            .map(|(&x, &y)| cell_of(x, y, cell))
-            .collect();
-        let (mut x0, mut x1, mut y0, mut y1) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
-        for &(kx, ky) in &keys {
-            (x0, x1, y0, y1) = (x0.min(kx), x1.max(kx), y0.min(ky), y1.max(ky));
-        }
+        let n = xs.len().min(ys.len());
         let mut cells = Vec::new();
-        let mut of_point = Vec::with_capacity(keys.len());
+        let mut of_point = Vec::with_capacity(n);
+        // The bounding grid from the extreme coordinates (⌊·⌋ is monotonic).
+        let (fx0, fx1) = min_max(&xs[..n]);
+        let (fy0, fy1) = min_max(&ys[..n]);
+        let inv_cell = 1.0 / cell;
+        let (x0, y0) = cell_of(fx0, fy0, inv_cell);
+        let (x1, y1) = cell_of(fx1, fy1, inv_cell);
         let span = |a: i64, b: i64| usize::try_from(b.saturating_sub(a)).ok()?.checked_add(1);
         let dense = match (span(x0, x1), span(y0, y1)) {
-            (Some(nx), Some(ny)) => nx
+            (Some(nx), Some(ny)) if n > 0 => nx
                 .checked_mul(ny)
                 .filter(|&c| c <= DENSE_MAX_CELLS)
                 .map(|c| (nx, c)),
             _ => None,
         };
         if let Some((nx, count)) = dense {
+            let mut grid = Vec::with_capacity(n);
+            grid_indices(&xs[..n], &ys[..n], inv_cell, (x0, y0), nx, &mut grid);
             let mut table = vec![u32::MAX; count];
-            for &(kx, ky) in &keys {
-                let slot = &mut table[(kx - x0) as usize + (ky - y0) as usize * nx];
+            for &g in &grid {
+                let g = (g as usize).min(count - 1);
+                let slot = &mut table[g];
                 if *slot == u32::MAX {
                     *slot = cells.len() as u32;
-                    cells.push((kx, ky));
+                    cells.push((x0 + (g % nx) as i64, y0 + (g / nx) as i64));
                 }
                 of_point.push(*slot);
             }
         } else {
             let mut table: HashMap<(i64, i64), u32> = HashMap::default();
-            for &k in &keys {
+            for (&x, &y) in xs.iter().zip(ys) {
+                let k = cell_of(x, y, inv_cell);
                 let next = cells.len() as u32;
                 let bin = *table.entry(k).or_insert_with(|| {
                     cells.push(k);
@@ -157,14 +190,21 @@ impl CellBins {
         }
     }
 
-    /// Weight per bin of the points `include` accepts.
-    pub fn histogram(&self, ws: &[f64], include: impl Fn(usize) -> bool) -> Vec<f64> {
+    /// Weight per bin. Two interleaved tables: resampled copies sit next to each other
+    /// in the same bin, and one table would chain every addition on the one before.
+    pub fn histogram(&self, ws: &[f64]) -> Vec<f64> {
         let mut hist = vec![0.0; self.cells.len()];
-        for (i, (&bin, &w)) in self.of_point.iter().zip(ws).enumerate() {
-            if include(i) {
-                hist[bin as usize] += w;
-            }
+        let mut odd = vec![0.0; self.cells.len()];
+        let mut pairs = self.of_point.chunks_exact(2).zip(ws.chunks_exact(2));
+        for (bins, w) in &mut pairs {
+            hist[bins[0] as usize] += w[0];
+            odd[bins[1] as usize] += w[1];
         }
+        let n = self.of_point.len().min(ws.len());
+        if n % 2 == 1 {
+            hist[self.of_point[n - 1] as usize] += ws[n - 1];
+        }
+        hist.iter_mut().zip(&odd).for_each(|(h, o)| *h += o);
         hist
     }
 
@@ -211,12 +251,13 @@ pub fn pose_entropy_bits(
 
 /// Histogram entropy (bits) of the points on square cells of side `cell`.
 pub fn entropy_bits(xs: &[f64], ys: &[f64], ws: &[f64], cell: f64) -> f64 {
-    histogram_entropy_bits(CellBins::new(xs, ys, cell).histogram(ws, |_| true))
+    histogram_entropy_bits(CellBins::new(xs, ys, cell).histogram(ws))
 }
 
 /// Mean shift from `start` with a flat kernel of `radius` over the points `skip` does
 /// not exclude (at most 5 steps, until it moves less than 1 mm); `members` gets the
-/// points within `radius` of the last step's centre, and the final centre is returned.
+/// points within `radius` of the last step's centre. Returns the final centre (the
+/// weighted mean of `members`) and their total weight.
 pub fn mean_shift(
     xs: &[f64],
     ys: &[f64],
@@ -225,25 +266,19 @@ pub fn mean_shift(
     radius: f64,
     skip: impl Fn(usize) -> bool,
     members: &mut Vec<usize>,
-) -> Vec2 {
+) -> (Vec2, f64) {
     let r2 = radius * radius;
-    // Skipped points get weight 0: the steps then run without branches (adding
-    // 0.0 leaves every sum bit for bit as it was).
-    let kept: Vec<f64> = (0..ws.len())
-        .map(|i| if skip(i) { 0.0 } else { 1.0 })
-        .collect();
+    let n = xs.len().min(ys.len()).min(ws.len());
+    let (xs, ys) = (&xs[..n], &ys[..n]);
+    // Skipped points get weight 0, so the steps run without branches.
+    let kept: Vec<f64> = (0..n).map(|i| if skip(i) { 0.0 } else { ws[i] }).collect();
     let mut centre = start;
     let mut last = start;
+    let mut weight = 0.0;
     for _ in 0..5 {
         last = centre;
-        let (mut sx, mut sy, mut w) = (0.0, 0.0, 0.0);
-        for i in 0..xs.len().min(ys.len()).min(ws.len()) {
-            let d2 = (xs[i] - centre.x).powi(2) + (ys[i] - centre.y).powi(2);
-            let k = if d2 <= r2 { kept[i] * ws[i] } else { 0.0 };
-            sx += xs[i] * k;
-            sy += ys[i] * k;
-            w += k;
-        }
+        let [sx, sy, w] = shift_sums(xs, ys, &kept, (centre.x, centre.y), r2);
+        weight = w;
         if w <= 0.0 {
             break;
         }
@@ -254,13 +289,68 @@ pub fn mean_shift(
             break;
         }
     }
+    // Branch-free compaction: every index is written, the count advances for those
+    // inside (at the kernel's edge a branch would be mispredicted half the time).
     members.clear();
-    members.extend(
-        (0..xs.len()).filter(|&i| {
-            kept[i] > 0.0 && (xs[i] - last.x).powi(2) + (ys[i] - last.y).powi(2) <= r2
-        }),
-    );
-    centre
+    members.resize(n, 0);
+    let mut count = 0;
+    for i in 0..n {
+        let inside = !skip(i) && (xs[i] - last.x).powi(2) + (ys[i] - last.y).powi(2) <= r2;
+        members[count] = i;
+        count += usize::from(inside);
+    }
+    members.truncate(count);
+    (centre, weight)
+}
+
+/// One mean-shift step's sums Σx·w, Σy·w, Σw over the points within √`r2` of
+/// `centre`, in independent lanes; multiversioned for the wider vector units.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn shift_sums(xs: &[f64], ys: &[f64], ws: &[f64], centre: (f64, f64), r2: f64) -> [f64; 3] {
+    const L: usize = 2 * LANES;
+    let mut acc = [[0.0; L]; 3];
+    let chunks = xs
+        .chunks_exact(L)
+        .zip(ys.chunks_exact(L))
+        .zip(ws.chunks_exact(L));
+    for ((x, y), w) in chunks {
+        for k in 0..L {
+            let d2 = (x[k] - centre.0) * (x[k] - centre.0) + (y[k] - centre.1) * (y[k] - centre.1);
+            let wk = if d2 <= r2 { w[k] } else { 0.0 };
+            acc[0][k] += x[k] * wk;
+            acc[1][k] += y[k] * wk;
+            acc[2][k] += wk;
+        }
+    }
+    let tail = xs.len() / L * L;
+    for i in tail..xs.len().min(ys.len()).min(ws.len()) {
+        let d2 = (xs[i] - centre.0) * (xs[i] - centre.0) + (ys[i] - centre.1) * (ys[i] - centre.1);
+        let wk = if d2 <= r2 { ws[i] } else { 0.0 };
+        acc[0][0] += xs[i] * wk;
+        acc[1][0] += ys[i] * wk;
+        acc[2][0] += wk;
+    }
+    acc.map(|lanes| lanes.iter().sum::<f64>())
+}
+
+/// Weighted covariance of the points `members` about `mean`, `total` their weight.
+fn covariance(
+    xs: &[f64],
+    ys: &[f64],
+    ws: &[f64],
+    members: &[usize],
+    mean: Vec2,
+    total: f64,
+) -> Matrix2<f64> {
+    let [cxx, cxy, cyy] = lane_math::sum_over(members, |i| {
+        let (dx, dy) = (xs[i] - mean.x, ys[i] - mean.y);
+        [dx * dx * ws[i], dx * dy * ws[i], dy * dy * ws[i]]
+    });
+    Matrix2::new(cxx, cxy, cxy, cyy) / total
 }
 
 /// Up to `max_modes` modes, heaviest first. Each starts at the heaviest histogram cell
@@ -277,63 +367,77 @@ pub fn find_modes(
     min_weight: f64,
 ) -> Vec<Mode> {
     let bins = CellBins::new(xs, ys, cell);
-    modes_in(xs, ys, ws, &bins, radius, max_modes, min_weight)
+    let hist = bins.histogram(ws);
+    modes_in(xs, ys, ws, &bins, hist, radius, max_modes, min_weight)
 }
 
+/// `find_modes` on precomputed bins and their histogram `hist` of all points.
+#[allow(clippy::too_many_arguments)]
 fn modes_in(
     xs: &[f64],
     ys: &[f64],
     ws: &[f64],
     bins: &CellBins,
+    mut hist: Vec<f64>,
     radius: f64,
     max_modes: usize,
     min_weight: f64,
 ) -> Vec<Mode> {
-    let total: f64 = ws.iter().sum();
+    let total = lane_math::sum(ws);
     if total <= 0.0 || xs.is_empty() {
         return Vec::new();
     }
+    // The points no mode has claimed yet, in index order, with their coordinates
+    // gathered so each later mean shift runs over them alone, contiguously.
+    let mut remaining: Vec<usize> = Vec::new();
+    let (mut rx, mut ry, mut rw) = (Vec::new(), Vec::new(), Vec::new());
+    let mut local = Vec::new();
     let mut assigned = vec![false; xs.len()];
+    let mut left = total;
     let mut modes = Vec::new();
     while modes.len() < max_modes {
-        let hist = bins.histogram(ws, |i| !assigned[i]);
-        let left: f64 = hist.iter().sum();
         if left / total < min_weight {
             break;
         }
         let Some((densest, _)) = hist.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
             break;
         };
-        let mut members = Vec::new();
-        mean_shift(
-            xs,
-            ys,
-            ws,
-            bins.centre(densest),
-            radius,
-            |i| assigned[i],
-            &mut members,
-        );
+        let start = bins.centre(densest);
+        let (mean, w, members) = if modes.is_empty() {
+            let (mean, w) = mean_shift(xs, ys, ws, start, radius, |_| false, &mut local);
+            (mean, w, std::mem::take(&mut local))
+        } else {
+            rx.clear();
+            ry.clear();
+            rw.clear();
+            rx.extend(remaining.iter().map(|&i| xs[i]));
+            ry.extend(remaining.iter().map(|&i| ys[i]));
+            rw.extend(remaining.iter().map(|&i| ws[i]));
+            let (mean, w) = mean_shift(&rx, &ry, &rw, start, radius, |_| false, &mut local);
+            (mean, w, local.iter().map(|&j| remaining[j]).collect())
+        };
         if members.is_empty() {
             break;
         }
-        let mut w = 0.0;
-        let mut mean = Vec2::zeros();
+        // The mean shift's weight is that of exactly these members.
+        left -= w;
         for &i in &members {
             assigned[i] = true;
-            mean += Vec2::new(xs[i], ys[i]) * ws[i];
-            w += ws[i];
+        }
+        if modes.is_empty() {
+            remaining.extend((0..xs.len()).filter(|&i| !assigned[i]));
+        } else {
+            remaining.retain(|&i| !assigned[i]);
+        }
+        // The histogram of what is left (few points once the first mode is out).
+        hist.iter_mut().for_each(|h| *h = 0.0);
+        for &i in &remaining {
+            hist[bins.bin_of(i)] += ws[i];
         }
         if w <= 0.0 {
             continue;
         }
-        mean /= w;
-        let mut cov = Matrix2::zeros();
-        for &i in &members {
-            let d = Vec2::new(xs[i], ys[i]) - mean;
-            cov += d * d.transpose() * ws[i];
-        }
-        cov /= w;
+        let cov = covariance(xs, ys, ws, &members, mean, w);
         let weight = w / total;
         if weight < min_weight {
             continue;

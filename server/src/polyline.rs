@@ -36,23 +36,24 @@ pub struct Polyline {
 }
 
 /// The metric in one precision, per vertex as a structure of arrays padded to whole
-/// chunks: the position relative to `origin` (invalid ones moved far away), the ray
-/// direction, and the segment to the next vertex measured in this vertex's metric
-/// (M·s in ray coordinates, s·M·s and its inverse; all 0 where no segment starts).
+/// chunks: the position relative to `origin` (invalid ones moved far away); the ray
+/// direction divided by σ along it (a) and by σ across it (c), so the normalized
+/// errors along and across are e·a and e×c; and the segment s to the next vertex in
+/// those coordinates: k = 2·(s·a, s×c), ss = |s|² there and 1/(2·ss) (all 0 where no
+/// segment starts).
 #[derive(Debug, Clone, PartialEq, Default)]
 struct VertexMetrics<T> {
     origin: Vec2,
-    /// 1/σ² along and across the rays.
-    ia: T,
-    ic: T,
     x: Vec<T>,
     y: Vec<T>,
-    ux: Vec<T>,
-    uy: Vec<T>,
+    ax: Vec<T>,
+    ay: Vec<T>,
+    cx: Vec<T>,
+    cy: Vec<T>,
     ka: Vec<T>,
     kc: Vec<T>,
     ss: Vec<T>,
-    inv_ss: Vec<T>,
+    half_inv_ss: Vec<T>,
 }
 
 impl<T> VertexMetrics<T>
@@ -61,66 +62,60 @@ where
     f64: AsPrimitive<T>,
 {
     fn new(line: &Polyline, along: f64, across: f64, lanes: usize) -> Self {
-        let (ia, ic) = (1.0 / (along * along), 1.0 / (across * across));
         let n = line.xs.len();
         let origin = (0..n)
             .find(|&i| line.valid[i])
             .map_or(Vec2::zeros(), |i| Vec2::new(line.xs[i], line.ys[i]));
         let mut m = Self {
             origin,
-            ia: ia.as_(),
-            ic: ic.as_(),
-            ..Self::empty()
+            x: Vec::new(),
+            y: Vec::new(),
+            ax: Vec::new(),
+            ay: Vec::new(),
+            cx: Vec::new(),
+            cy: Vec::new(),
+            ka: Vec::new(),
+            kc: Vec::new(),
+            ss: Vec::new(),
+            half_inv_ss: Vec::new(),
         };
         for i in 0..n {
-            let (ux, uy) = (line.ux[i], line.uy[i]);
+            let (ax, ay) = (line.ux[i] / along, line.uy[i] / along);
+            let (cx, cy) = (line.uy[i] / across, line.ux[i] / across);
             let (mut ka, mut kc, mut ss) = (0.0, 0.0, 0.0);
             if i + 1 < n && line.valid[i] && line.valid[i + 1] {
                 let (sx, sy) = (line.xs[i + 1] - line.xs[i], line.ys[i + 1] - line.ys[i]);
-                let (sa, sc) = (sx * ux + sy * uy, sx * uy - sy * ux);
-                (ka, kc) = (ia * sa, ic * sc);
-                ss = sa * ka + sc * kc;
+                let (sa, sc) = (sx * ax + sy * ay, sx * cx - sy * cy);
+                (ka, kc) = (2.0 * sa, 2.0 * sc);
+                ss = sa * sa + sc * sc;
             }
             let far = if line.valid[i] { 0.0 } else { FAR_M };
             let (x, y) = (line.xs[i] - origin.x + far, line.ys[i] - origin.y + far);
-            m.push([x, y, ux, uy, ka, kc, ss]);
+            m.push([x, y, ax, ay, cx, cy, ka, kc, ss]);
         }
         // Padding to whole chunks: far-away vertices that never win.
         while !m.x.len().is_multiple_of(lanes) {
-            m.push([FAR_M, FAR_M, 1.0, 0.0, 0.0, 0.0, 0.0]);
+            m.push([FAR_M, FAR_M, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
         }
         m
     }
 
-    fn empty() -> Self {
-        Self {
-            origin: Vec2::zeros(),
-            ia: T::one(),
-            ic: T::one(),
-            x: Vec::new(),
-            y: Vec::new(),
-            ux: Vec::new(),
-            uy: Vec::new(),
-            ka: Vec::new(),
-            kc: Vec::new(),
-            ss: Vec::new(),
-            inv_ss: Vec::new(),
+    fn push(&mut self, [x, y, ax, ay, cx, cy, ka, kc, ss]: [f64; 9]) {
+        let half_inv = if ss > 0.0 { 0.5 / ss } else { 0.0 };
+        for (v, value) in [
+            (&mut self.x, x),
+            (&mut self.y, y),
+            (&mut self.ax, ax),
+            (&mut self.ay, ay),
+            (&mut self.cx, cx),
+            (&mut self.cy, cy),
+            (&mut self.ka, ka),
+            (&mut self.kc, kc),
+            (&mut self.ss, ss),
+            (&mut self.half_inv_ss, half_inv),
+        ] {
+            v.push(value.as_());
         }
-    }
-
-    fn push(&mut self, [x, y, ux, uy, ka, kc, ss]: [f64; 7]) {
-        self.x.push(x.as_());
-        self.y.push(y.as_());
-        self.ux.push(ux.as_());
-        self.uy.push(uy.as_());
-        self.ka.push(ka.as_());
-        self.kc.push(kc.as_());
-        self.ss.push(ss.as_());
-        self.inv_ss.push(if ss > 0.0 {
-            (1.0 / ss).as_()
-        } else {
-            T::zero()
-        });
     }
 
     /// The smallest z² over all vertices and segments at `p`, in `L` lanes.
@@ -130,27 +125,28 @@ where
         T: AsPrimitive<f64>,
     {
         let (px, py): (T, T) = ((p.x - self.origin.x).as_(), (p.y - self.origin.y).as_());
-        let (zero, one, two) = (T::zero(), T::one(), T::one() + T::one());
-        let (ia, ic) = (self.ia, self.ic);
+        let (zero, one) = (T::zero(), T::one());
         let mut lane_best = [T::infinity(); L];
         let chunks = self
             .x
             .chunks_exact(L)
             .zip(self.y.chunks_exact(L))
-            .zip(self.ux.chunks_exact(L))
-            .zip(self.uy.chunks_exact(L))
+            .zip(self.ax.chunks_exact(L))
+            .zip(self.ay.chunks_exact(L))
+            .zip(self.cx.chunks_exact(L))
+            .zip(self.cy.chunks_exact(L))
             .zip(self.ka.chunks_exact(L))
             .zip(self.kc.chunks_exact(L))
             .zip(self.ss.chunks_exact(L))
-            .zip(self.inv_ss.chunks_exact(L));
-        for (((((((x, y), ux), uy), ka), kc), ss), inv_ss) in chunks {
+            .zip(self.half_inv_ss.chunks_exact(L));
+        for (((((((((x, y), ax), ay), cx), cy), ka), kc), ss), half_inv_ss) in chunks {
             for k in 0..L {
                 let (ex, ey) = (px - x[k], py - y[k]);
-                let (along, across) = (ex * ux[k] + ey * uy[k], ex * uy[k] - ey * ux[k]);
-                let form = along * along * ia + across * across * ic;
-                // |e − t·s|² = e·e − 2t·(e·s) + t²·(s·s), t clamped to the segment.
-                let es = along * ka[k] + across * kc[k];
-                let u = es * inv_ss[k];
+                // Normalized errors along and across the ray.
+                let (za, zc) = (ex * ax[k] + ey * ay[k], ex * cx[k] - ey * cy[k]);
+                // |z − t·s|² = z·z − t·(2 z·s) + t²·(s·s), t clamped to the segment.
+                let es2 = za * ka[k] + zc * kc[k];
+                let u = es2 * half_inv_ss[k];
                 let t = if u < zero {
                     zero
                 } else if u > one {
@@ -158,7 +154,7 @@ where
                 } else {
                     u
                 };
-                let v = form - two * t * es + t * t * ss[k];
+                let v = za * za + zc * zc + t * (t * ss[k] - es2);
                 lane_best[k] = if v < lane_best[k] { v } else { lane_best[k] };
             }
         }

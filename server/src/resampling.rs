@@ -1,12 +1,13 @@
 //! Systematic (low-variance) resampling, shared by the particle filters.
 
+use crate::lane_math;
 use rand::Rng;
 
 /// Indices of `n` draws from `weights` (not necessarily normalized) with one random
 /// offset: each particle is kept ⌊n·w⌋ or ⌈n·w⌉ times.
 pub fn systematic(weights: &[f64], n: usize, rng: &mut impl Rng, out: &mut Vec<usize>) {
     out.clear();
-    let total: f64 = weights.iter().sum();
+    let total = lane_math::sum(weights);
     if weights.is_empty() || total <= 0.0 || !total.is_finite() {
         out.extend((0..n).map(|i| i % weights.len().max(1)));
         return;
@@ -42,19 +43,33 @@ const NEGLIGIBLE_LOG_RATIO: f64 = -60.0;
 /// comparable across updates with different numbers of measurements.
 pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
     let n = ws.len();
-    let max = log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let per = measurements.max(1) as f64;
+    let (_, max) = lane_math::min_max(log_w);
+    let per = measurements.max(1);
+    let inv_per = 1.0 / per as f64;
+    // exp(lw − max) = exp(lw / per)^per · exp(−max): one exp per particle instead of
+    // two, where that stays accurate: few measurements, and every factor that counts
+    // (within e^−60 of the best) has its per-measurement likelihood in f32's normal
+    // range (above e^−80).
+    let scale = (-max).exp();
+    let one_exp = per <= MAX_POWER_MEASUREMENTS
+        && (max + NEGLIGIBLE_LOG_RATIO) * inv_per >= -80.0
+        && scale.is_finite();
     let mut sum_likelihood = 0.0;
     let mut total = 0.0;
     for (w, &lw) in ws.iter_mut().zip(log_w) {
-        sum_likelihood += (lw / per).exp();
+        // f32's exp is twice as fast and its 1e-7 relative error is nothing to a
+        // particle weight.
+        let per_measurement = f64::from(((lw * inv_per) as f32).exp());
+        sum_likelihood += per_measurement;
+        let d = lw - max;
         // Far below the best particle the factor is nil; skipping exp there avoids
         // libm's slow underflow path, which cost more than all other exp calls.
-        let d = lw - max;
-        *w *= if d > NEGLIGIBLE_LOG_RATIO {
-            d.exp()
-        } else {
+        *w *= if d <= NEGLIGIBLE_LOG_RATIO {
             0.0
+        } else if one_exp {
+            power(per_measurement, per) * scale
+        } else {
+            d.exp()
         };
         total += *w;
     }
@@ -64,6 +79,16 @@ pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
         ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
     }
     sum_likelihood / n.max(1) as f64
+}
+
+/// Most measurements per update for which `reweight` raises the per-measurement
+/// likelihood to a power rather than calling exp again.
+const MAX_POWER_MEASUREMENTS: usize = 8;
+
+/// x^k for small k by repeated multiplication.
+#[inline]
+fn power(x: f64, k: usize) -> f64 {
+    (1..k).fold(x, |acc, _| acc * x)
 }
 
 /// Short- and long-term averages of the likelihood (w_fast, w_slow) that drive sensor
@@ -108,11 +133,11 @@ impl LikelihoodAverages {
 
 /// Effective sample size 1 / Σ w² of normalized weights.
 pub fn effective_sample_size(weights: &[f64]) -> f64 {
-    let total: f64 = weights.iter().sum();
+    let total = lane_math::sum(weights);
     if total <= 0.0 {
         return 0.0;
     }
-    1.0 / weights.iter().map(|w| (w / total).powi(2)).sum::<f64>()
+    total * total / lane_math::sum_by(weights, |w| w * w)
 }
 
 #[cfg(test)]
@@ -143,9 +168,26 @@ mod tests {
         let log_w = [0.0, -2.0, -2.0, -4.0];
         let avg = reweight(&mut ws, &log_w, 2);
         assert!((ws.iter().sum::<f64>() - 1.0).abs() < 1e-12);
-        assert!((ws[0] / ws[1] - 2f64.exp()).abs() < 1e-9);
+        // The per-measurement likelihood comes from f32's exp: 1e-7 relative.
+        assert!((ws[0] / ws[1] / 2f64.exp() - 1.0).abs() < 1e-6);
+        assert!((ws[0] / ws[3] / 4f64.exp() - 1.0).abs() < 1e-6);
         let expected = (1.0 + 2.0 * (-1f64).exp() + (-2f64).exp()) / 4.0;
-        assert!((avg - expected).abs() < 1e-12);
+        assert!((avg - expected).abs() < 1e-6);
+    }
+
+    #[test]
+    fn reweight_keeps_ratios_far_below_zero_and_with_many_measurements() {
+        // A best log-likelihood of −1000 (no single exp of it exists in f64), and
+        // twenty measurements: both take the direct exp(lw − max).
+        for (log_w, m) in [
+            ([-1000.0, -1010.0, -1100.0], 1),
+            ([-3.0, -13.0, -103.0], 20),
+        ] {
+            let mut ws = vec![1.0 / 3.0; 3];
+            reweight(&mut ws, &log_w, m);
+            assert!((ws[0] / ws[1] / 10f64.exp() - 1.0).abs() < 1e-12, "{ws:?}");
+            assert_eq!(ws[2], 0.0, "beyond e^-60 of the best");
+        }
     }
 
     #[test]

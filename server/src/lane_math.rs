@@ -1,0 +1,94 @@
+//! Reductions over particle arrays in independent lanes. A floating-point sum or
+//! running min/max is one dependency chain (the compiler may not reorder it), so its
+//! speed is one addition's latency per element; four partial results in turn run
+//! four times as fast and vectorize. Results agree with the serial ones to rounding.
+
+/// Partial results per reduction.
+pub const LANES: usize = 4;
+
+/// Σ f(v) over the slice.
+#[inline]
+pub fn sum_by(v: &[f64], f: impl Fn(f64) -> f64) -> f64 {
+    let mut acc = [0.0; LANES];
+    let mut chunks = v.chunks_exact(LANES);
+    for chunk in &mut chunks {
+        for k in 0..LANES {
+            acc[k] += f(chunk[k]);
+        }
+    }
+    for &x in chunks.remainder() {
+        acc[0] += f(x);
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
+/// Σ v.
+#[inline]
+pub fn sum(v: &[f64]) -> f64 {
+    sum_by(v, |x| x)
+}
+
+/// Σ f(i) over the indices, for `K` sums at once (each in its own lanes).
+#[inline]
+pub fn sum_over<const K: usize>(indices: &[usize], f: impl Fn(usize) -> [f64; K]) -> [f64; K] {
+    let mut acc = [[0.0; K]; LANES];
+    let mut chunks = indices.chunks_exact(LANES);
+    for chunk in &mut chunks {
+        for (lane, &i) in acc.iter_mut().zip(chunk) {
+            for (a, v) in lane.iter_mut().zip(f(i)) {
+                *a += v;
+            }
+        }
+    }
+    for &i in chunks.remainder() {
+        for (a, v) in acc[0].iter_mut().zip(f(i)) {
+            *a += v;
+        }
+    }
+    std::array::from_fn(|k| (acc[0][k] + acc[1][k]) + (acc[2][k] + acc[3][k]))
+}
+
+/// Smallest and largest value (∞ and −∞ for an empty slice).
+pub fn min_max(v: &[f64]) -> (f64, f64) {
+    let mut lo = [f64::INFINITY; LANES];
+    let mut hi = [f64::NEG_INFINITY; LANES];
+    let mut chunks = v.chunks_exact(LANES);
+    for chunk in &mut chunks {
+        for k in 0..LANES {
+            lo[k] = if chunk[k] < lo[k] { chunk[k] } else { lo[k] };
+            hi[k] = if chunk[k] > hi[k] { chunk[k] } else { hi[k] };
+        }
+    }
+    for &x in chunks.remainder() {
+        lo[0] = lo[0].min(x);
+        hi[0] = hi[0].max(x);
+    }
+    (
+        lo.into_iter().fold(f64::INFINITY, f64::min),
+        hi.into_iter().fold(f64::NEG_INFINITY, f64::max),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reductions_match_the_serial_ones() {
+        for n in [0, 1, 3, 4, 5, 17, 1000] {
+            let v: Vec<f64> = (0..n)
+                .map(|i| ((i * 37) % 101) as f64 * 0.25 - 7.0)
+                .collect();
+            let serial: f64 = v.iter().sum();
+            assert!((sum(&v) - serial).abs() < 1e-9, "n {n}");
+            let squares: f64 = v.iter().map(|x| x * x).sum();
+            assert!((sum_by(&v, |x| x * x) - squares).abs() < 1e-9, "n {n}");
+            let idx: Vec<usize> = (0..n).rev().collect();
+            let [a, b] = sum_over(&idx, |i| [v[i], 1.0]);
+            assert!((a - serial).abs() < 1e-9 && b == n as f64, "n {n}");
+            let (lo, hi) = min_max(&v);
+            assert_eq!(lo, v.iter().copied().fold(f64::INFINITY, f64::min));
+            assert_eq!(hi, v.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+        }
+    }
+}
