@@ -116,16 +116,16 @@ fn grid_indices(
     inv_cell: f64,
     origin: (i64, i64),
     nx: usize,
-    out: &mut Vec<u32>,
+    out: &mut Vec<f64>,
 ) {
     let (ox, oy, nx) = (origin.0 as f64, origin.1 as f64, nx as f64);
-    out.extend(xs.iter().zip(ys).map(|(&x, &y)| {
-        // Whole numbers in f64 until the cast; never negative, as the points lie
-        // inside the grid.
-        let kx = (x * inv_cell).floor() - ox;
-        let ky = (y * inv_cell).floor() - oy;
-        (kx + ky * nx) as u32
-    }));
+    // Whole numbers, kept in f64 (a saturating cast per point would not vectorize);
+    // never negative, as the points lie inside the grid.
+    out.extend(
+        xs.iter()
+            .zip(ys)
+            .map(|(&x, &y)| ((x * inv_cell).floor() - ox) + ((y * inv_cell).floor() - oy) * nx),
+    );
 }
 
 /// Largest bounding grid indexed directly; larger spreads fall back to hashing.
@@ -254,30 +254,28 @@ pub fn entropy_bits(xs: &[f64], ys: &[f64], ws: &[f64], cell: f64) -> f64 {
     histogram_entropy_bits(CellBins::new(xs, ys, cell).histogram(ws))
 }
 
-/// Mean shift from `start` with a flat kernel of `radius` over the points `skip` does
-/// not exclude (at most 5 steps, until it moves less than 1 mm); `members` gets the
-/// points within `radius` of the last step's centre. Returns the final centre (the
-/// weighted mean of `members`) and their total weight.
+/// Mean shift from `start` with a flat kernel of `radius` (at most 5 steps, until it
+/// moves less than 1 mm); `members` gets the points within `radius` of the last
+/// step's centre and `outside` (if given) all others, both in index order. Returns
+/// the final centre (the weighted mean of `members`) and their total weight.
 pub fn mean_shift(
     xs: &[f64],
     ys: &[f64],
     ws: &[f64],
     start: Vec2,
     radius: f64,
-    skip: impl Fn(usize) -> bool,
     members: &mut Vec<usize>,
+    outside: Option<&mut Vec<usize>>,
 ) -> (Vec2, f64) {
     let r2 = radius * radius;
     let n = xs.len().min(ys.len()).min(ws.len());
-    let (xs, ys) = (&xs[..n], &ys[..n]);
-    // Skipped points get weight 0, so the steps run without branches.
-    let kept: Vec<f64> = (0..n).map(|i| if skip(i) { 0.0 } else { ws[i] }).collect();
+    let (xs, ys, ws) = (&xs[..n], &ys[..n], &ws[..n]);
     let mut centre = start;
     let mut last = start;
     let mut weight = 0.0;
     for _ in 0..5 {
         last = centre;
-        let [sx, sy, w] = shift_sums(xs, ys, &kept, (centre.x, centre.y), r2);
+        let [sx, sy, w] = shift_sums(xs, ys, ws, (centre.x, centre.y), r2);
         weight = w;
         if w <= 0.0 {
             break;
@@ -289,17 +287,25 @@ pub fn mean_shift(
             break;
         }
     }
-    // Branch-free compaction: every index is written, the count advances for those
-    // inside (at the kernel's edge a branch would be mispredicted half the time).
+    // Branch-free split: every index is written to both lists, and the count of the
+    // list it belongs to advances (at the kernel's edge a branch would be
+    // mispredicted half the time).
+    let mut rest = Vec::new();
+    let outside = outside.unwrap_or(&mut rest);
     members.clear();
     members.resize(n, 0);
-    let mut count = 0;
+    outside.clear();
+    outside.resize(n, 0);
+    let (mut count_in, mut count_out) = (0, 0);
     for i in 0..n {
-        let inside = !skip(i) && (xs[i] - last.x).powi(2) + (ys[i] - last.y).powi(2) <= r2;
-        members[count] = i;
-        count += usize::from(inside);
+        let inside = (xs[i] - last.x).powi(2) + (ys[i] - last.y).powi(2) <= r2;
+        members[count_in] = i;
+        outside[count_out] = i;
+        count_in += usize::from(inside);
+        count_out += usize::from(!inside);
     }
-    members.truncate(count);
+    members.truncate(count_in);
+    outside.truncate(count_out);
     (centre, weight)
 }
 
@@ -312,29 +318,30 @@ pub fn mean_shift(
 ))]
 fn shift_sums(xs: &[f64], ys: &[f64], ws: &[f64], centre: (f64, f64), r2: f64) -> [f64; 3] {
     const L: usize = 2 * LANES;
-    let mut acc = [[0.0; L]; 3];
+    // Three flat lane arrays (one 2-D array kept the compiler from vectorizing).
+    let (mut sx, mut sy, mut sw) = ([0.0; L], [0.0; L], [0.0; L]);
     let chunks = xs
         .chunks_exact(L)
         .zip(ys.chunks_exact(L))
         .zip(ws.chunks_exact(L));
     for ((x, y), w) in chunks {
         for k in 0..L {
-            let d2 = (x[k] - centre.0) * (x[k] - centre.0) + (y[k] - centre.1) * (y[k] - centre.1);
-            let wk = if d2 <= r2 { w[k] } else { 0.0 };
-            acc[0][k] += x[k] * wk;
-            acc[1][k] += y[k] * wk;
-            acc[2][k] += wk;
+            let (dx, dy) = (x[k] - centre.0, y[k] - centre.1);
+            let wk = if dx * dx + dy * dy <= r2 { w[k] } else { 0.0 };
+            sx[k] += x[k] * wk;
+            sy[k] += y[k] * wk;
+            sw[k] += wk;
         }
     }
     let tail = xs.len() / L * L;
     for i in tail..xs.len().min(ys.len()).min(ws.len()) {
-        let d2 = (xs[i] - centre.0) * (xs[i] - centre.0) + (ys[i] - centre.1) * (ys[i] - centre.1);
-        let wk = if d2 <= r2 { ws[i] } else { 0.0 };
-        acc[0][0] += xs[i] * wk;
-        acc[1][0] += ys[i] * wk;
-        acc[2][0] += wk;
+        let (dx, dy) = (xs[i] - centre.0, ys[i] - centre.1);
+        let wk = if dx * dx + dy * dy <= r2 { ws[i] } else { 0.0 };
+        sx[0] += xs[i] * wk;
+        sy[0] += ys[i] * wk;
+        sw[0] += wk;
     }
-    acc.map(|lanes| lanes.iter().sum::<f64>())
+    [sx, sy, sw].map(|lanes| lanes.iter().sum::<f64>())
 }
 
 /// Weighted covariance of the points `members` about `mean`, `total` their weight.
@@ -391,8 +398,7 @@ fn modes_in(
     // gathered so each later mean shift runs over them alone, contiguously.
     let mut remaining: Vec<usize> = Vec::new();
     let (mut rx, mut ry, mut rw) = (Vec::new(), Vec::new(), Vec::new());
-    let mut local = Vec::new();
-    let mut assigned = vec![false; xs.len()];
+    let (mut local, mut local_out) = (Vec::new(), Vec::new());
     let mut left = total;
     let mut modes = Vec::new();
     while modes.len() < max_modes {
@@ -404,8 +410,8 @@ fn modes_in(
         };
         let start = bins.centre(densest);
         let (mean, w, members) = if modes.is_empty() {
-            let (mean, w) = mean_shift(xs, ys, ws, start, radius, |_| false, &mut local);
-            (mean, w, std::mem::take(&mut local))
+            let shift = mean_shift(xs, ys, ws, start, radius, &mut local, Some(&mut remaining));
+            (shift.0, shift.1, std::mem::take(&mut local))
         } else {
             rx.clear();
             ry.clear();
@@ -413,22 +419,25 @@ fn modes_in(
             rx.extend(remaining.iter().map(|&i| xs[i]));
             ry.extend(remaining.iter().map(|&i| ys[i]));
             rw.extend(remaining.iter().map(|&i| ws[i]));
-            let (mean, w) = mean_shift(&rx, &ry, &rw, start, radius, |_| false, &mut local);
-            (mean, w, local.iter().map(|&j| remaining[j]).collect())
+            let (mean, w) = mean_shift(
+                &rx,
+                &ry,
+                &rw,
+                start,
+                radius,
+                &mut local,
+                Some(&mut local_out),
+            );
+            let members = local.iter().map(|&j| remaining[j]).collect();
+            let rest: Vec<usize> = local_out.iter().map(|&j| remaining[j]).collect();
+            remaining = rest;
+            (mean, w, members)
         };
         if members.is_empty() {
             break;
         }
         // The mean shift's weight is that of exactly these members.
         left -= w;
-        for &i in &members {
-            assigned[i] = true;
-        }
-        if modes.is_empty() {
-            remaining.extend((0..xs.len()).filter(|&i| !assigned[i]));
-        } else {
-            remaining.retain(|&i| !assigned[i]);
-        }
         // The histogram of what is left (few points once the first mode is out).
         hist.iter_mut().for_each(|h| *h = 0.0);
         for &i in &remaining {

@@ -118,14 +118,18 @@ where
         }
     }
 
-    /// The smallest z² over all vertices and segments at `p`, in `L` lanes.
+    /// The smallest z² over all vertices and segments at `p`, in `L` lanes; `FUSED`:
+    /// with fused multiply-adds (only where the CPU has them: elsewhere they are
+    /// library calls).
     #[inline(always)]
-    fn min_z2<const L: usize>(&self, p: Vec2) -> f64
+    fn min_z2<const L: usize, const FUSED: bool>(&self, p: Vec2) -> f64
     where
         T: AsPrimitive<f64>,
     {
         let (px, py): (T, T) = ((p.x - self.origin.x).as_(), (p.y - self.origin.y).as_());
         let (zero, one) = (T::zero(), T::one());
+        // a·b + c.
+        let madd = |a: T, b: T, c: T| if FUSED { a.mul_add(b, c) } else { a * b + c };
         let mut lane_best = [T::infinity(); L];
         let chunks = self
             .x
@@ -143,9 +147,9 @@ where
             for k in 0..L {
                 let (ex, ey) = (px - x[k], py - y[k]);
                 // Normalized errors along and across the ray.
-                let (za, zc) = (ex * ax[k] + ey * ay[k], ex * cx[k] - ey * cy[k]);
+                let (za, zc) = (madd(ex, ax[k], ey * ay[k]), madd(ex, cx[k], -(ey * cy[k])));
                 // |z − t·s|² = z·z − t·(2 z·s) + t²·(s·s), t clamped to the segment.
-                let es2 = za * ka[k] + zc * kc[k];
+                let es2 = madd(za, ka[k], zc * kc[k]);
                 let u = es2 * half_inv_ss[k];
                 let t = if u < zero {
                     zero
@@ -154,7 +158,7 @@ where
                 } else {
                     u
                 };
-                let v = za * za + zc * zc + t * (t * ss[k] - es2);
+                let v = madd(za, za, madd(zc, zc, t * madd(t, ss[k], -es2)));
                 lane_best[k] = if v < lane_best[k] { v } else { lane_best[k] };
             }
         }
@@ -198,7 +202,7 @@ impl Polyline {
     /// every valid vertex and every segment, each segment measured in the metric of
     /// its start vertex; ∞ if no vertex is valid.
     pub fn mahalanobis2(&self, p: Vec2) -> f64 {
-        self.fine.min_z2::<F64_LANES>(p)
+        single_point_z2(&self.fine, p)
     }
 
     /// Subtracts the robust cost of the f32 `mahalanobis2` from `log_w[i]` for every
@@ -248,16 +252,38 @@ impl Polyline {
     }
 }
 
+/// `Polyline::mahalanobis2`, multiversioned like `subtract_costs` (f64 lanes give the
+/// same bits in every version: no operation is fused or reordered).
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn single_point_z2(metric: &VertexMetrics<f64>, p: Vec2) -> f64 {
+    metric.min_z2::<F64_LANES, false>(p)
+}
+
 /// `Polyline::subtract_costs`, compiled for AVX-512, AVX2 or the baseline, whichever
-/// the CPU has (the lanes give the same result in each).
+/// the CPU has; with FMA its multiply-adds are fused (z² then differs from the
+/// baseline's in the last bits).
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512vl+avx2+fma",
     "x86_64+avx2+fma",
     "aarch64+neon"
 ))]
 fn subtract_costs(metric: &VertexMetrics<f32>, xs: &[f64], ys: &[f64], log_w: &mut [f64]) {
+    let fused = multiversion::target::target_cfg_f!(any(
+        all(target_arch = "x86_64", target_feature = "fma"),
+        target_arch = "aarch64"
+    ));
     for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
-        *lw -= robust_cost_z2(metric.min_z2::<F32_LANES>(Vec2::new(x, y)));
+        let p = Vec2::new(x, y);
+        let z2 = if fused {
+            metric.min_z2::<F32_LANES, true>(p)
+        } else {
+            metric.min_z2::<F32_LANES, false>(p)
+        };
+        *lw -= robust_cost_z2(z2);
     }
 }
 

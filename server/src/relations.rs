@@ -80,6 +80,15 @@ impl Relation {
     pub fn subtract_costs(&self, xs: &[f64], ys: &[f64], log_w: &mut [f64]) {
         match &self.locus {
             Locus::Polyline(line) if line.has_metric() => line.subtract_costs(xs, ys, log_w),
+            Locus::Circle { centre, radius } => {
+                // `z2` as a tight loop over the arrays (up to rounding: 1/σ once).
+                let inv_sigma = 1.0 / self.sigma;
+                for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
+                    let (dx, dy) = (x - centre.x, y - centre.y);
+                    let z = ((dx * dx + dy * dy).sqrt() - radius) * inv_sigma;
+                    *lw -= robust_cost_z2(z * z);
+                }
+            }
             _ => {
                 for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
                     *lw -= robust_cost_z2(self.z2(Vec2::new(x, y)));

@@ -2,6 +2,7 @@
 
 use crate::lane_math;
 use rand::Rng;
+use wide::f32x8;
 
 /// Indices of `n` draws from `weights` (not necessarily normalized) with one random
 /// offset: each particle is kept ⌊n·w⌋ or ⌈n·w⌉ times.
@@ -48,30 +49,37 @@ pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
     let inv_per = 1.0 / per as f64;
     // exp(lw − max) = exp(lw / per)^per · exp(−max): one exp per particle instead of
     // two, where that stays accurate: few measurements, and every factor that counts
-    // (within e^−60 of the best) has its per-measurement likelihood in f32's normal
-    // range (above e^−80).
+    // (within e^−60 of the best) has its per-measurement likelihood within the range
+    // of the f32 exp (above e^−80).
     let scale = (-max).exp();
     let one_exp = per <= MAX_POWER_MEASUREMENTS
         && (max + NEGLIGIBLE_LOG_RATIO) * inv_per >= -80.0
         && scale.is_finite();
     let mut sum_likelihood = 0.0;
     let mut total = 0.0;
-    for (w, &lw) in ws.iter_mut().zip(log_w) {
-        // f32's exp is twice as fast and its 1e-7 relative error is nothing to a
-        // particle weight.
-        let per_measurement = f64::from(((lw * inv_per) as f32).exp());
-        sum_likelihood += per_measurement;
-        let d = lw - max;
-        // Far below the best particle the factor is nil; skipping exp there avoids
-        // libm's slow underflow path, which cost more than all other exp calls.
-        *w *= if d <= NEGLIGIBLE_LOG_RATIO {
-            0.0
-        } else if one_exp {
-            power(per_measurement, per) * scale
-        } else {
-            d.exp()
-        };
-        total += *w;
+    // The per-measurement likelihoods eight at a time in f32 (`wide`'s vector exp:
+    // its 1e-7 relative error is nothing to a particle weight).
+    for (w8, lw8) in ws.chunks_mut(8).zip(log_w.chunks(8)) {
+        let mut scaled = [0.0f32; 8];
+        for (s, &lw) in scaled.iter_mut().zip(lw8) {
+            *s = (lw * inv_per) as f32;
+        }
+        let likelihoods = f32x8::new(scaled).exp().to_array();
+        for ((w, &lw), &l) in w8.iter_mut().zip(lw8).zip(&likelihoods) {
+            let per_measurement = f64::from(l);
+            sum_likelihood += per_measurement;
+            let d = lw - max;
+            // Far below the best particle the factor is nil; skipping exp there
+            // avoids libm's slow underflow path.
+            *w *= if d <= NEGLIGIBLE_LOG_RATIO {
+                0.0
+            } else if one_exp {
+                power(per_measurement, per) * scale
+            } else {
+                d.exp()
+            };
+            total += *w;
+        }
     }
     if total > 0.0 && total.is_finite() {
         ws.iter_mut().for_each(|w| *w /= total);

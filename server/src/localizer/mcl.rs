@@ -521,8 +521,8 @@ impl Mcl {
                 &self.ws,
                 start,
                 self.params.cluster_radius_m,
-                |_| false,
                 &mut members,
+                None,
             );
             members.iter().map(|&i| self.ws[i]).sum::<f64>() / total >= WARM_START_SHARE
         };
