@@ -217,6 +217,9 @@ const TRACK_START_VARIANCE: f64 = 0.02;
 /// The mode at the track stays the reported one while it has this share of the
 /// heaviest mode's weight.
 const TRACK_RIVAL_SHARE: f64 = 0.5;
+/// A rolling track counts only while the particles near it move along with it at
+/// no less than this share of its speed.
+const TRACK_AGREEMENT: f64 = 0.5;
 
 impl BallModel {
     pub fn new(params: BallModelParams, carpet: Rect, seed: u64) -> Self {
@@ -507,24 +510,46 @@ impl BallModel {
             // ball while the track's own mode is nearly as heavy. A still ball keeps
             // the particles' mode, which holds more than one frame's fix.
             if let Some((p, v)) = self.track.estimate(TRACK_MIN_UPDATES) {
+                // The track's roll is reported only while the particles there move
+                // along: a track can follow scattered fixes (one frame at one
+                // intersection of the loci, the next at another) and see a still ball
+                // roll. It keeps proposing its velocity to new particles meanwhile, so
+                // a ball that does roll is soon followed by the particles too.
+                let rolling = self.track.moving()
+                    && self.velocity_near(p).dot(&v) >= TRACK_AGREEMENT * v.norm_squared();
                 let top = self.current.modes.first().map_or(0.0, |m| m.weight);
                 let near = self.current.modes.iter().position(|m| {
                     (m.position - p).norm() <= self.params.mode_radius_m
                         && m.weight >= TRACK_RIVAL_SHARE * top
                 });
-                match near {
-                    Some(k) if self.track.moving() => {
-                        self.current.modes.swap(0, k);
-                        self.current.position = p;
-                        self.current.covariance = self.current.modes[0].covariance;
-                        self.current.velocity = v;
-                    }
-                    Some(0) => self.current.velocity = v,
-                    _ => {}
+                // Without that, the particles' own velocity stays.
+                if let Some(k) = near.filter(|_| rolling) {
+                    self.current.modes.swap(0, k);
+                    self.current.position = p;
+                    self.current.covariance = self.current.modes[0].covariance;
+                    self.current.velocity = v;
                 }
             }
         }
         UpdateOutcome::Applied
+    }
+
+    /// Weighted mean velocity of the particles within a mode radius of `p`.
+    fn velocity_near(&self, p: Vec2) -> Vec2 {
+        let r2 = self.params.mode_radius_m.powi(2);
+        let (mut vx, mut vy, mut w) = (0.0, 0.0, 0.0);
+        for i in 0..self.xs.len() {
+            if (self.xs[i] - p.x).powi(2) + (self.ys[i] - p.y).powi(2) <= r2 {
+                vx += self.vxs[i] * self.ws[i];
+                vy += self.vys[i] * self.ws[i];
+                w += self.ws[i];
+            }
+        }
+        if w > 0.0 {
+            Vec2::new(vx / w, vy / w)
+        } else {
+            Vec2::zeros()
+        }
     }
 
     /// The belief in summary form (dominant mode, all significant modes, entropy)

@@ -122,17 +122,27 @@ fn viewer(id: &str, x: f64, y: f64, theta: f64, flags: &[&str], goals: &[&str]) 
     }
 }
 
+/// The ball lies still: scattered single-frame fixes must not make it roll.
+fn assert_still(b: &proto::BallEstimate) {
+    let v = b.velocity.unwrap_or_default();
+    let speed = v.x.hypot(v.y);
+    assert!(speed < 0.1, "a still ball reported at {speed:.2} m/s");
+}
+
 fn report(name: &str, ball: (f64, f64), o: &Outcome) {
     for (method, b) in [
         ("percept relations", &o.relations),
         ("belief merge", &o.merged),
     ] {
         let p = b.position.unwrap();
+        let v = b.velocity.unwrap_or_default();
         println!(
-            "{name} {method:>17}: ball ({:+.3}, {:+.3}) error {:.3} m, entropy {:.2} bits, {} modes {:?}",
+            "{name} {method:>17}: ball ({:+.3}, {:+.3}) error {:.3} m, velocity ({:+.2}, {:+.2}) m/s, entropy {:.2} bits, {} modes {:?}",
             p.x,
             p.y,
             dist(&p, ball),
+            v.x,
+            v.y,
             b.entropy_bits,
             b.modes.len(),
             b.modes
@@ -146,8 +156,9 @@ fn report(name: &str, ball: (f64, f64), o: &Outcome) {
 /// Experiment A: two robots in front of the two flags on the +y side, the ball between
 /// them; each sees its flag and the ball (both within a 57° camera).
 ///
-/// Over seeds 1–20 (`LOCUS_SEED=N`): 16 end within 10 cm, 19 within 13 cm, one 0.27 m
-/// off; the entropy margin over BELIEF_MERGE holds in all.
+/// Over seeds 1–20 (`LOCUS_SEED=N`): 18 end within 10 cm, the other two 0.15 and
+/// 0.18 m off; the entropy margin over BELIEF_MERGE holds in all, and the still
+/// ball is reported still (below 0.1 m/s) in all.
 #[tokio::test]
 async fn experiment_a_two_flags() {
     let ball = (0.0, 0.6);
@@ -164,6 +175,7 @@ async fn experiment_a_two_flags() {
         "percept relations put the ball {:.3} m off",
         dist(&p, ball)
     );
+    assert_still(&o.relations);
     assert!(
         o.relations.entropy_bits <= o.merged.entropy_bits - 2.0,
         "entropy {:.2} bits (relations) vs {:.2} bits (merge)",
@@ -174,8 +186,9 @@ async fn experiment_a_two_flags() {
 
 /// Experiment B: one robot sees a flag and the ball, the other the sky-blue goal and
 /// the ball. At most two modes remain and the truth is within 15 cm of one of them.
-/// Over seeds 1–10 the dominant mode is within 7 cm in all; the 2-bit margin fails in
-/// two, where BELIEF_MERGE itself ended concentrated (2.9 and 4.0 bits).
+/// Over seeds 1–20 the dominant mode is within 7.3 cm in all, and the ball still in
+/// all; the 2-bit margin fails in three (by 0.01, 0.09 and 0.9 bits), where
+/// BELIEF_MERGE itself ended concentrated (3.8–4.5 bits) or two modes stayed.
 #[tokio::test]
 async fn experiment_b_flag_and_goal() {
     let ball = (1.8, 0.3);
@@ -196,6 +209,7 @@ async fn experiment_b_flag_and_goal() {
         .map(|m| dist(m.position.as_ref().unwrap(), ball))
         .fold(f64::INFINITY, f64::min);
     assert!(nearest < 0.15, "nearest mode {nearest:.3} m from the ball");
+    assert_still(&o.relations);
     assert!(
         o.relations.entropy_bits <= o.merged.entropy_bits - 2.0,
         "entropy {:.2} bits (relations) vs {:.2} bits (merge)",
