@@ -516,7 +516,9 @@ impl BallModel {
                 // roll. It keeps proposing its velocity to new particles meanwhile, so
                 // a ball that does roll is soon followed by the particles too.
                 let rolling = self.track.moving()
-                    && self.velocity_near(p).dot(&v) >= TRACK_AGREEMENT * v.norm_squared();
+                    && self
+                        .velocity_near(p)
+                        .is_none_or(|vp| vp.dot(&v) >= TRACK_AGREEMENT * v.norm_squared());
                 let top = self.current.modes.first().map_or(0.0, |m| m.weight);
                 let near = self.current.modes.iter().position(|m| {
                     (m.position - p).norm() <= self.params.mode_radius_m
@@ -534,8 +536,10 @@ impl BallModel {
         UpdateOutcome::Applied
     }
 
-    /// Weighted mean velocity of the particles within a mode radius of `p`.
-    fn velocity_near(&self, p: Vec2) -> Vec2 {
+    /// Weighted mean velocity of the particles within a mode radius of `p`; None when
+    /// they hold less than `TRACK_START_WEIGHT` of the weight (too few to judge: a
+    /// kicked ball runs ahead of its particles).
+    fn velocity_near(&self, p: Vec2) -> Option<Vec2> {
         let r2 = self.params.mode_radius_m.powi(2);
         let (mut vx, mut vy, mut w) = (0.0, 0.0, 0.0);
         for i in 0..self.xs.len() {
@@ -545,11 +549,8 @@ impl BallModel {
                 w += self.ws[i];
             }
         }
-        if w > 0.0 {
-            Vec2::new(vx / w, vy / w)
-        } else {
-            Vec2::zeros()
-        }
+        (w >= TRACK_START_WEIGHT * crate::lane_math::sum(&self.ws))
+            .then(|| Vec2::new(vx / w, vy / w))
     }
 
     /// The belief in summary form (dominant mode, all significant modes, entropy)
