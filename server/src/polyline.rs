@@ -353,7 +353,12 @@ mod tests {
             let mut batch = vec![0.0; xs.len()];
             line.subtract_costs(&xs, &ys, &mut batch);
             for i in 0..xs.len() {
-                let single = robust_cost_z2(line.mahalanobis2(Vec2::new(xs[i], ys[i])));
+                let p = Vec2::new(xs[i], ys[i]);
+                let single = robust_cost_z2(line.mahalanobis2(p));
+                // Both f32 variants (the CPU runs one of them), capped as the filter does.
+                let fused = line.fast.min_z2::<F32_LANES, true>(p).min(16.0);
+                let plain = line.fast.min_z2::<F32_LANES, false>(p).min(16.0);
+                assert!((fused - plain).abs() < 2e-3, "fused {fused} plain {plain}");
                 assert!(
                     (batch[i] + single).abs() < 2e-3,
                     "f32 {} f64 {single} at ({}, {})",
