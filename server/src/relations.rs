@@ -75,8 +75,8 @@ impl Relation {
     }
 
     /// Subtracts the robust cost of this relation from `log_w[i]` for every ball
-    /// hypothesis (`xs[i]`, `ys[i]`): `Relation::z2` for a whole particle set, with the
-    /// goal locus's vertex search compiled for the widest vector unit the CPU has.
+    /// hypothesis (`xs[i]`, `ys[i]`): `Relation::z2` for a whole particle set, the goal
+    /// locus in f32 lanes for the widest vector unit the CPU has (`Polyline`).
     pub fn subtract_costs(&self, xs: &[f64], ys: &[f64], log_w: &mut [f64]) {
         match &self.locus {
             Locus::Polyline(line) if line.has_metric() => line.subtract_costs(xs, ys, log_w),
