@@ -192,15 +192,10 @@ impl Polyline {
         self.fast = VertexMetrics::new(self, along, across, F32_LANES);
     }
 
-    /// Whether `prepare_metric` has run, so `mahalanobis2` can be used.
-    pub fn has_metric(&self) -> bool {
-        !self.xs.is_empty() && self.fine.x.len() >= self.xs.len()
-    }
-
     /// Squared Mahalanobis distance from `p` to the curve in the metric of
     /// `prepare_metric` (σ along and across each vertex's ray): the exact minimum over
     /// every valid vertex and every segment, each segment measured in the metric of
-    /// its start vertex; ∞ if no vertex is valid.
+    /// its start vertex; ∞ if no vertex is valid (or `prepare_metric` has not run).
     pub fn mahalanobis2(&self, p: Vec2) -> f64 {
         single_point_z2(&self.fine, p)
     }

@@ -66,11 +66,9 @@ impl Relation {
     #[inline]
     pub fn z2(&self, p: Vec2) -> f64 {
         match &self.locus {
-            Locus::Polyline(line) if line.has_metric() => line.mahalanobis2(p),
-            locus => {
-                let z = locus.distance(p) / self.sigma;
-                z * z
-            }
+            Locus::Polyline(line) => line.mahalanobis2(p),
+            Locus::Circle { centre, radius } => circle_z2(*centre, *radius, self.sigma, p),
+            Locus::Point(q) => ((p - q).norm() / self.sigma).powi(2),
         }
     }
 
@@ -79,23 +77,26 @@ impl Relation {
     /// locus in f32 lanes for the widest vector unit the CPU has (`Polyline`).
     pub fn subtract_costs(&self, xs: &[f64], ys: &[f64], log_w: &mut [f64]) {
         match &self.locus {
-            Locus::Polyline(line) if line.has_metric() => line.subtract_costs(xs, ys, log_w),
+            Locus::Polyline(line) => line.subtract_costs(xs, ys, log_w),
+            // The locus chosen once, not per particle, so the loop vectorizes.
             Locus::Circle { centre, radius } => {
-                // `z2` as a tight loop over the arrays (up to rounding: 1/σ once).
-                let inv_sigma = 1.0 / self.sigma;
                 for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
-                    let (dx, dy) = (x - centre.x, y - centre.y);
-                    let z = ((dx * dx + dy * dy).sqrt() - radius) * inv_sigma;
-                    *lw -= robust_cost_z2(z * z);
+                    *lw -= robust_cost_z2(circle_z2(*centre, *radius, self.sigma, Vec2::new(x, y)));
                 }
             }
-            _ => {
+            Locus::Point(_) => {
                 for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
                     *lw -= robust_cost_z2(self.z2(Vec2::new(x, y)));
                 }
             }
         }
     }
+}
+
+/// z² of `p` for a circle locus: ((|p − centre| − radius) / σ)².
+#[inline]
+fn circle_z2(centre: Vec2, radius: f64, sigma: f64, p: Vec2) -> f64 {
+    (((p - centre).norm() - radius) / sigma).powi(2)
 }
 
 impl Locus {
