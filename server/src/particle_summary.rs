@@ -89,17 +89,10 @@ pub fn ball_estimate(
 }
 
 /// The cell of a point, given 1 / cell side (a multiplication: two divisions per
-/// point were most of the binning's time).
+/// point were most of the binning's time). Used for the grid's corners and the
+/// hashed fallback; the points of a dense grid go through `grid_indices`.
 fn cell_of(x: f64, y: f64, inv_cell: f64) -> (i64, i64) {
-    (floor_i64(x * inv_cell), floor_i64(y * inv_cell))
-}
-
-/// ⌊v⌋ as an integer without a call to libm's floor (which the baseline x86-64
-/// target does not inline); the same value for every finite `v` within ±2⁶³.
-#[inline]
-fn floor_i64(v: f64) -> i64 {
-    let t = v as i64;
-    t - i64::from((t as f64) > v)
+    ((x * inv_cell).floor() as i64, (y * inv_cell).floor() as i64)
 }
 
 /// Index in the bounding grid (`origin` its lowest cell, `nx` cells per row) of every
