@@ -541,16 +541,11 @@ impl BallModel {
     /// kicked ball runs ahead of its particles).
     fn velocity_near(&self, p: Vec2) -> Option<Vec2> {
         let r2 = self.params.mode_radius_m.powi(2);
-        let (mut vx, mut vy, mut w) = (0.0, 0.0, 0.0);
-        for i in 0..self.xs.len() {
-            if (self.xs[i] - p.x).powi(2) + (self.ys[i] - p.y).powi(2) <= r2 {
-                vx += self.vxs[i] * self.ws[i];
-                vy += self.vys[i] * self.ws[i];
-                w += self.ws[i];
-            }
-        }
-        (w >= TRACK_START_WEIGHT * crate::lane_math::sum(&self.ws))
-            .then(|| Vec2::new(vx / w, vy / w))
+        let near: Vec<usize> = (0..self.xs.len())
+            .filter(|&i| (self.xs[i] - p.x).powi(2) + (self.ys[i] - p.y).powi(2) <= r2)
+            .collect();
+        let (v, w) = self.mean_velocity(&near);
+        (w >= TRACK_START_WEIGHT).then_some(v)
     }
 
     /// The belief in summary form (dominant mode, all significant modes, entropy)
@@ -560,22 +555,24 @@ impl BallModel {
     }
 
     fn summarize(&self) -> BallEstimate {
-        let (ws, vxs, vys) = (&self.ws, &self.vxs, &self.vys);
         ball_estimate(
             &self.xs,
             &self.ys,
-            ws,
+            &self.ws,
             self.params.mode_radius_m,
             self.params.mode_weight_threshold,
             self.last_update_us,
-            // Weighted mean velocity of the dominant mode's particles.
-            |top| {
-                let [vx, vy, w] = crate::lane_math::sum_over(&top.members, |i| {
-                    [vxs[i] * ws[i], vys[i] * ws[i], ws[i]]
-                });
-                Vec2::new(vx, vy) / w.max(1e-300)
-            },
+            |top| self.mean_velocity(&top.members).0,
         )
+    }
+
+    /// Weighted mean velocity of the particles `members` and their share of the
+    /// (normalized) weight.
+    fn mean_velocity(&self, members: &[usize]) -> (Vec2, f64) {
+        let (ws, vxs, vys) = (&self.ws, &self.vxs, &self.vys);
+        let [vx, vy, w] =
+            crate::lane_math::sum_over(members, |i| [vxs[i] * ws[i], vys[i] * ws[i], ws[i]]);
+        (Vec2::new(vx, vy) / w.max(1e-300), w)
     }
 
     /// Up to `n` particles (evenly strided) with their weights.
