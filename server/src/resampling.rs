@@ -74,7 +74,9 @@ pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
             *w *= if d <= NEGLIGIBLE_LOG_RATIO {
                 0.0
             } else if one_exp {
-                power(per_measurement, per) * scale
+                // Repeated multiplication: `powi` with a run-time exponent is a
+                // library call per particle here.
+                (1..per).fold(per_measurement, |acc, _| acc * per_measurement) * scale
             } else {
                 d.exp()
             };
@@ -92,12 +94,6 @@ pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
 /// Most measurements per update for which `reweight` raises the per-measurement
 /// likelihood to a power rather than calling exp again.
 const MAX_POWER_MEASUREMENTS: usize = 8;
-
-/// x^k for small k by repeated multiplication.
-#[inline]
-fn power(x: f64, k: usize) -> f64 {
-    (1..k).fold(x, |acc, _| acc * x)
-}
 
 /// Short- and long-term averages of the likelihood (w_fast, w_slow) that drive sensor
 /// resetting: a filter whose recent likelihood falls below its long-term level has
