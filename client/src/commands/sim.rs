@@ -80,13 +80,7 @@ pub async fn sim(server: &str, a: SimArgs) -> anyhow::Result<()> {
         let c = calibrate(NoiseModel::default(), frames, seed);
         std::fs::write(&out, to_toml(&c, frames, seed))
             .with_context(|| format!("writing {}", out.display()))?;
-        for (name, s) in [
-            ("ball", c.ball),
-            ("flag", c.flag),
-            ("goal", c.goal),
-            ("flag-ball", c.flag_ball),
-            ("goal-ball", c.goal_ball),
-        ] {
+        for (name, s) in c.entries() {
             println!(
                 "{name:<10} distance σ {:.4} m at {:.2} m, angle σ {:.4} rad ({} samples)",
                 s.distance_sigma_m, s.reference_distance_m, s.angle_sigma_rad, s.samples

@@ -26,6 +26,19 @@ pub struct Calibration {
     pub goal_ball: Sigma,
 }
 
+impl Calibration {
+    /// Each σ with its `[sensor_model]` section name.
+    pub fn entries(&self) -> [(&'static str, Sigma); 5] {
+        [
+            ("ball", self.ball),
+            ("flag", self.flag),
+            ("goal", self.goal),
+            ("flag_ball", self.flag_ball),
+            ("goal_ball", self.goal_ball),
+        ]
+    }
+}
+
 fn sd(v: &[f64]) -> f64 {
     let n = v.len().max(1) as f64;
     let m = v.iter().sum::<f64>() / n;
@@ -124,13 +137,7 @@ pub fn to_toml(c: &Calibration, frames: usize, seed: u64) -> String {
         "# Sensor model measured by `locus sim calibrate` from {frames} simulated images (seed {seed}).\n\
          # Distance σ scale with the distance from the reference; angles in rad.\n"
     );
-    for (name, s) in [
-        ("ball", c.ball),
-        ("flag", c.flag),
-        ("goal", c.goal),
-        ("flag_ball", c.flag_ball),
-        ("goal_ball", c.goal_ball),
-    ] {
+    for (name, s) in c.entries() {
         out.push_str(&format!(
             "\n[sensor_model.{name}]  # {} samples\nreference_distance_m = {:.3}\ndistance_sigma_m = {:.4}\nangle_sigma_rad = {:.5}\n",
             s.samples,
