@@ -261,45 +261,38 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
                     (0.0, 0.6),
                 ),
             };
-            let methods = if scenario == Scenario::ExperimentC {
-                vec![
-                    method(
+            // Experiment C compares MCL with and without the shared ball on one
+            // percept-relations field each; A and B compare the ball fusion modes.
+            let (first, second, suffix, second_fusion, second_ignores_ball) =
+                if scenario == Scenario::ExperimentC {
+                    (
                         "with modeled ball",
-                        prefix.clone(),
-                        FOUR_LEGGED,
-                        relations,
-                        &robots,
-                        false,
-                    ),
-                    method(
                         "without modeled ball",
-                        format!("{prefix}-without"),
-                        FOUR_LEGGED,
+                        "without",
                         relations,
-                        &robots,
                         true,
-                    ),
-                ]
-            } else {
-                vec![
-                    method(
-                        "percept relations",
-                        prefix.clone(),
-                        FOUR_LEGGED,
-                        relations,
-                        &robots,
-                        false,
-                    ),
-                    method(
-                        "belief merge",
-                        format!("{prefix}-merge"),
-                        FOUR_LEGGED,
-                        merge,
-                        &robots,
-                        false,
-                    ),
-                ]
-            };
+                    )
+                } else {
+                    ("percept relations", "belief merge", "merge", merge, false)
+                };
+            let methods = vec![
+                method(
+                    first,
+                    prefix.clone(),
+                    FOUR_LEGGED,
+                    relations,
+                    &robots,
+                    false,
+                ),
+                method(
+                    second,
+                    format!("{prefix}-{suffix}"),
+                    FOUR_LEGGED,
+                    second_fusion,
+                    &robots,
+                    second_ignores_ball,
+                ),
+            ];
             Plan {
                 robot_ids: robots.iter().map(|r| r.id.clone()).collect(),
                 robots,
