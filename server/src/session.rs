@@ -207,10 +207,13 @@ impl FieldSession {
     fn make_localizer(
         &self,
         robot_id: &str,
-        kind: LocalizerKind,
-        initial: Option<PoseWithSigma>,
-        ignore_modeled_ball: bool,
+        setup: RobotSetup,
     ) -> Box<dyn SelfLocalizer> {
+        let RobotSetup {
+            kind,
+            initial,
+            ignore_modeled_ball,
+        } = setup;
         match kind {
             LocalizerKind::Mcl => Box::new(Mcl::new(
                 MclParams {
@@ -261,16 +264,11 @@ impl FieldSession {
         team: &str,
         setup: RobotSetup,
     ) -> Result<RobotSnapshot, LocusError> {
-        let RobotSetup {
-            kind,
-            initial,
-            ignore_modeled_ball,
-        } = setup;
         check_id("robot_id", robot_id)?;
         if !team.is_empty() {
             check_id("team", team)?;
         }
-        if let Some(p) = &initial {
+        if let Some(p) = &setup.initial {
             validate_pose("initial_pose", p, &self.map)?;
         }
         if self.robots.contains_key(robot_id) {
@@ -284,11 +282,11 @@ impl FieldSession {
                 self.settings.max_robots
             )));
         }
-        let localizer = self.make_localizer(robot_id, kind, initial, ignore_modeled_ball);
+        let localizer = self.make_localizer(robot_id, setup);
         let robot = RobotSession {
             ego_ball: EgoBall::default(),
             team: team.to_string(),
-            kind,
+            kind: setup.kind,
             localizer,
             frames: 0,
             last_sequence: None,
