@@ -515,7 +515,7 @@ impl Mcl {
         let mut members = std::mem::take(&mut self.members);
         let warm = self.estimate.quality != Quality::Unknown && {
             let start = self.estimate.pose.position();
-            mean_shift(
+            let (_, weight) = mean_shift(
                 &self.xs,
                 &self.ys,
                 &self.ws,
@@ -524,7 +524,7 @@ impl Mcl {
                 &mut members,
                 None,
             );
-            members.iter().map(|&i| self.ws[i]).sum::<f64>() / total >= WARM_START_SHARE
+            weight / total >= WARM_START_SHARE
         };
         if !warm {
             let modes = find_modes(
