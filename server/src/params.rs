@@ -23,6 +23,16 @@ pub fn check_non_negative(section: &str, values: &[(&str, f64)]) -> Result<(), S
     Ok(())
 }
 
+/// Every value finite and > 0.
+pub fn check_positive(section: &str, values: &[(&str, f64)]) -> Result<(), String> {
+    for &(name, v) in values {
+        if !v.is_finite() || v <= 0.0 {
+            return Err(format!("{section}.{name}: {v} must be > 0"));
+        }
+    }
+    Ok(())
+}
+
 /// Every value in [0, 1].
 pub fn check_unit_interval(section: &str, values: &[(&str, f64)]) -> Result<(), String> {
     for &(name, v) in values {

@@ -34,16 +34,14 @@ impl PerceptSigma {
     }
 
     fn check(&self, name: &str) -> Result<(), String> {
-        for (what, v) in [
-            ("reference_distance_m", self.reference_distance_m),
-            ("distance_sigma_m", self.distance_sigma_m),
-            ("angle_sigma_rad", self.angle_sigma_rad),
-        ] {
-            if !v.is_finite() || v <= 0.0 {
-                return Err(format!("sensor_model.{name}.{what}: {v} must be > 0"));
-            }
-        }
-        Ok(())
+        crate::params::check_positive(
+            &format!("sensor_model.{name}"),
+            &[
+                ("reference_distance_m", self.reference_distance_m),
+                ("distance_sigma_m", self.distance_sigma_m),
+                ("angle_sigma_rad", self.angle_sigma_rad),
+            ],
+        )
     }
 }
 

@@ -204,11 +204,7 @@ impl FieldSession {
         self.robots.len()
     }
 
-    fn make_localizer(
-        &self,
-        robot_id: &str,
-        setup: RobotSetup,
-    ) -> Box<dyn SelfLocalizer> {
+    fn make_localizer(&self, robot_id: &str, setup: RobotSetup) -> Box<dyn SelfLocalizer> {
         let RobotSetup {
             kind,
             initial,

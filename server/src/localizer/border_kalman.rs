@@ -82,16 +82,15 @@ impl BorderKalmanParams {
                 ("recovery_sigma_theta", self.recovery_sigma_theta),
             ],
         )?;
-        for (name, v) in [
-            ("distance_sigma_m", self.distance_sigma_m),
-            ("angle_sigma_rad", self.angle_sigma_rad),
-            ("gain_falloff_m", self.gain_falloff_m),
-            ("gate_z2", self.gate_z2),
-        ] {
-            if !v.is_finite() || v <= 0.0 {
-                return Err(format!("border_kalman.{name}: {v} must be > 0"));
-            }
-        }
+        crate::params::check_positive(
+            "border_kalman",
+            &[
+                ("distance_sigma_m", self.distance_sigma_m),
+                ("angle_sigma_rad", self.angle_sigma_rad),
+                ("gain_falloff_m", self.gain_falloff_m),
+                ("gate_z2", self.gate_z2),
+            ],
+        )?;
         crate::params::check_unit_interval(
             "border_kalman",
             &[
