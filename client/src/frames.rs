@@ -1,91 +1,51 @@
 //! Building frames from a true pose on a known map: exact percepts, for tests, the
-//! load generator and (with noise added) the simulator.
+//! load generator and (with noise added) the simulator. Poses and the observation
+//! model are `locus-field`'s; this module only turns them into messages.
 
 use crate::proto;
+use locus_field::observation::{edges, half_width};
+use locus_proto::convert;
 
-/// A pose in the field frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pose {
-    pub x: f64,
-    pub y: f64,
-    pub theta: f64,
+pub use locus_field::geometry::{Pose2 as Pose, Vec2, normalize_angle};
+
+/// The estimated pose and its entropy (bits) in a server `Estimate`.
+pub fn pose_from_estimate(e: &proto::Estimate) -> (Pose, f64) {
+    let p = e.pose.unwrap_or_default();
+    let q = p.pose.unwrap_or_default();
+    (convert::pose2_from_proto(&q), p.entropy_bits)
 }
 
-impl Pose {
-    /// The estimated pose and its entropy (bits) in a server `Estimate`.
-    pub fn from_estimate(e: &proto::Estimate) -> (Pose, f64) {
-        let p = e.pose.unwrap_or_default();
-        let q = p.pose.unwrap_or_default();
-        (
-            Pose {
-                x: q.x,
-                y: q.y,
-                theta: q.theta,
-            },
-            p.entropy_bits,
-        )
-    }
-
-    /// This pose with its σ, to start or reset a robot's localizer.
-    pub fn with_sigma(&self, sigma_xy: f64, sigma_theta: f64) -> proto::PoseWithSigma {
-        proto::PoseWithSigma {
-            pose: Some(proto::Pose2 {
-                x: self.x,
-                y: self.y,
-                theta: self.theta,
-            }),
-            sigma_xy,
-            sigma_theta,
-        }
-    }
-
-    /// Bearing (robot frame, counter-clockwise positive) and distance of a field point.
-    pub fn observe(&self, x: f64, y: f64) -> (f64, f64) {
-        let (dx, dy) = (x - self.x, y - self.y);
-        let bearing = normalize(dy.atan2(dx) - self.theta);
-        (bearing, dx.hypot(dy))
-    }
-
-    /// The odometry (robot frame of `self`) that leads to `next`.
-    pub fn odometry_to(&self, next: &Pose) -> proto::Odometry {
-        let (s, c) = self.theta.sin_cos();
-        let (dx, dy) = (next.x - self.x, next.y - self.y);
-        proto::Odometry {
-            dx: c * dx + s * dy,
-            dy: -s * dx + c * dy,
-            dtheta: normalize(next.theta - self.theta),
-        }
+/// `pose` with its σ, to start or reset a robot's localizer.
+pub fn pose_with_sigma(pose: &Pose, sigma_xy: f64, sigma_theta: f64) -> proto::PoseWithSigma {
+    proto::PoseWithSigma {
+        pose: Some(convert::pose2(pose)),
+        sigma_xy,
+        sigma_theta,
     }
 }
 
-/// Wraps an angle into (−π, π].
-pub fn normalize(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    let mut a = a.rem_euclid(TAU);
-    if a > PI {
-        a -= TAU;
-    }
-    a
+/// The odometry message (robot frame of `from`) that leads to `to`.
+pub fn odometry_between(from: &Pose, to: &Pose) -> proto::Odometry {
+    convert::odometry(&from.odometry_to(to))
 }
 
 /// The exact ball percept of a ball at (x, y).
 pub fn ball_percept(pose: &Pose, x: f64, y: f64) -> proto::BallPercept {
-    let (bearing, distance) = pose.observe(x, y);
+    let (bearing, distance) = pose.observe(Vec2::new(x, y));
     proto::BallPercept { bearing, distance }
 }
 
-/// The exact flag percept (edge bearings) of a beacon.
+/// The exact flag percept (edge bearings) of a beacon; `None` from inside it.
 pub fn flag_percept(pose: &Pose, landmark: &proto::Landmark) -> Option<proto::FlagPercept> {
-    let p = landmark.position?;
-    let (bearing, distance) = pose.observe(p.x, p.y);
+    let (bearing, distance) = pose.observe(convert::point(landmark.position));
     if distance <= landmark.radius {
         return None;
     }
-    let half = (landmark.radius / distance).asin();
+    let (left_bearing, right_bearing) = edges(bearing, half_width(landmark.radius, distance));
     Some(proto::FlagPercept {
         landmark_id: landmark.id.clone(),
-        left_bearing: normalize(bearing + half),
-        right_bearing: normalize(bearing - half),
+        left_bearing,
+        right_bearing,
         distance: None,
     })
 }
@@ -95,7 +55,7 @@ pub fn goal_percept(pose: &Pose, goal: &proto::Goal) -> Option<proto::GoalPercep
     let (l, r) = (goal.left_post?, goal.right_post?);
     Some(proto::GoalPercept {
         goal_id: goal.id.clone(),
-        left_post_bearing: Some(pose.observe(l.x, l.y).0),
-        right_post_bearing: Some(pose.observe(r.x, r.y).0),
+        left_post_bearing: Some(pose.observe(Vec2::new(l.x, l.y)).0),
+        right_post_bearing: Some(pose.observe(Vec2::new(r.x, r.y)).0),
     })
 }

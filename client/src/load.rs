@@ -4,7 +4,7 @@
 //! It creates its own fields (`load-0`, `load-1`, …), deletes them afterwards, and
 //! refuses any server address that is not loopback.
 
-use crate::frames::{Pose, ball_percept, flag_percept};
+use crate::frames::{Pose, ball_percept, flag_percept, odometry_between};
 use crate::{LocusClient, RobotSpec, proto};
 use anyhow::{Context, bail};
 use hdrhistogram::Histogram;
@@ -69,20 +69,20 @@ fn frame_at(
     let pose = Pose {
         x: t.cos(),
         y: t.sin(),
-        theta: crate::frames::normalize(t + std::f64::consts::FRAC_PI_2),
+        theta: crate::frames::normalize_angle(t + std::f64::consts::FRAC_PI_2),
     };
     let prev_t = t - 0.01;
     let prev = Pose {
         x: prev_t.cos(),
         y: prev_t.sin(),
-        theta: crate::frames::normalize(prev_t + std::f64::consts::FRAC_PI_2),
+        theta: crate::frames::normalize_angle(prev_t + std::f64::consts::FRAC_PI_2),
     };
     let frame = proto::Frame {
         field_id: field_id.to_string(),
         robot_id: robot_id.to_string(),
         sequence,
         capture_time_us: sequence * 33_333,
-        odometry: Some(prev.odometry_to(&pose)),
+        odometry: Some(odometry_between(&prev, &pose)),
         ball: Some(ball_percept(&pose, 0.3, 0.2)),
         flags: map
             .landmarks
@@ -153,7 +153,7 @@ pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
         let field = admin
             .create_field(
                 &id,
-                "four-legged-2005",
+                locus_field::presets::FOUR_LEGGED_2005,
                 proto::BallFusionMode::PerceptRelations,
             )
             .await

@@ -8,8 +8,10 @@
 //! ball 11.3 %, flag 13.7 % of the distance) while the angle between two percepts of
 //! one image is far more precise (ball–flag ≈ 0.007 rad against Table 1's 0.008).
 
-use crate::frames::{Pose, normalize};
+use crate::frames::{Pose, Vec2, normalize_angle};
 use crate::proto;
+use locus_field::observation::{edges, half_width};
+use locus_proto::convert;
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -97,9 +99,9 @@ impl ImageNoise {
     }
 
     pub fn ball(&self, pose: &Pose, x: f64, y: f64, rng: &mut impl Rng) -> proto::BallPercept {
-        let (b, d) = pose.observe(x, y);
+        let (b, d) = pose.observe(Vec2::new(x, y));
         proto::BallPercept {
-            bearing: normalize(b + self.bearing_error(self.model.ball_bearing, rng)),
+            bearing: normalize_angle(b + self.bearing_error(self.model.ball_bearing, rng)),
             distance: d * self.distance_factor(self.model.ball_distance, rng),
         }
     }
@@ -111,17 +113,17 @@ impl ImageNoise {
         landmark: &proto::Landmark,
         rng: &mut impl Rng,
     ) -> Option<proto::FlagPercept> {
-        let p = landmark.position?;
-        let (b, d) = pose.observe(p.x, p.y);
+        landmark.position?;
+        let (b, d) = pose.observe(convert::point(landmark.position));
         if d <= landmark.radius * 1.5 {
             return None;
         }
-        let half = (landmark.radius / d).asin();
         let b = b + self.bearing_error(self.model.flag_bearing, rng);
+        let (left_bearing, right_bearing) = edges(b, half_width(landmark.radius, d));
         Some(proto::FlagPercept {
             landmark_id: landmark.id.clone(),
-            left_bearing: normalize(b + half),
-            right_bearing: normalize(b - half),
+            left_bearing,
+            right_bearing,
             distance: Some(d * self.distance_factor(self.model.flag_distance, rng)),
         })
     }
@@ -134,15 +136,17 @@ impl ImageNoise {
         rng: &mut impl Rng,
     ) -> Option<proto::GoalPercept> {
         let (l, r) = (goal.left_post?, goal.right_post?);
-        let bl = pose.observe(l.x, l.y).0 + self.bearing_error(self.model.goal_bearing, rng);
-        let br = pose.observe(r.x, r.y).0 + self.bearing_error(self.model.goal_bearing, rng);
-        if normalize(bl - br) <= 0.0 {
+        let bl =
+            pose.observe(Vec2::new(l.x, l.y)).0 + self.bearing_error(self.model.goal_bearing, rng);
+        let br =
+            pose.observe(Vec2::new(r.x, r.y)).0 + self.bearing_error(self.model.goal_bearing, rng);
+        if normalize_angle(bl - br) <= 0.0 {
             return None;
         }
         Some(proto::GoalPercept {
             goal_id: goal.id.clone(),
-            left_post_bearing: Some(normalize(bl)),
-            right_post_bearing: Some(normalize(br)),
+            left_post_bearing: Some(normalize_angle(bl)),
+            right_post_bearing: Some(normalize_angle(br)),
         })
     }
 }
@@ -159,7 +163,7 @@ pub fn noisy_odometry(
     proto::Odometry {
         dx: truth.dx + normal(rng, st),
         dy: truth.dy + normal(rng, st),
-        dtheta: normalize(truth.dtheta + normal(rng, sr)),
+        dtheta: normalize_angle(truth.dtheta + normal(rng, sr)),
     }
 }
 
@@ -188,8 +192,8 @@ mod tests {
             radius: 0.05,
             ..Default::default()
         };
-        let (tb, _) = pose.observe(1.5, -0.2);
-        let (tf, _) = pose.observe(2.0, 0.3);
+        let (tb, _) = pose.observe(Vec2::new(1.5, -0.2));
+        let (tf, _) = pose.observe(Vec2::new(2.0, 0.3));
         let (mut eb, mut ef, mut ed) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..20_000 {
             let img = ImageNoise::new(NoiseModel::default(), &mut rng);

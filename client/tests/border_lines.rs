@@ -24,7 +24,7 @@ const WALLS: [(f64, f64); 4] = [
 ];
 
 fn wrap(a: f64) -> f64 {
-    locus_client::frames::normalize(a)
+    locus_client::frames::normalize_angle(a)
 }
 
 /// (distance error, normal-bearing error) of a segment against the nearest wall.

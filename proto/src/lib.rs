@@ -12,3 +12,5 @@ pub mod v1 {
 /// Encoded `FileDescriptorSet` of `locus.v1`, for gRPC server reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/locus_descriptor.bin"));
+
+pub mod convert;

@@ -3,21 +3,21 @@
 //! particles, four landmark observations and the modeled ball.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use locus_server::ball_model::{BallModel, BallModelParams};
+use locus_field::geometry::{Odometry, Pose2, Vec2, normalize_angle};
+use locus_field::presets::four_legged_2005;
+use locus_field::sensor_model::SensorModel;
+use locus_server::ball::model::{BallModel, BallModelParams};
+use locus_server::ball::relations::{Relation, flag_ball_relation, goal_ball_relation};
 use locus_server::estimate::{BallEstimate, BallMode};
-use locus_server::geometry::{Odometry, Pose2, Vec2, normalize_angle};
+use locus_server::frame::{BallPercept, FlagPercept, Frame, GoalPercept, LineSegment};
 use locus_server::localizer::border_kalman::{BorderKalman, BorderKalmanParams, BorderUpdate};
-use locus_server::localizer::dead_reckoning::MotionNoise;
 use locus_server::localizer::mcl::{Mcl, MclParams};
+use locus_server::localizer::motion::MotionNoise;
 use locus_server::localizer::{FrameContext, PoseWithSigma, SelfLocalizer};
-use locus_server::percepts::{BallPercept, FlagPercept, Frame, GoalPercept, LineSegment};
-use locus_server::presets::four_legged_2005;
-use locus_server::relations::{Relation, flag_ball_relation, goal_ball_relation};
-use locus_server::sensor_model::SensorModel;
 use nalgebra::Matrix2;
 use std::hint::black_box;
 
-fn flag(map: &locus_server::field_map::FieldMap, pose: &Pose2, i: usize) -> FlagPercept {
+fn flag(map: &locus_field::map::FieldMap, pose: &Pose2, i: usize) -> FlagPercept {
     let l = &map.landmarks[i];
     let r = pose.to_robot(l.pos());
     let (b, half) = (r.y.atan2(r.x), (l.radius / r.norm()).asin());
@@ -150,7 +150,7 @@ fn mcl(c: &mut Criterion) {
 
 /// One border-line update: odometry, two wall lines, EKF and the fixed-gain rule.
 fn border_kalman(c: &mut Criterion) {
-    let map = locus_server::presets::middle_size_2001();
+    let map = locus_field::presets::middle_size_2001();
     let sm = SensorModel::default();
     let truth = Pose2::new(3.0, 1.4, 0.6);
     let seen = |a: (f64, f64), b: (f64, f64)| LineSegment {

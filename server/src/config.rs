@@ -1,14 +1,14 @@
 //! Server configuration (TOML): fields to create at start, sensor model, limits.
 
-use crate::ball_model::BallModelParams;
-use crate::field_map::FieldMap;
-use crate::ids::check_id;
+use crate::ball::fusion::BallFusionMode;
+use crate::ball::model::BallModelParams;
 use crate::localizer::border_kalman::BorderKalmanParams;
-use crate::localizer::dead_reckoning::MotionNoise;
 use crate::localizer::mcl::MclParams;
-use crate::presets::{self, FOUR_LEGGED_2005};
-use crate::sensor_model::SensorModel;
-use crate::session::BallFusionMode;
+use crate::localizer::motion::MotionNoise;
+use locus_field::ids::check_id;
+use locus_field::map::FieldMap;
+use locus_field::presets::{self, FOUR_LEGGED_2005};
+use locus_field::sensor_model::SensorModel;
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
 use std::time::Duration;

@@ -1,8 +1,8 @@
 //! Errors of the domain core; the service layer maps each variant to one gRPC code.
 
-use crate::field_map::MapError;
-use crate::frame_validation::FrameError;
-use crate::ids::IdError;
+use crate::frame::validation::FrameError;
+use locus_field::ids::IdError;
+use locus_field::map::MapError;
 use thiserror::Error;
 
 #[derive(Debug, Clone, PartialEq, Error)]

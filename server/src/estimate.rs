@@ -1,6 +1,6 @@
 //! What the server knows after a frame: pose and ball beliefs in summary form.
 
-use crate::geometry::{Pose2, Vec2};
+use locus_field::geometry::{Pose2, Vec2};
 use nalgebra::{Matrix2, Matrix3};
 
 /// Localization quality by the spread of the pose belief (thresholds in the .proto).

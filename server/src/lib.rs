@@ -1,34 +1,29 @@
 //! Locus: a localization server for robot teams.
 //!
-//! The domain core (everything but `service` and `server`) is plain Rust without gRPC
-//! types: field maps, percepts, sensor models, localizers and field sessions.
-//! `service` converts between protobuf messages and domain types; `server` runs it.
+//! Rooms, each a folder with one door (`mod.rs`):
+//! - `frame`: what one robot saw in one image, and the one place a frame is validated;
+//! - `ball`: percept relations and their locus metric, the shared ball model and its
+//!   track, the belief-merge baseline, and the fusion policy that picks between them;
+//! - `localizer`: the odometry motion model, Monte-Carlo and border-line localization;
+//! - `particles`: what the particle filters share (resampling, the robust likelihood,
+//!   summaries and entropy, SIMD lane helpers);
+//! - `session`: one field's story of a frame, and the registry of fields;
+//! - `service`: the only place with gRPC types (handlers, conversion, status codes).
+//!
+//! Geometry, maps, presets, ball motion, the observation and sensor models come from
+//! `locus-field`. The public API is what the binary, the end-to-end tests and the
+//! benchmarks need; everything else is `pub(crate)`.
 
-pub mod ball_model;
-pub mod ball_track;
-pub mod belief_merge;
+pub mod ball;
 pub mod config;
-pub mod entropy;
-pub mod error;
+pub(crate) mod error;
 pub mod estimate;
-pub mod field_map;
-pub mod frame_validation;
-pub mod geometry;
-pub mod ids;
-pub mod lane_math;
+pub mod frame;
 pub mod localizer;
-pub mod params;
-pub mod particle_summary;
-pub mod percepts;
-pub mod polyline;
-pub mod presets;
-pub mod registry;
-pub mod relations;
-pub mod resampling;
-pub mod sensor_model;
-pub mod server;
-pub mod service;
-pub mod session;
+pub(crate) mod particles;
+mod server;
+pub(crate) mod service;
+pub(crate) mod session;
 pub mod telemetry;
 
 pub use server::{run, shutdown_signal};

@@ -2,8 +2,8 @@
 //! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`.
 
 use crate::config::ServerConfig;
-use crate::registry::Registry;
 use crate::service::LocalizationService;
+use crate::session::registry::Registry;
 use locus_proto::v1::localization_server::LocalizationServer;
 use std::future::Future;
 use std::sync::Arc;

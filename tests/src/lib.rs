@@ -62,11 +62,15 @@ impl Drop for TestServer {
     }
 }
 
-/// A simulated robot standing still in front of landmarks, for the paper's experiments.
+/// A simulated robot standing still in front of landmarks, for the paper's
+/// experiments: the simulator's percept model (`sim::world::percepts`) seeing only
+/// the listed landmarks and the ball.
 pub mod experiments {
     use locus_client::frames::Pose;
     use locus_client::noise::{ImageNoise, NoiseModel};
     use locus_client::proto;
+    use locus_client::sim::world::{View, percepts};
+    use locus_field::observation::AiboCamera;
     use rand::Rng;
 
     /// What one simulated robot looks at.
@@ -93,47 +97,47 @@ pub mod experiments {
         rng: &mut impl Rng,
     ) -> proto::Frame {
         let img = ImageNoise::new(noise, rng);
-        let pose = &viewer.pose;
+        let view = View::Only {
+            flags: viewer.flags.clone(),
+            goals: viewer.goals.clone(),
+            ball: viewer.sees_ball,
+        };
+        let camera = AiboCamera::ers7();
+        let (ball, flags, goals) = percepts(
+            map,
+            &camera,
+            &view,
+            &viewer.pose,
+            0.0,
+            Some(ball),
+            &[],
+            &img,
+            rng,
+        );
         proto::Frame {
             field_id: field_id.to_string(),
             robot_id: viewer.robot_id.clone(),
             sequence,
             capture_time_us,
             odometry: Some(odometry),
-            ball: viewer
-                .sees_ball
-                .then(|| img.ball(pose, ball.0, ball.1, rng)),
-            flags: map
-                .landmarks
-                .iter()
-                .filter(|l| viewer.flags.contains(&l.id))
-                .filter_map(|l| img.flag(pose, l, rng))
-                .collect(),
-            goals: map
-                .goals
-                .iter()
-                .filter(|g| viewer.goals.contains(&g.id))
-                .filter_map(|g| img.goal(pose, g, rng))
-                .collect(),
+            ball,
+            flags,
+            goals,
             ..Default::default()
         }
     }
 }
 
-/// A walking robot with a scanning head and a 57° camera, for self-localization tests.
+/// A walking robot with a scanning head and the ERS-7 camera, for self-localization
+/// tests: the simulator's percept model (`sim::world::percepts`) seeing what is in the
+/// camera's field of view and range.
 pub mod walker {
-    use locus_client::frames::{Pose, normalize};
+    use locus_client::frames::{Pose, odometry_between};
     use locus_client::noise::{ImageNoise, NoiseModel, noisy_odometry};
     use locus_client::proto;
+    use locus_client::sim::world::{View, percepts};
+    use locus_field::observation::AiboCamera;
     use rand::Rng;
-
-    /// Half the ERS-7 camera's horizontal opening angle, rad.
-    pub const HALF_FOV: f64 = 56.9 / 2.0 * std::f64::consts::PI / 180.0;
-
-    /// Whether a robot-frame bearing is inside the camera with the head panned by `pan`.
-    pub fn in_view(bearing: f64, pan: f64) -> bool {
-        normalize(bearing - pan).abs() <= HALF_FOV
-    }
 
     /// The noisy frame of a robot at `pose` (true) whose head is panned by `pan`,
     /// having moved from `prev` (true) since its last frame.
@@ -154,34 +158,13 @@ pub mod walker {
     ) -> proto::Frame {
         let img = ImageNoise::new(noise, rng);
         let odometry = if odometry_known {
-            noisy_odometry(&noise, prev.odometry_to(pose), rng)
+            noisy_odometry(&noise, odometry_between(prev, pose), rng)
         } else {
             proto::Odometry::default()
         };
-        let flags = map
-            .landmarks
-            .iter()
-            .filter(|l| {
-                let p = l.position.unwrap_or_default();
-                in_view(pose.observe(p.x, p.y).0, pan)
-            })
-            .filter_map(|l| img.flag(pose, l, rng))
-            .collect();
-        let goals = map
-            .goals
-            .iter()
-            .filter(|g| {
-                let (l, r) = (
-                    g.left_post.unwrap_or_default(),
-                    g.right_post.unwrap_or_default(),
-                );
-                in_view(pose.observe(l.x, l.y).0, pan) && in_view(pose.observe(r.x, r.y).0, pan)
-            })
-            .filter_map(|g| img.goal(pose, g, rng))
-            .collect();
-        let ball = ball
-            .filter(|b| in_view(pose.observe(b.0, b.1).0, pan))
-            .map(|b| img.ball(pose, b.0, b.1, rng));
+        let camera = AiboCamera::ers7();
+        let (ball, flags, goals) =
+            percepts(map, &camera, &View::Camera, pose, pan, ball, &[], &img, rng);
         proto::Frame {
             field_id: field_id.to_string(),
             robot_id: robot_id.to_string(),

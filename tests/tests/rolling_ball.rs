@@ -12,7 +12,7 @@
 use locus_client::frames::Pose;
 use locus_client::noise::NoiseModel;
 use locus_client::{RobotSpec, proto};
-use locus_server::ball_model::roll;
+use locus_field::motion::roll;
 use locus_server::config::ServerConfig;
 use locus_tests::TestServer;
 use locus_tests::experiments::{Viewer, frame};

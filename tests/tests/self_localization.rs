@@ -2,7 +2,7 @@
 //! a walking robot with a scanning head, the paper's Experiment C, and kidnapping.
 //! Fixed seeds; Table-1 noise correlated within each image.
 
-use locus_client::frames::{Pose, normalize};
+use locus_client::frames::{Pose, normalize_angle, pose_from_estimate};
 use locus_client::noise::NoiseModel;
 use locus_client::{LocusClient, RobotSpec, proto};
 use locus_server::config::ServerConfig;
@@ -27,14 +27,14 @@ fn register(field: &str, id: &str) -> RobotSpec {
 }
 
 fn pose_of(e: &proto::Estimate) -> (Pose, f64, i32) {
-    let (pose, entropy) = Pose::from_estimate(e);
+    let (pose, entropy) = pose_from_estimate(e);
     (pose, entropy, e.pose.unwrap().quality)
 }
 
 fn errors(est: &Pose, truth: &Pose) -> (f64, f64) {
     (
         (est.x - truth.x).hypot(est.y - truth.y),
-        normalize(est.theta - truth.theta).abs(),
+        normalize_angle(est.theta - truth.theta).abs(),
     )
 }
 
@@ -45,7 +45,7 @@ fn walk(t: f64) -> (Pose, f64) {
     let pose = Pose {
         x: 0.8 * a.cos(),
         y: 0.8 * a.sin(),
-        theta: normalize(a + std::f64::consts::FRAC_PI_2),
+        theta: normalize_angle(a + std::f64::consts::FRAC_PI_2),
     };
     let pan = 50f64.to_radians() * (std::f64::consts::PI * t).sin();
     (pose, pan)
@@ -145,7 +145,7 @@ async fn kidnapped_robot_recovers_within_3s() {
     let b = Pose {
         x: 1.0,
         y: -0.3,
-        theta: normalize(0.3 + std::f64::consts::FRAC_PI_2),
+        theta: normalize_angle(0.3 + std::f64::consts::FRAC_PI_2),
     };
     let kidnap_at = (6.0 * HZ) as u64;
     let mut before = f64::NAN;

@@ -217,7 +217,7 @@ fn calibration_writes_a_config_the_server_loads() {
     let c = calibrate(NoiseModel::default(), 5_000, 2);
     let config = ServerConfig::from_toml(&to_toml(&c, 5_000, 2)).expect("valid server config");
     let sm = config.sensor_model;
-    assert!((sm.ball.angle_sigma_rad - c.ball.angle_sigma_rad).abs() < 1e-4);
-    assert!((sm.flag_ball.distance_sigma_m - c.flag_ball.distance_sigma_m).abs() < 1e-3);
+    assert!((sm.ball.angle_sigma_rad - c.ball.sigma.angle_sigma_rad).abs() < 1e-4);
+    assert!((sm.flag_ball.distance_sigma_m - c.flag_ball.sigma.distance_sigma_m).abs() < 1e-3);
     assert_eq!(sm.ball.reference_distance_m, 1.5);
 }

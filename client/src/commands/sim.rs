@@ -83,7 +83,10 @@ pub async fn sim(server: &str, a: SimArgs) -> anyhow::Result<()> {
         for (name, s) in c.entries() {
             println!(
                 "{name:<10} distance σ {:.4} m at {:.2} m, angle σ {:.4} rad ({} samples)",
-                s.distance_sigma_m, s.reference_distance_m, s.angle_sigma_rad, s.samples
+                s.sigma.distance_sigma_m,
+                s.sigma.reference_distance_m,
+                s.sigma.angle_sigma_rad,
+                s.samples
             );
         }
         println!("wrote {}", out.display());

@@ -2,7 +2,7 @@
 //! fixed rate, the odometry it reports (noisy, with a heading drift and a scale error
 //! constant over the run), and crashes that move it without the odometry noticing.
 
-use crate::frames::{Pose, normalize};
+use crate::frames::{Pose, normalize_angle, odometry_between};
 use crate::noise::{NoiseModel, noisy_odometry};
 use crate::proto;
 use rand::Rng;
@@ -114,7 +114,7 @@ pub fn drive(route: &Route, start: Pose, plan: &DrivePlan, rng: &mut impl Rng) -
             target += 1;
         }
         let (tx, ty) = route.waypoints[target % route.waypoints.len()];
-        let err = normalize((ty - pose.y).atan2(tx - pose.x) - pose.theta);
+        let err = normalize_angle((ty - pose.y).atan2(tx - pose.x) - pose.theta);
         let max_turn = route.turn_rate * dt;
         let (forward, turn) = if err.abs() > 0.15 {
             (0.0, err.clamp(-max_turn, max_turn))
@@ -124,16 +124,16 @@ pub fn drive(route: &Route, start: Pose, plan: &DrivePlan, rng: &mut impl Rng) -
         let commanded = Pose {
             x: pose.x + forward * (pose.theta + 0.5 * turn).cos(),
             y: pose.y + forward * (pose.theta + 0.5 * turn).sin(),
-            theta: normalize(pose.theta + turn),
+            theta: normalize_angle(pose.theta + turn),
         };
         // The odometry reports the commanded motion; a slip moves the robot less.
-        let truth_odo = pose.odometry_to(&commanded);
+        let truth_odo = odometry_between(&pose, &commanded);
         let next = if drift.slip_probability > 0.0 && rng.random::<f64>() < drift.slip_probability {
             let k = drift.slip_share;
             Pose {
                 x: pose.x + k * (commanded.x - pose.x),
                 y: pose.y + k * (commanded.y - pose.y),
-                theta: normalize(pose.theta + k * turn),
+                theta: normalize_angle(pose.theta + k * turn),
             }
         } else {
             commanded
@@ -141,7 +141,7 @@ pub fn drive(route: &Route, start: Pose, plan: &DrivePlan, rng: &mut impl Rng) -
         let mut odo = noisy_odometry(noise, truth_odo, rng);
         odo.dx *= 1.0 + drift.scale_error;
         odo.dy *= 1.0 + drift.scale_error;
-        odo.dtheta = normalize(odo.dtheta + drift.heading_drift_per_m * forward);
+        odo.dtheta = normalize_angle(odo.dtheta + drift.heading_drift_per_m * forward);
         pose = next;
         let mut crashed = false;
         for c in crashes.iter() {
@@ -149,7 +149,7 @@ pub fn drive(route: &Route, start: Pose, plan: &DrivePlan, rng: &mut impl Rng) -
                 pose = Pose {
                     x: pose.x + c.dx,
                     y: pose.y + c.dy,
-                    theta: normalize(pose.theta + c.dtheta),
+                    theta: normalize_angle(pose.theta + c.dtheta),
                 };
                 crashed = true;
             }

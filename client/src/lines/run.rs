@@ -6,7 +6,7 @@ use super::drive::{Crash, DrivePlan, DriveStep, OdometryDrift, Route, drive};
 use super::percepts::frame_percepts;
 use super::render::RayTable;
 use super::{Camera, ExtractParams, Extractor, Scene};
-use crate::frames::{Pose, normalize};
+use crate::frames::{Pose, normalize_angle, pose_from_estimate, pose_with_sigma};
 use crate::noise::NoiseModel;
 use crate::{ClientError, LocusClient, RobotSpec, proto};
 use rand::SeedableRng;
@@ -119,7 +119,7 @@ pub async fn run_border(
                 robot_id: id.into(),
                 team: "blue".into(),
                 localizer: kind,
-                initial_pose: Some(start.with_sigma(0.05, 0.05)),
+                initial_pose: Some(pose_with_sigma(&start, 0.05, 0.05)),
                 ignore_modeled_ball: false,
             })
             .await?;
@@ -151,12 +151,12 @@ pub async fn run_border(
                 ..Default::default()
             };
             let e = streams[m].exchange(frame).await?;
-            let (est, entropy) = Pose::from_estimate(&e);
+            let (est, entropy) = pose_from_estimate(&e);
             entropies[m] = entropy;
             tracks[m].push((
                 step.time_s,
                 (est.x - step.truth.x).hypot(est.y - step.truth.y),
-                normalize(est.theta - step.truth.theta).abs(),
+                normalize_angle(est.theta - step.truth.theta).abs(),
                 entropy,
             ));
         }

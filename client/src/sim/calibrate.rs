@@ -2,18 +2,18 @@
 //! from simulated frames, as the paper measured its Table 1, and writes them as the
 //! `[sensor_model]` of a server config file.
 
-use crate::frames::{Pose, normalize};
+use crate::frames::{Pose, Vec2, normalize_angle};
 use crate::noise::{ImageNoise, NoiseModel};
 use crate::proto;
+use locus_field::sensor_model::{PerceptSigma, SensorModel};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-/// σ at a reference distance, as the server's sensor model states them.
+/// σ at a reference distance, as the server's sensor model states them, with the
+/// number of samples they were measured from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sigma {
-    pub reference_distance_m: f64,
-    pub distance_sigma_m: f64,
-    pub angle_sigma_rad: f64,
+    pub sigma: PerceptSigma,
     pub samples: usize,
 }
 
@@ -36,6 +36,22 @@ impl Calibration {
             ("flag_ball", self.flag_ball),
             ("goal_ball", self.goal_ball),
         ]
+    }
+
+    /// The calibration as the server's sensor model (σ floored so it validates).
+    pub fn sensor_model(&self) -> SensorModel {
+        let floored = |s: Sigma| PerceptSigma {
+            distance_sigma_m: s.sigma.distance_sigma_m.max(1e-4),
+            angle_sigma_rad: s.sigma.angle_sigma_rad.max(1e-5),
+            ..s.sigma
+        };
+        SensorModel {
+            ball: floored(self.ball),
+            flag: floored(self.flag),
+            goal: floored(self.goal),
+            flag_ball: floored(self.flag_ball),
+            goal_ball: floored(self.goal_ball),
+        }
     }
 }
 
@@ -75,77 +91,86 @@ pub fn calibrate(noise: NoiseModel, frames: usize, seed: u64) -> Calibration {
         let pose = Pose {
             x,
             y,
-            theta: normalize((-y).atan2(-x) + rng.random_range(-0.2..0.2)),
+            theta: normalize_angle((-y).atan2(-x) + rng.random_range(-0.2..0.2)),
         };
         // The ball near the landmarks, so relation distances cover the reference.
         let (bx, by) = (rng.random_range(0.0..1.2), rng.random_range(-0.8..0.8));
         let img = ImageNoise::new(noise, &mut rng);
-        let (tb, td) = pose.observe(bx, by);
+        let (tb, td) = pose.observe(Vec2::new(bx, by));
         let b = img.ball(&pose, bx, by, &mut rng);
         ball_d.push(b.distance / td - 1.0);
-        ball_a.push(normalize(b.bearing - tb));
-        let (tfb, tfd) = pose.observe(0.0, 0.0);
+        ball_a.push(normalize_angle(b.bearing - tb));
+        let (tfb, tfd) = pose.observe(Vec2::new(0.0, 0.0));
         if let Some(f) = img.flag(&pose, &flag, &mut rng) {
-            let fb = normalize(f.right_bearing + 0.5 * normalize(f.left_bearing - f.right_bearing));
+            let fb = normalize_angle(
+                f.right_bearing + 0.5 * normalize_angle(f.left_bearing - f.right_bearing),
+            );
             let fd = f.distance.unwrap_or(tfd);
             flag_d.push(fd / tfd - 1.0);
-            flag_a.push(normalize(fb - tfb));
+            flag_a.push(normalize_angle(fb - tfb));
             let true_rel = bx.hypot(by);
             if (true_rel - 0.5).abs() <= BIN_M {
                 let d = (b.distance.powi(2) + fd * fd
-                    - 2.0 * b.distance * fd * normalize(b.bearing - fb).cos())
+                    - 2.0 * b.distance * fd * normalize_angle(b.bearing - fb).cos())
                 .max(0.0)
                 .sqrt();
                 fb_d.push(d - true_rel);
-                fb_a.push(normalize((b.bearing - fb) - (tb - tfb)));
+                fb_a.push(normalize_angle((b.bearing - fb) - (tb - tfb)));
             }
         }
         if let Some(g) = img.goal(&pose, &goal, &mut rng) {
-            let (tl, _) = pose.observe(0.0, -0.4);
+            let (tl, _) = pose.observe(Vec2::new(0.0, -0.4));
             if let Some(l) = g.left_post_bearing {
-                post_a.push(normalize(l - tl));
+                post_a.push(normalize_angle(l - tl));
                 let true_rel = bx.hypot(by + 0.4);
                 if (true_rel - 0.5).abs() <= BIN_M {
-                    gb_a.push(normalize((b.bearing - l) - (tb - tl)));
+                    gb_a.push(normalize_angle((b.bearing - l) - (tb - tl)));
                     gb_d.push(b.distance - td);
                 }
             }
         }
     }
     let mk = |reference: f64, d: &[f64], a: &[f64], relative: bool| Sigma {
-        reference_distance_m: reference,
-        distance_sigma_m: if relative { sd(d) * reference } else { sd(d) },
-        angle_sigma_rad: sd(a),
+        sigma: PerceptSigma {
+            reference_distance_m: reference,
+            distance_sigma_m: if relative { sd(d) * reference } else { sd(d) },
+            angle_sigma_rad: sd(a),
+        },
         samples: a.len(),
     };
     Calibration {
         ball: mk(1.5, &ball_d, &ball_a, true),
         flag: mk(2.0, &flag_d, &flag_a, true),
         // Goals give bearings only; their distance σ keeps Table 1's value.
-        goal: Sigma {
-            distance_sigma_m: 0.025,
-            ..mk(2.0, &[], &post_a, false)
+        goal: {
+            let mut goal = mk(2.0, &[], &post_a, false);
+            goal.sigma.distance_sigma_m = SensorModel::default().goal.distance_sigma_m;
+            goal
         },
         flag_ball: mk(0.5, &fb_d, &fb_a, false),
         goal_ball: mk(0.5, &gb_d, &gb_a, false),
     }
 }
 
-/// The calibration as a server config file (`locus-server --config FILE`).
+/// The calibration as a server config file (`locus-server --config FILE`): the
+/// `[sensor_model]` section serialized from the field crate's `SensorModel`, the type
+/// the server reads it into.
 pub fn to_toml(c: &Calibration, frames: usize, seed: u64) -> String {
+    #[derive(serde::Serialize)]
+    struct File {
+        sensor_model: SensorModel,
+    }
     let mut out = format!(
         "# Sensor model measured by `locus sim calibrate` from {frames} simulated images (seed {seed}).\n\
          # Distance σ scale with the distance from the reference; angles in rad.\n"
     );
     for (name, s) in c.entries() {
-        out.push_str(&format!(
-            "\n[sensor_model.{name}]  # {} samples\nreference_distance_m = {:.3}\ndistance_sigma_m = {:.4}\nangle_sigma_rad = {:.5}\n",
-            s.samples,
-            s.reference_distance_m,
-            s.distance_sigma_m.max(1e-4),
-            s.angle_sigma_rad.max(1e-5)
-        ));
+        out.push_str(&format!("# {name}: {} samples\n", s.samples));
     }
+    let file = File {
+        sensor_model: c.sensor_model(),
+    };
+    out.push_str(&toml::to_string(&file).unwrap_or_default());
     out
 }
 
@@ -158,22 +183,26 @@ mod tests {
         let c = calibrate(NoiseModel::default(), 20_000, 1);
         // The default noise model matches Table 1 for single percepts.
         assert!(
-            (c.ball.angle_sigma_rad - 0.015).abs() < 0.001,
+            (c.ball.sigma.angle_sigma_rad - 0.015).abs() < 0.001,
             "{:?}",
             c.ball
         );
         assert!(
-            (c.flag.angle_sigma_rad - 0.019).abs() < 0.001,
+            (c.flag.sigma.angle_sigma_rad - 0.019).abs() < 0.001,
             "{:?}",
             c.flag
         );
         assert!(
-            (c.ball.distance_sigma_m / 1.5 - 0.113).abs() < 0.01,
+            (c.ball.sigma.distance_sigma_m / 1.5 - 0.113).abs() < 0.01,
             "{:?}",
             c.ball
         );
         // Relations: the common image errors cancel in the angle difference.
-        assert!(c.flag_ball.angle_sigma_rad < 0.009, "{:?}", c.flag_ball);
+        assert!(
+            c.flag_ball.sigma.angle_sigma_rad < 0.009,
+            "{:?}",
+            c.flag_ball
+        );
         assert!(c.flag_ball.samples > 500);
         assert!(
             c.goal_ball.samples > 500 && c.goal.samples > 10_000,
@@ -181,12 +210,23 @@ mod tests {
             c.goal_ball
         );
         assert!(
-            (c.goal.angle_sigma_rad - 0.021).abs() < 0.001,
+            (c.goal.sigma.angle_sigma_rad - 0.021).abs() < 0.001,
             "{:?}",
             c.goal
         );
-        assert!(c.goal_ball.angle_sigma_rad < 0.01, "{:?}", c.goal_ball);
+        assert!(
+            c.goal_ball.sigma.angle_sigma_rad < 0.01,
+            "{:?}",
+            c.goal_ball
+        );
+        // The file reads back into the sensor model the server parses it as.
+        #[derive(serde::Deserialize)]
+        struct File {
+            sensor_model: SensorModel,
+        }
         let text = to_toml(&c, 20_000, 1);
-        assert!(text.contains("[sensor_model.goal_ball]"));
+        let back: File = toml::from_str(&text).expect("the written file parses");
+        assert_eq!(back.sensor_model, c.sensor_model());
+        assert!(back.sensor_model.validate().is_ok());
     }
 }

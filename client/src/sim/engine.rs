@@ -4,11 +4,12 @@
 //! paced to the wall clock. Frames may be dropped (the odometry then adds up into the
 //! next one) or delayed (sent after the robot's next capture time).
 
-use super::world::{AiboCamera, SimBall, SimRobot, compose, percepts};
-use crate::frames::{Pose, normalize};
+use super::world::{SimBall, SimRobot, compose, percepts};
+use crate::frames::{Pose, normalize_angle, pose_from_estimate};
 use crate::noise::{ImageNoise, NoiseModel};
 use crate::{ClientError, FrameStream, LocusClient, proto};
 use indicatif::{ProgressBar, ProgressStyle};
+use locus_field::observation::AiboCamera;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use std::time::{Duration, Instant};
@@ -136,7 +137,7 @@ pub async fn run_engine(
             &robots[r].view,
             &step.truth,
             pan,
-            ball_at,
+            Some(ball_at),
             &others,
             &img,
             &mut rng,
@@ -188,7 +189,7 @@ pub async fn run_engine(
 }
 
 fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sample {
-    let (p, pose_entropy_bits) = Pose::from_estimate(e);
+    let (p, pose_entropy_bits) = pose_from_estimate(e);
     let (ball_error_m, ball_entropy_bits) = match &e.ball {
         Some(b) if b.available => {
             let q = b.position.unwrap_or_default();
@@ -204,7 +205,7 @@ fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sam
         method,
         robot,
         pose_error_m: (p.x - o.truth.x).hypot(p.y - o.truth.y),
-        heading_error_rad: normalize(p.theta - o.truth.theta).abs(),
+        heading_error_rad: normalize_angle(p.theta - o.truth.theta).abs(),
         pose_entropy_bits,
         ball_error_m,
         ball_entropy_bits,

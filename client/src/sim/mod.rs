@@ -8,14 +8,15 @@ pub mod report;
 pub mod scenarios;
 pub mod world;
 
+use crate::frames::pose_with_sigma;
 use crate::lines::run::{BorderReport, BorderRun, PoseTrack, run_border};
 use crate::noise::NoiseModel;
 use crate::{ClientError, LocusClient, RobotSpec, proto};
 use engine::{EngineOptions, run_engine};
+use locus_field::observation::AiboCamera;
 use report::{BallReport, MethodReport, MethodSeries, Report, RobotReport, method_report};
 use scenarios::{Plan, PlanOptions, Scenario, plan};
 use std::time::Duration;
-use world::AiboCamera;
 
 /// Everything `locus sim` was asked for.
 #[derive(Debug, Clone)]
@@ -51,7 +52,9 @@ pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
             .unwrap_or_default();
         (r.x_min, r.x_max, r.y_min, r.y_max)
     } else {
-        (-2.7, 2.7, -1.8, 1.8)
+        // The named scenarios play on the four-legged field's lines.
+        let r = locus_field::presets::four_legged_2005().field_lines;
+        (r.x_min, r.x_max, r.y_min, r.y_max)
     };
     let popts = PlanOptions {
         field_id: o.field_id.clone(),
@@ -97,7 +100,7 @@ async fn run_plan(
                     robot_id: m.target.robot_ids[r].clone(),
                     team: "blue".into(),
                     localizer: reg.localizer,
-                    initial_pose: reg.initial_pose.map(|p| p.with_sigma(0.1, 0.1)),
+                    initial_pose: reg.initial_pose.map(|p| pose_with_sigma(&p, 0.1, 0.1)),
                     ignore_modeled_ball: reg.ignore_modeled_ball,
                 })
                 .await?;
@@ -171,7 +174,7 @@ async fn run_border_scenario(
     client
         .create_field(
             &field_id,
-            "middle-size-2001",
+            locus_field::presets::MIDDLE_SIZE_2001,
             proto::BallFusionMode::PerceptRelations,
         )
         .await?;

@@ -203,7 +203,7 @@ fn method(
     }
 }
 
-const FOUR_LEGGED: &str = "four-legged-2005";
+const FOUR_LEGGED: &str = locus_field::presets::FOUR_LEGGED_2005;
 
 /// Builds the plan of `scenario`; None for `Border`, which has its own run
 /// (`lines::run`). `area`: the field-line rectangle of the field the free scenario

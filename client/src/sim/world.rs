@@ -1,36 +1,12 @@
 //! The simulated world: robots with true trajectories and cameras, and the ball.
 
-use crate::frames::{Pose, normalize};
+use crate::frames::{Pose, Vec2, normalize_angle};
 use crate::lines::drive::DriveStep;
 use crate::noise::ImageNoise;
 use crate::proto;
+use locus_field::motion::roll;
+use locus_field::observation::{AiboCamera, half_width};
 use rand::Rng;
-
-/// The Aibo ERS-7 camera: opening angles, resolution, and how far percepts reach.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct AiboCamera {
-    pub horizontal_fov_rad: f64,
-    pub vertical_fov_rad: f64,
-    pub width_px: u32,
-    pub height_px: u32,
-    /// Beyond this a percept is too small to be seen, m.
-    pub range_m: f64,
-    /// Nearer than this the ball is below the image, m.
-    pub min_ball_distance_m: f64,
-}
-
-impl Default for AiboCamera {
-    fn default() -> Self {
-        Self {
-            horizontal_fov_rad: 56.9f64.to_radians(),
-            vertical_fov_rad: 45.2f64.to_radians(),
-            width_px: 208,
-            height_px: 160,
-            range_m: 4.5,
-            min_ball_distance_m: 0.1,
-        }
-    }
-}
 
 /// The head pans sinusoidally: amplitude (rad) and period (s); amplitude 0: fixed.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -91,19 +67,6 @@ pub struct SimBall {
     pub deceleration_mps2: f64,
 }
 
-/// Position and velocity after `t` s of rolling with deceleration `a`.
-pub fn roll(p: (f64, f64), v: (f64, f64), t: f64, a: f64) -> ((f64, f64), (f64, f64)) {
-    let s = v.0.hypot(v.1);
-    if s < 1e-9 || t <= 0.0 {
-        return (p, if t <= 0.0 { v } else { (0.0, 0.0) });
-    }
-    let (ux, uy) = (v.0 / s, v.1 / s);
-    let t = if a > 0.0 { t.min(s / a) } else { t };
-    let d = s * t - 0.5 * a * t * t;
-    let s2 = (s - a * t).max(0.0);
-    ((p.0 + ux * d, p.1 + uy * d), (ux * s2, uy * s2))
-}
-
 impl SimBall {
     pub fn still(p: (f64, f64)) -> Self {
         Self {
@@ -134,7 +97,9 @@ impl SimBall {
             .rev()
             .find(|k| k.0 <= t)
             .unwrap_or(&self.kicks[0]);
-        roll(p, v, t - t0, self.deceleration_mps2)
+        // The law of motion the server's ball model predicts with.
+        let (x, y, vx, vy) = roll(p.0, p.1, v.0, v.1, t - t0, self.deceleration_mps2);
+        ((x, y), (vx, vy))
     }
 }
 
@@ -144,12 +109,12 @@ fn hidden_by(bearing: f64, distance: f64, other_bearing: f64, other_distance: f6
     if other_distance >= distance || other_distance <= ROBOT_RADIUS_M {
         return false;
     }
-    let half = (ROBOT_RADIUS_M / other_distance).asin();
-    normalize(bearing - other_bearing).abs() < half
+    normalize_angle(bearing - other_bearing).abs() < half_width(ROBOT_RADIUS_M, other_distance)
 }
 
 /// The percepts of one image of a robot at true `pose` with head `pan`, the ball at
-/// `ball`, the other robots at `others`.
+/// `ball` (`None`: no ball on the field), the other robots at `others`. The one
+/// percept model of the simulator and of the end-to-end tests.
 #[allow(clippy::too_many_arguments)]
 pub fn percepts(
     map: &proto::FieldMap,
@@ -157,7 +122,7 @@ pub fn percepts(
     view: &View,
     pose: &Pose,
     pan: f64,
-    ball: (f64, f64),
+    ball: Option<(f64, f64)>,
     others: &[Pose],
     img: &ImageNoise,
     rng: &mut impl Rng,
@@ -167,11 +132,11 @@ pub fn percepts(
     Vec<proto::GoalPercept>,
 ) {
     let visible = |x: f64, y: f64| {
-        let (b, d) = pose.observe(x, y);
-        normalize(b - pan).abs() <= camera.horizontal_fov_rad / 2.0
+        let (b, d) = pose.observe(Vec2::new(x, y));
+        camera.in_view(b, pan)
             && d <= camera.range_m
             && !others.iter().any(|o| {
-                let (ob, od) = pose.observe(o.x, o.y);
+                let (ob, od) = pose.observe(Vec2::new(o.x, o.y));
                 hidden_by(b, d, ob, od)
             })
     };
@@ -181,7 +146,8 @@ pub fn percepts(
             goals,
             ball: sees_ball,
         } => (
-            sees_ball.then(|| img.ball(pose, ball.0, ball.1, rng)),
+            ball.filter(|_| *sees_ball)
+                .map(|b| img.ball(pose, b.0, b.1, rng)),
             map.landmarks
                 .iter()
                 .filter(|l| flags.contains(&l.id))
@@ -194,9 +160,12 @@ pub fn percepts(
                 .collect(),
         ),
         View::Camera => {
-            let b = (visible(ball.0, ball.1)
-                && pose.observe(ball.0, ball.1).1 >= camera.min_ball_distance_m)
-                .then(|| img.ball(pose, ball.0, ball.1, rng));
+            let b = ball
+                .filter(|b| {
+                    visible(b.0, b.1)
+                        && pose.observe(Vec2::new(b.0, b.1)).1 >= camera.min_ball_distance_m
+                })
+                .map(|b| img.ball(pose, b.0, b.1, rng));
             let flags = map
                 .landmarks
                 .iter()
@@ -237,7 +206,7 @@ pub fn compose(a: proto::Odometry, b: proto::Odometry) -> proto::Odometry {
     proto::Odometry {
         dx: a.dx + c * b.dx - s * b.dy,
         dy: a.dy + s * b.dx + c * b.dy,
-        dtheta: normalize(a.dtheta + b.dtheta),
+        dtheta: normalize_angle(a.dtheta + b.dtheta),
     }
 }
 

@@ -6,12 +6,12 @@
 //! covariances and a distance-dependent measurement noise, or (selectable, to compare)
 //! with the paper's fixed distance-dependent gains kl, kh.
 
-use super::dead_reckoning::{MotionNoise, gaussian_belief, gaussian_estimate, predict_gaussian};
+use super::motion::{MotionNoise, gaussian_belief, gaussian_estimate, predict_gaussian};
 use super::{FrameContext, PoseWithSigma, SelfLocalizer};
 use crate::estimate::PoseEstimate;
-use crate::field_map::FieldMap;
-use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
-use crate::percepts::{Frame, GoalSighting, LineSegment};
+use crate::frame::{Frame, GoalSighting, LineSegment};
+use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
+use locus_field::map::FieldMap;
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{FRAC_PI_4, PI};
@@ -73,7 +73,7 @@ impl Default for BorderKalmanParams {
 
 impl BorderKalmanParams {
     pub fn validate(&self) -> Result<(), String> {
-        crate::params::check_non_negative(
+        locus_field::params::check_non_negative(
             "border_kalman",
             &[
                 ("distance_sigma_per_m2", self.distance_sigma_per_m2),
@@ -82,7 +82,7 @@ impl BorderKalmanParams {
                 ("recovery_sigma_theta", self.recovery_sigma_theta),
             ],
         )?;
-        crate::params::check_positive(
+        locus_field::params::check_positive(
             "border_kalman",
             &[
                 ("distance_sigma_m", self.distance_sigma_m),
@@ -91,7 +91,7 @@ impl BorderKalmanParams {
                 ("gate_z2", self.gate_z2),
             ],
         )?;
-        crate::params::check_unit_interval(
+        locus_field::params::check_unit_interval(
             "border_kalman",
             &[
                 ("distance_gain", self.distance_gain),
@@ -533,8 +533,8 @@ impl SelfLocalizer for BorderKalman {
 mod tests {
     use super::*;
     use crate::estimate::BallEstimate;
-    use crate::presets::middle_size_2001;
-    use crate::sensor_model::SensorModel;
+    use locus_field::presets::middle_size_2001;
+    use locus_field::sensor_model::SensorModel;
     use std::f64::consts::FRAC_PI_2;
 
     /// The segment of field line a–b as a robot at `truth` sees it.

@@ -4,18 +4,21 @@
 //! the field's modeled ball once that is confident. Sensor resetting driven by the
 //! short- and long-term average likelihood (w_fast / w_slow) recovers a kidnapped robot.
 
-use super::dead_reckoning::MotionNoise;
+use super::motion::MotionNoise;
 use super::{FrameContext, PoseWithSigma, SelfLocalizer};
-use crate::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
+use crate::ball::relations::{heading_from_post, inscribed_arc_point};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
-use crate::field_map::FieldMap;
-use crate::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
-use crate::params::{check_non_negative, check_particles, check_unit_interval};
-use crate::particle_summary::{find_modes, mean_shift, pose_entropy_bits, strided};
-use crate::percepts::Frame;
-use crate::relations::{heading_from_post, inscribed_arc_point, robust_cost_z2};
-use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
-use crate::sensor_model::SensorModel;
+use crate::frame::Frame;
+use crate::particles::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
+use crate::particles::likelihood::robust_cost_z2;
+use crate::particles::resampling::{
+    LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
+};
+use crate::particles::summary::{find_modes, mean_shift, pose_entropy_bits, strided};
+use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
+use locus_field::map::FieldMap;
+use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
+use locus_field::sensor_model::SensorModel;
 use nalgebra::{Matrix3, Vector3};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
@@ -713,7 +716,7 @@ mod tests {
         let mut m = Mcl::new(
             MclParams::default(),
             MotionNoise::default(),
-            crate::presets::four_legged_2005().carpet,
+            locus_field::presets::four_legged_2005().carpet,
             1,
             None,
         );
@@ -728,9 +731,9 @@ mod tests {
         assert!((m.ts[0] - t).abs() < 1e-9);
         assert!((m.cs[0] - t.cos()).abs() < 1e-9 && (m.ss[0] - t.sin()).abs() < 1e-9);
     }
-    use crate::geometry::Odometry;
-    use crate::percepts::{FlagPercept, GoalPercept};
-    use crate::presets::four_legged_2005;
+    use crate::frame::{FlagPercept, GoalPercept};
+    use locus_field::geometry::Odometry;
+    use locus_field::presets::four_legged_2005;
 
     #[test]
     fn angle_error_matches_atan2_for_small_errors() {

@@ -1,14 +1,14 @@
 //! Self-localizers: one per robot, chosen at registration.
 
 pub mod border_kalman;
-pub mod dead_reckoning;
 pub mod mcl;
+pub mod motion;
 
 use crate::estimate::{BallEstimate, PoseEstimate};
-use crate::field_map::FieldMap;
-use crate::geometry::Pose2;
-use crate::percepts::Frame;
-use crate::sensor_model::SensorModel;
+use crate::frame::Frame;
+use locus_field::geometry::Pose2;
+use locus_field::map::FieldMap;
+use locus_field::sensor_model::SensorModel;
 
 /// Which self-localization method a robot uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -58,5 +58,71 @@ pub trait SelfLocalizer: Send {
     /// Up to `n` weighted particles, for clients that draw the belief.
     fn sample_particles(&self, _n: usize) -> Vec<(Pose2, f64)> {
         Vec::new()
+    }
+}
+
+/// The configuration sections of the localizers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LocalizerSettings {
+    pub motion_noise: motion::MotionNoise,
+    pub mcl: mcl::MclParams,
+    pub border_kalman: border_kalman::BorderKalmanParams,
+}
+
+/// How a robot's localizer is set up at registration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotSetup {
+    pub kind: LocalizerKind,
+    pub initial: Option<PoseWithSigma>,
+    /// MCL never uses the modeled ball (for with/without comparisons).
+    pub ignore_modeled_ball: bool,
+}
+
+impl RobotSetup {
+    pub fn new(kind: LocalizerKind, initial: Option<PoseWithSigma>) -> Self {
+        Self {
+            kind,
+            initial,
+            ignore_modeled_ball: false,
+        }
+    }
+}
+
+/// A new localizer for a robot on `map`, seeded with `seed`.
+pub(crate) fn make_localizer(
+    setup: RobotSetup,
+    settings: &LocalizerSettings,
+    map: &FieldMap,
+    seed: u64,
+) -> Box<dyn SelfLocalizer> {
+    let RobotSetup {
+        kind,
+        initial,
+        ignore_modeled_ball,
+    } = setup;
+    match kind {
+        LocalizerKind::Mcl => Box::new(mcl::Mcl::new(
+            mcl::MclParams {
+                use_modeled_ball: settings.mcl.use_modeled_ball && !ignore_modeled_ball,
+                ..settings.mcl
+            },
+            settings.motion_noise,
+            map.carpet,
+            seed,
+            initial,
+        )),
+        LocalizerKind::BorderKalman | LocalizerKind::BorderFixedGain => {
+            Box::new(border_kalman::BorderKalman::new(
+                map,
+                settings.border_kalman,
+                if kind == LocalizerKind::BorderKalman {
+                    border_kalman::BorderUpdate::Ekf
+                } else {
+                    border_kalman::BorderUpdate::FixedGain
+                },
+                settings.motion_noise,
+                initial,
+            ))
+        }
     }
 }

@@ -2,173 +2,31 @@
 //! checked for presence and enum ranges here; numbers are checked by the domain.
 
 use super::status::missing;
+use crate::ball::fusion::BallFusionMode;
 use crate::error::LocusError;
 use crate::estimate::{BallEstimate, PoseEstimate, Quality};
-use crate::field_map::{Color, FieldMap, Goal, Landmark, Wall};
-use crate::geometry::{Odometry, Pose2, Rect, Vec2};
-use crate::localizer::{LocalizerKind, PoseWithSigma};
-use crate::percepts::{
+use crate::frame::{
     BallPercept, FlagPerceptInput, FrameInput, GoalPerceptInput, GoalSightingInput, LineSegment,
 };
-use crate::session::{BallFusionMode, RobotSnapshot, WorldSnapshot};
+use crate::localizer::{LocalizerKind, PoseWithSigma};
+use crate::session::WorldSnapshot;
+use crate::session::robot::RobotSnapshot;
+use locus_field::geometry::Odometry;
+use locus_field::map::FieldMap;
+use locus_proto::convert::{self, pose2, req_vec2, vec2};
 use locus_proto::v1 as pb;
 use nalgebra::{Matrix2, Matrix3};
 
-fn vec2(v: Vec2) -> pb::Vec2 {
-    pb::Vec2 { x: v.x, y: v.y }
-}
-
-fn arr2(v: [f64; 2]) -> pb::Vec2 {
-    pb::Vec2 { x: v[0], y: v[1] }
-}
-
-fn req_vec2(v: Option<pb::Vec2>, field: &str) -> Result<Vec2, LocusError> {
-    v.map(|v| Vec2::new(v.x, v.y)).ok_or_else(|| missing(field))
-}
-
-fn req_arr2(v: Option<pb::Vec2>, field: &str) -> Result<[f64; 2], LocusError> {
-    req_vec2(v, field).map(|v| [v.x, v.y])
-}
-
-fn rect(r: &Rect) -> pb::Rect {
-    pb::Rect {
-        x_min: r.x_min,
-        x_max: r.x_max,
-        y_min: r.y_min,
-        y_max: r.y_max,
-    }
-}
-
-fn req_rect(r: Option<pb::Rect>, field: &str) -> Result<Rect, LocusError> {
-    r.map(|r| Rect {
-        x_min: r.x_min,
-        x_max: r.x_max,
-        y_min: r.y_min,
-        y_max: r.y_max,
-    })
-    .ok_or_else(|| missing(field))
-}
-
-fn color_to_proto(c: Color) -> i32 {
-    (match c {
-        Color::Unspecified => pb::Color::Unspecified,
-        Color::SkyBlue => pb::Color::SkyBlue,
-        Color::Yellow => pb::Color::Yellow,
-        Color::Pink => pb::Color::Pink,
-        Color::Blue => pb::Color::Blue,
-        Color::White => pb::Color::White,
-        Color::Green => pb::Color::Green,
-        Color::Orange => pb::Color::Orange,
-    }) as i32
-}
-
-fn color_from_proto(v: i32, field: &str) -> Result<Color, LocusError> {
-    Ok(
-        match pb::Color::try_from(v).map_err(|_| unknown_enum(field, v))? {
-            pb::Color::Unspecified => Color::Unspecified,
-            pb::Color::SkyBlue => Color::SkyBlue,
-            pb::Color::Yellow => Color::Yellow,
-            pb::Color::Pink => Color::Pink,
-            pb::Color::Blue => Color::Blue,
-            pb::Color::White => Color::White,
-            pb::Color::Green => Color::Green,
-            pb::Color::Orange => Color::Orange,
-        },
-    )
+/// A custom map as a client sent it; `FieldMap::validate` checks its numbers later.
+/// A preset name in it is not believed: the map is custom.
+pub(crate) fn map_from_proto(m: pb::FieldMap) -> Result<FieldMap, LocusError> {
+    let mut map = convert::map_from_proto(m)?;
+    map.preset = None;
+    Ok(map)
 }
 
 fn unknown_enum(field: &str, v: i32) -> LocusError {
-    LocusError::invalid(field, format!("unknown enum value {v}"))
-}
-
-pub fn map_to_proto(m: &FieldMap) -> pb::FieldMap {
-    pb::FieldMap {
-        preset: m.preset.clone().unwrap_or_default(),
-        carpet: Some(rect(&m.carpet)),
-        field_lines: Some(rect(&m.field_lines)),
-        ball_radius: m.ball_radius,
-        landmarks: m
-            .landmarks
-            .iter()
-            .map(|l| pb::Landmark {
-                id: l.id.clone(),
-                position: Some(arr2(l.position)),
-                radius: l.radius,
-                height: l.height,
-                top_color: color_to_proto(l.top_color),
-                bottom_color: color_to_proto(l.bottom_color),
-            })
-            .collect(),
-        goals: m
-            .goals
-            .iter()
-            .map(|g| pb::Goal {
-                id: g.id.clone(),
-                color: color_to_proto(g.color),
-                left_post: Some(arr2(g.left_post)),
-                right_post: Some(arr2(g.right_post)),
-                depth: g.depth,
-                height: g.height,
-            })
-            .collect(),
-        walls: m
-            .walls
-            .iter()
-            .map(|w| pb::Wall {
-                start: Some(arr2(w.start)),
-                end: Some(arr2(w.end)),
-                height: w.height,
-                color: color_to_proto(w.color),
-            })
-            .collect(),
-    }
-}
-
-/// A custom map as a client sent it; `FieldMap::validate` checks its numbers later.
-pub fn map_from_proto(m: pb::FieldMap) -> Result<FieldMap, LocusError> {
-    let mut landmarks = Vec::with_capacity(m.landmarks.len());
-    for (i, l) in m.landmarks.into_iter().enumerate() {
-        let f = format!("map.landmarks[{i}]");
-        landmarks.push(Landmark {
-            position: req_arr2(l.position, &format!("{f}.position"))?,
-            radius: l.radius,
-            height: l.height,
-            top_color: color_from_proto(l.top_color, &format!("{f}.top_color"))?,
-            bottom_color: color_from_proto(l.bottom_color, &format!("{f}.bottom_color"))?,
-            id: l.id,
-        });
-    }
-    let mut goals = Vec::with_capacity(m.goals.len());
-    for (i, g) in m.goals.into_iter().enumerate() {
-        let f = format!("map.goals[{i}]");
-        goals.push(Goal {
-            color: color_from_proto(g.color, &format!("{f}.color"))?,
-            left_post: req_arr2(g.left_post, &format!("{f}.left_post"))?,
-            right_post: req_arr2(g.right_post, &format!("{f}.right_post"))?,
-            depth: g.depth,
-            height: g.height,
-            id: g.id,
-        });
-    }
-    let mut walls = Vec::with_capacity(m.walls.len());
-    for (i, w) in m.walls.into_iter().enumerate() {
-        let f = format!("map.walls[{i}]");
-        walls.push(Wall {
-            start: req_arr2(w.start, &format!("{f}.start"))?,
-            end: req_arr2(w.end, &format!("{f}.end"))?,
-            height: w.height,
-            color: color_from_proto(w.color, &format!("{f}.color"))?,
-        });
-    }
-    Ok(FieldMap {
-        preset: None,
-        carpet: req_rect(m.carpet, "map.carpet")?,
-        field_lines: req_rect(m.field_lines, "map.field_lines")?,
-        ball_radius: m.ball_radius,
-        landmarks,
-        goals,
-        walls,
-    })
+    convert::unknown_enum(field, v).into()
 }
 
 pub fn fusion_from_proto(v: i32) -> Result<BallFusionMode, LocusError> {
@@ -209,7 +67,7 @@ pub fn pose_with_sigma_from_proto(
 ) -> Result<PoseWithSigma, LocusError> {
     let pose = p.pose.ok_or_else(|| missing(&format!("{field}.pose")))?;
     Ok(PoseWithSigma {
-        pose: Pose2::new(pose.x, pose.y, pose.theta),
+        pose: convert::pose2_from_proto(&pose),
         sigma_xy: p.sigma_xy,
         sigma_theta: p.sigma_theta,
     })
@@ -223,11 +81,9 @@ pub fn frame_from_proto(f: &pb::Frame) -> Result<FrameInput, LocusError> {
             end: req_vec2(s.end, &format!("border_lines[{i}].end"))?,
         });
     }
-    let odometry = f.odometry.map_or(Odometry::default(), |o| Odometry {
-        dx: o.dx,
-        dy: o.dy,
-        dtheta: o.dtheta,
-    });
+    let odometry = f
+        .odometry
+        .map_or(Odometry::default(), |o| convert::odometry_from_proto(&o));
     Ok(FrameInput {
         sequence: f.sequence,
         capture_time_us: f.capture_time_us,
@@ -261,14 +117,6 @@ pub fn frame_from_proto(f: &pb::Frame) -> Result<FrameInput, LocusError> {
             bearing: s.bearing,
         }),
     })
-}
-
-fn pose2(p: &Pose2) -> pb::Pose2 {
-    pb::Pose2 {
-        x: p.x,
-        y: p.y,
-        theta: p.theta,
-    }
 }
 
 fn cov2(c: &Matrix2<f64>) -> pb::Covariance2 {
@@ -369,24 +217,20 @@ pub fn world(field_id: &str, w: &WorldSnapshot, server_time_us: u64) -> pb::Worl
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::presets;
-
-    #[test]
-    fn maps_round_trip_through_proto() {
-        for name in presets::PRESET_NAMES {
-            let mut map = presets::preset(name).unwrap();
-            let back = map_from_proto(map_to_proto(&map)).unwrap();
-            map.preset = None;
-            assert_eq!(back, map);
-        }
-    }
+    use locus_field::presets;
 
     #[test]
     fn missing_parts_and_bad_enums_are_named() {
-        let mut m = map_to_proto(&presets::four_legged_2005());
+        let mut m = convert::map_to_proto(&presets::four_legged_2005());
         m.goals[1].left_post = None;
         let e = map_from_proto(m).unwrap_err();
         assert!(e.to_string().starts_with("map.goals[1].left_post:"), "{e}");
+        let m = convert::map_to_proto(&presets::four_legged_2005());
+        assert_eq!(
+            map_from_proto(m).unwrap().preset,
+            None,
+            "a sent preset name is not believed"
+        );
         assert!(
             fusion_from_proto(99)
                 .unwrap_err()

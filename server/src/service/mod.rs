@@ -5,10 +5,10 @@ pub mod convert;
 pub mod status;
 
 use crate::error::LocusError;
-use crate::ids::check_id;
-use crate::registry::{FieldHandle, MapSource, Registry};
-use crate::session::RobotSetup;
+use crate::localizer::RobotSetup;
+use crate::session::registry::{FieldHandle, MapSource, Registry};
 use convert::*;
+use locus_proto::convert::map_to_proto;
 use locus_proto::v1 as pb;
 use locus_proto::v1::localization_server::Localization;
 use status::{missing, to_status};
@@ -71,21 +71,14 @@ impl LocalizationService {
     }
 }
 
-/// INVALID_ARGUMENT naming `field` unless `id` follows the id rules.
-fn valid_id(field: &str, id: &str) -> Result<(), Status> {
-    check_id(field, id).map_err(|e| to_status(e.into()))
-}
-
 /// The field with this id: INVALID_ARGUMENT for a malformed id, NOT_FOUND for an
 /// unknown one.
 fn lookup_field(registry: &Registry, field_id: &str) -> Result<Arc<FieldHandle>, Status> {
-    valid_id("field_id", field_id)?;
     registry.get(field_id).map_err(to_status)
 }
 
 /// Validates and applies one frame on an already looked-up field.
 fn apply_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
-    valid_id("robot_id", &frame.robot_id)?;
     let input = frame_from_proto(frame).map_err(to_status)?;
     let outcome = handle
         .with_session(|s| s.apply_frame(&frame.robot_id, &input, now_us()))
@@ -158,7 +151,6 @@ impl Localization for LocalizationService {
         request: Request<pb::DeleteFieldRequest>,
     ) -> Result<Response<pb::DeleteFieldResponse>, Status> {
         let id = &request.get_ref().field_id;
-        valid_id("field_id", id)?;
         self.registry.delete(id).map_err(to_status)?;
         info!(field_id = %id, "field deleted");
         Ok(Response::new(pb::DeleteFieldResponse {}))
@@ -201,7 +193,6 @@ impl Localization for LocalizationService {
     ) -> Result<Response<pb::ResetRobotResponse>, Status> {
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
-        valid_id("robot_id", &req.robot_id)?;
         let pose = req
             .pose
             .map(|p| pose_with_sigma_from_proto(p, "pose"))
@@ -221,7 +212,6 @@ impl Localization for LocalizationService {
     ) -> Result<Response<pb::UnregisterRobotResponse>, Status> {
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
-        valid_id("robot_id", &req.robot_id)?;
         handle
             .with_session(|s| s.unregister(&req.robot_id))
             .map_err(to_status)?;

@@ -1,10 +1,12 @@
 //! What one robot saw in one camera image, after validation against the field map.
 //!
 //! `FrameInput` is the raw form (ids as strings, as a client sends them);
-//! `frame_validation::validate_frame` turns it into a `Frame` whose ids are indices into
+//! `validation::validate_frame` turns it into a `Frame` whose ids are indices into
 //! the map and whose numbers are all finite and in range.
 
-use crate::geometry::{Odometry, Vec2};
+pub(crate) mod validation;
+
+use locus_field::geometry::{Odometry, Vec2};
 
 /// The ball in one image.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -69,9 +71,12 @@ pub struct FlagPercept {
 impl FlagPercept {
     /// Bearing of the beacon's centre (mean of its edges).
     pub fn bearing(&self) -> f64 {
-        crate::geometry::normalize_angle(
+        locus_field::geometry::normalize_angle(
             self.right_bearing
-                + 0.5 * crate::geometry::normalize_angle(self.left_bearing - self.right_bearing),
+                + 0.5
+                    * locus_field::geometry::normalize_angle(
+                        self.left_bearing - self.right_bearing,
+                    ),
         )
     }
 }
@@ -104,9 +109,4 @@ pub struct Frame {
     pub goals: Vec<GoalPercept>,
     pub border_lines: Vec<LineSegment>,
     pub goal_sighting: Option<GoalSighting>,
-}
-
-/// Distance to a cylinder of radius `r` that spans the angular width `w`: r / sin(w/2).
-pub fn distance_from_width(radius: f64, width: f64) -> f64 {
-    radius / (0.5 * width).sin()
 }

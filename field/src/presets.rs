@@ -1,7 +1,7 @@
 //! Built-in field maps, with the numbers of DESIGN.md.
 
-use crate::field_map::{Color, FieldMap, Goal, Landmark, Wall};
 use crate::geometry::Rect;
+use crate::map::{Color, FieldMap, Goal, Landmark, Wall};
 
 /// Name of the Sony Four-Legged League 2005 field (rUNSWift numbers).
 pub const FOUR_LEGGED_2005: &str = "four-legged-2005";
@@ -88,60 +88,69 @@ pub fn four_legged_2005() -> FieldMap {
 
 /// 9 × 5 m inside white walls 0.5 m high, 2 m goals set into the end walls.
 pub fn middle_size_2001() -> FieldMap {
-    const XMAX: f64 = 4.5;
-    const YMAX: f64 = 2.5;
-    const GOAL_HALF: f64 = 1.0;
+    FieldMap {
+        preset: Some(MIDDLE_SIZE_2001.to_string()),
+        ..walled(4.5, 2.5, Some(1.0))
+    }
+}
+
+/// A rectangular walled field of any size with the layout of `middle-size-2001`
+/// (half sizes `x_max` × `y_max`): white walls 0.5 m high; with `goal_half`, a goal
+/// mouth of that half width in each end wall (blue at +x, yellow at −x, 0.5 m deep,
+/// 1 m high) and the end wall split in two beside it. For rendering and extraction
+/// experiments on walled fields other than the preset.
+pub fn walled(x_max: f64, y_max: f64, goal_half: Option<f64>) -> FieldMap {
     let wall = |start: [f64; 2], end: [f64; 2]| Wall {
         start,
         end,
         height: 0.5,
         color: Color::White,
     };
+    let area = Rect {
+        x_min: -x_max,
+        x_max,
+        y_min: -y_max,
+        y_max,
+    };
+    // Side walls, counter-clockwise from the right-hand (−y) side.
+    let mut walls = vec![
+        wall([-x_max, -y_max], [x_max, -y_max]),
+        wall([x_max, y_max], [-x_max, y_max]),
+    ];
+    let mut goals = Vec::new();
+    match goal_half {
+        Some(g) => {
+            // End walls beside the blue goal (+x) and beside the yellow goal (−x).
+            walls.extend([
+                wall([x_max, -y_max], [x_max, -g]),
+                wall([x_max, g], [x_max, y_max]),
+                wall([-x_max, y_max], [-x_max, g]),
+                wall([-x_max, -g], [-x_max, -y_max]),
+            ]);
+            let goal = |id: &str, color: Color, x: f64, left_y: f64| Goal {
+                id: id.to_string(),
+                color,
+                left_post: [x, left_y],
+                right_post: [x, -left_y],
+                depth: 0.5,
+                height: 1.0,
+            };
+            goals.push(goal("blue-goal", Color::Blue, x_max, g));
+            goals.push(goal("yellow-goal", Color::Yellow, -x_max, -g));
+        }
+        None => walls.extend([
+            wall([x_max, -y_max], [x_max, y_max]),
+            wall([-x_max, y_max], [-x_max, -y_max]),
+        ]),
+    }
     FieldMap {
-        preset: Some(MIDDLE_SIZE_2001.to_string()),
-        carpet: Rect {
-            x_min: -XMAX,
-            x_max: XMAX,
-            y_min: -YMAX,
-            y_max: YMAX,
-        },
-        field_lines: Rect {
-            x_min: -XMAX,
-            x_max: XMAX,
-            y_min: -YMAX,
-            y_max: YMAX,
-        },
+        preset: None,
+        carpet: area,
+        field_lines: area,
         ball_radius: 0.11,
         landmarks: vec![],
-        goals: vec![
-            Goal {
-                id: "blue-goal".to_string(),
-                color: Color::Blue,
-                left_post: [XMAX, GOAL_HALF],
-                right_post: [XMAX, -GOAL_HALF],
-                depth: 0.5,
-                height: 1.0,
-            },
-            Goal {
-                id: "yellow-goal".to_string(),
-                color: Color::Yellow,
-                left_post: [-XMAX, -GOAL_HALF],
-                right_post: [-XMAX, GOAL_HALF],
-                depth: 0.5,
-                height: 1.0,
-            },
-        ],
-        walls: vec![
-            // Side walls, counter-clockwise from the right-hand (−y) side.
-            wall([-XMAX, -YMAX], [XMAX, -YMAX]),
-            wall([XMAX, YMAX], [-XMAX, YMAX]),
-            // End walls beside the blue goal (+x) ...
-            wall([XMAX, -YMAX], [XMAX, -GOAL_HALF]),
-            wall([XMAX, GOAL_HALF], [XMAX, YMAX]),
-            // ... and beside the yellow goal (−x).
-            wall([-XMAX, YMAX], [-XMAX, GOAL_HALF]),
-            wall([-XMAX, -GOAL_HALF], [-XMAX, -YMAX]),
-        ],
+        goals,
+        walls,
     }
 }
 

@@ -9,11 +9,12 @@
 //! Each relation carries its σ for the Gaussian likelihood of the shortest distance δ
 //! from a ball hypothesis to the locus.
 
-use crate::field_map::FieldMap;
-use crate::geometry::{Pose2, Rect, Vec2, normalize_angle};
-use crate::percepts::{BallPercept, FlagPercept, GoalPercept};
-pub use crate::polyline::{Polyline, segment_distance};
-use crate::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
+pub use crate::ball::locus_metric::{Polyline, segment_distance};
+use crate::frame::{BallPercept, FlagPercept, GoalPercept};
+use crate::particles::likelihood::robust_cost_z2;
+use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
+use locus_field::map::FieldMap;
+use locus_field::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
 
 /// Vertices sampled along the goal+ball locus. The chord error at this density is far
 /// below the relation's σ (a few mm on a 4-legged field).
@@ -34,18 +35,6 @@ pub enum Locus {
     Polyline(Box<Polyline>),
     /// A single point.
     Point(Vec2),
-}
-
-/// Squared z-score at which a measurement counts as an outlier: beyond it the
-/// likelihood stays flat (a Gaussian plus a uniform outlier floor), so one bad
-/// percept cannot outweigh many good ones.
-pub const OUTLIER_Z2: f64 = 16.0;
-
-/// −log-likelihood contribution of a measurement error whose square in standard
-/// deviations is `z2` (as `Relation::z2` gives it).
-#[inline]
-pub fn robust_cost_z2(z2: f64) -> f64 {
-    0.5 * z2.min(OUTLIER_Z2)
 }
 
 /// A ball constraint with its likelihood σ (m).
@@ -328,7 +317,7 @@ fn circular_mean2(a: f64, b: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::presets::four_legged_2005;
+    use locus_field::presets::four_legged_2005;
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
 

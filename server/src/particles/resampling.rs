@@ -1,6 +1,6 @@
 //! Systematic (low-variance) resampling, shared by the particle filters.
 
-use crate::lane_math;
+use crate::particles::lanes;
 use rand::Rng;
 use wide::f32x8;
 
@@ -8,7 +8,7 @@ use wide::f32x8;
 /// offset: each particle is kept ⌊n·w⌋ or ⌈n·w⌉ times.
 pub fn systematic(weights: &[f64], n: usize, rng: &mut impl Rng, out: &mut Vec<usize>) {
     out.clear();
-    let total = lane_math::sum(weights);
+    let total = lanes::sum(weights);
     if weights.is_empty() || total <= 0.0 || !total.is_finite() {
         out.extend((0..n).map(|i| i % weights.len().max(1)));
         return;
@@ -44,7 +44,7 @@ const NEGLIGIBLE_LOG_RATIO: f64 = -60.0;
 /// comparable across updates with different numbers of measurements.
 pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
     let n = ws.len();
-    let (_, max) = lane_math::min_max(log_w);
+    let (_, max) = lanes::min_max(log_w);
     let per = measurements.max(1);
     let inv_per = 1.0 / per as f64;
     // exp(lw − max) = exp(lw / per)^per · exp(−max): one exp per particle instead of
@@ -137,11 +137,11 @@ impl LikelihoodAverages {
 
 /// Effective sample size 1 / Σ w² of normalized weights.
 pub fn effective_sample_size(weights: &[f64]) -> f64 {
-    let total = lane_math::sum(weights);
+    let total = lanes::sum(weights);
     if total <= 0.0 {
         return 0.0;
     }
-    total * total / lane_math::sum_by(weights, |w| w * w)
+    total * total / lanes::sum_by(weights, |w| w * w)
 }
 
 #[cfg(test)]

@@ -4,10 +4,10 @@
 //! fusion).
 
 use crate::estimate::BallEstimate;
-use crate::geometry::{Odometry, Pose2, Vec2};
-use crate::particle_summary::ball_estimate;
-use crate::percepts::BallPercept;
-use crate::sensor_model::SensorModel;
+use crate::frame::BallPercept;
+use crate::particles::summary::ball_estimate;
+use locus_field::geometry::{Odometry, Pose2, Vec2};
+use locus_field::sensor_model::SensorModel;
 use nalgebra::{Matrix2, Rotation2};
 
 /// A robot's egocentric ball: a Kalman filter on the ball's robot-frame position.

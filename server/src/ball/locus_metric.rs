@@ -8,8 +8,8 @@
 //! z² differs from f64 by about 1e-3 where it matters (z² ≤ 16), far below the
 //! likelihood's own uncertainty.
 
-use crate::geometry::Vec2;
-use crate::relations::robust_cost_z2;
+use crate::particles::likelihood::robust_cost_z2;
+use locus_field::geometry::Vec2;
 use num_traits::{AsPrimitive, Float};
 
 /// f64 lanes of the single-point search (one AVX-512 register).
@@ -297,11 +297,11 @@ pub fn segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Pose2;
-    use crate::percepts::{BallPercept, GoalPercept};
-    use crate::presets::four_legged_2005;
-    use crate::relations::{Locus, goal_ball_relation};
-    use crate::sensor_model::SensorModel;
+    use crate::ball::relations::{Locus, goal_ball_relation};
+    use crate::frame::{BallPercept, GoalPercept};
+    use locus_field::geometry::Pose2;
+    use locus_field::presets::four_legged_2005;
+    use locus_field::sensor_model::SensorModel;
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
 

@@ -9,9 +9,10 @@
 //! velocity is a least-squares estimate over many frames. The ball model reports it
 //! and draws the velocities of new particles from it.
 
-use crate::ball_model::roll;
-use crate::geometry::Vec2;
-use crate::relations::{Relation, robust_cost_z2};
+use crate::ball::relations::Relation;
+use crate::particles::likelihood::robust_cost_z2;
+use locus_field::geometry::Vec2;
+use locus_field::motion::roll;
 use nalgebra::{Matrix2, Matrix4, SymmetricEigen, Vector4};
 
 /// Step of the numerical derivatives of a frame's cost, m.
@@ -247,7 +248,7 @@ impl BallTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::relations::Locus;
+    use crate::ball::relations::Locus;
 
     fn point(p: Vec2, sigma: f64) -> Relation {
         Relation {

@@ -86,6 +86,13 @@ impl Pose2 {
         Vec2::new(c * d.x + s * d.y, -s * d.x + c * d.y)
     }
 
+    /// Bearing (robot frame, counter-clockwise positive) and distance of a field point
+    /// seen from this pose.
+    pub fn observe(&self, field_point: Vec2) -> (f64, f64) {
+        let p = self.to_robot(field_point);
+        (p.y.atan2(p.x), p.norm())
+    }
+
     /// Bearing (robot frame) of a field point seen from this pose.
     pub fn bearing_to(&self, field_point: Vec2) -> f64 {
         let p = self.to_robot(field_point);

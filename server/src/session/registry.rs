@@ -4,12 +4,14 @@
 //! up, add or remove it; each field's session has its own mutex, held for one update.
 //! So different fields update in parallel and no global lock spans a filter update.
 
+use crate::ball::fusion::BallFusionMode;
 use crate::config::ServerConfig;
 use crate::error::LocusError;
-use crate::field_map::FieldMap;
-use crate::ids::check_id;
-use crate::presets;
-use crate::session::{BallFusionMode, FieldSession, SessionSettings};
+use crate::session::FieldSession;
+use crate::session::settings::SessionSettings;
+use locus_field::ids::check_id;
+use locus_field::map::FieldMap;
+use locus_field::presets;
 use parking_lot::{Mutex, RwLock};
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -103,16 +105,7 @@ impl Registry {
             }
         };
         let limits = &self.config.limits;
-        let settings = SessionSettings {
-            sensor_model: self.config.sensor_model,
-            motion_noise: self.config.motion_noise,
-            ball_model: self.config.ball_model,
-            mcl: self.config.mcl,
-            border_kalman: self.config.border_kalman,
-            seed: crate::session::seed_for(self.config.seed, field_id),
-            max_robots: limits.max_robots_per_field,
-            max_percepts_per_frame: limits.max_percepts_per_frame,
-        };
+        let settings = SessionSettings::for_field(&self.config, field_id);
         let map = Arc::new(map);
         let handle = Arc::new(FieldHandle {
             id: field_id.to_string(),
@@ -137,7 +130,10 @@ impl Registry {
         Ok(handle)
     }
 
+    /// The field `field_id`: INVALID_ARGUMENT for a malformed id, NOT_FOUND for an
+    /// unknown one.
     pub fn get(&self, field_id: &str) -> Result<Arc<FieldHandle>, LocusError> {
+        check_id("field_id", field_id)?;
         self.fields
             .read()
             .get(field_id)
@@ -151,6 +147,7 @@ impl Registry {
     }
 
     pub fn delete(&self, field_id: &str) -> Result<(), LocusError> {
+        check_id("field_id", field_id)?;
         let handle = self
             .fields
             .write()

@@ -2,10 +2,10 @@
 //! particles): modes by mean shift from the densest histogram cell, and the histogram
 //! entropy in bits.
 
-use crate::entropy::{BALL_CELL_XY, histogram_entropy_bits};
 use crate::estimate::{BallEstimate, BallMode};
-use crate::geometry::Vec2;
-use crate::lane_math::{self, LANES, min_max};
+use crate::particles::entropy::{BALL_CELL_XY, histogram_entropy_bits};
+use crate::particles::lanes::{self, LANES, min_max};
+use locus_field::geometry::Vec2;
 use nalgebra::Matrix2;
 use rustc_hash::FxHashMap as HashMap;
 
@@ -206,10 +206,6 @@ impl CellBins {
         self.cells.len()
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.cells.is_empty()
-    }
-
     /// The bin of point `i`.
     pub fn bin_of(&self, i: usize) -> usize {
         self.of_point[i] as usize
@@ -242,8 +238,10 @@ pub fn pose_entropy_bits(
     histogram_entropy_bits(hist)
 }
 
-/// Histogram entropy (bits) of the points on square cells of side `cell`.
-pub fn entropy_bits(xs: &[f64], ys: &[f64], ws: &[f64], cell: f64) -> f64 {
+/// Histogram entropy (bits) of the points on square cells of side `cell` (the tests'
+/// reference for the ball summary's entropy).
+#[cfg(test)]
+fn entropy_bits(xs: &[f64], ys: &[f64], ws: &[f64], cell: f64) -> f64 {
     histogram_entropy_bits(CellBins::new(xs, ys, cell).histogram(ws))
 }
 
@@ -346,7 +344,7 @@ fn covariance(
     mean: Vec2,
     total: f64,
 ) -> Matrix2<f64> {
-    let [cxx, cxy, cyy] = lane_math::sum_over(members, |i| {
+    let [cxx, cxy, cyy] = lanes::sum_over(members, |i| {
         let (dx, dy) = (xs[i] - mean.x, ys[i] - mean.y);
         [dx * dx * ws[i], dx * dy * ws[i], dy * dy * ws[i]]
     });
@@ -383,7 +381,7 @@ fn modes_in(
     max_modes: usize,
     min_weight: f64,
 ) -> Vec<Mode> {
-    let total = lane_math::sum(ws);
+    let total = lanes::sum(ws);
     if total <= 0.0 || xs.is_empty() {
         return Vec::new();
     }

@@ -7,13 +7,16 @@
 //! ball position retrodicted to their capture time), and sensor resetting from the
 //! relations' loci driven by the short/long-term average likelihood.
 
-use crate::ball_track::BallTrack;
+use crate::ball::relations::{Locus, Relation};
+use crate::ball::track::BallTrack;
 use crate::estimate::BallEstimate;
-use crate::geometry::{Rect, Vec2};
-use crate::params::{check_non_negative, check_particles, check_unit_interval};
-use crate::particle_summary::{ball_estimate, strided};
-use crate::relations::{Locus, Relation};
-use crate::resampling::{LikelihoodAverages, effective_sample_size, gather, reweight, systematic};
+use crate::particles::resampling::{
+    LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
+};
+use crate::particles::summary::{ball_estimate, strided};
+use locus_field::geometry::{Rect, Vec2};
+use locus_field::motion::roll;
+use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
@@ -150,33 +153,6 @@ pub enum UpdateOutcome {
     NothingToApply,
     /// The frame was older than `max_frame_age_s`.
     TooOld,
-}
-
-/// Position and velocity after `dt` s of rolling with constant deceleration `a`
-/// (negative `dt` retrodicts a moving ball).
-#[inline]
-pub fn roll(x: f64, y: f64, vx: f64, vy: f64, dt: f64, a: f64) -> (f64, f64, f64, f64) {
-    // A still ball (most particles) without a square root; speeds are far from
-    // overflow, so no libm hypot either.
-    if vx == 0.0 && vy == 0.0 {
-        return (x, y, 0.0, 0.0);
-    }
-    let s = (vx * vx + vy * vy).sqrt();
-    if s <= 1e-9 {
-        return (x, y, 0.0, 0.0);
-    }
-    let (ux, uy) = (vx / s, vy / s);
-    if dt >= 0.0 {
-        let t = if a > 0.0 { dt.min(s / a) } else { dt };
-        let d = s * t - 0.5 * a * t * t;
-        let s2 = (s - a * t).max(0.0);
-        (x + ux * d, y + uy * d, ux * s2, uy * s2)
-    } else {
-        let t = -dt;
-        let d = s * t + 0.5 * a * t * t;
-        let s2 = s + a * t;
-        (x - ux * d, y - uy * d, ux * s2, uy * s2)
-    }
 }
 
 pub struct BallModel {
@@ -479,7 +455,7 @@ impl BallModel {
             self.ws[i] = 1.0 / n as f64;
         }
         if n_reset + n_random > 0 {
-            let total = crate::lane_math::sum(&self.ws);
+            let total = crate::particles::lanes::sum(&self.ws);
             self.ws.iter_mut().for_each(|w| *w /= total);
         }
         self.relations_applied += relations.len() as u64;
@@ -571,7 +547,7 @@ impl BallModel {
     fn mean_velocity(&self, members: &[usize]) -> (Vec2, f64) {
         let (ws, vxs, vys) = (&self.ws, &self.vxs, &self.vys);
         let [vx, vy, w] =
-            crate::lane_math::sum_over(members, |i| [vxs[i] * ws[i], vys[i] * ws[i], ws[i]]);
+            crate::particles::lanes::sum_over(members, |i| [vxs[i] * ws[i], vys[i] * ws[i], ws[i]]);
         (Vec2::new(vx, vy) / w.max(1e-300), w)
     }
 
@@ -586,19 +562,7 @@ impl BallModel {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::presets::four_legged_2005;
-
-    #[test]
-    fn rolling_stops_under_friction_and_retrodicts() {
-        let (x, y, vx, vy) = roll(0.0, 0.0, 1.0, 0.0, 1.0, 0.4);
-        assert!((x - 0.8).abs() < 1e-12 && y == 0.0);
-        assert!((vx - 0.6).abs() < 1e-12 && vy == 0.0);
-        let (bx, _, bvx, _) = roll(x, y, vx, vy, -1.0, 0.4);
-        assert!(bx.abs() < 1e-12 && (bvx - 1.0).abs() < 1e-12);
-        // 1 m/s stops after 2.5 s having covered 1.25 m.
-        let (x, _, vx, _) = roll(0.0, 0.0, 1.0, 0.0, 10.0, 0.4);
-        assert!((x - 1.25).abs() < 1e-12 && vx == 0.0);
-    }
+    use locus_field::presets::four_legged_2005;
 
     /// A rolling ball seen every 33 ms, every third frame arriving five frames late:
     /// the late frames are weighed at the ball retrodicted to their capture time, so

@@ -1,10 +1,9 @@
 //! Validation of incoming frames: nothing non-finite, out of range or unknown gets past
 //! here, so no filter ever sees a NaN. Errors name the offending field.
 
-use crate::field_map::FieldMap;
-use crate::percepts::{
-    FlagPercept, Frame, FrameInput, GoalPercept, GoalSighting, distance_from_width,
-};
+use crate::frame::{FlagPercept, Frame, FrameInput, GoalPercept, GoalSighting};
+use locus_field::map::FieldMap;
+use locus_field::observation::distance_from_width;
 use std::f64::consts::PI;
 use thiserror::Error;
 
@@ -39,6 +38,7 @@ pub enum FrameError {
 
 impl FrameError {
     /// The request field this error is about.
+    #[cfg(test)]
     pub fn field(&self) -> &str {
         match self {
             FrameError::NotFinite { field, .. }
@@ -71,7 +71,7 @@ fn check(field: impl Fn() -> String, value: f64, min: f64, max: f64) -> Result<f
 /// The angle from `right` counter-clockwise to `left`, which must be in (0, π): the
 /// left edge (or post) of an object has the larger bearing.
 fn left_of_right(field: String, what: &str, left: f64, right: f64) -> Result<f64, FrameError> {
-    let width = crate::geometry::normalize_angle(left - right);
+    let width = locus_field::geometry::normalize_angle(left - right);
     if width <= 0.0 || width >= PI {
         return Err(FrameError::Invalid {
             field,
@@ -99,12 +99,45 @@ fn distance(field: impl Fn() -> String, value: f64) -> Result<f64, FrameError> {
 }
 
 /// Checks a frame against the map and the per-frame percept limit.
-pub fn validate_frame(
+/// Where a robot's frames stand: the sequence and capture time of its last accepted
+/// frame (`None` before its first).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(crate) struct FrameOrder {
+    pub last_sequence: Option<u64>,
+    pub last_capture_time_us: Option<u64>,
+}
+
+/// The one entry point for an incoming frame: its order against the robot's last
+/// frame, its size, every number and every id. `Ok` is a frame every filter can use.
+pub(crate) fn validate_frame(
     input: &FrameInput,
+    order: FrameOrder,
     map: &FieldMap,
     max_percepts: usize,
     receive_time_us: u64,
 ) -> Result<Frame, FrameError> {
+    if let Some(last) = order.last_sequence
+        && input.sequence <= last
+    {
+        return Err(FrameError::Invalid {
+            field: "sequence".into(),
+            reason: format!(
+                "{} is not after the robot's last sequence {last}",
+                input.sequence
+            ),
+        });
+    }
+    if let Some(last) = order.last_capture_time_us
+        && input.capture_time_us < last
+    {
+        return Err(FrameError::Invalid {
+            field: "capture_time_us".into(),
+            reason: format!(
+                "{} is before the robot's previous frame ({last})",
+                input.capture_time_us
+            ),
+        });
+    }
     let count = input.flags.len()
         + input.goals.len()
         + input.border_lines.len()
@@ -257,8 +290,8 @@ pub fn validate_frame(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::percepts::{BallPercept, FlagPerceptInput, GoalPerceptInput};
-    use crate::presets::four_legged_2005;
+    use crate::frame::{BallPercept, FlagPerceptInput, GoalPerceptInput};
+    use locus_field::presets::four_legged_2005;
 
     fn frame() -> FrameInput {
         FrameInput {
@@ -285,7 +318,7 @@ mod tests {
     #[test]
     fn valid_frame_resolves_ids_and_derives_flag_distance() {
         let map = four_legged_2005();
-        let f = validate_frame(&frame(), &map, 16, 0).expect("valid");
+        let f = validate_frame(&frame(), FrameOrder::default(), &map, 16, 0).expect("valid");
         assert_eq!(f.flags[0].landmark, 1);
         let expected = 0.05 / (0.025f64).sin();
         assert!((f.flags[0].distance - expected).abs() < 1e-12);
@@ -335,7 +368,7 @@ mod tests {
         for (mutate, field) in cases {
             let mut f = frame();
             mutate(&mut f);
-            let e = validate_frame(&f, &map, 16, 0).unwrap_err();
+            let e = validate_frame(&f, FrameOrder::default(), &map, 16, 0).unwrap_err();
             assert_eq!(e.field(), field, "{e}");
         }
     }
@@ -345,7 +378,7 @@ mod tests {
         let map = four_legged_2005();
         let mut f = frame();
         f.flags = vec![f.flags[0].clone(); 20];
-        let e = validate_frame(&f, &map, 16, 0).unwrap_err();
+        let e = validate_frame(&f, FrameOrder::default(), &map, 16, 0).unwrap_err();
         assert!(matches!(
             e,
             FrameError::TooManyPercepts {
@@ -353,5 +386,28 @@ mod tests {
                 limit: 16
             }
         ));
+    }
+
+    #[test]
+    fn frames_out_of_order_are_rejected_naming_the_field() {
+        let map = four_legged_2005();
+        let mut f = frame();
+        f.sequence = 7;
+        f.capture_time_us = 1_000;
+        let order = FrameOrder {
+            last_sequence: Some(7),
+            last_capture_time_us: Some(900),
+        };
+        let e = validate_frame(&f, order, &map, 16, 0).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "sequence: 7 is not after the robot's last sequence 7"
+        );
+        f.sequence = 8;
+        f.capture_time_us = 899;
+        let e = validate_frame(&f, order, &map, 16, 0).unwrap_err();
+        assert_eq!(e.field(), "capture_time_us");
+        f.capture_time_us = 900;
+        assert!(validate_frame(&f, order, &map, 16, 0).is_ok());
     }
 }

@@ -2,9 +2,9 @@
 //! and the Gaussian pose belief the border-line filter pushes through it.
 
 use super::PoseWithSigma;
-use crate::entropy::{pose_gaussian_entropy_bits, uniform_pose_entropy_bits};
 use crate::estimate::{PoseEstimate, Quality};
-use crate::geometry::{Odometry, Pose2, Rect};
+use crate::particles::entropy::{pose_gaussian_entropy_bits, uniform_pose_entropy_bits};
+use locus_field::geometry::{Odometry, Pose2, Rect};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -40,7 +40,7 @@ impl Default for MotionNoise {
 impl MotionNoise {
     /// Every σ finite and ≥ 0, so no NaN can reach a particle.
     pub fn validate(&self) -> Result<(), String> {
-        crate::params::check_non_negative(
+        locus_field::params::check_non_negative(
             "motion_noise",
             &[
                 ("translation_per_m", self.translation_per_m),
@@ -132,7 +132,7 @@ pub fn gaussian_estimate(belief: Option<&(Pose2, Matrix3<f64>)>, carpet: &Rect) 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::presets::four_legged_2005;
+    use locus_field::presets::four_legged_2005;
 
     #[test]
     fn odometry_moves_the_pose_and_grows_the_covariance() {

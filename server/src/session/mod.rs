@@ -1,0 +1,342 @@
+//! A field session: one field's map, its robots with their localizers, and the shared
+//! ball. A session is updated serially (one frame at a time, behind the lock in
+//! `registry::FieldHandle`); different fields are independent.
+//!
+//! `apply_frame` is the story of one frame: validate it against the robot's order and
+//! the map, move and correct the robot's localizer, fuse the ball, answer.
+
+pub(crate) mod registry;
+pub(crate) mod robot;
+pub(crate) mod settings;
+
+use crate::ball::fusion::{BallFusionMode, OwnBall, SharedBall, frame_relations};
+use crate::ball::merge::field_points;
+use crate::error::LocusError;
+use crate::estimate::{BallEstimate, PoseEstimate};
+use crate::frame::FrameInput;
+use crate::frame::validation::validate_frame;
+use crate::localizer::{FrameContext, PoseWithSigma, RobotSetup, make_localizer};
+use locus_field::geometry::Vec2;
+use locus_field::ids::check_id;
+use locus_field::map::FieldMap;
+use robot::{RobotSession, RobotSnapshot, validate_pose};
+use settings::{SessionSettings, seed_for};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// The answer to one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct FrameOutcome {
+    pub sequence: u64,
+    pub pose: PoseEstimate,
+    pub ball: BallEstimate,
+    pub teammates: Vec<(String, PoseEstimate)>,
+}
+
+/// Everything known about the field at one moment.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct WorldSnapshot {
+    pub robots: Vec<RobotSnapshot>,
+    pub ball: BallEstimate,
+    pub ball_particles: Vec<(Vec2, f64)>,
+}
+
+pub(crate) struct FieldSession {
+    map: Arc<FieldMap>,
+    settings: SessionSettings,
+    robots: BTreeMap<String, RobotSession>,
+    ball: SharedBall,
+}
+
+/// A well-formed robot id, or INVALID_ARGUMENT naming `robot_id`.
+fn check_robot_id(robot_id: &str) -> Result<(), LocusError> {
+    Ok(check_id("robot_id", robot_id)?)
+}
+
+fn robot_not_found(robot_id: &str) -> LocusError {
+    LocusError::NotFound(format!(
+        "robot_id: robot '{robot_id}' is not registered on this field"
+    ))
+}
+
+impl FieldSession {
+    pub fn new(map: Arc<FieldMap>, fusion: BallFusionMode, settings: SessionSettings) -> Self {
+        let ball = SharedBall::new(fusion, settings.ball_model, map.carpet, settings.seed);
+        Self {
+            map,
+            settings,
+            robots: BTreeMap::new(),
+            ball,
+        }
+    }
+
+    pub fn robot_count(&self) -> usize {
+        self.robots.len()
+    }
+
+    /// The registered robot `robot_id`: INVALID_ARGUMENT for a malformed id,
+    /// NOT_FOUND for an unknown one.
+    fn robot_mut(&mut self, robot_id: &str) -> Result<&mut RobotSession, LocusError> {
+        check_robot_id(robot_id)?;
+        self.robots
+            .get_mut(robot_id)
+            .ok_or_else(|| robot_not_found(robot_id))
+    }
+
+    pub fn register(
+        &mut self,
+        robot_id: &str,
+        team: &str,
+        setup: RobotSetup,
+    ) -> Result<RobotSnapshot, LocusError> {
+        check_robot_id(robot_id)?;
+        if !team.is_empty() {
+            check_id("team", team)?;
+        }
+        if let Some(p) = &setup.initial {
+            validate_pose("initial_pose", p, &self.map)?;
+        }
+        if self.robots.contains_key(robot_id) {
+            return Err(LocusError::AlreadyExists(format!(
+                "robot_id: robot '{robot_id}' is already registered on this field"
+            )));
+        }
+        if self.robots.len() >= self.settings.max_robots {
+            return Err(LocusError::ResourceExhausted(format!(
+                "field already has {} robots, the limit",
+                self.settings.max_robots
+            )));
+        }
+        let localizer = make_localizer(
+            setup,
+            &self.settings.localizers,
+            &self.map,
+            seed_for(self.settings.seed, robot_id),
+        );
+        let robot = RobotSession::new(team, setup.kind, localizer);
+        let snap = robot.snapshot(robot_id, 0);
+        self.robots.insert(robot_id.to_string(), robot);
+        Ok(snap)
+    }
+
+    pub fn reset(
+        &mut self,
+        robot_id: &str,
+        pose: Option<PoseWithSigma>,
+    ) -> Result<RobotSnapshot, LocusError> {
+        check_robot_id(robot_id)?;
+        if let Some(p) = &pose {
+            validate_pose("pose", p, &self.map)?;
+        }
+        let robot = self.robot_mut(robot_id)?;
+        robot.localizer.reset(pose);
+        Ok(robot.snapshot(robot_id, 0))
+    }
+
+    pub fn unregister(&mut self, robot_id: &str) -> Result<(), LocusError> {
+        check_robot_id(robot_id)?;
+        self.robots
+            .remove(robot_id)
+            .map(|_| ())
+            .ok_or_else(|| robot_not_found(robot_id))
+    }
+
+    /// Validates and applies one frame. A rejected frame changes nothing.
+    pub fn apply_frame(
+        &mut self,
+        robot_id: &str,
+        input: &FrameInput,
+        receive_time_us: u64,
+    ) -> Result<FrameOutcome, LocusError> {
+        check_robot_id(robot_id)?;
+        let map = &self.map;
+        let robot = self
+            .robots
+            .get_mut(robot_id)
+            .ok_or_else(|| robot_not_found(robot_id))?;
+        // 1. The frame is checked against the robot's order and the map.
+        let frame = validate_frame(
+            input,
+            robot.order(),
+            map,
+            self.settings.max_percepts_per_frame,
+            receive_time_us,
+        )?;
+
+        // 2. The robot's localizer moves by the odometry and takes the percepts.
+        let sm = &self.settings.sensor_model;
+        let ctx = FrameContext {
+            map,
+            sensor_model: sm,
+            ball: self.ball.estimate(),
+        };
+        robot.localizer.apply(&frame, &ctx);
+        robot.frames += 1;
+        robot.last_sequence = Some(frame.sequence);
+        robot.last_capture_time_us = frame.capture_time_us;
+        robot.ego_ball.predict(&frame.odometry);
+        if let Some(b) = &frame.ball {
+            robot.ego_ball.update(b, sm);
+        }
+        let pose = robot.localizer.estimate();
+        // A pose that leaned on the modeled ball must not send the robot's own ball
+        // percept back into the ball model without landmarks of its own.
+        let own_ball = OwnBall {
+            recovering: robot.localizer.recovering(),
+            leaned_on_ball: robot.localizer.leans_on_modeled_ball(),
+        };
+
+        // 3. The shared ball takes what the frame says about it.
+        match self.ball.mode() {
+            BallFusionMode::PerceptRelations => {
+                let relations =
+                    frame_relations(map, sm, &self.settings.ball_model, &frame, &pose, own_ball);
+                self.ball.apply_relations(&relations, &frame);
+            }
+            BallFusionMode::BeliefMerge if frame.ball.is_some() => {
+                let samples = self.settings.ball_model.particles;
+                let per_robot: Vec<Vec<(Vec2, f64)>> = self
+                    .robots
+                    .values()
+                    .filter(|r| r.ego_ball.seen)
+                    .map(|r| field_points(&r.ego_ball, &r.localizer.sample_particles(samples)))
+                    .collect();
+                self.ball.apply_merged(&per_robot, frame.receive_time_us);
+            }
+            BallFusionMode::BeliefMerge => {}
+        }
+
+        // 4. The answer: the robot's pose, the shared ball and its teammates.
+        let team = self.robots.get(robot_id).map_or("", |r| r.team.as_str());
+        let teammates = self
+            .robots
+            .iter()
+            .filter(|(id, r)| id.as_str() != robot_id && !team.is_empty() && r.team == team)
+            .map(|(id, r)| (id.clone(), r.localizer.estimate()))
+            .collect();
+        Ok(FrameOutcome {
+            sequence: frame.sequence,
+            pose,
+            ball: self.ball.estimate().clone(),
+            teammates,
+        })
+    }
+
+    /// All robots (in id order) and the ball, with up to `particles` particles each.
+    pub fn world(&self, particles: usize) -> WorldSnapshot {
+        WorldSnapshot {
+            robots: self
+                .robots
+                .iter()
+                .map(|(id, r)| r.snapshot(id, particles))
+                .collect(),
+            ball: self.ball.estimate().clone(),
+            ball_particles: self.ball.sample(particles),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ServerConfig;
+    use crate::estimate::Quality;
+    use crate::localizer::LocalizerKind;
+    use locus_field::geometry::{Odometry, Pose2};
+    use locus_field::presets::four_legged_2005;
+
+    fn session() -> FieldSession {
+        FieldSession::new(
+            Arc::new(four_legged_2005()),
+            BallFusionMode::PerceptRelations,
+            SessionSettings {
+                seed: 1,
+                max_robots: 2,
+                max_percepts_per_frame: 8,
+                ..SessionSettings::for_field(&ServerConfig::default(), "test")
+            },
+        )
+    }
+
+    fn start() -> Option<PoseWithSigma> {
+        Some(PoseWithSigma {
+            pose: Pose2::new(0.0, 0.0, 0.0),
+            sigma_xy: 0.05,
+            sigma_theta: 0.05,
+        })
+    }
+
+    #[test]
+    fn frames_move_the_robot_and_list_teammates() {
+        let mut s = session();
+        s.register("a", "blue", RobotSetup::new(LocalizerKind::Mcl, start()))
+            .unwrap();
+        s.register("b", "blue", RobotSetup::new(LocalizerKind::Mcl, None))
+            .unwrap();
+        let frame = FrameInput {
+            sequence: 1,
+            odometry: Odometry {
+                dx: 0.2,
+                dy: 0.0,
+                dtheta: 0.0,
+            },
+            ..Default::default()
+        };
+        let out = s.apply_frame("a", &frame, 0).unwrap();
+        assert!((out.pose.pose.x - 0.2).abs() < 0.03, "{:?}", out.pose);
+        assert_eq!(out.teammates.len(), 1);
+        assert_eq!(out.teammates[0].0, "b");
+        assert_eq!(out.teammates[0].1.quality, Quality::Unknown);
+    }
+
+    #[test]
+    fn rejected_frames_and_requests_change_nothing() {
+        let mut s = session();
+        s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, start()))
+            .unwrap();
+        let good = FrameInput {
+            sequence: 5,
+            capture_time_us: 100,
+            ..Default::default()
+        };
+        s.apply_frame("a", &good, 0).unwrap();
+        let before = s.world(0);
+        let mut bad = good.clone();
+        bad.sequence = 6;
+        bad.odometry.dx = f64::NAN;
+        assert!(matches!(
+            s.apply_frame("a", &bad, 0),
+            Err(LocusError::Frame(_))
+        ));
+        let stale = FrameInput {
+            sequence: 5,
+            ..good.clone()
+        };
+        assert!(matches!(
+            s.apply_frame("a", &stale, 0),
+            Err(LocusError::Frame(ref e)) if e.field() == "sequence"
+        ));
+        assert_eq!(s.world(0), before);
+
+        assert!(matches!(
+            s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, None)),
+            Err(LocusError::AlreadyExists(_))
+        ));
+        s.register("b", "", RobotSetup::new(LocalizerKind::Mcl, None))
+            .unwrap();
+        assert!(matches!(
+            s.register("c", "", RobotSetup::new(LocalizerKind::Mcl, None)),
+            Err(LocusError::ResourceExhausted(_))
+        ));
+        assert!(matches!(
+            s.apply_frame("zz", &good, 0),
+            Err(LocusError::NotFound(_))
+        ));
+        let mut p = start().unwrap();
+        p.sigma_xy = f64::NAN;
+        assert!(matches!(
+            s.reset("a", Some(p)),
+            Err(LocusError::InvalidArgument { ref field, .. }) if field == "pose.sigma_xy"
+        ));
+    }
+}

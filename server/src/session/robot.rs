@@ -1,0 +1,112 @@
+//! One robot of a field session: its localizer, its egocentric ball for the
+//! belief-merge baseline, and where its frame order stands.
+
+use crate::ball::merge::EgoBall;
+use crate::error::LocusError;
+use crate::estimate::PoseEstimate;
+use crate::frame::validation::FrameOrder;
+use crate::localizer::{LocalizerKind, PoseWithSigma, SelfLocalizer};
+use locus_field::geometry::Pose2;
+use locus_field::map::FieldMap;
+use std::f64::consts::PI;
+
+pub(crate) struct RobotSession {
+    pub team: String,
+    pub kind: LocalizerKind,
+    pub localizer: Box<dyn SelfLocalizer>,
+    pub frames: u64,
+    pub last_sequence: Option<u64>,
+    pub last_capture_time_us: u64,
+    /// The robot's egocentric ball, for BELIEF_MERGE.
+    pub ego_ball: EgoBall,
+}
+
+/// A robot as GetWorld and RegisterRobot report it.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct RobotSnapshot {
+    pub robot_id: String,
+    pub team: String,
+    pub kind: LocalizerKind,
+    pub pose: PoseEstimate,
+    pub frames: u64,
+    pub last_sequence: u64,
+    pub last_capture_time_us: u64,
+    pub particles: Vec<(Pose2, f64)>,
+}
+
+impl RobotSession {
+    pub fn new(team: &str, kind: LocalizerKind, localizer: Box<dyn SelfLocalizer>) -> Self {
+        Self {
+            ego_ball: EgoBall::default(),
+            team: team.to_string(),
+            kind,
+            localizer,
+            frames: 0,
+            last_sequence: None,
+            last_capture_time_us: 0,
+        }
+    }
+
+    /// Where the robot's frame order stands, for validating its next frame.
+    pub fn order(&self) -> FrameOrder {
+        FrameOrder {
+            last_sequence: self.last_sequence,
+            last_capture_time_us: (self.frames > 0).then_some(self.last_capture_time_us),
+        }
+    }
+
+    /// The robot with up to `particles` particles of its belief.
+    pub fn snapshot(&self, robot_id: &str, particles: usize) -> RobotSnapshot {
+        RobotSnapshot {
+            robot_id: robot_id.to_string(),
+            team: self.team.clone(),
+            kind: self.kind,
+            pose: self.localizer.estimate(),
+            frames: self.frames,
+            last_sequence: self.last_sequence.unwrap_or(0),
+            last_capture_time_us: self.last_capture_time_us,
+            particles: if particles > 0 {
+                self.localizer.sample_particles(particles)
+            } else {
+                Vec::new()
+            },
+        }
+    }
+}
+
+/// Checks a start or reset pose: finite, near the carpet, positive σ.
+pub(crate) fn validate_pose(
+    field: &str,
+    p: &PoseWithSigma,
+    map: &FieldMap,
+) -> Result<(), LocusError> {
+    let margin = 1.0;
+    let c = &map.carpet;
+    for (name, v, lo, hi) in [
+        ("pose.x", p.pose.x, c.x_min - margin, c.x_max + margin),
+        ("pose.y", p.pose.y, c.y_min - margin, c.y_max + margin),
+        ("pose.theta", p.pose.theta, -PI, PI),
+        ("sigma_xy", p.sigma_xy, 0.0, 100.0),
+        ("sigma_theta", p.sigma_theta, 0.0, 2.0 * PI),
+    ] {
+        if !v.is_finite() {
+            return Err(LocusError::invalid(
+                format!("{field}.{name}"),
+                format!("{v} is not a finite number"),
+            ));
+        }
+        if v < lo || v > hi {
+            return Err(LocusError::invalid(
+                format!("{field}.{name}"),
+                format!("{v} is outside [{lo}, {hi}]"),
+            ));
+        }
+    }
+    if p.sigma_xy <= 0.0 || p.sigma_theta <= 0.0 {
+        return Err(LocusError::invalid(
+            format!("{field}.sigma_xy"),
+            "sigma_xy and sigma_theta must be greater than 0",
+        ));
+    }
+    Ok(())
+}
