@@ -1,11 +1,20 @@
 //! `locus`: the command-line client of the Locus server.
 
 use anyhow::Context;
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
 use locus_client::LocusClient;
 use locus_client::load::{LoadConfig, run_load};
 use std::path::PathBuf;
 use std::time::Duration;
+
+/// How a new field fuses the ball (the server config's `ball_fusion` spellings).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum BallFusion {
+    /// Sensor fusion of ball–landmark relations from every robot (the paper's method).
+    PerceptRelations,
+    /// The paper's baseline: the robots' field-frame ball beliefs merged.
+    BeliefMerge,
+}
 
 mod commands;
 
@@ -40,9 +49,10 @@ enum Command {
         field_id: String,
         #[arg(long, default_value = "four-legged-2005")]
         preset: String,
-        /// Ball fusion: relations (percept relations) or merge (belief merge).
-        #[arg(long, default_value = "relations", value_parser = ["relations", "merge"])]
-        ball_fusion: String,
+        /// Ball fusion, spelled as in the server config: percept-relations or
+        /// belief-merge (the proto's PERCEPT_RELATIONS and BELIEF_MERGE).
+        #[arg(long, value_enum, default_value_t = BallFusion::PerceptRelations)]
+        ball_fusion: BallFusion,
     },
     /// Delete a field and its robots.
     DeleteField { field_id: String },
@@ -178,10 +188,11 @@ async fn main() -> anyhow::Result<()> {
             ball_fusion,
         } => {
             let mut client = LocusClient::connect(&cli.server, timeout).await?;
-            let mode = if ball_fusion == "merge" {
-                locus_client::proto::BallFusionMode::BeliefMerge
-            } else {
-                locus_client::proto::BallFusionMode::PerceptRelations
+            let mode = match ball_fusion {
+                BallFusion::PerceptRelations => {
+                    locus_client::proto::BallFusionMode::PerceptRelations
+                }
+                BallFusion::BeliefMerge => locus_client::proto::BallFusionMode::BeliefMerge,
             };
             client.create_field(&field_id, &preset, mode).await?;
             println!("created field {field_id} ({preset})");

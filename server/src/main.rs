@@ -19,9 +19,12 @@ struct Args {
     #[arg(long, default_value = "127.0.0.1:50051")]
     listen: SocketAddr,
 
-    /// TOML file with fields to create at start ([[fields]]), sensor-model parameters
-    /// ([sensor_model.*]), motion noise ([motion_noise]) and limits ([limits]).
-    /// Without [[fields]] the built-in `default` field is created.
+    /// TOML file; every section is optional: seed, [limits], [sensor_model.ball],
+    /// [sensor_model.flag], [sensor_model.goal], [sensor_model.flag_ball],
+    /// [sensor_model.goal_ball], [motion_noise], [ball_model], [mcl], [border_kalman]
+    /// and [[fields]] (fields to create at start). etc/default.toml lists every
+    /// parameter with its default. Without [[fields]] the built-in `default` field is
+    /// created.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
 

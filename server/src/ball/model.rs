@@ -74,7 +74,6 @@ pub struct BallModelParams {
     /// at most these.
     pub own_ball_max_sigma_xy: f64,
     pub own_ball_max_sigma_theta: f64,
-    pub seed: u64,
 }
 
 impl Default for BallModelParams {
@@ -102,7 +101,6 @@ impl Default for BallModelParams {
             mode_radius_m: 0.3,
             own_ball_max_sigma_xy: 0.15,
             own_ball_max_sigma_theta: 0.1,
-            seed: 0x10C5,
         }
     }
 }

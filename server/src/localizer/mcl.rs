@@ -58,7 +58,6 @@ pub struct MclParams {
     pub ball_max_age_s: f64,
     /// Mean-shift radius of the dominant pose cluster, m.
     pub cluster_radius_m: f64,
-    pub seed: u64,
 }
 
 impl Default for MclParams {
@@ -78,7 +77,6 @@ impl Default for MclParams {
             ball_min_mode_weight: 0.6,
             ball_max_age_s: 0.5,
             cluster_radius_m: 0.5,
-            seed: 0x5E1F,
         }
     }
 }
