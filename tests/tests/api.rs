@@ -94,6 +94,29 @@ async fn default_field_serves_the_preset_map() {
     server.stop().await.unwrap();
 }
 
+/// Every preset the field crate defines is served as exactly that map, so the
+/// simulator, the client's vision and the server agree on the field.
+#[tokio::test]
+async fn every_preset_is_served_as_the_field_crate_defines_it() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let mut c = server.client().await;
+    for name in locus_field::presets::PRESET_NAMES {
+        let id = format!("preset-{name}");
+        c.create_field(&id, name, proto::BallFusionMode::PerceptRelations)
+            .await
+            .unwrap();
+        let served = c.get_field(&id).await.unwrap().map.unwrap();
+        let served = locus_proto::convert::map_from_proto(served).unwrap();
+        assert_eq!(Some(served), locus_field::presets::preset(name), "{name}");
+    }
+    // The client's walled field of the preset's size is the preset's layout.
+    let walled = locus_client::lines::walled_field(4.5, 2.5, Some(1.0));
+    let mut preset = locus_proto::convert::map_to_proto(&locus_field::presets::middle_size_2001());
+    preset.preset.clear();
+    assert_eq!(walled, preset);
+    server.stop().await.unwrap();
+}
+
 #[tokio::test]
 async fn two_robots_stream_frames_and_read_the_world() {
     let server = TestServer::start(ServerConfig::default()).await;
