@@ -11,15 +11,16 @@
 //! - `service`: the only place with gRPC types (handlers, conversion, status codes).
 //!
 //! Geometry, maps, presets, ball motion, the observation and sensor models come from
-//! `locus-field`. The public API is what the binary, the end-to-end tests and the
-//! benchmarks need; everything else is `pub(crate)`.
+//! `locus-field`. The public API is what the binary, the end-to-end tests (`config`,
+//! `run`) and the benchmarks (`filters`) need; everything else is `pub(crate)`, so the
+//! dead-code lint sees all of it.
 
-pub mod ball;
+pub(crate) mod ball;
 pub mod config;
 pub(crate) mod error;
-pub mod estimate;
-pub mod frame;
-pub mod localizer;
+pub(crate) mod estimate;
+pub(crate) mod frame;
+pub(crate) mod localizer;
 pub(crate) mod particles;
 mod server;
 pub(crate) mod service;
@@ -27,3 +28,16 @@ pub(crate) mod session;
 pub mod telemetry;
 
 pub use server::{run, shutdown_signal};
+
+/// The filters as the benchmarks (`benches/filters.rs`) time them: the ball model with
+/// its relations, MCL and the border-line filter on validated frames.
+pub mod filters {
+    pub use crate::ball::model::{BallModel, BallModelParams};
+    pub use crate::ball::relations::{Relation, flag_ball_relation, goal_ball_relation};
+    pub use crate::estimate::{BallEstimate, BallMode};
+    pub use crate::frame::{BallPercept, FlagPercept, Frame, GoalPercept, LineSegment};
+    pub use crate::localizer::border_kalman::{BorderKalman, BorderKalmanParams, BorderUpdate};
+    pub use crate::localizer::mcl::{Mcl, MclParams};
+    pub use crate::localizer::motion::MotionNoise;
+    pub use crate::localizer::{FrameContext, PoseWithSigma, SelfLocalizer};
+}

@@ -19,7 +19,6 @@ use locus_field::motion::roll;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 /// Ball filter settings (`[ball_model]` in the server config).
@@ -256,7 +255,7 @@ impl BallModel {
 
     #[inline(always)]
     fn gauss(&mut self) -> f64 {
-        StandardNormal.sample(&mut self.rng)
+        crate::particles::gauss(&mut self.rng)
     }
 
     /// Particle `i` drawn from a relation's locus, σ-blurred.

@@ -9,7 +9,7 @@
 //! Each relation carries its σ for the Gaussian likelihood of the shortest distance δ
 //! from a ball hypothesis to the locus.
 
-pub use crate::ball::locus_metric::{Polyline, segment_distance};
+pub use crate::ball::locus_metric::Polyline;
 use crate::frame::{BallPercept, FlagPercept, GoalPercept};
 use crate::particles::likelihood::robust_cost_z2;
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
@@ -139,8 +139,10 @@ pub fn inscribed_circle(left: Vec2, right: Vec2, gamma: f64) -> (Vec2, f64) {
 
 /// Robot positions consistent with seeing the posts at these bearings: `count` points
 /// of the inscribed circle's valid arc, evenly spaced from the left post to the right
-/// post (counter-clockwise about the centre), ends excluded.
-pub fn inscribed_arc(left: Vec2, right: Vec2, gamma: f64, count: usize) -> Vec<Vec2> {
+/// post (counter-clockwise about the centre), ends excluded. The tests' reference for
+/// `inscribed_arc_point`.
+#[cfg(test)]
+fn inscribed_arc(left: Vec2, right: Vec2, gamma: f64, count: usize) -> Vec<Vec2> {
     (1..=count)
         .map(|i| inscribed_arc_point(left, right, gamma, i, count))
         .collect()
@@ -317,6 +319,7 @@ fn circular_mean2(a: f64, b: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ball::locus_metric::segment_distance;
     use locus_field::presets::four_legged_2005;
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};

@@ -10,6 +10,7 @@ use crate::ball::relations::{heading_from_post, inscribed_arc_point};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::frame::Frame;
 use crate::particles::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
+use crate::particles::gauss;
 use crate::particles::likelihood::robust_cost_z2;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
@@ -22,7 +23,6 @@ use locus_field::sensor_model::SensorModel;
 use nalgebra::{Matrix3, Vector3};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -194,10 +194,6 @@ const SMALL_TURN_RAD: f64 = 0.2;
 const RESET_CANDIDATES: usize = 128;
 /// Jitter of a drawn reset pose, m.
 const RESET_JITTER_M: f64 = 0.04;
-
-fn gauss(rng: &mut SmallRng) -> f64 {
-    StandardNormal.sample(rng)
-}
 
 impl Mcl {
     pub fn new(

@@ -78,6 +78,7 @@ pub struct RobotSetup {
     pub ignore_modeled_ball: bool,
 }
 
+#[cfg(test)]
 impl RobotSetup {
     pub fn new(kind: LocalizerKind, initial: Option<PoseWithSigma>) -> Self {
         Self {

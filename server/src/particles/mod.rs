@@ -7,3 +7,12 @@ pub(crate) mod lanes;
 pub(crate) mod likelihood;
 pub(crate) mod resampling;
 pub(crate) mod summary;
+
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// One standard normal draw: the noise every particle filter adds.
+#[inline]
+pub(crate) fn gauss(rng: &mut impl Rng) -> f64 {
+    StandardNormal.sample(rng)
+}
