@@ -179,6 +179,9 @@ async fn border_compares_ekf_with_fixed_gain_and_writes_json_csv_plots() {
         "final_error_m",
         "convergence_s",
         "final_entropy_bits",
+        "final_speed_mps",
+        "final_modes",
+        "final_nearest_mode_error_m",
     ] {
         assert!(v["ball"].get(key).is_some(), "ball.{key}");
     }

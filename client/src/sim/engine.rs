@@ -45,6 +45,12 @@ pub struct Sample {
     /// None while the ball model has no estimate.
     pub ball_error_m: Option<f64>,
     pub ball_entropy_bits: Option<f64>,
+    /// The estimated ball speed, m/s.
+    pub ball_speed_mps: Option<f64>,
+    /// How many modes the ball estimate has, and the distance from the truth to the
+    /// nearest one, m (None without modes).
+    pub ball_modes: Option<usize>,
+    pub ball_nearest_mode_error_m: Option<f64>,
 }
 
 struct Outgoing {
@@ -190,16 +196,21 @@ pub async fn run_engine(
 
 fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sample {
     let (p, pose_entropy_bits) = pose_from_estimate(e);
-    let (ball_error_m, ball_entropy_bits) = match &e.ball {
-        Some(b) if b.available => {
-            let q = b.position.unwrap_or_default();
-            (
-                Some((q.x - o.ball.0).hypot(q.y - o.ball.1)),
-                Some(b.entropy_bits),
-            )
-        }
-        _ => (None, None),
-    };
+    let ball = e.ball.as_ref().filter(|b| b.available);
+    let error = |q: &proto::Vec2| (q.x - o.ball.0).hypot(q.y - o.ball.1);
+    let ball_error_m = ball.map(|b| error(&b.position.unwrap_or_default()));
+    let ball_entropy_bits = ball.map(|b| b.entropy_bits);
+    let ball_speed_mps = ball.map(|b| {
+        let v = b.velocity.unwrap_or_default();
+        v.x.hypot(v.y)
+    });
+    let ball_modes = ball.map(|b| b.modes.len());
+    let ball_nearest_mode_error_m = ball.and_then(|b| {
+        b.modes
+            .iter()
+            .filter_map(|m| m.position.as_ref().map(error))
+            .min_by(f64::total_cmp)
+    });
     Sample {
         time_s: o.time_s,
         method,
@@ -209,5 +220,8 @@ fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sam
         pose_entropy_bits,
         ball_error_m,
         ball_entropy_bits,
+        ball_speed_mps,
+        ball_modes,
+        ball_nearest_mode_error_m,
     }
 }

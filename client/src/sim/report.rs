@@ -4,8 +4,9 @@
 //!
 //! JSON (`locus sim --json`): one object
 //! `{scenario, seed, method, duration_s, frames, ball, robots, baseline}` where `ball`
-//! is `{rmse_m, final_error_m, convergence_s, final_entropy_bits}` (null where the
-//! field has no ball estimate), `robots` is a list of `{id, pose_rmse_m,
+//! is `{rmse_m, final_error_m, convergence_s, final_entropy_bits, final_speed_mps,
+//! final_modes, final_nearest_mode_error_m}` (null where the field has no ball
+//! estimate; the `final_*` values are of the last estimate), `robots` is a list of `{id, pose_rmse_m,
 //! heading_rmse_rad, final_error_m, convergence_s, final_entropy_bits}`, and
 //! `baseline` is `{method, ball, robots}` of the same shape, or null. Errors in m and
 //! rad, times in s, entropies in bits. Converged means the error stays at most
@@ -28,6 +29,11 @@ pub struct BallReport {
     pub final_error_m: Option<f64>,
     pub convergence_s: Option<f64>,
     pub final_entropy_bits: Option<f64>,
+    /// The estimated ball speed, m/s.
+    pub final_speed_mps: Option<f64>,
+    /// The number of ball modes, and the distance from the truth to the nearest, m.
+    pub final_modes: Option<usize>,
+    pub final_nearest_mode_error_m: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -102,6 +108,11 @@ pub fn method_report(
     disturbed_at: f64,
 ) -> (MethodReport, MethodSeries) {
     let mine: Vec<&Sample> = samples.iter().filter(|s| s.method == m).collect();
+    // The latest sample with a ball estimate (the one `ball.last()` is of).
+    let last_ball = mine
+        .iter()
+        .filter(|s| s.ball_error_m.is_some())
+        .max_by(|a, b| a.time_s.total_cmp(&b.time_s));
     let mut ball: Vec<(f64, f64, f64)> = mine
         .iter()
         .filter_map(|s| Some((s.time_s, s.ball_error_m?, s.ball_entropy_bits?)))
@@ -117,6 +128,9 @@ pub fn method_report(
         final_error_m: ball.last().map(|b| b.1),
         convergence_s: ball_conv,
         final_entropy_bits: ball.last().map(|b| b.2),
+        final_speed_mps: last_ball.and_then(|s| s.ball_speed_mps),
+        final_modes: last_ball.and_then(|s| s.ball_modes),
+        final_nearest_mode_error_m: last_ball.and_then(|s| s.ball_nearest_mode_error_m),
     };
     let mut robots = Vec::new();
     let mut robot_series = Vec::new();
