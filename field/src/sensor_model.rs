@@ -45,6 +45,31 @@ impl PerceptSigma {
     }
 }
 
+/// Noise that grows with the square of a distance: a camera resolves an edge only to
+/// about a pixel, so a distance read from an apparent size (d = r / sin(w/2)) has
+/// σ_d ≈ d²·σ_w / (2r).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraSigma {
+    /// σ of one edge bearing (about one pixel; the ERS-7's pixel is 0.0048 rad), rad.
+    /// A beacon distance the server derives from the width (a flag percept without
+    /// `distance`) then has σ_d = d²·√2·edge_sigma_rad / (2r).
+    pub edge_sigma_rad: f64,
+    /// Growth of the ball distance's σ with the square of the distance, 1/m (a client
+    /// that sizes the ball by its width: ≈ √2·edge σ / (2·ball radius)); added in
+    /// quadrature to `[sensor_model.ball]`'s proportional σ. 0: proportional only.
+    pub ball_distance_sigma_per_m2: f64,
+}
+
+impl Default for CameraSigma {
+    fn default() -> Self {
+        Self {
+            edge_sigma_rad: 0.003,
+            ball_distance_sigma_per_m2: 0.0,
+        }
+    }
+}
+
 /// Noise of every percept and relation kind.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -56,6 +81,8 @@ pub struct SensorModel {
     pub flag_ball: PerceptSigma,
     /// Ball–goal relation.
     pub goal_ball: PerceptSigma,
+    /// Distance noise that grows with the square of the distance.
+    pub camera: CameraSigma,
 }
 
 const fn sigma(reference_mm: f64, distance_mm: f64, angle: f64) -> PerceptSigma {
@@ -75,6 +102,7 @@ impl Default for SensorModel {
             goal: sigma(2000.0, 25.0, 0.021),
             flag_ball: sigma(500.0, 196.0, 0.008),
             goal_ball: sigma(500.0, 175.0, 0.0054),
+            camera: CameraSigma::default(),
         }
     }
 }
@@ -86,7 +114,60 @@ impl SensorModel {
         self.flag.check("flag")?;
         self.goal.check("goal")?;
         self.flag_ball.check("flag_ball")?;
-        self.goal_ball.check("goal_ball")
+        self.goal_ball.check("goal_ball")?;
+        crate::params::check_positive(
+            "sensor_model.camera",
+            &[("edge_sigma_rad", self.camera.edge_sigma_rad)],
+        )?;
+        crate::params::check_non_negative(
+            "sensor_model.camera",
+            &[(
+                "ball_distance_sigma_per_m2",
+                self.camera.ball_distance_sigma_per_m2,
+            )],
+        )
+    }
+
+    /// The ball distance's σ at distance `d` as (proportional part, quadratic part);
+    /// σ² is their sum of squares.
+    pub fn ball_distance_sigma_parts(&self, d: f64) -> (f64, f64) {
+        (
+            self.ball.distance_sigma_m * d / self.ball.reference_distance_m,
+            self.camera.ball_distance_sigma_per_m2 * d * d,
+        )
+    }
+
+    /// σ of a ball distance `d` (with the floor `MIN_DISTANCE_SIGMA`).
+    pub fn ball_distance_sigma(&self, d: f64) -> f64 {
+        let (p, q) = self.ball_distance_sigma_parts(d);
+        p.hypot(q).max(MIN_DISTANCE_SIGMA)
+    }
+
+    /// σ of a beacon (radius `radius`) distance `d` as (proportional part, quadratic
+    /// part): a distance the client measured has Table 1's proportional σ; one derived
+    /// from the beacon's width the σ that two edges of `edge_sigma_rad` give.
+    pub fn flag_distance_sigma_parts(
+        &self,
+        d: f64,
+        radius: f64,
+        width_derived: bool,
+    ) -> (f64, f64) {
+        if width_derived {
+            (
+                0.0,
+                d * d * std::f64::consts::SQRT_2 * self.camera.edge_sigma_rad / (2.0 * radius),
+            )
+        } else {
+            (
+                self.flag.distance_sigma_m * d / self.flag.reference_distance_m,
+                0.0,
+            )
+        }
+    }
+
+    /// σ of one edge's bearing, rad.
+    pub fn edge_sigma(&self) -> f64 {
+        self.camera.edge_sigma_rad
     }
 }
 
@@ -102,6 +183,13 @@ mod tests {
         assert_eq!(m.ball.distance_sigma(0.01), MIN_DISTANCE_SIGMA);
         assert_eq!(m.goal_ball.angle_sigma_rad, 0.0054);
         assert!(m.validate().is_ok());
+        // A width-derived beacon distance: σ_d = d²·√2·σ_edge / (2r), four times as
+        // large at twice the distance.
+        let (_, q1) = m.flag_distance_sigma_parts(1.5, 0.05, true);
+        let (_, q2) = m.flag_distance_sigma_parts(3.0, 0.05, true);
+        assert!((q1 - 1.5f64.powi(2) * 2f64.sqrt() * 0.003 / 0.1).abs() < 1e-12);
+        assert!((q2 / q1 - 4.0).abs() < 1e-12);
+        assert_eq!(m.flag_distance_sigma_parts(2.0, 0.05, false), (0.273, 0.0));
     }
 
     #[test]

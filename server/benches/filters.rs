@@ -3,7 +3,7 @@
 //! particles, four landmark observations and the modeled ball.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use locus_field::geometry::{Odometry, Pose2, Vec2, normalize_angle};
+use locus_field::geometry::{Odometry, Pose2, Vec2};
 use locus_field::presets::four_legged_2005;
 use locus_field::sensor_model::SensorModel;
 use locus_server::filters::MotionNoise;
@@ -18,15 +18,7 @@ use nalgebra::Matrix2;
 use std::hint::black_box;
 
 fn flag(map: &locus_field::map::FieldMap, pose: &Pose2, i: usize) -> FlagPercept {
-    let l = &map.landmarks[i];
-    let r = pose.to_robot(l.pos());
-    let (b, half) = (r.y.atan2(r.x), (l.radius / r.norm()).asin());
-    FlagPercept {
-        landmark: i,
-        left_bearing: normalize_angle(b + half),
-        right_bearing: normalize_angle(b - half),
-        distance: r.norm(),
-    }
+    FlagPercept::seen_from(map, pose, i).expect("outside the beacon")
 }
 
 fn ball_percept(pose: &Pose2, ball: Vec2) -> BallPercept {

@@ -138,10 +138,12 @@ fn at_least(rows: &[Row], need: usize, what: &str, f: impl Fn(&Row) -> bool) {
 /// Experiment A: two robots in front of the two flags on the +y side, the ball between
 /// them; each sees its flag and the ball (both within a 57° camera).
 ///
-/// Measured over seeds 1–20 (1 s): 13 end within 10 cm and 17 within 15 cm, the worst
-/// 0.214 m off, median 0.085 m; the 2-bit entropy margin over BELIEF_MERGE holds in
-/// 18 (the others 1.96 and 1.37 bits), relations end nearer than merge in 19, and the
-/// still ball is reported below 0.1 m/s in 16 (the worst 0.48 m/s).
+/// Measured over seeds 1–20 (1 s), with relation σ at the distances the hypothesis
+/// implies: 17 end within 10 cm and 19 within 15 cm, the worst 0.169 m off, median
+/// 0.057 m (with Table 1's fixed σ: 13, 17, 0.214 m and 0.085 m); the 2-bit entropy
+/// margin over BELIEF_MERGE holds in 16 and a 1-bit margin in 19 (seed 5: merge
+/// itself ends concentrated at 3.6 bits, 0.34 m off), relations end nearer than merge
+/// in 19, and the still ball is reported below 0.1 m/s in 19 (the worst 0.18 m/s).
 #[tokio::test]
 async fn experiment_a_two_flags() {
     let rows = sweep(Scenario::ExperimentA).await;
@@ -157,33 +159,35 @@ async fn experiment_a_two_flags() {
         count(&rows, |x| x.speed_mps < 0.1),
     );
     at_least(&rows, n, "ball within 0.3 m", |x| x.error_m < 0.3);
-    at_least(&rows, 11, "ball within 10 cm", |x| x.error_m < 0.10);
-    at_least(&rows, 15, "ball within 15 cm", |x| x.error_m < 0.15);
+    at_least(&rows, 15, "ball within 10 cm", |x| x.error_m < 0.10);
+    at_least(&rows, 17, "ball within 15 cm", |x| x.error_m < 0.15);
     assert!(
-        median_error <= 0.12,
+        median_error <= 0.08,
         "median ball error {median_error:.3} m"
     );
-    at_least(&rows, 16, "entropy ≤ merge − 2 bits", |x| {
+    at_least(&rows, 14, "entropy ≤ merge − 2 bits", |x| {
         x.margin_bits() >= 2.0
     });
-    at_least(&rows, n, "entropy ≤ merge − 1 bit", |x| {
+    at_least(&rows, 18, "entropy ≤ merge − 1 bit", |x| {
         x.margin_bits() >= 1.0
     });
     at_least(&rows, 17, "nearer than belief merge", |x| {
         x.error_m < x.merge_error_m
     });
     // The ball lies still: scattered single-frame fixes must not make it roll.
-    at_least(&rows, 14, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
+    at_least(&rows, 17, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
     at_least(&rows, n, "still ball below 1 m/s", |x| x.speed_mps < 1.0);
 }
 
 /// Experiment B: one robot sees a flag and the ball, the other the sky-blue goal and
 /// the ball. At most two modes remain and the truth is within 15 cm of one of them.
 ///
-/// Measured over seeds 1–20 (1 s): one or two modes in all, the nearest mode within
-/// 8.4 cm in all (median 0.061 m), the dominant mode within 15 cm in 19 (seed 4 keeps
-/// the wrong one heavier, 0.81 m off); the 2-bit margin holds in 18 (the others 1.67
-/// and 1.89 bits), and the ball is reported below 0.03 m/s in all.
+/// Measured over seeds 1–20 (1 s), with relation σ at the distances the hypothesis
+/// implies: one or two modes in all, the nearest mode within 9.6 cm in all (median
+/// 0.049 m; 0.061 m with Table 1's fixed σ), the dominant mode within 15 cm in 19
+/// (seed 1 keeps the wrong one heavier, 0.31 m off, and reports it rolling at
+/// 0.52 m/s); the 2-bit margin holds in 18 (the others 1.36 and 1.87 bits), and the
+/// ball is reported below 0.1 m/s in 19.
 #[tokio::test]
 async fn experiment_b_flag_and_goal() {
     let rows = sweep(Scenario::ExperimentB).await;
@@ -216,5 +220,6 @@ async fn experiment_b_flag_and_goal() {
     at_least(&rows, n, "entropy ≤ merge − 1 bit", |x| {
         x.margin_bits() >= 1.0
     });
-    at_least(&rows, n, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
+    at_least(&rows, 18, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
+    at_least(&rows, n, "still ball below 1 m/s", |x| x.speed_mps < 1.0);
 }

@@ -51,6 +51,8 @@ impl Calibration {
             goal: floored(self.goal),
             flag_ball: floored(self.flag_ball),
             goal_ball: floored(self.goal_ball),
+            // Not measured here: the distance growth keeps its defaults.
+            camera: SensorModel::default().camera,
         }
     }
 }

@@ -266,7 +266,7 @@ impl BallModel {
         track: Option<(Vec2, f64)>,
     ) -> bool {
         let p = match &relation.locus {
-            Locus::Circle { centre, radius } => {
+            Locus::Circle { centre, radius, .. } => {
                 let a = self
                     .rng
                     .random_range(-std::f64::consts::PI..std::f64::consts::PI);

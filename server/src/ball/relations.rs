@@ -29,12 +29,69 @@ pub const MIN_LATERAL_SIGMA: f64 = 0.005;
 /// A locus: where the relation puts the ball.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Locus {
-    /// Circle around `centre`.
-    Circle { centre: Vec2, radius: f64 },
+    /// Circle around `centre`; its σ follows the hypothesis as `growth` says.
+    Circle {
+        centre: Vec2,
+        radius: f64,
+        growth: SigmaGrowth,
+    },
     /// A sampled curve; segment i joins vertex i and i+1 when both are valid.
     Polyline(Box<Polyline>),
     /// A single point.
     Point(Vec2),
+}
+
+/// How a circle relation's σ follows the ball hypothesis. A hypothesis at distance D
+/// from the flag implies the robot–ball–flag triangle of the image scaled by
+/// k = D / d_bf, and so ball and flag distances k times the measured ones; the σ of
+/// d_bf there is σ²(k) = fixed + k²·linear + k⁴·quadratic (fixed parts, parts
+/// proportional to the distances, parts growing with their square). The likelihood
+/// uses that σ with its normalization, so neither near nor far readings are favoured
+/// for the σ the measured distances happen to give.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SigmaGrowth {
+    pub fixed: f64,
+    pub linear: f64,
+    pub quadratic: f64,
+}
+
+/// Added to both distances of the scale k, so a hypothesis near the flag of a tiny
+/// circle does not imply a robot at the flag, m.
+const SCALE_EPS_M: f64 = 0.1;
+
+impl SigmaGrowth {
+    /// A σ that does not follow the hypothesis.
+    pub fn constant(sigma: f64) -> Self {
+        Self {
+            fixed: sigma * sigma,
+            linear: 0.0,
+            quadratic: 0.0,
+        }
+    }
+
+    /// σ² at the measured radius (k = 1).
+    pub fn variance_at_measured(&self) -> f64 {
+        (self.fixed + self.linear + self.quadratic).max(MIN_DISTANCE_SIGMA * MIN_DISTANCE_SIGMA)
+    }
+
+    /// σ² for a hypothesis `d` from the centre of a circle of radius `r`.
+    #[inline]
+    fn variance(&self, d: f64, r: f64) -> f64 {
+        let k = (d + SCALE_EPS_M) / (r + SCALE_EPS_M);
+        let k2 = k * k;
+        (self.fixed + k2 * (self.linear + k2 * self.quadratic))
+            .max(MIN_DISTANCE_SIGMA * MIN_DISTANCE_SIGMA)
+    }
+}
+
+/// The cost of a hypothesis `p` for a circle locus: the robust Gaussian cost of its
+/// distance to the circle under the σ it implies, plus the normalization ln σ
+/// (relative to the σ at the measured radius).
+#[inline]
+fn circle_cost(centre: Vec2, radius: f64, growth: &SigmaGrowth, measured_var: f64, p: Vec2) -> f64 {
+    let d = (p - centre).norm();
+    let var = growth.variance(d, radius);
+    robust_cost_z2((d - radius) * (d - radius) / var) + 0.5 * (var / measured_var).ln()
 }
 
 /// A ball constraint with its likelihood σ (m).
@@ -56,8 +113,29 @@ impl Relation {
     pub fn z2(&self, p: Vec2) -> f64 {
         match &self.locus {
             Locus::Polyline(line) => line.mahalanobis2(p),
-            Locus::Circle { centre, radius } => circle_z2(*centre, *radius, self.sigma, p),
+            Locus::Circle {
+                centre,
+                radius,
+                growth,
+            } => {
+                let d = (p - centre).norm();
+                (d - radius) * (d - radius) / growth.variance(d, *radius)
+            }
             Locus::Point(q) => ((p - q).norm() / self.sigma).powi(2),
+        }
+    }
+
+    /// −log-likelihood of a ball hypothesis (up to a constant): the robust cost of its
+    /// z², plus for a circle the normalization of the σ the hypothesis implies.
+    #[inline]
+    pub fn cost(&self, p: Vec2) -> f64 {
+        match &self.locus {
+            Locus::Circle {
+                centre,
+                radius,
+                growth,
+            } => circle_cost(*centre, *radius, growth, growth.variance_at_measured(), p),
+            _ => robust_cost_z2(self.z2(p)),
         }
     }
 
@@ -68,9 +146,14 @@ impl Relation {
         match &self.locus {
             Locus::Polyline(line) => line.subtract_costs(xs, ys, log_w),
             // The locus chosen once, not per particle, so the loop vectorizes.
-            Locus::Circle { centre, radius } => {
+            Locus::Circle {
+                centre,
+                radius,
+                growth,
+            } => {
+                let measured = growth.variance_at_measured();
                 for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
-                    *lw -= robust_cost_z2(circle_z2(*centre, *radius, self.sigma, Vec2::new(x, y)));
+                    *lw -= circle_cost(*centre, *radius, growth, measured, Vec2::new(x, y));
                 }
             }
             Locus::Point(_) => {
@@ -82,45 +165,61 @@ impl Relation {
     }
 }
 
-/// z² of `p` for a circle locus: ((|p − centre| − radius) / σ)².
-#[inline]
-fn circle_z2(centre: Vec2, radius: f64, sigma: f64, p: Vec2) -> f64 {
-    (((p - centre).norm() - radius) / sigma).powi(2)
-}
-
 impl Locus {
     /// Shortest distance from a ball hypothesis to the locus.
     pub fn distance(&self, p: Vec2) -> f64 {
         match self {
-            Locus::Circle { centre, radius } => ((p - centre).norm() - radius).abs(),
+            Locus::Circle { centre, radius, .. } => ((p - centre).norm() - radius).abs(),
             Locus::Polyline(line) => line.distance(p),
             Locus::Point(q) => (p - q).norm(),
         }
     }
 }
 
-/// The ball–flag distance from one image (law of cosines) and its σ.
+/// The ball–flag distance from one image (law of cosines) and how its σ follows the
+/// hypothesis: error propagation of the ball distance, the flag distance (measured, or
+/// derived from the flag's width, whose σ grows with its square) and the ball–flag
+/// angle at the distances the hypothesis implies (see `SigmaGrowth`).
 pub fn flag_ball_relation(
     map: &FieldMap,
     flag: &FlagPercept,
     ball: &BallPercept,
     sensors: &SensorModel,
 ) -> Relation {
-    let centre = map.landmarks[flag.landmark].pos();
+    let landmark = &map.landmarks[flag.landmark];
+    let centre = landmark.pos();
     let (db, df) = (ball.distance, flag.distance);
     let dbeta = normalize_angle(ball.bearing - flag.bearing());
     let radius = (db * db + df * df - 2.0 * db * df * dbeta.cos())
         .max(0.0)
         .sqrt();
-    // σ of d_bf: Table 1's measured σ of the ball–flag distance, as the paper uses it.
-    // It is deliberately not rescaled by this image's measured distances: a σ computed
-    // from the same noisy distances gives short (under-measured) radii small σ and
-    // biases the fused ball toward the flags by a few per cent of d_bf.
-    let sigma = sensors.flag_ball.distance_sigma_m;
+    // ∂d_bf / ∂(d_b, d_f, Δβ); at a degenerate circle (ball in front of the flag) the
+    // distance partials are taken as 1.
+    let r = radius.max(1e-3);
+    let (jb, jf, ja) = (
+        (db - df * dbeta.cos()) / r,
+        (df - db * dbeta.cos()) / r,
+        db * df * dbeta.sin() / r,
+    );
+    let (ball_linear, ball_quadratic) = sensors.ball_distance_sigma_parts(db);
+    let (flag_linear, flag_quadratic) =
+        sensors.flag_distance_sigma_parts(df, landmark.radius, flag.width_derived);
+    let growth = SigmaGrowth {
+        fixed: 0.0,
+        linear: (jb * ball_linear).powi(2)
+            + (jf * flag_linear).powi(2)
+            + (ja * sensors.flag_ball.angle_sigma_rad).powi(2),
+        quadratic: (jb * ball_quadratic).powi(2) + (jf * flag_quadratic).powi(2),
+    };
+    let sigma = growth.variance_at_measured().sqrt();
     Relation {
-        locus: Locus::Circle { centre, radius },
-        sigma: sigma.max(MIN_DISTANCE_SIGMA),
-        lateral_sigma: sigma.max(MIN_DISTANCE_SIGMA),
+        locus: Locus::Circle {
+            centre,
+            radius,
+            growth,
+        },
+        sigma,
+        lateral_sigma: sigma,
     }
 }
 
@@ -333,16 +432,7 @@ mod tests {
     }
 
     fn exact_flag(map: &FieldMap, pose: &Pose2, landmark: usize) -> FlagPercept {
-        let l = &map.landmarks[landmark];
-        let r = pose.to_robot(l.pos());
-        let half = (l.radius / r.norm()).asin();
-        let b = r.y.atan2(r.x);
-        FlagPercept {
-            landmark,
-            left_bearing: normalize_angle(b + half),
-            right_bearing: normalize_angle(b - half),
-            distance: r.norm(),
-        }
+        FlagPercept::seen_from(map, pose, landmark).expect("outside the beacon")
     }
 
     fn random_pose(rng: &mut StdRng, map: &FieldMap) -> Pose2 {
@@ -537,6 +627,7 @@ mod tests {
         let c = Locus::Circle {
             centre: Vec2::new(1.0, 1.0),
             radius: 0.5,
+            growth: SigmaGrowth::constant(0.1),
         };
         assert!((c.distance(Vec2::new(1.0, 2.0)) - 0.5).abs() < 1e-12);
         assert!((c.distance(Vec2::new(1.0, 1.0)) - 0.5).abs() < 1e-12);

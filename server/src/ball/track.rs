@@ -10,7 +10,6 @@
 //! and draws the velocities of new particles from it.
 
 use crate::ball::relations::Relation;
-use crate::particles::likelihood::robust_cost_z2;
 use locus_field::geometry::Vec2;
 use locus_field::motion::roll;
 use nalgebra::{Matrix2, Matrix4, SymmetricEigen, Vector4};
@@ -39,7 +38,7 @@ const INITIAL_SPEED_SIGMA: f64 = 1.0;
 /// The best point near `start` for one frame's relations and its information matrix
 /// (inverse covariance), from two Newton steps on the frame's robust cost.
 pub fn position_fix(relations: &[Relation], start: Vec2) -> (Vec2, Matrix2<f64>) {
-    let cost = |p: Vec2| -> f64 { relations.iter().map(|r| robust_cost_z2(r.z2(p))).sum() };
+    let cost = |p: Vec2| -> f64 { relations.iter().map(|r| r.cost(p)).sum() };
     let mut p = start;
     let mut info = Matrix2::identity() * PRIOR_INFO;
     for _ in 0..NEWTON_STEPS {
@@ -248,7 +247,7 @@ impl BallTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ball::relations::Locus;
+    use crate::ball::relations::{Locus, SigmaGrowth};
 
     fn point(p: Vec2, sigma: f64) -> Relation {
         Relation {
@@ -268,6 +267,7 @@ mod tests {
             locus: Locus::Circle {
                 centre: c,
                 radius: (truth - c).norm(),
+                growth: SigmaGrowth::constant(0.1),
             },
             sigma: 0.1,
             lateral_sigma: 0.1,

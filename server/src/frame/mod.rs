@@ -66,9 +66,29 @@ pub struct FlagPercept {
     pub left_bearing: f64,
     pub right_bearing: f64,
     pub distance: f64,
+    /// `distance` was derived from the angular width (the client sent none), so its σ
+    /// grows with the square of the distance.
+    pub width_derived: bool,
 }
 
 impl FlagPercept {
+    /// The exact percept of beacon `landmark` seen from `pose` with its distance derived
+    /// from the width, for tests and benchmarks (`None` from inside the beacon).
+    pub fn seen_from(
+        map: &locus_field::map::FieldMap,
+        pose: &locus_field::geometry::Pose2,
+        landmark: usize,
+    ) -> Option<Self> {
+        let v = locus_field::observation::flag_view(pose, &map.landmarks[landmark])?;
+        Some(Self {
+            landmark,
+            left_bearing: v.left_bearing,
+            right_bearing: v.right_bearing,
+            distance: v.distance,
+            width_derived: true,
+        })
+    }
+
     /// Bearing of the beacon's centre (mean of its edges).
     pub fn bearing(&self) -> f64 {
         locus_field::geometry::normalize_angle(

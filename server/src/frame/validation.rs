@@ -198,6 +198,7 @@ pub(crate) fn validate_frame(
             left_bearing: left,
             right_bearing: right,
             distance: d,
+            width_derived: f.distance.is_none(),
         });
     }
 

@@ -744,18 +744,7 @@ mod tests {
 
     fn exact_frame(map: &FieldMap, pose: &Pose2, sequence: u64, odometry: Odometry) -> Frame {
         let flags = (0..map.landmarks.len())
-            .map(|i| {
-                let l = &map.landmarks[i];
-                let r = pose.to_robot(l.pos());
-                let b = r.y.atan2(r.x);
-                let half = (l.radius / r.norm()).asin();
-                FlagPercept {
-                    landmark: i,
-                    left_bearing: normalize_angle(b + half),
-                    right_bearing: normalize_angle(b - half),
-                    distance: r.norm(),
-                }
-            })
+            .filter_map(|i| FlagPercept::seen_from(map, pose, i))
             .collect();
         let goals = (0..map.goals.len())
             .map(|g| GoalPercept {
