@@ -123,17 +123,70 @@ fn angle_error(c: f64, s: f64, rx: f64, ry: f64, r_norm: f64) -> f64 {
     if den <= 1e-12 { 1e6 } else { e }
 }
 
+/// What a percept says about the distance to its target, in the form whose noise does
+/// not depend on the hypothesis, so every particle is weighed with the σ its own
+/// predicted distance implies and no normalization is needed.
+#[derive(Debug, Clone, Copy)]
+enum DistanceCue {
+    None,
+    /// A distance with an absolute σ (the modeled ball: its σ is mostly the ball
+    /// model's own uncertainty): z = (r − d) / σ.
+    Absolute {
+        d: f64,
+        inv_sigma: f64,
+    },
+    /// A distance with a σ proportional to the distance (Table 1): the error of
+    /// ln(r / d) has σ = the relative σ whatever r is.
+    Relative {
+        d: f64,
+        inv_rel: f64,
+    },
+    /// A beacon sized by its angular width w: w = 2·asin(R / r) has the σ of two edges.
+    Width {
+        width: f64,
+        radius: f64,
+        inv_sigma_w: f64,
+    },
+}
+
+impl DistanceCue {
+    /// The normalized error of a hypothesis at distance `r`.
+    #[inline]
+    fn z(&self, r: f64) -> f64 {
+        match *self {
+            DistanceCue::None => 0.0,
+            DistanceCue::Absolute { d, inv_sigma } => (r - d) * inv_sigma,
+            DistanceCue::Relative { d, inv_rel } => {
+                // ln(r/d) = 2·atanh(u), u = (r − d)/(r + d); within the outlier gate
+                // (|u| < 0.3) the series to u⁵ is good to 1e-4.
+                let u = (r - d) / (r + d).max(1e-9);
+                let u2 = u * u;
+                2.0 * u * (1.0 + u2 * (1.0 / 3.0 + u2 * 0.2)) * inv_rel
+            }
+            DistanceCue::Width {
+                width,
+                radius,
+                inv_sigma_w,
+            } => {
+                // 2·asin(q), q = R/r ≤ 0.2 here: the series to q³ is good to 1e-5 rad.
+                let q = radius / r.max(radius);
+                (2.0 * q * (1.0 + q * q / 6.0) - width) * inv_sigma_w
+            }
+        }
+    }
+}
+
 /// One observation in a form that is cheap to evaluate for every particle.
 #[derive(Debug, Clone, Copy)]
 enum Observation {
-    /// Bearing (as a unit direction in the robot frame) to a field point, and optionally
-    /// a measured distance with its σ.
+    /// Bearing (as a unit direction in the robot frame) to a field point, and what the
+    /// percept says about its distance.
     Point {
         target: Vec2,
         cos_b: f64,
         sin_b: f64,
         sigma_b: f64,
-        distance: Option<(f64, f64)>,
+        distance: DistanceCue,
     },
     /// The inscribed angle γ between two posts (left − right bearing).
     Inscribed {
@@ -305,7 +358,18 @@ impl Mcl {
                 sin_b: b.sin(),
                 // The centre bearing is the mean of two edges.
                 sigma_b: sm.flag.angle_sigma_rad / std::f64::consts::SQRT_2,
-                distance: Some((f.distance, sm.flag.distance_sigma(f.distance))),
+                distance: if f.width_derived {
+                    DistanceCue::Width {
+                        width: normalize_angle(f.left_bearing - f.right_bearing),
+                        radius: map.landmarks[f.landmark].radius,
+                        inv_sigma_w: 1.0 / (std::f64::consts::SQRT_2 * sm.edge_sigma()),
+                    }
+                } else {
+                    DistanceCue::Relative {
+                        d: f.distance,
+                        inv_rel: sm.flag.reference_distance_m / sm.flag.distance_sigma_m,
+                    }
+                },
             });
         }
         for g in &frame.goals {
@@ -320,7 +384,7 @@ impl Mcl {
                         cos_b: b.cos(),
                         sin_b: b.sin(),
                         sigma_b: sm.goal.angle_sigma_rad,
-                        distance: None,
+                        distance: DistanceCue::None,
                     });
                 }
             }
@@ -353,7 +417,10 @@ impl Mcl {
                 cos_b: percept.bearing.cos(),
                 sin_b: percept.bearing.sin(),
                 sigma_b: sb,
-                distance: Some((d, sd)),
+                distance: DistanceCue::Absolute {
+                    d,
+                    inv_sigma: 1.0 / sd,
+                },
             });
         }
     }
@@ -379,14 +446,13 @@ impl Mcl {
                     sigma_b,
                     distance,
                 } => {
-                    // Without a distance, inv_d = 0 makes its term vanish.
-                    let (d, inv_d) = distance.map_or((0.0, 0.0), |(d, sd)| (d, 1.0 / sd));
+                    // The cue's kind is fixed for the loop (unswitched by the compiler).
                     for (lw, (x, y, c, s)) in out.iter_mut().zip(particles()) {
                         let (fx, fy) = (target.x - x, target.y - y);
                         let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
                         let r = (rx * rx + ry * ry).sqrt();
                         let za = angle_error(cos_b, sin_b, rx, ry, r) / sigma_b;
-                        let zd = (r - d) * inv_d;
+                        let zd = distance.z(r);
                         *lw -= robust_cost_z2(za * za) + robust_cost_z2(zd * zd);
                     }
                 }
