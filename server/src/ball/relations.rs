@@ -368,8 +368,11 @@ pub fn goal_ball_relation(
             .push(on_carpet(carpet, p, 0.3) && on_carpet(carpet, b, 0.3));
     }
     // Along the view ray: Table 1's σ of the ball–goal relation (fixed, like the flag
-    // relation's, so that it does not depend on this image's noisy ball distance).
-    // Across it: the ball–post angle error at the ball's distance.
+    // relation's was). The ball distance's σ alone (smaller at short range) leaves out
+    // how far the robot's place on the arc is off, and measured worse in Experiment B
+    // (dominant mode within 15 cm in 16 of seeds 1–20 instead of 19): the goal locus's
+    // σ is not yet propagated from the post bearings. Across it: the ball–post angle
+    // error at the ball's distance.
     let along = sensors.goal_ball.distance_sigma_m;
     let across = (ball.distance * sensors.goal_ball.angle_sigma_rad).max(MIN_LATERAL_SIGMA);
     let along = along.max(MIN_DISTANCE_SIGMA);
@@ -394,7 +397,7 @@ pub fn own_ball_relation(
         ball.distance * ball.bearing.cos(),
         ball.distance * ball.bearing.sin(),
     ));
-    let radial = sensors.ball.distance_sigma(ball.distance);
+    let radial = sensors.ball_distance_sigma(ball.distance);
     let lateral = ball.distance * sensors.ball.angle_sigma_rad.hypot(sigma_theta);
     let sigma = (radial.max(lateral)).hypot(sigma_xy);
     Relation {

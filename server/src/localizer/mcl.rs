@@ -410,7 +410,7 @@ impl Mcl {
         {
             let sigma_ball = largest_eigenvalue(&ball.covariance).max(0.0).sqrt();
             let d = percept.distance;
-            let sd = sm.ball.distance_sigma(d).hypot(sigma_ball);
+            let sd = sm.ball_distance_sigma(d).hypot(sigma_ball);
             let sb = sm.ball.angle_sigma_rad.hypot(sigma_ball / d.max(0.1));
             self.observations.push(Observation::Point {
                 target: ball.position,
