@@ -15,6 +15,7 @@ use crate::particles::likelihood::robust_cost_z2;
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use locus_field::map::FieldMap;
 use locus_field::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
+use wide::f32x8;
 
 /// Vertices sampled along the goal+ball locus. The chord error at this density is far
 /// below the relation's σ (a few mm on a 4-legged field).
@@ -152,8 +153,22 @@ impl Relation {
                 growth,
             } => {
                 let measured = growth.variance_at_measured();
-                for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
-                    *lw -= circle_cost(*centre, *radius, growth, measured, Vec2::new(x, y));
+                let inv_measured = 1.0 / measured;
+                // Eight particles at a time: the Gaussian part in f64, the normalization
+                // ln(σ²/σ²_measured) with `wide`'s f32 vector log (its 1e-7 relative
+                // error is nothing to a weight), one libm call per particle otherwise.
+                for ((lw8, x8), y8) in log_w.chunks_mut(8).zip(xs.chunks(8)).zip(ys.chunks(8)) {
+                    let mut ratio = [1.0f32; 8];
+                    for (((lw, &x), &y), r) in lw8.iter_mut().zip(x8).zip(y8).zip(&mut ratio) {
+                        let d = (Vec2::new(x, y) - centre).norm();
+                        let var = growth.variance(d, *radius);
+                        *lw -= robust_cost_z2((d - radius) * (d - radius) / var);
+                        *r = (var * inv_measured) as f32;
+                    }
+                    let ln = f32x8::new(ratio).ln().to_array();
+                    for (lw, &l) in lw8.iter_mut().zip(&ln) {
+                        *lw -= 0.5 * f64::from(l);
+                    }
                 }
             }
             Locus::Point(_) => {
@@ -635,5 +650,57 @@ mod tests {
         assert!((c.distance(Vec2::new(1.0, 2.0)) - 0.5).abs() < 1e-12);
         assert!((c.distance(Vec2::new(1.0, 1.0)) - 0.5).abs() < 1e-12);
         assert!((Locus::Point(Vec2::zeros()).distance(Vec2::new(3.0, 4.0)) - 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_far_beacon_gives_a_wider_relation_than_a_near_one() {
+        // The same ball–beacon geometry seen from 1.5 m and from 3.9 m: with the
+        // distance derived from the width, σ of d_bf grows about with d².
+        let map = four_legged_2005();
+        let beacon = map.landmarks[0].pos();
+        let sm = SensorModel::default();
+        let sigma_at = |range: f64| {
+            let pose = Pose2::new(beacon.x, beacon.y - range, std::f64::consts::FRAC_PI_2);
+            let ball = Vec2::new(beacon.x + 0.4, beacon.y - 0.5);
+            let rel = flag_ball_relation(
+                &map,
+                &exact_flag(&map, &pose, 0),
+                &exact_ball(&pose, ball),
+                &sm,
+            );
+            let Locus::Circle { radius, .. } = rel.locus else {
+                panic!("a flag relation is a circle")
+            };
+            assert!((radius - (ball - beacon).norm()).abs() < 1e-9);
+            rel.sigma
+        };
+        let (near, far) = (sigma_at(1.5), sigma_at(3.9));
+        assert!(far > 3.0 * near, "σ near {near:.3} m, far {far:.3} m");
+    }
+
+    #[test]
+    fn circle_costs_for_a_particle_set_match_single_points() {
+        let map = four_legged_2005();
+        let pose = Pose2::new(-1.0, -1.2, 1.2);
+        let rel = flag_ball_relation(
+            &map,
+            &exact_flag(&map, &pose, 1),
+            &exact_ball(&pose, Vec2::new(0.2, 0.4)),
+            &SensorModel::default(),
+        );
+        let mut rng = StdRng::seed_from_u64(5);
+        let n = 203;
+        let xs: Vec<f64> = (0..n).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let ys: Vec<f64> = (0..n).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let mut log_w = vec![0.0; n];
+        rel.subtract_costs(&xs, &ys, &mut log_w);
+        for i in 0..n {
+            let single = rel.cost(Vec2::new(xs[i], ys[i]));
+            assert!(
+                (log_w[i] + single).abs() < 1e-5,
+                "{} vs {single}",
+                -log_w[i]
+            );
+        }
     }
 }
