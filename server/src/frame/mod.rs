@@ -51,6 +51,8 @@ pub struct GoalSightingInput {
 pub struct FrameInput {
     pub sequence: u64,
     pub capture_time_us: u64,
+    /// The robot software's run (0: not given); a change is a reboot.
+    pub boot_id: u64,
     pub odometry: Odometry,
     pub ball: Option<BallPercept>,
     pub flags: Vec<FlagPerceptInput>,

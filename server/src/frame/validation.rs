@@ -99,45 +99,101 @@ fn distance(field: impl Fn() -> String, value: f64) -> Result<f64, FrameError> {
 }
 
 /// Checks a frame against the map and the per-frame percept limit.
-/// Where a robot's frames stand: the sequence and capture time of its last accepted
-/// frame (`None` before its first).
+/// Where a robot's frames stand: the sequence, capture time and boot id of its last
+/// accepted frame (`None` before its first, and after a reset).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub(crate) struct FrameOrder {
     pub last_sequence: Option<u64>,
     pub last_capture_time_us: Option<u64>,
+    pub last_boot_id: u64,
+}
+
+/// Largest step of the sequence from one frame to the next.
+pub const MAX_SEQUENCE_STEP: u64 = 1_000_000;
+/// Largest step ahead of the capture time from one frame to the next, µs (1 h).
+pub const MAX_CAPTURE_STEP_US: u64 = 3_600_000_000;
+/// A capture time further back than this is a reset of the robot's clock, µs (60 s).
+pub const CLOCK_RESET_US: u64 = 60_000_000;
+
+/// How a frame continues the robot's frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Continuity {
+    /// The robot's first frame, or the next one in order.
+    InOrder,
+    /// A new boot id, or sequence 1 again after later ones: ordering restarts here.
+    Reboot,
+    /// The capture time jumped back by more than `CLOCK_RESET_US`.
+    ClockReset,
+}
+
+impl FrameOrder {
+    /// How `input` continues these frames, or why it cannot (the rules of the proto's
+    /// `Frame.sequence`, `capture_time_us` and `boot_id`).
+    fn continuity(&self, input: &FrameInput) -> Result<Continuity, FrameError> {
+        let (Some(last_seq), Some(last_time)) = (self.last_sequence, self.last_capture_time_us)
+        else {
+            return Ok(Continuity::InOrder);
+        };
+        let new_boot = input.boot_id != 0 && input.boot_id != self.last_boot_id;
+        if new_boot || (input.sequence == 1 && last_seq > 1) {
+            return Ok(Continuity::Reboot);
+        }
+        let invalid = |field: &str, reason: String| FrameError::Invalid {
+            field: field.into(),
+            reason,
+        };
+        if input.sequence <= last_seq {
+            return Err(invalid(
+                "sequence",
+                format!(
+                    "{} is not after the robot's last sequence {last_seq}",
+                    input.sequence
+                ),
+            ));
+        }
+        if input.sequence - last_seq > MAX_SEQUENCE_STEP {
+            return Err(invalid(
+                "sequence",
+                format!(
+                    "{} is more than {MAX_SEQUENCE_STEP} after the robot's last sequence {last_seq}",
+                    input.sequence
+                ),
+            ));
+        }
+        let t = input.capture_time_us;
+        if t < last_time {
+            if last_time - t > CLOCK_RESET_US {
+                return Ok(Continuity::ClockReset);
+            }
+            return Err(invalid(
+                "capture_time_us",
+                format!("{t} is before the robot's previous frame ({last_time})"),
+            ));
+        }
+        if t - last_time > MAX_CAPTURE_STEP_US {
+            return Err(invalid(
+                "capture_time_us",
+                format!(
+                    "{t} is more than {} s after the robot's previous frame ({last_time})",
+                    MAX_CAPTURE_STEP_US / 1_000_000
+                ),
+            ));
+        }
+        Ok(Continuity::InOrder)
+    }
 }
 
 /// The one entry point for an incoming frame: its order against the robot's last
-/// frame, its size, every number and every id. `Ok` is a frame every filter can use.
+/// frame, its size, every number and every id. `Ok` is a frame every filter can use,
+/// with how it continues the robot's frames.
 pub(crate) fn validate_frame(
     input: &FrameInput,
     order: FrameOrder,
     map: &FieldMap,
     max_percepts: usize,
     receive_time_us: u64,
-) -> Result<Frame, FrameError> {
-    if let Some(last) = order.last_sequence
-        && input.sequence <= last
-    {
-        return Err(FrameError::Invalid {
-            field: "sequence".into(),
-            reason: format!(
-                "{} is not after the robot's last sequence {last}",
-                input.sequence
-            ),
-        });
-    }
-    if let Some(last) = order.last_capture_time_us
-        && input.capture_time_us < last
-    {
-        return Err(FrameError::Invalid {
-            field: "capture_time_us".into(),
-            reason: format!(
-                "{} is before the robot's previous frame ({last})",
-                input.capture_time_us
-            ),
-        });
-    }
+) -> Result<(Frame, Continuity), FrameError> {
+    let continuity = order.continuity(input)?;
     let count = input.flags.len()
         + input.goals.len()
         + input.border_lines.len()
@@ -275,7 +331,7 @@ pub(crate) fn validate_frame(
         None => None,
     };
 
-    Ok(Frame {
+    let frame = Frame {
         sequence: input.sequence,
         capture_time_us: input.capture_time_us,
         receive_time_us,
@@ -285,7 +341,8 @@ pub(crate) fn validate_frame(
         goals,
         border_lines: input.border_lines.clone(),
         goal_sighting,
-    })
+    };
+    Ok((frame, continuity))
 }
 
 #[cfg(test)]
@@ -319,7 +376,7 @@ mod tests {
     #[test]
     fn valid_frame_resolves_ids_and_derives_flag_distance() {
         let map = four_legged_2005();
-        let f = validate_frame(&frame(), FrameOrder::default(), &map, 16, 0).expect("valid");
+        let (f, _) = validate_frame(&frame(), FrameOrder::default(), &map, 16, 0).expect("valid");
         assert_eq!(f.flags[0].landmark, 1);
         let expected = 0.05 / (0.025f64).sin();
         assert!((f.flags[0].distance - expected).abs() < 1e-12);
@@ -390,25 +447,48 @@ mod tests {
     }
 
     #[test]
-    fn frames_out_of_order_are_rejected_naming_the_field() {
+    fn frame_order_rules_refuse_without_locking_out() {
         let map = four_legged_2005();
-        let mut f = frame();
-        f.sequence = 7;
-        f.capture_time_us = 1_000;
         let order = FrameOrder {
             last_sequence: Some(7),
-            last_capture_time_us: Some(900),
+            last_capture_time_us: Some(100_000_000),
+            last_boot_id: 42,
         };
-        let e = validate_frame(&f, order, &map, 16, 0).unwrap_err();
+        let check = |sequence: u64, capture_time_us: u64, boot_id: u64| {
+            let mut f = frame();
+            (f.sequence, f.capture_time_us, f.boot_id) = (sequence, capture_time_us, boot_id);
+            validate_frame(&f, order, &map, 16, 0).map(|(_, c)| c)
+        };
+        assert_eq!(check(8, 100_000_000, 42), Ok(Continuity::InOrder));
+        assert_eq!(check(8, 100_000_000, 0), Ok(Continuity::InOrder));
+        let e = check(7, 100_000_001, 42).unwrap_err();
         assert_eq!(
             e.to_string(),
             "sequence: 7 is not after the robot's last sequence 7"
         );
-        f.sequence = 8;
-        f.capture_time_us = 899;
-        let e = validate_frame(&f, order, &map, 16, 0).unwrap_err();
-        assert_eq!(e.field(), "capture_time_us");
-        f.capture_time_us = 900;
-        assert!(validate_frame(&f, order, &map, 16, 0).is_ok());
+        // Far ahead is refused (and so never becomes the reference).
+        assert_eq!(
+            check(u64::MAX, 100_000_000, 42).unwrap_err().field(),
+            "sequence"
+        );
+        assert_eq!(
+            check(8, 100_000_000 + 3_600_000_001, 42)
+                .unwrap_err()
+                .field(),
+            "capture_time_us"
+        );
+        // A little back is a late frame; far back is a clock reset.
+        assert_eq!(
+            check(8, 99_000_000, 42).unwrap_err().field(),
+            "capture_time_us"
+        );
+        assert_eq!(check(8, 1_000, 42), Ok(Continuity::ClockReset));
+        // A new boot id, or sequence 1 again, is a reboot whatever the times.
+        assert_eq!(check(1, 5, 43), Ok(Continuity::Reboot));
+        assert_eq!(check(3, 5, 43), Ok(Continuity::Reboot));
+        assert_eq!(check(1, 5, 0), Ok(Continuity::Reboot));
+        // Before the first frame (or after a reset) anything in range goes.
+        let f = frame();
+        assert!(validate_frame(&f, FrameOrder::default(), &map, 16, 0).is_ok());
     }
 }

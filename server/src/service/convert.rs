@@ -87,6 +87,7 @@ pub fn frame_from_proto(f: &pb::Frame) -> Result<FrameInput, LocusError> {
     Ok(FrameInput {
         sequence: f.sequence,
         capture_time_us: f.capture_time_us,
+        boot_id: f.boot_id,
         odometry,
         ball: f.ball.map(|b| BallPercept {
             bearing: b.bearing,

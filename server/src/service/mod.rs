@@ -97,7 +97,64 @@ fn apply_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, 
                 pose: Some(pose_estimate(pose)),
             })
             .collect(),
+        rejected: None,
     })
+}
+
+/// Metadata with which a StreamFrames client asks for refused frames to be answered
+/// with a `rejected` Estimate instead of ending the stream.
+pub const INVALID_FRAMES_HEADER: &str = "locus-invalid-frames";
+
+/// What a frame stream does with a frame the server refuses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum OnInvalidFrame {
+    /// End the stream with the frame's status (the default).
+    End,
+    /// Answer with a `rejected` Estimate and go on.
+    Answer,
+}
+
+impl OnInvalidFrame {
+    fn from_metadata(metadata: &tonic::metadata::MetadataMap) -> Result<Self, Status> {
+        match metadata.get(INVALID_FRAMES_HEADER).map(|v| v.to_str()) {
+            None => Ok(Self::End),
+            Some(Ok("end")) => Ok(Self::End),
+            Some(Ok("answer")) => Ok(Self::Answer),
+            Some(_) => Err(Status::invalid_argument(format!(
+                "{INVALID_FRAMES_HEADER}: must be 'end' or 'answer'"
+            ))),
+        }
+    }
+}
+
+/// The Estimate that answers a refused frame on a stream that goes on.
+fn rejection(frame: &pb::Frame, status: &Status) -> pb::Estimate {
+    pb::Estimate {
+        field_id: frame.field_id.clone(),
+        robot_id: frame.robot_id.clone(),
+        sequence: frame.sequence,
+        rejected: Some(pb::FrameRejection {
+            code: status.code() as i32,
+            message: status.message().to_string(),
+        }),
+        ..Default::default()
+    }
+}
+
+/// The status that ends a stream whose next frame could not be read: the client's
+/// own cancellation passes through; a frame that could not be decoded is
+/// INVALID_ARGUMENT, one over the size limit RESOURCE_EXHAUSTED — never OK.
+fn unreadable_frame(status: &Status) -> Option<Status> {
+    match status.code() {
+        tonic::Code::Cancelled | tonic::Code::Unavailable => None,
+        tonic::Code::OutOfRange | tonic::Code::ResourceExhausted => Some(
+            Status::resource_exhausted(format!("frame: too large ({})", status.message())),
+        ),
+        _ => Some(Status::invalid_argument(format!(
+            "frame: could not be decoded ({})",
+            status.message()
+        ))),
+    }
 }
 
 type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
@@ -241,6 +298,7 @@ impl Localization for LocalizationService {
         &self,
         request: Request<Streaming<pb::Frame>>,
     ) -> Result<Response<Self::StreamFramesStream>, Status> {
+        let on_invalid = OnInvalidFrame::from_metadata(request.metadata())?;
         let mut inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(STREAM_BUFFER);
         let registry = self.registry.clone();
@@ -257,7 +315,10 @@ impl Localization for LocalizationService {
                     Ok(Some(frame)) => frame,
                     Ok(None) => break,
                     Err(status) => {
-                        debug!(%status, "frame stream ended by the client");
+                        debug!(%status, "frame stream ended: its next frame could not be read");
+                        if let Some(end) = unreadable_frame(&status) {
+                            let _ = tx.send(Err(end)).await;
+                        }
                         break;
                     }
                 };
@@ -289,8 +350,14 @@ impl Localization for LocalizationService {
                         }
                     }
                 };
-                let failed = result.is_err();
-                if tx.send(result).await.is_err() || failed {
+                let (result, end) = match result {
+                    Err(status) if on_invalid == OnInvalidFrame::Answer => {
+                        (Ok(rejection(&frame, &status)), false)
+                    }
+                    Err(status) => (Err(status), true),
+                    ok => (ok, false),
+                };
+                if tx.send(result).await.is_err() || end {
                     break;
                 }
             }

@@ -14,7 +14,7 @@ use crate::ball::merge::field_points;
 use crate::error::LocusError;
 use crate::estimate::{BallEstimate, PoseEstimate};
 use crate::frame::FrameInput;
-use crate::frame::validation::validate_frame;
+use crate::frame::validation::{Continuity, FrameOrder, validate_frame};
 use crate::localizer::{FrameContext, PoseWithSigma, RobotSetup, make_localizer};
 use locus_field::geometry::Vec2;
 use locus_field::ids::check_id;
@@ -23,6 +23,7 @@ use robot::{RobotSession, RobotSnapshot, validate_pose};
 use settings::{SessionSettings, seed_for};
 use std::collections::BTreeMap;
 use std::sync::Arc;
+use tracing::debug;
 
 /// The answer to one frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -130,6 +131,8 @@ impl FieldSession {
         }
         let robot = self.robot_mut(robot_id)?;
         robot.localizer.reset(pose);
+        // The robot may restart its sequence and clock after a reset.
+        robot.order = FrameOrder::default();
         Ok(robot.snapshot(robot_id, 0))
     }
 
@@ -155,13 +158,21 @@ impl FieldSession {
             .get_mut(robot_id)
             .ok_or_else(|| robot_not_found(robot_id))?;
         // 1. The frame is checked against the robot's order and the map.
-        let frame = validate_frame(
+        let (frame, continuity) = validate_frame(
             input,
-            robot.order(),
+            robot.order,
             map,
             self.settings.max_percepts_per_frame,
             receive_time_us,
         )?;
+        if continuity != Continuity::InOrder {
+            debug!(
+                robot_id,
+                ?continuity,
+                sequence = frame.sequence,
+                "frame ordering restarts"
+            );
+        }
 
         // 2. The robot's localizer moves by the odometry and takes the percepts.
         let sm = &self.settings.sensor_model;
@@ -171,9 +182,7 @@ impl FieldSession {
             ball: self.ball.estimate(),
         };
         robot.localizer.apply(&frame, &ctx);
-        robot.frames += 1;
-        robot.last_sequence = Some(frame.sequence);
-        robot.last_capture_time_us = frame.capture_time_us;
+        robot.accepted(frame.sequence, frame.capture_time_us, input.boot_id);
         robot.ego_ball.predict(&frame.odometry);
         if let Some(b) = &frame.ball {
             robot.ego_ball.update(b, sm);

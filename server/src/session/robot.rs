@@ -17,6 +17,8 @@ pub(crate) struct RobotSession {
     pub frames: u64,
     pub last_sequence: Option<u64>,
     pub last_capture_time_us: u64,
+    /// What the next frame is ordered against (cleared by ResetRobot).
+    pub order: FrameOrder,
     /// The robot's egocentric ball, for BELIEF_MERGE.
     pub ego_ball: EgoBall,
 }
@@ -44,15 +46,24 @@ impl RobotSession {
             frames: 0,
             last_sequence: None,
             last_capture_time_us: 0,
+            order: FrameOrder::default(),
         }
     }
 
-    /// Where the robot's frame order stands, for validating its next frame.
-    pub fn order(&self) -> FrameOrder {
-        FrameOrder {
-            last_sequence: self.last_sequence,
-            last_capture_time_us: (self.frames > 0).then_some(self.last_capture_time_us),
-        }
+    /// Records an accepted frame: it is what the next one is ordered against.
+    pub fn accepted(&mut self, sequence: u64, capture_time_us: u64, boot_id: u64) {
+        self.frames += 1;
+        self.last_sequence = Some(sequence);
+        self.last_capture_time_us = capture_time_us;
+        self.order = FrameOrder {
+            last_sequence: Some(sequence),
+            last_capture_time_us: Some(capture_time_us),
+            last_boot_id: if boot_id != 0 {
+                boot_id
+            } else {
+                self.order.last_boot_id
+            },
+        };
     }
 
     /// The robot with up to `particles` particles of its belief.
