@@ -25,20 +25,144 @@ const FRAME_BUFFER: usize = 64;
 pub enum ClientError {
     #[error("invalid server URL '{url}': {reason}")]
     Url { url: String, reason: String },
-    #[error("cannot connect to {url}: {source}")]
+    /// An `https://` URL: this build of the client has no TLS support.
+    #[error(
+        "'{url}' asks for TLS (https://), which this build of locus does not support; \
+         use http://HOST:PORT for a plaintext server"
+    )]
+    TlsUnsupported { url: String },
+    /// The causes are part of the message (repeats dropped), so `error` is not
+    /// reported as a source a second time.
+    #[error("cannot connect to {url}: {}", connect_cause(.error))]
     Connect {
         url: String,
-        #[source]
-        source: tonic::transport::Error,
+        /// `host:port` of the URL, for hints.
+        authority: String,
+        error: tonic::transport::Error,
     },
     #[error("timed out after {timeout:?} connecting to {url}")]
-    ConnectTimeout { url: String, timeout: Duration },
+    ConnectTimeout {
+        url: String,
+        authority: String,
+        timeout: Duration,
+    },
     #[error("the frame stream is closed")]
     StreamClosed,
     #[error("{0}")]
     Invalid(String),
-    #[error(transparent)]
-    Status(#[from] tonic::Status),
+    /// A status from the server, shown as `NOT_FOUND: message`.
+    #[error("{}", status_line(.0))]
+    Status(tonic::Status),
+}
+
+impl From<tonic::Status> for ClientError {
+    fn from(s: tonic::Status) -> Self {
+        ClientError::Status(s)
+    }
+}
+
+impl ClientError {
+    /// True when the server could not be reached (no connection, a timeout, or a
+    /// status of UNAVAILABLE), as opposed to a server that answered with a refusal.
+    pub fn is_connection_failure(&self) -> bool {
+        match self {
+            ClientError::Connect { .. } | ClientError::ConnectTimeout { .. } => true,
+            ClientError::Status(s) => s.code() == tonic::Code::Unavailable,
+            _ => false,
+        }
+    }
+
+    /// True for a URL the client cannot use as given (a usage error).
+    pub fn is_usage(&self) -> bool {
+        matches!(
+            self,
+            ClientError::Url { .. } | ClientError::TlsUnsupported { .. }
+        )
+    }
+
+    /// A hint for the user where one helps.
+    pub fn hint(&self) -> Option<String> {
+        match self {
+            ClientError::Connect { authority, .. }
+            | ClientError::ConnectTimeout { authority, .. } => Some(format!(
+                "is locus-server running on {authority}? (start it with `locus-server --listen {authority}`)"
+            )),
+            _ => None,
+        }
+    }
+}
+
+/// The gRPC name of a status code, as in the .proto docs and grpcurl (`NOT_FOUND`).
+pub fn code_name(code: tonic::Code) -> &'static str {
+    use tonic::Code::*;
+    match code {
+        Ok => "OK",
+        Cancelled => "CANCELLED",
+        Unknown => "UNKNOWN",
+        InvalidArgument => "INVALID_ARGUMENT",
+        DeadlineExceeded => "DEADLINE_EXCEEDED",
+        NotFound => "NOT_FOUND",
+        AlreadyExists => "ALREADY_EXISTS",
+        PermissionDenied => "PERMISSION_DENIED",
+        ResourceExhausted => "RESOURCE_EXHAUSTED",
+        FailedPrecondition => "FAILED_PRECONDITION",
+        Aborted => "ABORTED",
+        OutOfRange => "OUT_OF_RANGE",
+        Unimplemented => "UNIMPLEMENTED",
+        Internal => "INTERNAL",
+        Unavailable => "UNAVAILABLE",
+        DataLoss => "DATA_LOSS",
+        Unauthenticated => "UNAUTHENTICATED",
+    }
+}
+
+/// `NOT_FOUND: field_id: no field 'nowhere'`.
+pub fn status_line(s: &tonic::Status) -> String {
+    if s.message().is_empty() {
+        code_name(s.code()).to_string()
+    } else {
+        format!("{}: {}", code_name(s.code()), s.message())
+    }
+}
+
+/// The innermost causes of a transport error, repeats dropped ("tcp connect error:
+/// Connection refused (os error 111)"), without tonic's generic "transport error".
+fn connect_cause(e: &tonic::transport::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(err) = cur {
+        let msg = err.to_string();
+        if msg != "transport error" && !parts.contains(&msg) {
+            parts.push(msg);
+        }
+        cur = err.source();
+    }
+    if parts.is_empty() {
+        "transport error".into()
+    } else {
+        parts.join(": ")
+    }
+}
+
+/// The URL the client connects to: `host:port` without a scheme is taken as
+/// `http://host:port`; `https://` is refused (no TLS in this build) rather than
+/// silently spoken in plaintext.
+pub fn normalize_url(url: &str) -> Result<String, ClientError> {
+    let url = url.trim();
+    let full = if url.contains("://") {
+        url.to_string()
+    } else {
+        format!("http://{url}")
+    };
+    let scheme = full.split("://").next().unwrap_or("").to_ascii_lowercase();
+    match scheme.as_str() {
+        "http" => Ok(full),
+        "https" => Err(ClientError::TlsUnsupported { url: url.into() }),
+        other => Err(ClientError::Url {
+            url: url.into(),
+            reason: format!("unknown scheme '{other}' (use http://HOST:PORT or HOST:PORT)"),
+        }),
+    }
 }
 
 /// A robot to register.
@@ -60,24 +184,30 @@ pub struct LocusClient {
 }
 
 impl LocusClient {
-    /// Connects to `url` (e.g. `http://127.0.0.1:50051`), giving up after `timeout`.
+    /// Connects to `url` (e.g. `http://127.0.0.1:50051`, or `127.0.0.1:50051`: no
+    /// scheme means `http://`), giving up after `timeout`.
     pub async fn connect(url: &str, timeout: Duration) -> Result<Self, ClientError> {
-        let endpoint = Endpoint::from_shared(url.to_string())
-            .map_err(|e| ClientError::Url {
-                url: url.to_string(),
-                reason: e.to_string(),
-            })?
-            .connect_timeout(timeout)
-            .tcp_nodelay(true);
+        let full = normalize_url(url)?;
+        let endpoint = Endpoint::from_shared(full.clone()).map_err(|e| ClientError::Url {
+            url: url.to_string(),
+            reason: e.to_string(),
+        })?;
+        let authority = endpoint
+            .uri()
+            .authority()
+            .map_or_else(|| full.clone(), |a| a.to_string());
+        let endpoint = endpoint.connect_timeout(timeout).tcp_nodelay(true);
         let channel = tokio::time::timeout(timeout, endpoint.connect())
             .await
             .map_err(|_| ClientError::ConnectTimeout {
-                url: url.to_string(),
+                url: full.clone(),
+                authority: authority.clone(),
                 timeout,
             })?
-            .map_err(|source| ClientError::Connect {
-                url: url.to_string(),
-                source,
+            .map_err(|error| ClientError::Connect {
+                url: full.clone(),
+                authority,
+                error,
             })?;
         Ok(Self::from_channel(channel))
     }

@@ -24,6 +24,8 @@ pub struct LoadConfig {
     /// HTTP/2 connections the robots' streams are spread over.
     pub connections: usize,
     pub field_prefix: String,
+    /// How long to wait for each connection.
+    pub connect_timeout: Duration,
 }
 
 /// What was measured.
@@ -42,6 +44,7 @@ pub struct LoadReport {
 
 /// Accepts only loopback hosts (127.0.0.0/8, ::1, localhost).
 pub fn check_loopback(url: &str) -> anyhow::Result<()> {
+    let url = crate::normalize_url(url)?;
     let uri: tonic::transport::Uri = url.parse().context("parsing --server")?;
     let host = uri.host().unwrap_or("");
     let host = host.trim_start_matches('[').trim_end_matches(']');
@@ -141,7 +144,7 @@ pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
     if !(cfg.rate_hz.is_finite() && (0.01..=10_000.0).contains(&cfg.rate_hz)) {
         bail!("--rate must be in [0.01, 10000] frames per second per robot");
     }
-    let timeout = Duration::from_secs(5);
+    let timeout = cfg.connect_timeout;
     let mut clients = Vec::new();
     for _ in 0..cfg.connections.max(1) {
         clients.push(LocusClient::connect(&cfg.server, timeout).await?);

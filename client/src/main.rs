@@ -1,105 +1,173 @@
 //! `locus`: the command-line client of the Locus server.
 
-use anyhow::Context;
-use clap::{Parser, Subcommand, ValueEnum};
-use locus_client::LocusClient;
+use clap::builder::PossibleValuesParser;
+use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use locus_client::load::{LoadConfig, run_load};
 use std::path::PathBuf;
-use std::time::Duration;
+use std::process::ExitCode;
 
-/// How a new field fuses the ball (the server config's `ball_fusion` spellings).
+/// How a new field fuses the ball (the server config's `ball_fusion` spellings; the
+/// proto's names are accepted too).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum BallFusion {
     /// Sensor fusion of ball–landmark relations from every robot (the paper's method).
+    #[value(
+        alias = "PERCEPT_RELATIONS",
+        alias = "BALL_FUSION_MODE_PERCEPT_RELATIONS"
+    )]
     PerceptRelations,
     /// The paper's baseline: the robots' field-frame ball beliefs merged.
+    #[value(alias = "BELIEF_MERGE", alias = "BALL_FUSION_MODE_BELIEF_MERGE")]
     BeliefMerge,
 }
 
 mod commands;
 
+use commands::{ServerArgs, UsageError, seconds};
+
+const EXIT_CODES: &str = "\
+Exit status:
+  0  success
+  1  any other failure (a file that cannot be read or written, ...)
+  2  usage error: an unknown flag, a bad value, a server URL that cannot be used
+  3  the server refused the request (a gRPC status: NOT_FOUND, ALREADY_EXISTS, ...)
+  4  no connection to the server (nothing listening, timeout, UNAVAILABLE)";
+
 /// Command-line client of the Locus localization server.
+///
+/// Commands that talk to a server take --server URL (default http://127.0.0.1:50051;
+/// HOST:PORT without a scheme means http://) and --connect-timeout SECONDS.
 #[derive(Debug, Parser)]
-#[command(name = "locus", version)]
+#[command(name = "locus", version, after_help = EXIT_CODES)]
 struct Cli {
-    /// Server URL.
-    #[arg(long, global = true, default_value = "http://127.0.0.1:50051")]
-    server: String,
-
-    /// Seconds to wait for the connection.
-    #[arg(long, global = true, default_value_t = 5.0)]
-    connect_timeout: f64,
-
     #[command(subcommand)]
     command: Command,
 }
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// List the server's fields.
-    Fields,
-    /// Show one field's map: beacons, goals, walls.
+    /// List the server's fields: id, preset, ball fusion, robots, landmarks, goals,
+    /// walls.
+    Fields {
+        #[command(flatten)]
+        server: ServerArgs,
+        /// Print a JSON array, one object per field, instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Show one field's map: beacons, goal posts and wall ends (m, field frame).
     Field {
         /// Field id.
-        #[arg(default_value = "default")]
+        #[arg(default_value = "default", value_name = "FIELD_ID")]
         field_id: String,
+        #[command(flatten)]
+        server: ServerArgs,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
     },
-    /// Create a field from a preset (four-legged-2005, middle-size-2001).
+    /// Create a field from a preset.
     CreateField {
+        /// Id of the new field (must not exist yet: ALREADY_EXISTS).
+        #[arg(value_name = "FIELD_ID")]
         field_id: String,
-        #[arg(long, default_value = "four-legged-2005")]
+        /// Map preset.
+        #[arg(
+            long,
+            default_value = locus_field::presets::FOUR_LEGGED_2005,
+            value_parser = PossibleValuesParser::new(locus_field::presets::PRESET_NAMES)
+        )]
         preset: String,
-        /// Ball fusion, spelled as in the server config: percept-relations or
-        /// belief-merge (the proto's PERCEPT_RELATIONS and BELIEF_MERGE).
+        /// Ball fusion, spelled as in the server config (the proto's
+        /// PERCEPT_RELATIONS / BALL_FUSION_MODE_PERCEPT_RELATIONS and BELIEF_MERGE /
+        /// BALL_FUSION_MODE_BELIEF_MERGE are accepted too).
         #[arg(long, value_enum, default_value_t = BallFusion::PerceptRelations)]
         ball_fusion: BallFusion,
+        #[command(flatten)]
+        server: ServerArgs,
     },
     /// Delete a field and its robots.
-    DeleteField { field_id: String },
-    /// Draw what the border-line camera sees from a pose on a walled field (PNG or PPM
-    /// by the extension of --out).
+    DeleteField {
+        /// Id of the field to delete.
+        #[arg(value_name = "FIELD_ID")]
+        field_id: String,
+        #[command(flatten)]
+        server: ServerArgs,
+    },
+    /// Draw what the border-line camera sees from a pose on a walled field of the
+    /// server (PNG or PPM by the extension of --out).
     Render {
-        /// A field with walls.
-        #[arg(long, default_value = "walled")]
+        /// A field with walls (e.g. one created with --preset middle-size-2001).
+        #[arg(long, value_name = "FIELD_ID", default_value = "walled")]
         field: String,
-        /// Robot pose: x, y (m), θ (rad), field frame.
-        #[arg(long, allow_hyphen_values = true)]
+        /// Robot position x, m (field frame, +x toward the sky-blue goal).
+        #[arg(long, allow_hyphen_values = true, value_name = "M")]
         x: f64,
-        #[arg(long, allow_hyphen_values = true)]
+        /// Robot position y, m (field frame).
+        #[arg(long, allow_hyphen_values = true, value_name = "M")]
         y: f64,
-        #[arg(long, allow_hyphen_values = true, default_value_t = 0.0)]
+        /// Robot heading θ, rad (counter-clockwise from +x).
+        #[arg(
+            long,
+            allow_hyphen_values = true,
+            value_name = "RAD",
+            default_value_t = 0.0
+        )]
         theta: f64,
-        /// Share of pixels replaced by random classes.
-        #[arg(long, default_value_t = 0.0)]
+        /// Share of pixels replaced by random classes, 0 to 1.
+        #[arg(long, value_name = "SHARE", default_value_t = 0.0)]
         noise: f64,
+        /// Seed of the pixel noise (the same seed draws the same picture).
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Camera model (TOML with height_m, tilt_rad, focal_px, k1, width, height);
         /// default: 0.6 m high, 31° down, 260 px, k1 = −0.12, 320 × 240.
-        #[arg(long)]
+        #[arg(long, value_name = "FILE")]
         camera: Option<PathBuf>,
-        #[arg(long, default_value = "view.png")]
+        /// Output picture: .png or .ppm.
+        #[arg(long, value_name = "FILE", default_value = "view.png")]
         out: PathBuf,
+        #[command(flatten)]
+        server: ServerArgs,
     },
     /// Extract the border lines of a colour-classified picture (PNG or PPM, drawn in
     /// the class colours `locus render` uses): segments in the robot frame and the
-    /// bearing of a visible goal.
+    /// bearing of a visible goal. Offline: needs no server.
     Lines {
+        /// The picture, .png or .ppm.
+        #[arg(value_name = "IMAGE")]
         image: PathBuf,
-        #[arg(long)]
+        /// Camera model (TOML with height_m, tilt_rad, focal_px, k1, width, height);
+        /// default: 0.6 m high, 31° down, 260 px, k1 = −0.12, 320 × 240.
+        #[arg(long, value_name = "FILE")]
         camera: Option<PathBuf>,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
     },
     /// Simulated robots driving the server: scenarios, accuracy report, plots; or
-    /// `sim calibrate` to measure the sensor model.
+    /// `sim calibrate` (offline) to measure the sensor model.
     Sim(commands::sim::SimArgs),
-    /// Show the robots and the ball of one field.
+    /// Show the robots and the ball of one field; --watch follows them.
     World {
         /// Field id.
-        #[arg(default_value = "default")]
+        #[arg(default_value = "default", value_name = "FIELD_ID")]
         field_id: String,
+        /// Follow the world (WatchWorld) until Ctrl-C or --count snapshots.
+        #[arg(long)]
+        watch: bool,
+        /// With --watch: snapshots per second, > 0 (the server caps it at
+        /// limits.max_watch_rate_hz).
+        #[arg(long, value_name = "HZ", default_value_t = 2.0, requires = "watch")]
+        rate: f64,
+        /// With --watch: stop after N snapshots.
+        #[arg(long, value_name = "N", requires = "watch")]
+        count: Option<u64>,
+        /// Print JSON (with --watch: one object per line) instead of the table.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        server: ServerArgs,
     },
     /// Load generator: many streaming robots against a server on this machine
     /// (loopback only). Creates its own fields and deletes them afterwards.
@@ -110,11 +178,11 @@ enum Command {
         /// Robots per field, each with its own frame stream.
         #[arg(long, default_value_t = 5)]
         robots_per_field: usize,
-        /// Frames per second per robot.
-        #[arg(long, default_value_t = 20.0)]
+        /// Frames per second per robot, 0.01 to 10000.
+        #[arg(long, value_name = "HZ", default_value_t = 20.0)]
         rate: f64,
         /// Seconds to run.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
         duration: f64,
         /// HTTP/2 connections to spread the streams over.
         #[arg(long, default_value_t = 8)]
@@ -125,69 +193,53 @@ enum Command {
         /// Print the report as one JSON object.
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        server: ServerArgs,
+    },
+    /// Print a shell completion script to stdout (e.g. `locus completions bash >
+    /// ~/.local/share/bash-completion/completions/locus`). Offline.
+    Completions {
+        /// The shell.
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
     },
 }
 
-/// A non-negative number of seconds from the command line, as a Duration.
-fn seconds(flag: &str, value: f64) -> anyhow::Result<Duration> {
-    Duration::try_from_secs_f64(value)
-        .map_err(|_| anyhow::anyhow!("{flag}: {value} is not a number of seconds >= 0"))
+#[tokio::main]
+async fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli).await {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let (line, hint, code) = commands::describe(&e);
+            eprintln!("error: {line}");
+            if let Some(h) = hint {
+                eprintln!("hint: {h}");
+            }
+            ExitCode::from(code)
+        }
+    }
 }
 
-#[tokio::main]
-async fn main() -> anyhow::Result<()> {
-    let cli = Cli::parse();
-    let timeout = seconds("--connect-timeout", cli.connect_timeout)?;
+async fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Fields => {
-            let mut client = LocusClient::connect(&cli.server, timeout).await?;
-            for f in client.list_fields().await? {
-                let map = f.map.unwrap_or_default();
-                println!(
-                    "{:<24} preset={:<18} robots={:<4} landmarks={} goals={} walls={}",
-                    f.field_id,
-                    if map.preset.is_empty() {
-                        "custom"
-                    } else {
-                        &map.preset
-                    },
-                    f.robot_count,
-                    map.landmarks.len(),
-                    map.goals.len(),
-                    map.walls.len()
-                );
-            }
+        Command::Fields { server, json } => {
+            commands::read::fields(&mut server.connect().await?, json).await?;
         }
-        Command::Field { field_id } => {
-            let mut client = LocusClient::connect(&cli.server, timeout).await?;
-            let f = client.get_field(&field_id).await?;
-            let map = f.map.context("server sent no map")?;
-            println!("field {} ({})", f.field_id, map.preset);
-            for l in &map.landmarks {
-                let p = l.position.unwrap_or_default();
-                println!(
-                    "  beacon {:<22} at ({:+.2}, {:+.2}) r={}",
-                    l.id, p.x, p.y, l.radius
-                );
-            }
-            for g in &map.goals {
-                let (a, b) = (
-                    g.left_post.unwrap_or_default(),
-                    g.right_post.unwrap_or_default(),
-                );
-                println!(
-                    "  goal   {:<22} posts ({:+.2}, {:+.2}) ({:+.2}, {:+.2})",
-                    g.id, a.x, a.y, b.x, b.y
-                );
-            }
-            println!("  walls  {}", map.walls.len());
+        Command::Field {
+            field_id,
+            server,
+            json,
+        } => {
+            commands::read::field(&mut server.connect().await?, &field_id, json).await?;
         }
         Command::CreateField {
             field_id,
             preset,
             ball_fusion,
+            server,
         } => {
-            let mut client = LocusClient::connect(&cli.server, timeout).await?;
+            let mut client = server.connect().await?;
             let mode = match ball_fusion {
                 BallFusion::PerceptRelations => {
                     locus_client::proto::BallFusionMode::PerceptRelations
@@ -197,8 +249,8 @@ async fn main() -> anyhow::Result<()> {
             client.create_field(&field_id, &preset, mode).await?;
             println!("created field {field_id} ({preset})");
         }
-        Command::DeleteField { field_id } => {
-            let mut client = LocusClient::connect(&cli.server, timeout).await?;
+        Command::DeleteField { field_id, server } => {
+            let mut client = server.connect().await?;
             client.delete_field(&field_id).await?;
             println!("deleted field {field_id}");
         }
@@ -211,9 +263,13 @@ async fn main() -> anyhow::Result<()> {
             seed,
             camera,
             out,
+            server,
         } => {
+            if !(0.0..=1.0).contains(&noise) {
+                return Err(UsageError("--noise must be in [0, 1]".into()).into());
+            }
             let cam = commands::lines::camera(camera.as_deref())?;
-            let mut client = LocusClient::connect(&cli.server, timeout).await?;
+            let mut client = server.connect().await?;
             let pose = locus_client::frames::Pose { x, y, theta };
             commands::lines::render(&mut client, &field, pose, noise, seed, cam, &out).await?;
         }
@@ -225,23 +281,23 @@ async fn main() -> anyhow::Result<()> {
             let cam = commands::lines::camera(camera.as_deref())?;
             commands::lines::lines(&image, cam, json)?;
         }
-        Command::Sim(args) => commands::sim::sim(&cli.server, args).await?,
-        Command::World { field_id } => {
-            let mut client = LocusClient::connect(&cli.server, timeout).await?;
-            let w = client.get_world(&field_id, 0).await?;
-            for r in &w.robots {
-                let pose = r.pose.as_ref().and_then(|p| p.pose).unwrap_or_default();
-                println!(
-                    "robot {:<16} team={:<8} frames={:<6} pose=({:+.3}, {:+.3}, {:+.3})",
-                    r.robot_id, r.team, r.frames, pose.x, pose.y, pose.theta
-                );
+        Command::Sim(args) => commands::sim::sim(args).await?,
+        Command::World {
+            field_id,
+            watch,
+            rate,
+            count,
+            json,
+            server,
+        } => {
+            if watch && !(rate.is_finite() && rate > 0.0) {
+                return Err(UsageError("--rate must be a number of Hz > 0".into()).into());
             }
-            if let Some(b) = &w.ball {
-                let p = b.position.unwrap_or_default();
-                println!(
-                    "ball available={} at ({:+.3}, {:+.3}) entropy={:.2} bits",
-                    b.available, p.x, p.y, b.entropy_bits
-                );
+            let mut client = server.connect().await?;
+            if watch {
+                commands::read::watch(&mut client, &field_id, rate, count, json).await?;
+            } else {
+                commands::read::world(&mut client, &field_id, json).await?;
             }
         }
         Command::Load {
@@ -252,15 +308,17 @@ async fn main() -> anyhow::Result<()> {
             connections,
             field_prefix,
             json,
+            server,
         } => {
             let cfg = LoadConfig {
-                server: cli.server.clone(),
+                server: server.server.clone(),
                 fields,
                 robots_per_field,
                 rate_hz: rate,
                 duration: seconds("--duration", duration)?,
                 connections,
                 field_prefix,
+                connect_timeout: server.timeout()?,
             };
             let r = run_load(&cfg).await?;
             if json {
@@ -276,6 +334,79 @@ async fn main() -> anyhow::Result<()> {
                 );
             }
         }
+        Command::Completions { shell } => {
+            clap_complete::generate(shell, &mut Cli::command(), "locus", &mut std::io::stdout());
+        }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn every_arg_has_help(cmd: &clap::Command, path: &str) {
+        for arg in cmd.get_arguments() {
+            let id = arg.get_id().as_str();
+            if id == "help" || id == "version" {
+                continue;
+            }
+            assert!(
+                arg.get_help().is_some() || arg.get_long_help().is_some(),
+                "{path} {id} has no help"
+            );
+        }
+        for sub in cmd.get_subcommands() {
+            if sub.get_name() == "help" {
+                continue;
+            }
+            assert!(
+                sub.get_about().is_some(),
+                "{path} {} has no help",
+                sub.get_name()
+            );
+            every_arg_has_help(sub, &format!("{path} {}", sub.get_name()));
+        }
+    }
+
+    #[test]
+    fn the_command_line_is_consistent_and_documented() {
+        Cli::command().debug_assert();
+        every_arg_has_help(&Cli::command(), "locus");
+    }
+
+    /// Every `locus` command line in the README parses as written, and the README
+    /// lists the exit statuses of --help.
+    #[test]
+    fn readme_commands_parse() {
+        let readme = include_str!("../../README.md");
+        let prefix = "cargo run --release -p locus-client -- ";
+        let mut n = 0;
+        for line in readme.lines() {
+            let Some(rest) = line.trim().strip_prefix(prefix) else {
+                continue;
+            };
+            let rest = rest.split(" > ").next().unwrap_or(rest);
+            let args = std::iter::once("locus").chain(rest.split_whitespace());
+            if let Err(e) = Cli::try_parse_from(args) {
+                assert!(
+                    matches!(
+                        e.kind(),
+                        clap::error::ErrorKind::DisplayHelp
+                            | clap::error::ErrorKind::DisplayVersion
+                    ),
+                    "README: `{line}`: {e}"
+                );
+            }
+            n += 1;
+        }
+        assert!(n >= 15, "only {n} commands found in the README");
+        for line in EXIT_CODES.lines().skip(1) {
+            let (code, what) = line.trim().split_once("  ").unwrap();
+            assert!(
+                readme.contains(&format!("| {code} | {}", what.trim())),
+                "README lacks exit status {code}"
+            );
+        }
+    }
 }

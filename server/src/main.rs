@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::Parser;
 use locus_server::config::ServerConfig;
-use locus_server::telemetry::{self, LogFormat};
+use locus_server::telemetry::{self, ColorChoice, LogFormat};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
@@ -15,9 +15,12 @@ use std::path::PathBuf;
 #[derive(Debug, Parser)]
 #[command(name = "locus-server", version)]
 struct Args {
-    /// Address to listen on. Use 0.0.0.0:50051 to serve robots on the LAN.
-    #[arg(long, default_value = "127.0.0.1:50051")]
-    listen: SocketAddr,
+    /// Address to listen on, HOST:PORT: an IP address (127.0.0.1:50051,
+    /// [::1]:50051) or a host name (localhost:50051), bound to the first of its
+    /// addresses that works, IPv4 before IPv6. Use 0.0.0.0:50051 or [::]:50051 to serve robots on the LAN; port
+    /// 0 picks a free port (logged).
+    #[arg(long, value_name = "HOST:PORT", default_value = "127.0.0.1:50051")]
+    listen: String,
 
     /// TOML file; every section is optional: seed, [limits], [sensor_model.ball],
     /// [sensor_model.flag], [sensor_model.goal], [sensor_model.flag_ball],
@@ -31,12 +34,38 @@ struct Args {
     /// Log line format on stderr; RUST_LOG sets the levels (default: info).
     #[arg(long, value_enum, default_value = "text")]
     log_format: LogFormat,
+
+    /// Colours in text log lines: auto colours only when stderr is a terminal and
+    /// NO_COLOR is not set (to a non-empty value).
+    #[arg(long, value_enum, default_value = "auto")]
+    color: ColorChoice,
+}
+
+/// Binds the first address `listen` resolves to that accepts the bind.
+async fn bind(listen: &str) -> anyhow::Result<tokio::net::TcpListener> {
+    let mut addrs: Vec<SocketAddr> = tokio::net::lookup_host(listen)
+        .await
+        .with_context(|| format!("--listen {listen}: not a HOST:PORT that resolves"))?
+        .collect();
+    // IPv4 first, so that `localhost:50051` also serves the default client URL
+    // http://127.0.0.1:50051.
+    addrs.sort_by_key(|a| a.is_ipv6());
+    let mut last = None;
+    for addr in &addrs {
+        match tokio::net::TcpListener::bind(addr).await {
+            Ok(l) => return Ok(l),
+            Err(e) => last = Some(anyhow::Error::new(e).context(format!("binding {addr}"))),
+        }
+    }
+    Err(last
+        .unwrap_or_else(|| anyhow::anyhow!("no addresses"))
+        .context(format!("--listen {listen}")))
 }
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    telemetry::init(args.log_format);
+    telemetry::init(args.log_format, args.color);
     let config = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -47,9 +76,7 @@ async fn main() -> anyhow::Result<()> {
         }
         None => ServerConfig::default(),
     };
-    let listener = tokio::net::TcpListener::bind(args.listen)
-        .await
-        .with_context(|| format!("binding {}", args.listen))?;
+    let listener = bind(&args.listen).await?;
     tracing::info!(addr = %listener.local_addr()?, fields = config.fields.len(), "locus-server listening");
     locus_server::run(listener, config, locus_server::shutdown_signal()).await
 }

@@ -21,6 +21,7 @@ fn options(server: &TestServer, scenario: Scenario, duration_s: f64) -> SimOptio
         delay_probability: 0.0,
         seed: 1,
         progress: false,
+        connect_timeout: std::time::Duration::from_secs(5),
     }
 }
 
@@ -67,6 +68,11 @@ async fn experiments_a_and_b_compare_relations_with_belief_merge() {
         assert!(r.main.ball.final_error_m.unwrap() < base.ball.final_error_m.unwrap());
         assert_eq!(r.series.len(), 2);
         assert!(r.series[0].ball.len() >= 50);
+        // The robots start without a pose and see one landmark each: not expected
+        // to localize, and marked so.
+        for rb in r.main.robots.iter().chain(&base.robots) {
+            assert!(!rb.expected_to_converge, "{}: {}", r.scenario, rb.id);
+        }
     }
     assert_cleaned_up(&server).await;
 }
@@ -79,16 +85,18 @@ async fn experiment_c_with_the_modeled_ball_localizes_r1_better() {
         .unwrap();
     let base = r.baseline.as_ref().unwrap();
     let (with, without) = (&r.main.robots[0], &base.robots[0]);
+    assert!(with.expected_to_converge && !without.expected_to_converge);
+    let (with_bits, without_bits) = (
+        with.final_entropy_bits.unwrap(),
+        without.final_entropy_bits.unwrap(),
+    );
     println!(
         "C: r1 {:.3} m / {:.2} bits with, {:.3} m / {:.2} bits without",
-        with.final_error_m,
-        with.final_entropy_bits,
-        without.final_error_m,
-        without.final_entropy_bits
+        with.final_error_m, with_bits, without.final_error_m, without_bits
     );
     assert_eq!(with.id, "r1");
     assert!(with.final_error_m < without.final_error_m);
-    assert!(with.final_entropy_bits + 1.0 < without.final_entropy_bits);
+    assert!(with_bits + 1.0 < without_bits);
     assert_cleaned_up(&server).await;
 }
 

@@ -1,5 +1,6 @@
 //! `locus sim`: run a scenario and report, or calibrate the sensor model.
 
+use super::{ServerArgs, UsageError};
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use locus_client::noise::NoiseModel;
@@ -21,28 +22,30 @@ pub struct SimArgs {
     /// the existing field given by --field.
     #[arg(value_enum, default_value = "free")]
     pub scenario: Scenario,
-    /// Field for the free scenario.
-    #[arg(long, default_value = "default")]
+    /// Field for the free scenario (must exist on the server).
+    #[arg(long, value_name = "FIELD_ID", default_value = "default")]
     pub field: String,
-    /// Robots for the free and match scenarios (default 4 and 5).
-    #[arg(long)]
+    /// Robots for the free and match scenarios, 1 to 64 (default 4 and 5).
+    #[arg(long, value_name = "N")]
     pub robots: Option<usize>,
-    /// Simulated seconds (default per scenario: experiments 2–3 s, match/free 20 s,
-    /// kidnap 10 s, border 120 s).
-    #[arg(long)]
+    /// Simulated seconds, up to 3600 (default per scenario: experiments 2–3 s,
+    /// match/free 20 s, kidnap 10 s, border 120 s).
+    #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
-    /// Frames per second per robot (default 30; border 10).
-    #[arg(long)]
+    /// Frames per second per robot, 0.5 to 200 (default 30; border 10).
+    #[arg(long, value_name = "HZ")]
     pub rate: Option<f64>,
     /// Pace frames to the wall clock instead of sending them as fast as the server
     /// answers (lockstep).
     #[arg(long)]
     pub realtime: bool,
-    /// Probability that a frame is dropped (its odometry goes with the next one).
-    #[arg(long, default_value_t = 0.0)]
+    /// Probability (0 to 1) that a frame is dropped (its odometry goes with the next
+    /// one).
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
     pub drop: f64,
-    /// Probability that a frame is delayed until the robot's next capture time.
-    #[arg(long, default_value_t = 0.0)]
+    /// Probability (0 to 1) that a frame is delayed until the robot's next capture
+    /// time.
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
     pub delay: f64,
     /// Seed of every random choice: the same seed gives the same run.
     #[arg(long, default_value_t = 1)]
@@ -51,67 +54,130 @@ pub struct SimArgs {
     #[arg(long)]
     pub json: bool,
     /// Write the time series as CSV files (ball.csv, robots.csv) into this directory.
-    #[arg(long)]
+    #[arg(long, value_name = "DIR")]
     pub csv: Option<PathBuf>,
     /// Write PNG and SVG plots of error and entropy over time into this directory.
-    #[arg(long)]
+    #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
+    #[command(flatten)]
+    pub server: ServerArgs,
 }
 
 #[derive(Debug, Subcommand)]
 pub enum SimAction {
     /// Measure the σ of single percepts and of percept relations from simulated
     /// frames (as the paper's Table 1) and write them as a server config file.
+    /// Offline: needs no server.
     Calibrate {
-        /// Simulated images to measure.
-        #[arg(long, default_value_t = 50_000)]
+        /// Simulated images to measure, at least 100.
+        #[arg(long, value_name = "N", default_value_t = 50_000)]
         frames: usize,
+        /// Seed of the simulated percept noise (the same seed gives the same σ).
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Output file (load it with `locus-server --config FILE`).
-        #[arg(long, default_value = "sensor-model.toml")]
+        #[arg(long, value_name = "FILE", default_value = "sensor-model.toml")]
         out: PathBuf,
+        /// Print the measured σ as one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
     },
 }
 
-pub async fn sim(server: &str, a: SimArgs) -> anyhow::Result<()> {
-    if let Some(SimAction::Calibrate { frames, seed, out }) = a.action {
-        anyhow::ensure!(frames >= 100, "--frames must be at least 100");
+fn usage(ok: bool, msg: &str) -> Result<(), UsageError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(UsageError(msg.into()))
+    }
+}
+
+pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
+    if let Some(SimAction::Calibrate {
+        frames,
+        seed,
+        out,
+        json,
+    }) = a.action
+    {
+        usage(frames >= 100, "--frames must be at least 100")?;
         let c = calibrate(NoiseModel::default(), frames, seed);
         std::fs::write(&out, to_toml(&c, frames, seed))
             .with_context(|| format!("writing {}", out.display()))?;
-        for (name, s) in c.entries() {
+        if json {
+            let entries: serde_json::Map<String, serde_json::Value> = c
+                .entries()
+                .into_iter()
+                .map(|(name, s)| {
+                    (
+                        name.to_string(),
+                        serde_json::json!({
+                            "distance_sigma_m": s.sigma.distance_sigma_m,
+                            "reference_distance_m": s.sigma.reference_distance_m,
+                            "angle_sigma_rad": s.sigma.angle_sigma_rad,
+                            "samples": s.samples,
+                        }),
+                    )
+                })
+                .collect();
             println!(
-                "{name:<10} distance σ {:.4} m at {:.2} m, angle σ {:.4} rad ({} samples)",
-                s.sigma.distance_sigma_m,
-                s.sigma.reference_distance_m,
-                s.sigma.angle_sigma_rad,
-                s.samples
+                "{}",
+                serde_json::json!({"frames": frames, "seed": seed, "out": out, "sensor_model": entries})
             );
+            return Ok(());
         }
+        let rows: Vec<Vec<String>> = c
+            .entries()
+            .into_iter()
+            .map(|(name, s)| {
+                vec![
+                    name.to_string(),
+                    format!("{:.4}", s.sigma.distance_sigma_m),
+                    format!("{:.2}", s.sigma.reference_distance_m),
+                    format!("{:.4}", s.sigma.angle_sigma_rad),
+                    s.samples.to_string(),
+                ]
+            })
+            .collect();
+        use super::table::Align::{Left, Right};
+        super::table::print(
+            &[
+                "PERCEPT",
+                "DISTANCE σ (m)",
+                "AT (m)",
+                "ANGLE σ (rad)",
+                "SAMPLES",
+            ],
+            &[Left, Right, Right, Right, Right],
+            &rows,
+        );
         println!("wrote {}", out.display());
         return Ok(());
     }
     for (flag, p) in [("--drop", a.drop), ("--delay", a.delay)] {
-        anyhow::ensure!((0.0..=1.0).contains(&p), "{flag} must be in [0, 1]");
+        usage(
+            (0.0..=1.0).contains(&p),
+            &format!("{flag} must be in [0, 1]"),
+        )?;
     }
     if let Some(d) = a.duration {
-        anyhow::ensure!(
+        usage(
             d.is_finite() && d > 0.0 && d <= 3600.0,
-            "--duration must be in (0, 3600] s"
-        );
+            "--duration must be in (0, 3600] s",
+        )?;
     }
     if let Some(r) = a.rate {
-        anyhow::ensure!(
+        usage(
             r.is_finite() && (0.5..=200.0).contains(&r),
-            "--rate must be in [0.5, 200] Hz"
-        );
+            "--rate must be in [0.5, 200] Hz",
+        )?;
     }
     if let Some(n) = a.robots {
-        anyhow::ensure!((1..=64).contains(&n), "--robots must be in 1..=64");
+        usage((1..=64).contains(&n), "--robots must be in 1..=64")?;
     }
     let opts = SimOptions {
-        server: server.into(),
+        server: a.server.server.clone(),
+        connect_timeout: a.server.timeout()?,
         field_id: a.field,
         scenario: a.scenario,
         robots: a.robots,

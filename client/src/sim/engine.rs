@@ -31,6 +31,8 @@ pub struct EngineOptions {
     pub camera: AiboCamera,
     pub progress: bool,
     pub seed: u64,
+    /// How long to wait for each robot's connection.
+    pub connect_timeout: Duration,
 }
 
 /// One Estimate the server returned, against the truth at the frame's capture time.
@@ -65,7 +67,7 @@ pub async fn run_engine(
     // Each robot its own connection, with one stream per method.
     let mut streams: Vec<Vec<FrameStream>> = Vec::new();
     for _ in robots {
-        let mut c = LocusClient::connect(&opts.server, Duration::from_secs(5)).await?;
+        let mut c = LocusClient::connect(&opts.server, opts.connect_timeout).await?;
         let mut per = Vec::new();
         for _ in targets {
             per.push(c.open_frame_stream().await?);

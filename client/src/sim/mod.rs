@@ -32,6 +32,8 @@ pub struct SimOptions {
     pub delay_probability: f64,
     pub seed: u64,
     pub progress: bool,
+    /// How long to wait for each connection.
+    pub connect_timeout: Duration,
 }
 
 /// Runs a scenario against the server and returns its report. Fields the scenario
@@ -40,7 +42,7 @@ pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
     let (default_duration, default_rate) = o.scenario.defaults();
     let duration_s = o.duration_s.unwrap_or(default_duration);
     let rate_hz = o.rate_hz.unwrap_or(default_rate);
-    let mut client = LocusClient::connect(&o.server, Duration::from_secs(5)).await?;
+    let mut client = LocusClient::connect(&o.server, o.connect_timeout).await?;
     if o.scenario == Scenario::Border {
         return run_border_scenario(&mut client, o, duration_s, rate_hz).await;
     }
@@ -118,12 +120,25 @@ async fn run_plan(
         camera: AiboCamera::default(),
         progress: o.progress,
         seed: o.seed,
+        connect_timeout: o.connect_timeout,
     };
     let samples = run_engine(&map, &plan.robots, &plan.ball, &targets, &eopts).await?;
     let mut reports = Vec::new();
     let mut series = Vec::new();
     for (i, m) in plan.methods.iter().enumerate() {
-        let (r, s) = method_report(&samples, i, &m.name, &plan.robot_ids, plan.disturbed_at);
+        let expected: Vec<bool> = m
+            .registrations
+            .iter()
+            .map(|r| r.expected_to_converge)
+            .collect();
+        let (r, s) = method_report(
+            &samples,
+            i,
+            &m.name,
+            &plan.robot_ids,
+            &expected,
+            plan.disturbed_at,
+        );
         reports.push(r);
         series.push(s);
     }
@@ -146,7 +161,10 @@ fn track_report(id: &str, t: &PoseTrack) -> RobotReport {
         heading_rmse_rad: t.heading_rmse_rad,
         final_error_m: t.final_error_m,
         convergence_s: t.recovery_s.last().copied().flatten(),
-        final_entropy_bits: t.final_entropy_bits,
+        // The border localizers keep a Gaussian; the server's histogram entropy of it
+        // is clamped to 0 below one cell, so a 0 means "not available" here.
+        final_entropy_bits: (t.final_entropy_bits > 0.0).then_some(t.final_entropy_bits),
+        expected_to_converge: true,
     }
 }
 

@@ -6,7 +6,11 @@
 //! `{scenario, seed, method, duration_s, frames, ball, robots, baseline}` where `ball`
 //! is `{rmse_m, final_error_m, convergence_s, final_entropy_bits}` (null where the
 //! field has no ball estimate), `robots` is a list of `{id, pose_rmse_m,
-//! heading_rmse_rad, final_error_m, convergence_s, final_entropy_bits}`, and
+//! heading_rmse_rad, final_error_m, convergence_s, final_entropy_bits,
+//! expected_to_converge}` (`final_entropy_bits` null for the border localizers, whose
+//! Gaussian belief has no histogram entropy; `expected_to_converge` false for a robot
+//! that cannot localize by design, such as Experiment A's robots: no initial pose and
+//! one flag in view), and
 //! `baseline` is `{method, ball, robots}` of the same shape, or null. Errors in m and
 //! rad, times in s, entropies in bits. Converged means the error stays at most
 //! 0.15 m (robots) or 0.10 m (ball) to the end, counted from the scenario's last
@@ -37,7 +41,12 @@ pub struct RobotReport {
     pub heading_rmse_rad: f64,
     pub final_error_m: f64,
     pub convergence_s: Option<f64>,
-    pub final_entropy_bits: f64,
+    /// None where the localizer has no histogram entropy to give (the border
+    /// localizers' Gaussian belief, for which the server sends 0).
+    pub final_entropy_bits: Option<f64>,
+    /// False for a robot that cannot localize by design in this scenario (no initial
+    /// pose, one landmark in view): "never converged" is then expected.
+    pub expected_to_converge: bool,
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -99,6 +108,7 @@ pub fn method_report(
     m: usize,
     method: &str,
     robot_ids: &[String],
+    expected_to_converge: &[bool],
     disturbed_at: f64,
 ) -> (MethodReport, MethodSeries) {
     let mine: Vec<&Sample> = samples.iter().filter(|s| s.method == m).collect();
@@ -143,7 +153,8 @@ pub fn method_report(
             heading_rmse_rad: rms(after.iter().map(|x| x.2)),
             final_error_m: s.last().map_or(0.0, |x| x.1),
             convergence_s: conv,
-            final_entropy_bits: s.last().map_or(0.0, |x| x.3),
+            final_entropy_bits: s.last().map(|x| x.3),
+            expected_to_converge: expected_to_converge.get(r).copied().unwrap_or(true),
         });
         robot_series.push((id.clone(), s));
     }
@@ -162,7 +173,46 @@ pub fn method_report(
 }
 
 fn opt(v: Option<f64>, unit: &str) -> String {
-    v.map_or("-".into(), |x| format!("{x:.3}{unit}"))
+    v.map_or("–".into(), |x| format!("{x:.3}{unit}"))
+}
+
+/// The rows of the summary table: label, method, RMSE, heading RMSE, final error,
+/// convergence time, final entropy, note. "–" where there is nothing to report.
+pub fn table_rows(r: &Report) -> Vec<[String; 8]> {
+    let mut rows = Vec::new();
+    for m in std::iter::once(&r.main).chain(r.baseline.as_ref()) {
+        if m.ball.final_error_m.is_some() {
+            rows.push([
+                "ball".into(),
+                m.method.clone(),
+                opt(m.ball.rmse_m, " m"),
+                "–".into(),
+                opt(m.ball.final_error_m, " m"),
+                opt(m.ball.convergence_s, " s"),
+                opt(m.ball.final_entropy_bits, " bits"),
+                String::new(),
+            ]);
+        }
+        for rb in &m.robots {
+            let note = match (rb.convergence_s, rb.expected_to_converge) {
+                (None, false) => "not expected to localize",
+                (Some(_), false) => "localized (not expected)",
+                (None, true) => "did not converge",
+                (Some(_), true) => "",
+            };
+            rows.push([
+                format!("robot {}", rb.id),
+                m.method.clone(),
+                format!("{:.3} m", rb.pose_rmse_m),
+                format!("{:.2}°", rb.heading_rmse_rad.to_degrees()),
+                format!("{:.3} m", rb.final_error_m),
+                opt(rb.convergence_s, " s"),
+                opt(rb.final_entropy_bits, " bits"),
+                note.into(),
+            ]);
+        }
+    }
+    rows
 }
 
 /// The summary table for the terminal.
@@ -171,35 +221,36 @@ pub fn print_table(r: &Report) {
         "scenario {} (seed {}): {:.1} s, {} frames",
         r.scenario, r.seed, r.duration_s, r.frames
     );
-    println!(
-        "{:<12} {:<20} {:>10} {:>9} {:>10} {:>10} {:>12}",
-        "", "method", "RMSE", "heading", "final", "converged", "entropy"
-    );
-    for m in std::iter::once(&r.main).chain(r.baseline.as_ref()) {
-        if m.ball.final_error_m.is_some() {
-            println!(
-                "{:<12} {:<20} {:>10} {:>9} {:>10} {:>10} {:>12}",
-                "ball",
-                m.method,
-                opt(m.ball.rmse_m, " m"),
-                "",
-                opt(m.ball.final_error_m, " m"),
-                opt(m.ball.convergence_s, " s"),
-                opt(m.ball.final_entropy_bits, " bits"),
-            );
+    let header = [
+        "",
+        "method",
+        "RMSE",
+        "heading",
+        "final",
+        "converged",
+        "entropy",
+        "",
+    ]
+    .map(String::from);
+    let rows = table_rows(r);
+    let mut width = [0usize; 8];
+    for row in std::iter::once(&header).chain(&rows) {
+        for (w, c) in width.iter_mut().zip(row) {
+            *w = (*w).max(c.chars().count());
         }
-        for rb in &m.robots {
-            println!(
-                "{:<12} {:<20} {:>10} {:>9} {:>10} {:>10} {:>12}",
-                format!("robot {}", rb.id),
-                m.method,
-                format!("{:.3} m", rb.pose_rmse_m),
-                format!("{:.2}°", rb.heading_rmse_rad.to_degrees()),
-                format!("{:.3} m", rb.final_error_m),
-                opt(rb.convergence_s, " s"),
-                format!("{:.2} bits", rb.final_entropy_bits),
-            );
+    }
+    for row in std::iter::once(&header).chain(&rows) {
+        let mut line = String::new();
+        for (i, (c, w)) in row.iter().zip(width).enumerate() {
+            let pad = " ".repeat(w - c.chars().count());
+            // Labels and methods left-aligned, numbers right-aligned.
+            if i < 2 || i == 7 {
+                line.push_str(&format!("{c}{pad}  "));
+            } else {
+                line.push_str(&format!("{pad}{c}  "));
+            }
         }
+        println!("{}", line.trim_end());
     }
 }
 

@@ -61,6 +61,10 @@ pub struct Registration {
     pub localizer: proto::LocalizerKind,
     pub initial_pose: Option<Pose>,
     pub ignore_modeled_ball: bool,
+    /// False for a robot that cannot localize by design (registered without an
+    /// initial pose and seeing one landmark only, without the modeled ball): its
+    /// "never converged" is expected, not a failure.
+    pub expected_to_converge: bool,
 }
 
 /// One compared method: a field (created by the scenario unless `existing`), and how
@@ -176,6 +180,7 @@ fn mcl(initial: Option<Pose>, ignore_modeled_ball: bool) -> Registration {
         localizer: proto::LocalizerKind::Mcl,
         initial_pose: initial,
         ignore_modeled_ball,
+        expected_to_converge: true,
     }
 }
 
@@ -275,7 +280,7 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
                 } else {
                     ("percept relations", "belief merge", "merge", merge, false)
                 };
-            let methods = vec![
+            let mut methods = vec![
                 method(
                     first,
                     prefix.clone(),
@@ -293,6 +298,19 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
                     second_ignores_ball,
                 ),
             ];
+            // Every robot starts without a pose and sees one landmark: in A and B
+            // (which measure the ball) no robot can localize; in C only with the
+            // modeled ball as a second landmark.
+            let hopeless = if scenario == Scenario::ExperimentC {
+                &mut methods[1..]
+            } else {
+                &mut methods[..]
+            };
+            for m in hopeless {
+                for r in &mut m.registrations {
+                    r.expected_to_converge = false;
+                }
+            }
             Plan {
                 robot_ids: robots.iter().map(|r| r.id.clone()).collect(),
                 robots,
