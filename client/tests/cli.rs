@@ -317,6 +317,17 @@ async fn sim_report_marks_robots_not_expected_to_localize() {
         r1.contains("not expected to localize") || r1.contains("localized (not expected)"),
         "{text}"
     );
+    // The same seed gives the same run: the table shows the JSON's numbers.
+    let json_r1 = &v["robots"][0];
+    let n = numbers(&r1.replace(" m", "").replace('°', ""));
+    assert!(
+        (n[0] - json_r1["pose_rmse_m"].as_f64().unwrap()).abs() < 2e-3,
+        "{r1}"
+    );
+    assert!(
+        (n[2] - json_r1["final_error_m"].as_f64().unwrap()).abs() < 2e-3,
+        "{r1}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

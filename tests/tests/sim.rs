@@ -157,6 +157,11 @@ async fn border_compares_ekf_with_fixed_gain_and_writes_json_csv_plots() {
         (r.main.method.as_str(), base.method.as_str()),
         ("ekf", "fixed gain")
     );
+    // A Gaussian narrower than one cell has no histogram entropy to report: null,
+    // not 0 bits.
+    for rb in r.main.robots.iter().chain(&base.robots) {
+        assert_ne!(rb.final_entropy_bits, Some(0.0), "{}", rb.id);
+    }
     assert!(
         r.main.robots[0].pose_rmse_m < 0.15,
         "{:?}",
