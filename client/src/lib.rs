@@ -87,6 +87,9 @@ impl ClientError {
             | ClientError::ConnectTimeout { authority, .. } => Some(format!(
                 "is locus-server running on {authority}? (start it with `locus-server --listen {authority}`)"
             )),
+            ClientError::Status(s) if s.code() == tonic::Code::Unavailable => {
+                Some("the server went away or is overloaded: is locus-server still running?".into())
+            }
             _ => None,
         }
     }
@@ -402,5 +405,33 @@ impl FrameStream {
     /// Ends the sending half; estimates still in flight can be read.
     pub fn finish(&mut self) {
         self.frames = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_without_scheme_are_http_and_https_is_refused() {
+        assert_eq!(
+            normalize_url("127.0.0.1:50051").unwrap(),
+            "http://127.0.0.1:50051"
+        );
+        assert_eq!(
+            normalize_url("http://[::1]:50051").unwrap(),
+            "http://[::1]:50051"
+        );
+        assert!(matches!(
+            normalize_url("https://robots.example:443"),
+            Err(ClientError::TlsUnsupported { .. })
+        ));
+        assert!(matches!(
+            normalize_url("ftp://x:1"),
+            Err(ClientError::Url { .. })
+        ));
+        let e = ClientError::from(tonic::Status::not_found("field_id: no field 'nowhere'"));
+        assert_eq!(e.to_string(), "NOT_FOUND: field_id: no field 'nowhere'");
+        assert!(!e.is_connection_failure() && !e.is_usage());
     }
 }

@@ -364,3 +364,31 @@ pub async fn watch(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_border_localizer_zero_entropy_is_not_available() {
+        let kalman = proto::LocalizerKind::BorderKalman as i32;
+        let mcl = proto::LocalizerKind::Mcl as i32;
+        assert_eq!(pose_entropy(kalman, 0.0), None);
+        assert_eq!(pose_entropy(kalman, 1.5), Some(1.5));
+        assert_eq!(pose_entropy(mcl, 0.0), Some(0.0));
+        let w = proto::World {
+            field_id: "walled".into(),
+            robots: vec![proto::RobotState {
+                robot_id: "b".into(),
+                localizer: kalman,
+                pose: Some(proto::PoseEstimate::default()),
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        let v = world_json(&w);
+        assert_eq!(v["robots"][0]["localizer"], "border-kalman");
+        assert!(v["robots"][0]["entropy_bits"].is_null());
+        assert!(v["ball"].is_null());
+    }
+}
