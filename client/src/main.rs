@@ -310,6 +310,8 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             server,
         } => {
+            locus_client::load::check_loopback(&server.server)
+                .map_err(|e| UsageError(format!("--server: {e:#}")))?;
             let cfg = LoadConfig {
                 server: server.server.clone(),
                 fields,

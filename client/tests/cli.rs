@@ -132,6 +132,13 @@ async fn offline_commands_do_not_take_server_flags() {
     // A bad value is a usage error too.
     let o = locus(&["fields", "--connect-timeout", "-1"]).await;
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let o = locus(&["load", "--server", "http://192.0.2.1:50051"]).await;
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("only targets loopback"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
