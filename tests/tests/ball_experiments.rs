@@ -73,6 +73,7 @@ async fn sweep(scenario: Scenario) -> Vec<Row> {
             delay_probability: 0.0,
             seed,
             progress: false,
+            connect_timeout: std::time::Duration::from_secs(5),
         })
         .await
         .unwrap();
