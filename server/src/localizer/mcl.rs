@@ -149,29 +149,61 @@ enum DistanceCue {
     },
 }
 
-impl DistanceCue {
-    /// The normalized error of a hypothesis at distance `r`.
-    #[inline]
-    fn z(&self, r: f64) -> f64 {
-        match *self {
-            DistanceCue::None => 0.0,
-            DistanceCue::Absolute { d, inv_sigma } => (r - d) * inv_sigma,
-            DistanceCue::Relative { d, inv_rel } => {
-                // ln(r/d) = 2·atanh(u), u = (r − d)/(r + d); within the outlier gate
-                // (|u| < 0.3) the series to u⁵ is good to 1e-4.
-                let u = (r - d) / (r + d).max(1e-9);
-                let u2 = u * u;
-                2.0 * u * (1.0 + u2 * (1.0 / 3.0 + u2 * 0.2)) * inv_rel
-            }
-            DistanceCue::Width {
-                width,
-                radius,
-                inv_sigma_w,
-            } => {
-                // 2·asin(q), q = R/r ≤ 0.2 here: the series to q³ is good to 1e-5 rad.
-                let q = radius / r.max(radius);
-                (2.0 * q * (1.0 + q * q / 6.0) - width) * inv_sigma_w
-            }
+/// ln(r / d) as 2·atanh(u), u = (r − d)/(r + d): within the outlier gate (|u| < 0.3)
+/// the series to u⁵ is good to 1e-4, and it needs no libm call per particle.
+#[inline(always)]
+fn log_ratio(r: f64, d: f64) -> f64 {
+    let u = (r - d) / (r + d).max(1e-9);
+    let u2 = u * u;
+    2.0 * u * (1.0 + u2 * (1.0 / 3.0 + u2 * 0.2))
+}
+
+/// The angular width 2·asin(R / r) of a cylinder of radius R at distance r; for
+/// q = R/r ≤ 0.2 the series to q³ is good to 1e-5 rad (nearer: clamped at q = 1).
+#[inline(always)]
+fn angular_width(radius: f64, r: f64) -> f64 {
+    let q = radius / r.max(radius);
+    2.0 * q * (1.0 + q * q / 6.0)
+}
+
+/// The bearing part of a point observation.
+#[derive(Debug, Clone, Copy)]
+struct BearingCue {
+    target: Vec2,
+    cos_b: f64,
+    sin_b: f64,
+    sigma_b: f64,
+}
+
+impl BearingCue {
+    /// Subtracts from `out[i]` the cost of the bearing and of the distance error `zd(r)`
+    /// for every pose (`xs`, `ys`, heading cos/sin `cs`, `ss`); generic in `zd`, so
+    /// every kind of distance cue gets its own loop.
+    #[inline(always)]
+    fn weigh(
+        &self,
+        xs: &[f64],
+        ys: &[f64],
+        cs: &[f64],
+        ss: &[f64],
+        out: &mut [f64],
+        zd: impl Fn(f64) -> f64,
+    ) {
+        let Self {
+            target,
+            cos_b,
+            sin_b,
+            sigma_b,
+        } = *self;
+        for ((lw, (&x, &y)), (&c, &s)) in
+            out.iter_mut().zip(xs.iter().zip(ys)).zip(cs.iter().zip(ss))
+        {
+            let (fx, fy) = (target.x - x, target.y - y);
+            let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
+            let r = (rx * rx + ry * ry).sqrt();
+            let za = angle_error(cos_b, sin_b, rx, ry, r) / sigma_b;
+            let zd = zd(r);
+            *lw -= robust_cost_z2(za * za) + robust_cost_z2(zd * zd);
         }
     }
 }
@@ -446,14 +478,28 @@ impl Mcl {
                     sigma_b,
                     distance,
                 } => {
-                    // The cue's kind is fixed for the loop (unswitched by the compiler).
-                    for (lw, (x, y, c, s)) in out.iter_mut().zip(particles()) {
-                        let (fx, fy) = (target.x - x, target.y - y);
-                        let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
-                        let r = (rx * rx + ry * ry).sqrt();
-                        let za = angle_error(cos_b, sin_b, rx, ry, r) / sigma_b;
-                        let zd = distance.z(r);
-                        *lw -= robust_cost_z2(za * za) + robust_cost_z2(zd * zd);
+                    // One tight loop per kind of distance cue, so each vectorizes.
+                    let bearing = BearingCue {
+                        target,
+                        cos_b,
+                        sin_b,
+                        sigma_b,
+                    };
+                    match distance {
+                        DistanceCue::None => bearing.weigh(xs, ys, cs, ss, out, |_| 0.0),
+                        DistanceCue::Absolute { d, inv_sigma } => {
+                            bearing.weigh(xs, ys, cs, ss, out, |r| (r - d) * inv_sigma)
+                        }
+                        DistanceCue::Relative { d, inv_rel } => {
+                            bearing.weigh(xs, ys, cs, ss, out, |r| log_ratio(r, d) * inv_rel)
+                        }
+                        DistanceCue::Width {
+                            width,
+                            radius,
+                            inv_sigma_w,
+                        } => bearing.weigh(xs, ys, cs, ss, out, |r| {
+                            (angular_width(radius, r) - width) * inv_sigma_w
+                        }),
                     }
                 }
                 Observation::Inscribed {
@@ -865,5 +911,17 @@ mod tests {
             e.pose
         );
         assert_ne!(e.quality, Quality::Unknown);
+    }
+
+    #[test]
+    fn cheap_distance_cues_match_the_exact_formulas() {
+        for (r, d) in [(2.0, 2.0), (2.4, 2.0), (1.5, 2.0), (3.0, 4.0)] {
+            let exact: f64 = (r / d).ln();
+            assert!((log_ratio(r, d) - exact).abs() < 2e-4, "{r} {d}");
+        }
+        for r in [0.3, 0.5, 1.0, 4.0] {
+            let exact = 2.0 * (0.05f64 / r).asin();
+            assert!((angular_width(0.05, r) - exact).abs() < 1e-5, "{r}");
+        }
     }
 }
