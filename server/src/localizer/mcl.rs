@@ -915,7 +915,7 @@ mod tests {
 
     #[test]
     fn cheap_distance_cues_match_the_exact_formulas() {
-        for (r, d) in [(2.0, 2.0), (2.4, 2.0), (1.5, 2.0), (3.0, 4.0)] {
+        for (r, d) in [(2.0f64, 2.0f64), (2.4, 2.0), (1.5, 2.0), (3.0, 4.0)] {
             let exact: f64 = (r / d).ln();
             assert!((log_ratio(r, d) - exact).abs() < 2e-4, "{r} {d}");
         }
