@@ -159,11 +159,12 @@ fn log_ratio(r: f64, d: f64) -> f64 {
 }
 
 /// The angular width 2·asin(R / r) of a cylinder of radius R at distance r; for
-/// q = R/r ≤ 0.2 the series to q³ is good to 1e-5 rad (nearer: clamped at q = 1).
+/// q = R/r ≤ 0.2 the series to q⁵ is good to 1e-6 rad (nearer: clamped at q = 1).
 #[inline(always)]
 fn angular_width(radius: f64, r: f64) -> f64 {
     let q = radius / r.max(radius);
-    2.0 * q * (1.0 + q * q / 6.0)
+    let q2 = q * q;
+    2.0 * q * (1.0 + q2 * (1.0 / 6.0 + q2 * 0.075))
 }
 
 /// The bearing part of a point observation.
@@ -921,7 +922,7 @@ mod tests {
         }
         for r in [0.3, 0.5, 1.0, 4.0] {
             let exact = 2.0 * (0.05f64 / r).asin();
-            assert!((angular_width(0.05, r) - exact).abs() < 1e-5, "{r}");
+            assert!((angular_width(0.05, r) - exact).abs() < 1e-6, "{r}");
         }
     }
 }
