@@ -142,9 +142,9 @@ fn at_least(rows: &[Row], need: usize, what: &str, f: impl Fn(&Row) -> bool) {
 /// Measured over seeds 1–20 (1 s), with relation σ at the distances the hypothesis
 /// implies: 17 end within 10 cm and 19 within 15 cm, the worst 0.169 m off, median
 /// 0.057 m (with Table 1's fixed σ: 13, 17, 0.214 m and 0.085 m); the 2-bit entropy
-/// margin over BELIEF_MERGE holds in 16 and a 1-bit margin in 19 (seed 5: merge
-/// itself ends concentrated at 3.6 bits, 0.34 m off), relations end nearer than merge
-/// in 19, and the still ball is reported below 0.1 m/s in 19 (the worst 0.18 m/s).
+/// margin over BELIEF_MERGE holds in 17 and a 1-bit margin in all (the smallest
+/// 1.27 bits), relations end nearer than merge in all 20, and the still ball is
+/// reported below 0.1 m/s in 19 (the worst 0.18 m/s).
 #[tokio::test]
 async fn experiment_a_two_flags() {
     let rows = sweep(Scenario::ExperimentA).await;
@@ -187,7 +187,7 @@ async fn experiment_a_two_flags() {
 /// implies: one or two modes in all, the nearest mode within 9.6 cm in all (median
 /// 0.049 m; 0.061 m with Table 1's fixed σ), the dominant mode within 15 cm in 19
 /// (seed 1 keeps the wrong one heavier, 0.31 m off, and reports it rolling at
-/// 0.52 m/s); the 2-bit margin holds in 18 (the others 1.36 and 1.87 bits), and the
+/// 0.52 m/s); the 2-bit margin holds in 18 (the others 1.88 and 1.99 bits), and the
 /// ball is reported below 0.1 m/s in 19.
 #[tokio::test]
 async fn experiment_b_flag_and_goal() {
