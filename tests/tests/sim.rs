@@ -21,6 +21,9 @@ fn options(server: &TestServer, scenario: Scenario, duration_s: f64) -> SimOptio
         delay_probability: 0.0,
         seed: 1,
         progress: false,
+        noise: Default::default(),
+        noise_scale: 1.0,
+        trials: None,
     }
 }
 

@@ -2,7 +2,7 @@
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use locus_client::noise::NoiseModel;
+use locus_client::noise::{NoiseKind, NoiseModel};
 use locus_client::sim::calibrate::{calibrate, to_toml};
 use locus_client::sim::plot::write_plots;
 use locus_client::sim::report::{print_table, write_csv};
@@ -47,6 +47,19 @@ pub struct SimArgs {
     /// Seed of every random choice: the same seed gives the same run.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Percept noise of the simulated cameras: `table1` (the paper's Table 1 σ,
+    /// correlated within an image; the default, the server's sensor model is tuned
+    /// for it) or `camera` (edges quantized to the ERS-7's 208 px with 0.3 px blur,
+    /// flag distance only from the edge width — the server is not tuned for it yet).
+    #[arg(long, value_enum, default_value = "table1")]
+    pub noise: NoiseKind,
+    /// Factor on every σ of the noise (camera: on the pixel size), e.g. 0.01 to check
+    /// the placements harness's ML reference.
+    #[arg(long, default_value_t = 1.0)]
+    pub noise_scale: f64,
+    /// Trials of the placements scenario.
+    #[arg(long, default_value_t = locus_client::sim::DEFAULT_TRIALS)]
+    pub trials: usize,
     /// Print the report as one JSON object (documented in the README).
     #[arg(long)]
     pub json: bool,
@@ -107,6 +120,14 @@ pub async fn sim(server: &str, a: SimArgs) -> anyhow::Result<()> {
             "--rate must be in [0.5, 200] Hz"
         );
     }
+    anyhow::ensure!(
+        a.noise_scale.is_finite() && (0.0..=100.0).contains(&a.noise_scale) && a.noise_scale > 0.0,
+        "--noise-scale must be in (0, 100]"
+    );
+    anyhow::ensure!(
+        (1..=100_000).contains(&a.trials),
+        "--trials must be in 1..=100000"
+    );
     if let Some(n) = a.robots {
         anyhow::ensure!((1..=64).contains(&n), "--robots must be in 1..=64");
     }
@@ -122,9 +143,14 @@ pub async fn sim(server: &str, a: SimArgs) -> anyhow::Result<()> {
         delay_probability: a.delay,
         seed: a.seed,
         progress: !a.json,
+        noise: a.noise,
+        noise_scale: a.noise_scale,
+        trials: Some(a.trials),
     };
     let report = run(&opts).await?;
-    if a.json {
+    if let (true, Some(p)) = (a.json, &report.placements) {
+        println!("{}", serde_json::to_string_pretty(p)?);
+    } else if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_table(&report);

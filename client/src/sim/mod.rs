@@ -3,6 +3,8 @@
 
 pub mod calibrate;
 pub mod engine;
+pub mod ml;
+pub mod placements;
 pub mod plot;
 pub mod report;
 pub mod scenarios;
@@ -10,7 +12,7 @@ pub mod world;
 
 use crate::frames::pose_with_sigma;
 use crate::lines::run::{BorderReport, BorderRun, PoseTrack, run_border};
-use crate::noise::NoiseModel;
+use crate::noise::NoiseKind;
 use crate::{ClientError, LocusClient, RobotSpec, proto};
 use engine::{EngineOptions, run_engine};
 use locus_field::observation::AiboCamera;
@@ -32,7 +34,15 @@ pub struct SimOptions {
     pub delay_probability: f64,
     pub seed: u64,
     pub progress: bool,
+    /// The simulator's percept noise, and a factor on all its σ (1: as measured).
+    pub noise: NoiseKind,
+    pub noise_scale: f64,
+    /// Trials of the placements scenario (default 200).
+    pub trials: Option<usize>,
 }
+
+/// Trials of `placements` unless --trials says otherwise.
+pub const DEFAULT_TRIALS: usize = 200;
 
 /// Runs a scenario against the server and returns its report. Fields the scenario
 /// creates are deleted afterwards, also when the run fails.
@@ -43,6 +53,28 @@ pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
     let mut client = LocusClient::connect(&o.server, Duration::from_secs(5)).await?;
     if o.scenario == Scenario::Border {
         return run_border_scenario(&mut client, o, duration_s, rate_hz).await;
+    }
+    if o.scenario == Scenario::Placements {
+        let popts = placements::PlacementsOptions {
+            server: o.server.clone(),
+            trials: o.trials.unwrap_or(DEFAULT_TRIALS),
+            seed: o.seed,
+            noise: o.noise.model(o.noise_scale),
+            noise_name: o.noise.name().into(),
+            noise_scale: o.noise_scale,
+            duration_s,
+            rate_hz,
+            progress: o.progress,
+        };
+        let p = placements::run_placements(&popts, "sim-placements").await?;
+        return Ok(Report {
+            scenario: p.scenario.clone(),
+            seed: o.seed,
+            duration_s,
+            frames: p.frames,
+            placements: Some(p),
+            ..Report::default()
+        });
     }
     let area = if o.scenario == Scenario::Free {
         let f = client.get_field(&o.field_id).await?;
@@ -114,7 +146,7 @@ async fn run_plan(
         realtime: o.realtime,
         drop_probability: o.drop_probability,
         delay_probability: o.delay_probability,
-        noise: NoiseModel::default(),
+        noise: o.noise.model(o.noise_scale),
         camera: AiboCamera::default(),
         progress: o.progress,
         seed: o.seed,
@@ -136,6 +168,7 @@ async fn run_plan(
         main: reports.next().unwrap_or_default(),
         baseline: reports.next(),
         series,
+        placements: None,
     })
 }
 
@@ -200,6 +233,7 @@ async fn run_border_scenario(
             track_series("ekf", "border-robot", &r.ekf),
             track_series("fixed gain", "border-robot", &r.fixed_gain),
         ],
+        placements: None,
     })
 }
 
@@ -207,7 +241,7 @@ async fn run_border_scenario(
 /// the kidnapped or border robot, every robot otherwise.
 pub fn plot_subject(s: Scenario) -> plot::Subject {
     match s {
-        Scenario::ExperimentA | Scenario::ExperimentB => plot::Subject::Ball,
+        Scenario::ExperimentA | Scenario::ExperimentB | Scenario::Placements => plot::Subject::Ball,
         Scenario::ExperimentC | Scenario::Kidnap | Scenario::Border => plot::Subject::Robot(0),
         Scenario::Match | Scenario::Free => plot::Subject::Robots,
     }

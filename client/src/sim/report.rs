@@ -13,6 +13,7 @@
 //! disturbance (a kidnapping or crash); RMSE is over the frames after convergence.
 
 use super::engine::Sample;
+use super::placements::{PlacementsReport, print_placements, write_placements_csv};
 use serde::Serialize;
 use std::io::Write;
 use std::path::Path;
@@ -59,6 +60,9 @@ pub struct Report {
     /// Time series behind the numbers (for --csv and --plot), per method.
     #[serde(skip)]
     pub series: Vec<MethodSeries>,
+    /// The placements scenario's trials and distribution (its JSON is this alone).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub placements: Option<PlacementsReport>,
 }
 
 /// Error and entropy over time of one method.
@@ -167,6 +171,10 @@ fn opt(v: Option<f64>, unit: &str) -> String {
 
 /// The summary table for the terminal.
 pub fn print_table(r: &Report) {
+    if let Some(p) = &r.placements {
+        print_placements(p);
+        return;
+    }
     println!(
         "scenario {} (seed {}): {:.1} s, {} frames",
         r.scenario, r.seed, r.duration_s, r.frames
@@ -203,8 +211,12 @@ pub fn print_table(r: &Report) {
     }
 }
 
-/// Writes `ball.csv` and `robots.csv` (one row per estimate) into `dir`.
+/// Writes `ball.csv` and `robots.csv` (one row per estimate) into `dir`; for the
+/// placements scenario `trials.csv` (one row per trial and fusion mode).
 pub fn write_csv(r: &Report, dir: &Path) -> std::io::Result<()> {
+    if let Some(p) = &r.placements {
+        return write_placements_csv(p, dir);
+    }
     std::fs::create_dir_all(dir)?;
     let mut ball = std::fs::File::create(dir.join("ball.csv"))?;
     writeln!(ball, "time_s,method,error_m,entropy_bits")?;

@@ -28,6 +28,9 @@ pub enum Scenario {
     Kidnap,
     /// Border-line robots on the walled field, EKF against fixed gains.
     Border,
+    /// Many random trials (--trials): 2–4 still robots, each seeing the ball and one
+    /// landmark, against both fusion modes and a batch maximum-likelihood reference.
+    Placements,
 }
 
 impl Scenario {
@@ -40,6 +43,7 @@ impl Scenario {
             Scenario::Match => "match",
             Scenario::Kidnap => "kidnap",
             Scenario::Border => "border",
+            Scenario::Placements => "placements",
         }
     }
 
@@ -47,6 +51,7 @@ impl Scenario {
     pub fn defaults(self) -> (f64, f64) {
         match self {
             Scenario::ExperimentA | Scenario::ExperimentB => (2.0, 30.0),
+            Scenario::Placements => (1.0, 30.0),
             Scenario::ExperimentC => (3.0, 30.0),
             Scenario::Match | Scenario::Free => (20.0, 30.0),
             Scenario::Kidnap => (10.0, 30.0),
@@ -205,8 +210,8 @@ fn method(
 
 const FOUR_LEGGED: &str = locus_field::presets::FOUR_LEGGED_2005;
 
-/// Builds the plan of `scenario`; None for `Border`, which has its own run
-/// (`lines::run`). `area`: the field-line rectangle of the field the free scenario
+/// Builds the plan of `scenario`; None for `Border` and `Placements`, which have
+/// their own runs (`lines::run`, `placements`). `area`: the field-line rectangle of the field the free scenario
 /// runs on.
 pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> Option<Plan> {
     let mut rng = StdRng::seed_from_u64(o.seed ^ 0x5151);
@@ -215,7 +220,7 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
     let merge = proto::BallFusionMode::BeliefMerge;
     let pose = |x, y, theta| Pose { x, y, theta };
     Some(match scenario {
-        Scenario::Border => return None,
+        Scenario::Border | Scenario::Placements => return None,
         Scenario::ExperimentA | Scenario::ExperimentB | Scenario::ExperimentC => {
             let (robots, ball) = match scenario {
                 Scenario::ExperimentB => (

@@ -131,6 +131,7 @@ pub fn percepts(
     Vec<proto::FlagPercept>,
     Vec<proto::GoalPercept>,
 ) {
+    let img = &img.at(pan, map.ball_radius);
     let visible = |x: f64, y: f64| {
         let (b, d) = pose.observe(Vec2::new(x, y));
         camera.in_view(b, pan)
