@@ -117,7 +117,9 @@ pub struct GroupStats {
     pub best_mode_median_m: Option<f64>,
     pub best_mode_within_10cm: Option<f64>,
     pub entropy_median_bits: Option<f64>,
+    /// The ML's best minimum and its minimum nearest the truth: medians.
     pub ml_median_m: Option<f64>,
+    pub ml_nearest_median_m: Option<f64>,
     pub ratio_median: Option<f64>,
     pub ratio_p90: Option<f64>,
     pub nees_mean: Option<f64>,
@@ -559,6 +561,7 @@ fn group(rows: &[&TrialRow], mode: impl Fn(&TrialRow) -> &ModeResult) -> GroupSt
     let best = col(&|r| mode(r).best_error_m);
     let entropy = col(&|r| mode(r).entropy_bits);
     let ml = col(&|r| r.ml_error_m);
+    let ml_nearest = col(&|r| r.ml_nearest_error_m);
     let ratio = col(&|r| mode(r).ratio_to_ml);
     let nees = col(&|r| mode(r).nees);
     GroupStats {
@@ -570,6 +573,7 @@ fn group(rows: &[&TrialRow], mode: impl Fn(&TrialRow) -> &ModeResult) -> GroupSt
         best_mode_within_10cm: share(&best, |x| x <= WITHIN_M),
         entropy_median_bits: quantile(&entropy, 0.5),
         ml_median_m: quantile(&ml, 0.5),
+        ml_nearest_median_m: quantile(&ml_nearest, 0.5),
         ratio_median: quantile(&ratio, 0.5),
         ratio_p90: quantile(&ratio, 0.9),
         nees_mean: (!nees.is_empty()).then(|| nees.iter().sum::<f64>() / nees.len() as f64),
@@ -608,7 +612,7 @@ pub fn print_placements(r: &PlacementsReport) {
         r.seed, r.trials, r.noise, r.noise_scale
     );
     println!(
-        "{:<18} {:<10} {:>6} {:>8} {:>8} {:>7} {:>9} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "{:<18} {:<10} {:>6} {:>8} {:>8} {:>7} {:>9} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
         "method",
         "trials",
         "n",
@@ -618,6 +622,7 @@ pub fn print_placements(r: &PlacementsReport) {
         "best-mode",
         "≤10cm",
         "ML med",
+        "MLnear",
         "ratio",
         "ratio90",
         "NEES",
@@ -630,7 +635,7 @@ pub fn print_placements(r: &PlacementsReport) {
             ("ambiguous", &s.ambiguous),
         ] {
             println!(
-                "{:<18} {:<10} {:>6} {:>8} {:>8} {:>7} {:>9} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8}",
+                "{:<18} {:<10} {:>6} {:>8} {:>8} {:>7} {:>9} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
                 s.method,
                 name,
                 g.trials,
@@ -640,6 +645,7 @@ pub fn print_placements(r: &PlacementsReport) {
                 m(g.best_mode_median_m),
                 pct(g.best_mode_within_10cm),
                 m(g.ml_median_m),
+                m(g.ml_nearest_median_m),
                 g.ratio_median.map_or("-".into(), |x| format!("{x:.1}")),
                 g.ratio_p90.map_or("-".into(), |x| format!("{x:.1}")),
                 g.nees_mean.map_or("-".into(), |x| format!("{x:.1}")),
@@ -647,7 +653,11 @@ pub fn print_placements(r: &PlacementsReport) {
             );
         }
     }
-    println!("errors in m; ratio: dominant-mode error / ML error; NEES ≤3σ: χ²₂ ≤ 11.8");
+    println!(
+        "errors in m; best-mode: the mode nearest the truth; ML med / MLnear: the ML's best \
+         minimum / its minimum nearest the truth; ratio: dominant-mode error / ML error; \
+         NEES of the dominant mode, ≤3σ: χ²₂ ≤ 11.8"
+    );
 }
 
 /// Writes `trials.csv`, one row per trial, into `dir`.
