@@ -3,8 +3,8 @@
 //! and a batch maximum-likelihood reference (`ml`).
 //!
 //! Each trial puts the ball at a random spot of the four-legged carpet and 2–4 robots
-//! 0.5–4.5 m from it and from the one beacon or goal each looks at, turned so both are
-//! inside the camera (`View::Only`). Trial kinds cycle: two robots, none localized
+//! 0.5–4.5 m from it and from the one beacon or goal each looks at (a different one
+//! per robot), turned so both are inside the camera (`View::Only`). Trial kinds cycle: two robots, none localized
 //! (their loci typically cross twice); 2–4 robots of which the first is localized
 //! (registered with its true pose, σ 0.05 m / 0.05 rad); 3–4 robots, none localized.
 //! Every trial creates a fresh PERCEPT_RELATIONS and a BELIEF_MERGE field, sends 1 s
@@ -263,6 +263,10 @@ pub fn placement(
             let mut placed = None;
             for _ in 0..20 {
                 let (id, is_goal) = &landmarks[rng.random_range(0..landmarks.len())];
+                // Two robots on one beacon only put the ball on a circle around it.
+                if robots.iter().any(|r| &r.landmark == id) {
+                    continue;
+                }
                 if let Some(pose) = place_robot(map, camera, ball, id, &robots, rng) {
                     placed = Some(Placed {
                         pose,
@@ -715,6 +719,10 @@ mod tests {
             if i % 3 == 0 {
                 assert_eq!(p.robots.len(), 2);
             }
+            let mut ids: Vec<&str> = p.robots.iter().map(|r| r.landmark.as_str()).collect();
+            ids.sort_unstable();
+            ids.dedup();
+            assert_eq!(ids.len(), p.robots.len());
             for r in &p.robots {
                 let (bb, bd) = r.pose.observe(Vec2::new(p.ball.0, p.ball.1));
                 assert!((0.5..=4.5).contains(&bd) && camera.in_view(bb, 0.0));
