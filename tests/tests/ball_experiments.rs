@@ -74,6 +74,9 @@ async fn sweep(scenario: Scenario) -> Vec<Row> {
             seed,
             progress: false,
             connect_timeout: std::time::Duration::from_secs(5),
+            noise: Default::default(),
+            noise_scale: 1.0,
+            trials: None,
         })
         .await
         .unwrap();

@@ -22,6 +22,9 @@ fn options(server: &TestServer, scenario: Scenario, duration_s: f64) -> SimOptio
         seed: 1,
         progress: false,
         connect_timeout: std::time::Duration::from_secs(5),
+        noise: Default::default(),
+        noise_scale: 1.0,
+        trials: None,
     }
 }
 
