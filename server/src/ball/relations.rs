@@ -11,11 +11,11 @@
 
 pub use crate::ball::locus_metric::Polyline;
 use crate::frame::{BallPercept, FlagPercept, GoalPercept};
+use crate::particles::lanes::{VECTOR_WIDTH, ln8};
 use crate::particles::likelihood::robust_cost_z2;
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use locus_field::map::FieldMap;
 use locus_field::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
-use wide::f32x8;
 
 /// Vertices sampled along the goal+ball locus. The chord error at this density is far
 /// below the relation's σ (a few mm on a 4-legged field).
@@ -157,15 +157,16 @@ impl Relation {
                 // Eight particles at a time: the Gaussian part in f64, the normalization
                 // ln(σ²/σ²_measured) with `wide`'s f32 vector log (its 1e-7 relative
                 // error is nothing to a weight), one libm call per particle otherwise.
-                for ((lw8, x8), y8) in log_w.chunks_mut(8).zip(xs.chunks(8)).zip(ys.chunks(8)) {
-                    let mut ratio = [1.0f32; 8];
+                let w = VECTOR_WIDTH;
+                for ((lw8, x8), y8) in log_w.chunks_mut(w).zip(xs.chunks(w)).zip(ys.chunks(w)) {
+                    let mut ratio = [1.0f32; VECTOR_WIDTH];
                     for (((lw, &x), &y), r) in lw8.iter_mut().zip(x8).zip(y8).zip(&mut ratio) {
                         let d = (Vec2::new(x, y) - centre).norm();
                         let var = growth.variance(d, *radius);
                         *lw -= robust_cost_z2((d - radius) * (d - radius) / var);
                         *r = (var * inv_measured) as f32;
                     }
-                    let ln = f32x8::new(ratio).ln().to_array();
+                    let ln = ln8(ratio);
                     for (lw, &l) in lw8.iter_mut().zip(&ln) {
                         *lw -= 0.5 * f64::from(l);
                     }

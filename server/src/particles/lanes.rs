@@ -2,9 +2,26 @@
 //! running min/max is one dependency chain (the compiler may not reorder it), so its
 //! speed is one addition's latency per element; four partial results in turn run
 //! four times as fast and vectorize. Results agree with the serial ones to rounding.
+//! Also the vector exp and log the filters weigh particles with, eight at a time.
 
 /// Partial results per reduction.
 pub const LANES: usize = 4;
+
+/// Particles per call of the vector transcendental functions.
+pub const VECTOR_WIDTH: usize = 8;
+
+/// e^x for eight values at once in f32 (`wide`'s vector exp, relative error ~1e-7:
+/// nothing to a particle weight; one libm call per value otherwise).
+#[inline]
+pub fn exp8(x: [f32; VECTOR_WIDTH]) -> [f32; VECTOR_WIDTH] {
+    wide::f32x8::new(x).exp().to_array()
+}
+
+/// ln x for eight values at once in f32 (`wide`'s vector log, as `exp8`).
+#[inline]
+pub fn ln8(x: [f32; VECTOR_WIDTH]) -> [f32; VECTOR_WIDTH] {
+    wide::f32x8::new(x).ln().to_array()
+}
 
 /// Σ f(v) over the slice.
 #[inline]

@@ -2,7 +2,6 @@
 
 use crate::particles::lanes;
 use rand::Rng;
-use wide::f32x8;
 
 /// Indices of `n` draws from `weights` (not necessarily normalized) with one random
 /// offset: each particle is kept ⌊n·w⌋ or ⌈n·w⌉ times.
@@ -59,12 +58,15 @@ pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
     let mut total = 0.0;
     // The per-measurement likelihoods eight at a time in f32 (`wide`'s vector exp:
     // its 1e-7 relative error is nothing to a particle weight).
-    for (w8, lw8) in ws.chunks_mut(8).zip(log_w.chunks(8)) {
-        let mut scaled = [0.0f32; 8];
+    for (w8, lw8) in ws
+        .chunks_mut(lanes::VECTOR_WIDTH)
+        .zip(log_w.chunks(lanes::VECTOR_WIDTH))
+    {
+        let mut scaled = [0.0f32; lanes::VECTOR_WIDTH];
         for (s, &lw) in scaled.iter_mut().zip(lw8) {
             *s = (lw * inv_per) as f32;
         }
-        let likelihoods = f32x8::new(scaled).exp().to_array();
+        let likelihoods = lanes::exp8(scaled);
         for ((w, &lw), &l) in w8.iter_mut().zip(lw8).zip(&likelihoods) {
             let per_measurement = f64::from(l);
             sum_likelihood += per_measurement;
