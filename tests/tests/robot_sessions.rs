@@ -137,11 +137,30 @@ async fn reboots_and_clock_resets_are_accepted_and_no_frame_locks_a_robot_out() 
     server.stop().await.unwrap();
 }
 
-/// A raw tonic client, to set stream metadata and send what the typed client would not.
-async fn raw(server: &TestServer) -> LocalizationClient<tonic::transport::Channel> {
-    LocalizationClient::connect(server.url())
+/// A frame stream on a raw tonic client (to set stream metadata and send what the
+/// typed client would not), with `locus-invalid-frames` set to `on_invalid` if given.
+async fn open_stream(
+    server: &TestServer,
+    on_invalid: Option<&str>,
+) -> Result<
+    (
+        mpsc::Sender<proto::Frame>,
+        tonic::Streaming<proto::Estimate>,
+    ),
+    tonic::Status,
+> {
+    let mut client = LocalizationClient::connect(server.url())
         .await
-        .expect("connect")
+        .expect("connect");
+    let (tx, rx) = mpsc::channel(8);
+    let mut request = tonic::Request::new(ReceiverStream::new(rx));
+    if let Some(v) = on_invalid {
+        request
+            .metadata_mut()
+            .insert("locus-invalid-frames", v.parse().unwrap());
+    }
+    let estimates = client.stream_frames(request).await?.into_inner();
+    Ok((tx, estimates))
 }
 
 #[tokio::test]
@@ -149,13 +168,7 @@ async fn a_stream_opened_to_answer_invalid_frames_goes_on_after_one() {
     let server = TestServer::start(ServerConfig::default()).await;
     let mut c = server.client().await;
     register(&mut c, "r2").await;
-    let mut client = raw(&server).await;
-    let (tx, rx) = mpsc::channel(8);
-    let mut request = tonic::Request::new(ReceiverStream::new(rx));
-    request
-        .metadata_mut()
-        .insert("locus-invalid-frames", "answer".parse().unwrap());
-    let mut estimates = client.stream_frames(request).await.unwrap().into_inner();
+    let (tx, mut estimates) = open_stream(&server, Some("answer")).await.unwrap();
 
     tx.send(frame("r2", 1, 33_333, 0)).await.unwrap();
     let good = estimates.next().await.unwrap().unwrap();
@@ -196,13 +209,7 @@ async fn strict_streams_end_with_the_error_and_oversize_frames_never_end_with_ok
     register(&mut c, "r3").await;
 
     // Strict (the default): a refused frame ends the stream with its status.
-    let mut client = raw(&server).await;
-    let (tx, rx) = mpsc::channel(8);
-    let mut estimates = client
-        .stream_frames(ReceiverStream::new(rx))
-        .await
-        .unwrap()
-        .into_inner();
+    let (tx, mut estimates) = open_stream(&server, None).await.unwrap();
     tx.send(frame("r3", 1, 33_333, 0)).await.unwrap();
     estimates.next().await.unwrap().unwrap();
     tx.send(frame("r3", 1, 66_666, 0)).await.unwrap();
@@ -215,13 +222,7 @@ async fn strict_streams_end_with_the_error_and_oversize_frames_never_end_with_ok
     );
 
     // A frame over the 4 MiB message limit: RESOURCE_EXHAUSTED, not OK.
-    let mut client = raw(&server).await;
-    let (tx, rx) = mpsc::channel(8);
-    let mut estimates = client
-        .stream_frames(ReceiverStream::new(rx))
-        .await
-        .unwrap()
-        .into_inner();
+    let (tx, mut estimates) = open_stream(&server, None).await.unwrap();
     let mut huge = frame("r3", 2, 99_999, 0);
     huge.flags.push(proto::FlagPercept {
         landmark_id: "x".repeat(5 << 20),
@@ -238,13 +239,7 @@ async fn strict_streams_end_with_the_error_and_oversize_frames_never_end_with_ok
     assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
 
     // An unknown header value is refused at once.
-    let mut client = raw(&server).await;
-    let (_tx, rx) = mpsc::channel::<proto::Frame>(1);
-    let mut request = tonic::Request::new(ReceiverStream::new(rx));
-    request
-        .metadata_mut()
-        .insert("locus-invalid-frames", "sometimes".parse().unwrap());
-    let status = client.stream_frames(request).await.unwrap_err();
+    let status = open_stream(&server, Some("sometimes")).await.unwrap_err();
     assert_eq!(status.code(), Code::InvalidArgument);
     server.stop().await.unwrap();
 }
