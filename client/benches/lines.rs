@@ -28,5 +28,10 @@ fn extraction(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, extraction);
+criterion_group! {
+    name = benches;
+    // Numbers only: the HTML plots need fonts a bare machine may lack.
+    config = Criterion::default().without_plots();
+    targets = extraction
+}
 criterion_main!(benches);

@@ -194,5 +194,10 @@ fn border_kalman(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, ball_model, mcl, border_kalman);
+criterion_group! {
+    name = benches;
+    // Numbers only: the HTML plots need fonts a bare machine may lack.
+    config = Criterion::default().without_plots();
+    targets = ball_model, mcl, border_kalman
+}
 criterion_main!(benches);

@@ -11,8 +11,8 @@
 
 pub use crate::ball::locus_metric::Polyline;
 use crate::frame::{BallPercept, FlagPercept, GoalPercept};
-use crate::particles::lanes::{VECTOR_WIDTH, ln8};
-use crate::particles::likelihood::robust_cost_z2;
+use crate::particles::lanes::{F32x8, VECTOR_WIDTH};
+use crate::particles::likelihood::{OUTLIER_Z2, robust_cost_z2};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use locus_field::map::FieldMap;
 use locus_field::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
@@ -95,6 +95,50 @@ fn circle_cost(centre: Vec2, radius: f64, growth: &SigmaGrowth, measured_var: f6
     robust_cost_z2((d - radius) * (d - radius) / var) + 0.5 * (var / measured_var).ln()
 }
 
+/// `circle_cost` for a whole particle set, eight particles at a time in f32 lanes
+/// (positions relative to the centre, so f32 keeps sub-micrometre precision; z² and
+/// the log agree with the f64 cost to about 1e-5).
+fn circle_costs(
+    centre: Vec2,
+    radius: f64,
+    growth: &SigmaGrowth,
+    xs: &[f64],
+    ys: &[f64],
+    log_w: &mut [f64],
+) {
+    let splat = |v: f64| F32x8::splat(v as f32);
+    let (r, eps) = (splat(radius), splat(SCALE_EPS_M));
+    let inv_scale = splat(1.0 / (radius + SCALE_EPS_M));
+    let (fixed, linear, quadratic) = (
+        splat(growth.fixed),
+        splat(growth.linear),
+        splat(growth.quadratic),
+    );
+    let floor = splat(MIN_DISTANCE_SIGMA * MIN_DISTANCE_SIGMA);
+    let inv_measured = splat(1.0 / growth.variance_at_measured());
+    let (outlier, half) = (splat(OUTLIER_Z2), splat(0.5));
+    let w = VECTOR_WIDTH;
+    for ((lw8, x8), y8) in log_w.chunks_mut(w).zip(xs.chunks(w)).zip(ys.chunks(w)) {
+        // Padding lanes sit on the circle: they cost nothing and are not stored.
+        let (mut dx, mut dy) = ([radius as f32; VECTOR_WIDTH], [0.0f32; VECTOR_WIDTH]);
+        for (j, (&x, &y)) in x8.iter().zip(y8).enumerate() {
+            dx[j] = (x - centre.x) as f32;
+            dy[j] = (y - centre.y) as f32;
+        }
+        let (dx, dy) = (F32x8::new(dx), F32x8::new(dy));
+        let d = (dx * dx + dy * dy).sqrt();
+        let k = (d + eps) * inv_scale;
+        let k2 = k * k;
+        let var = (fixed + k2 * (linear + k2 * quadratic)).max(floor);
+        let e = d - r;
+        let z2 = (e * e / var).min(outlier);
+        let cost = (half * (z2 + (var * inv_measured).ln())).to_array();
+        for (lw, &c) in lw8.iter_mut().zip(&cost) {
+            *lw -= f64::from(c);
+        }
+    }
+}
+
 /// A ball constraint with its likelihood σ (m).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Relation {
@@ -152,25 +196,7 @@ impl Relation {
                 radius,
                 growth,
             } => {
-                let measured = growth.variance_at_measured();
-                let inv_measured = 1.0 / measured;
-                // Eight particles at a time: the Gaussian part in f64, the normalization
-                // ln(σ²/σ²_measured) with `wide`'s f32 vector log (its 1e-7 relative
-                // error is nothing to a weight), one libm call per particle otherwise.
-                let w = VECTOR_WIDTH;
-                for ((lw8, x8), y8) in log_w.chunks_mut(w).zip(xs.chunks(w)).zip(ys.chunks(w)) {
-                    let mut ratio = [1.0f32; VECTOR_WIDTH];
-                    for (((lw, &x), &y), r) in lw8.iter_mut().zip(x8).zip(y8).zip(&mut ratio) {
-                        let d = (Vec2::new(x, y) - centre).norm();
-                        let var = growth.variance(d, *radius);
-                        *lw -= robust_cost_z2((d - radius) * (d - radius) / var);
-                        *r = (var * inv_measured) as f32;
-                    }
-                    let ln = ln8(ratio);
-                    for (lw, &l) in lw8.iter_mut().zip(&ln) {
-                        *lw -= 0.5 * f64::from(l);
-                    }
-                }
+                circle_costs(*centre, *radius, growth, xs, ys, log_w);
             }
             Locus::Point(_) => {
                 for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {

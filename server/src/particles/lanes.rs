@@ -17,11 +17,8 @@ pub fn exp8(x: [f32; VECTOR_WIDTH]) -> [f32; VECTOR_WIDTH] {
     wide::f32x8::new(x).exp().to_array()
 }
 
-/// ln x for eight values at once in f32 (`wide`'s vector log, as `exp8`).
-#[inline]
-pub fn ln8(x: [f32; VECTOR_WIDTH]) -> [f32; VECTOR_WIDTH] {
-    wide::f32x8::new(x).ln().to_array()
-}
+/// Eight f32 lanes (`wide`), for kernels that evaluate a particle set in lanes.
+pub type F32x8 = wide::f32x8;
 
 /// Σ f(v) over the slice.
 #[inline]
