@@ -1,6 +1,7 @@
 //! `locus-client`: a typed async client for the Locus localization server, and the
-//! pieces the `locus` command is built from (load generator, later the simulator and
-//! the border-line vision).
+//! pieces the `locus` command is built from: the simulator (`sim`: world and percept
+//! noise, scenarios, the batch maximum-likelihood reference, reports, plots), the
+//! border-line vision of the robot side (`lines`) and the load generator (`load`).
 
 pub mod frames;
 pub mod lines;

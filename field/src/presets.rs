@@ -1,4 +1,5 @@
-//! Built-in field maps, with the numbers of DESIGN.md.
+//! Built-in field maps: the Sony Four-Legged League 2005 field (rUNSWift's numbers) and
+//! the walled middle-size field of the border-line paper (docs/architecture.md).
 
 use crate::geometry::Rect;
 use crate::map::{Color, FieldMap, Goal, Landmark, Wall};
