@@ -3,7 +3,7 @@
 use super::{ServerArgs, UsageError};
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use locus_client::noise::{NoiseKind, NoiseModel};
+use locus_client::noise::NoiseKind;
 use locus_client::sim::calibrate::{calibrate, to_toml};
 use locus_client::sim::plot::write_plots;
 use locus_client::sim::report::{print_table, write_csv};
@@ -94,6 +94,11 @@ pub enum SimAction {
         /// Print the measured σ as one JSON object instead of the table.
         #[arg(long)]
         json: bool,
+        /// Percept noise to measure: `table1` (the default) or `camera` (edges
+        /// quantized to the ERS-7's pixels; then the fitted edge σ and the d² growth of
+        /// the ball distance's σ are what the server needs in `[sensor_model.camera]`).
+        #[arg(long, value_enum, default_value_t = NoiseKind::Table1)]
+        noise: NoiseKind,
     },
 }
 
@@ -111,10 +116,11 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
         seed,
         out,
         json,
+        noise,
     }) = a.action
     {
         usage(frames >= 100, "--frames must be at least 100")?;
-        let c = calibrate(NoiseModel::default(), frames, seed);
+        let c = calibrate(noise.model(1.0), frames, seed);
         std::fs::write(&out, to_toml(&c, frames, seed))
             .with_context(|| format!("writing {}", out.display()))?;
         if json {
@@ -135,7 +141,10 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
                 .collect();
             println!(
                 "{}",
-                serde_json::json!({"frames": frames, "seed": seed, "out": out, "sensor_model": entries})
+                serde_json::json!({"frames": frames, "seed": seed, "noise": noise.name(), "out": out,
+                    "sensor_model": entries,
+                    "camera": {"edge_sigma_rad": c.camera.edge_sigma_rad,
+                               "ball_distance_sigma_per_m2": c.camera.ball_distance_sigma_per_m2}})
             );
             return Ok(());
         }
@@ -163,6 +172,10 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
             ],
             &[Left, Right, Right, Right, Right],
             &rows,
+        );
+        println!(
+            "camera: edge σ {:.5} rad (from beacon widths), ball distance σ grows by {:.4}·d² m",
+            c.camera.edge_sigma_rad, c.camera.ball_distance_sigma_per_m2
         );
         println!("wrote {}", out.display());
         return Ok(());
