@@ -62,21 +62,9 @@ async fn sweep(scenario: Scenario) -> Vec<Row> {
     let mut rows = Vec::new();
     for seed in SEEDS {
         let r = run(&SimOptions {
-            server: server.url(),
-            field_id: "default".into(),
-            scenario,
-            robots: None,
             duration_s: Some(1.0),
-            rate_hz: None,
-            realtime: false,
-            drop_probability: 0.0,
-            delay_probability: 0.0,
             seed,
-            progress: false,
-            connect_timeout: std::time::Duration::from_secs(5),
-            noise: Default::default(),
-            noise_scale: 1.0,
-            trials: None,
+            ..SimOptions::new(server.url(), scenario)
         })
         .await
         .unwrap();

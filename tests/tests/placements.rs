@@ -13,21 +13,11 @@ use locus_tests::TestServer;
 
 fn options(server: &TestServer, noise: NoiseKind, noise_scale: f64, trials: usize) -> SimOptions {
     SimOptions {
-        server: server.url(),
-        field_id: "default".into(),
-        scenario: Scenario::Placements,
-        robots: None,
-        duration_s: None,
-        rate_hz: None,
-        realtime: false,
-        drop_probability: 0.0,
-        delay_probability: 0.0,
         seed: 7,
-        progress: false,
         noise,
         noise_scale,
         trials: Some(trials),
-        connect_timeout: std::time::Duration::from_secs(5),
+        ..SimOptions::new(server.url(), Scenario::Placements)
     }
 }
 

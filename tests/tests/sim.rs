@@ -10,21 +10,8 @@ use locus_tests::TestServer;
 
 fn options(server: &TestServer, scenario: Scenario, duration_s: f64) -> SimOptions {
     SimOptions {
-        server: server.url(),
-        field_id: "default".into(),
-        scenario,
-        robots: None,
         duration_s: Some(duration_s),
-        rate_hz: None,
-        realtime: false,
-        drop_probability: 0.0,
-        delay_probability: 0.0,
-        seed: 1,
-        progress: false,
-        connect_timeout: std::time::Duration::from_secs(5),
-        noise: Default::default(),
-        noise_scale: 1.0,
-        trials: None,
+        ..SimOptions::new(server.url(), scenario)
     }
 }
 

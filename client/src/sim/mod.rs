@@ -43,6 +43,31 @@ pub struct SimOptions {
     pub trials: Option<usize>,
 }
 
+impl SimOptions {
+    /// `scenario` against `server` with the `locus sim` defaults: the `default` field,
+    /// the scenario's own duration and rate, lockstep, no drops or delays, seed 1,
+    /// Table-1 noise, no progress bar, a 5 s connection timeout.
+    pub fn new(server: impl Into<String>, scenario: Scenario) -> Self {
+        Self {
+            server: server.into(),
+            field_id: "default".into(),
+            scenario,
+            robots: None,
+            duration_s: None,
+            rate_hz: None,
+            realtime: false,
+            drop_probability: 0.0,
+            delay_probability: 0.0,
+            seed: 1,
+            progress: false,
+            connect_timeout: Duration::from_secs(5),
+            noise: NoiseKind::default(),
+            noise_scale: 1.0,
+            trials: None,
+        }
+    }
+}
+
 /// Trials of `placements` unless --trials says otherwise.
 pub const DEFAULT_TRIALS: usize = 200;
 
