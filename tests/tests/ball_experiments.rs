@@ -11,6 +11,7 @@
 //! report the still ball still. The thresholds leave a margin of about two seeds
 //! below what was measured (each test's comment).
 
+use locus_client::sim::placements::quantile;
 use locus_client::sim::report::Report;
 use locus_client::sim::scenarios::Scenario;
 use locus_client::sim::{SimOptions, run};
@@ -102,14 +103,9 @@ async fn sweep(scenario: Scenario) -> Vec<Row> {
     rows
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
+/// The median (the placements report's own quantile).
+fn median(v: Vec<f64>) -> f64 {
+    quantile(&v, 0.5).unwrap_or(f64::NAN)
 }
 
 fn count(rows: &[Row], f: impl Fn(&Row) -> bool) -> usize {

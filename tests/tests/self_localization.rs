@@ -5,6 +5,7 @@
 
 use locus_client::frames::{Pose, normalize_angle, pose_from_estimate};
 use locus_client::noise::NoiseModel;
+use locus_client::sim::placements::quantile;
 use locus_client::sim::report::Report;
 use locus_client::sim::scenarios::Scenario;
 use locus_client::sim::{SimOptions, run};
@@ -147,14 +148,9 @@ async fn sweep(
     out
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
+/// The median (the placements report's own quantile).
+fn median(v: Vec<f64>) -> f64 {
+    quantile(&v, 0.5).unwrap_or(f64::NAN)
 }
 
 /// The kidnap scenario (a walking robot carried 2 m and turned 90° halfway through
