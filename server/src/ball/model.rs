@@ -65,6 +65,12 @@ pub struct BallModelParams {
     pub alpha_slow: f64,
     /// Frames older than this (behind the newest applied frame) are not used, s.
     pub max_frame_age_s: f64,
+    /// The robots of a field share one clock for the ball. A frame captured more than
+    /// this before or after the ball's clock restarts that clock at its own capture
+    /// time (predicting the ball by at most this much), so one robot with a wrong or
+    /// reset clock cannot freeze the shared ball for the others, s. At least
+    /// `max_frame_age_s`.
+    pub max_clock_skew_s: f64,
     /// Modes below this weight are not reported.
     pub mode_weight_threshold: f64,
     /// Mean-shift radius of a mode, m.
@@ -96,6 +102,7 @@ impl Default for BallModelParams {
             alpha_fast: 0.2,
             alpha_slow: 0.02,
             max_frame_age_s: 0.5,
+            max_clock_skew_s: 2.0,
             mode_weight_threshold: 0.05,
             mode_radius_m: 0.3,
             own_ball_max_sigma_xy: 0.15,
@@ -117,6 +124,7 @@ impl BallModelParams {
                 ("roughening_mps", self.roughening_mps),
                 ("max_initial_speed", self.max_initial_speed),
                 ("max_frame_age_s", self.max_frame_age_s),
+                ("max_clock_skew_s", self.max_clock_skew_s),
                 ("track_accel_sigma", self.track_accel_sigma),
                 ("mode_radius_m", self.mode_radius_m),
                 ("own_ball_max_sigma_xy", self.own_ball_max_sigma_xy),
@@ -138,6 +146,9 @@ impl BallModelParams {
                 ("mode_weight_threshold", self.mode_weight_threshold),
             ],
         )?;
+        if !(self.max_clock_skew_s >= self.max_frame_age_s && self.max_clock_skew_s.is_finite()) {
+            return Err("ball_model.max_clock_skew_s must be finite and >= max_frame_age_s".into());
+        }
         Ok(())
     }
 }
@@ -366,19 +377,32 @@ impl BallModel {
             return UpdateOutcome::NothingToApply;
         }
         let now = self.time_us.unwrap_or(capture_us);
+        let skew = self.params.max_clock_skew_s;
         let age = if capture_us >= now {
             let dt = (capture_us - now) as f64 * 1e-6;
+            if dt > skew {
+                // A clock far ahead: the ball clock restarts there, and the ball rolls
+                // no further than `skew` (it has stopped by then at the usual speeds).
+                self.track = BallTrack::default();
+            }
             if dt > 0.0 {
-                self.predict(dt);
+                self.predict(dt.min(skew));
             }
             self.time_us = Some(capture_us);
             0.0
         } else {
             let age = (now - capture_us) as f64 * 1e-6;
-            if age > self.params.max_frame_age_s {
+            if age > skew {
+                // A clock far behind (reset, or the ball clock was pushed ahead by
+                // another robot's clock): restart the ball clock at this frame.
+                self.track = BallTrack::default();
+                self.time_us = Some(capture_us);
+                0.0
+            } else if age > self.params.max_frame_age_s {
                 return UpdateOutcome::TooOld;
+            } else {
+                age
             }
-            age
         };
 
         let n = self.xs.len();
