@@ -30,6 +30,18 @@ pub fn check_id(field: &str, id: &str) -> Result<(), IdError> {
     })
 }
 
+/// Longest prefix of a client's string echoed in an error message, in characters.
+pub const ECHO_PREFIX_CHARS: usize = 64;
+
+/// A client's string as error messages echo it: at most `ECHO_PREFIX_CHARS`
+/// characters, then "…", so a huge id cannot blow up `grpc-message`.
+pub fn clip(s: &str) -> String {
+    match s.char_indices().nth(ECHO_PREFIX_CHARS) {
+        Some((end, _)) => format!("{}…", &s[..end]),
+        None => s.to_string(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -41,5 +53,15 @@ mod tests {
         assert!(check_id("f", "a b").is_err());
         assert!(check_id("f", &"x".repeat(65)).is_err());
         assert_eq!(check_id("robot_id", "ü").unwrap_err().field, "robot_id");
+    }
+
+    #[test]
+    fn clip_keeps_short_strings_and_cuts_long_ones() {
+        assert_eq!(clip("goal"), "goal");
+        let long = "ü".repeat(1000);
+        let cut = clip(&long);
+        assert_eq!(cut.chars().count(), ECHO_PREFIX_CHARS + 1);
+        assert!(cut.ends_with('…'));
+        assert_eq!(clip(&"x".repeat(64)), "x".repeat(64));
     }
 }

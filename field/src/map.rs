@@ -180,10 +180,37 @@ fn check_rect(field: &str, r: &Rect) -> Result<(), MapError> {
     Ok(())
 }
 
+/// Smallest carpet side accepted, m: a robot and a ball must fit on it.
+pub const MIN_CARPET_SIDE_M: f64 = 0.5;
+
+/// `p` (named `field`) lies on the carpet.
+fn check_on_carpet(field: &str, p: [f64; 2], carpet: &Rect) -> Result<(), MapError> {
+    if carpet.contains(Vec2::new(p[0], p[1])) {
+        return Ok(());
+    }
+    Err(err(
+        field,
+        format!(
+            "({}, {}) is off the carpet [{}, {}] × [{}, {}]",
+            p[0], p[1], carpet.x_min, carpet.x_max, carpet.y_min, carpet.y_max
+        ),
+    ))
+}
+
 impl FieldMap {
     /// Checks every number and id; `Ok` means the filters can use the map as it is.
     pub fn validate(&self) -> Result<(), MapError> {
         check_rect("map.carpet", &self.carpet)?;
+        if self.carpet.width() < MIN_CARPET_SIDE_M || self.carpet.height() < MIN_CARPET_SIDE_M {
+            return Err(err(
+                "map.carpet",
+                format!(
+                    "{} m × {} m is smaller than {MIN_CARPET_SIDE_M} m on a side",
+                    self.carpet.width(),
+                    self.carpet.height()
+                ),
+            ));
+        }
         check_rect("map.field_lines", &self.field_lines)?;
         check_positive("map.ball_radius", self.ball_radius, 1.0)?;
         for (name, len) in [
@@ -206,6 +233,7 @@ impl FieldMap {
                 return Err(err(format!("{f}.id"), format!("duplicate id '{}'", l.id)));
             }
             check_point(&format!("{f}.position"), l.position)?;
+            check_on_carpet(&format!("{f}.position"), l.position, &self.carpet)?;
             check_positive(&format!("{f}.radius"), l.radius, 10.0)?;
             check_non_negative(&format!("{f}.height"), l.height, 100.0)?;
         }
@@ -217,6 +245,19 @@ impl FieldMap {
             }
             check_point(&format!("{f}.left_post"), g.left_post)?;
             check_point(&format!("{f}.right_post"), g.right_post)?;
+            check_on_carpet(&format!("{f}.left_post"), g.left_post, &self.carpet)?;
+            check_on_carpet(&format!("{f}.right_post"), g.right_post, &self.carpet)?;
+            // Two goals sharing a post would make one post sighting fit either goal.
+            for (j, other) in self.goals[..i].iter().enumerate() {
+                for post in [g.left(), g.right()] {
+                    if (post - other.left()).norm() < 1e-3 || (post - other.right()).norm() < 1e-3 {
+                        return Err(err(
+                            format!("{f}"),
+                            format!("shares a post with map.goals[{j}]"),
+                        ));
+                    }
+                }
+            }
             if (g.left() - g.right()).norm() < 1e-3 {
                 return Err(err(
                     format!("{f}.right_post"),

@@ -24,7 +24,8 @@ pub fn preset(name: &str) -> Option<FieldMap> {
 pub fn lookup(name: &str) -> Result<FieldMap, String> {
     preset(name).ok_or_else(|| {
         format!(
-            "unknown preset '{name}' (known: {})",
+            "unknown preset '{}' (known: {})",
+            crate::ids::clip(name),
             PRESET_NAMES.join(", ")
         )
     })

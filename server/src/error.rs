@@ -16,6 +16,10 @@ pub enum LocusError {
     AlreadyExists(String),
     #[error("{0}")]
     ResourceExhausted(String),
+    /// The request is well-formed but the field cannot serve it (e.g. a border-line
+    /// localizer on a field without walls).
+    #[error("{0}")]
+    FailedPrecondition(String),
     #[error(transparent)]
     Frame(#[from] FrameError),
 }

@@ -3,6 +3,7 @@
 
 use crate::config::ServerConfig;
 use crate::service::LocalizationService;
+use crate::service::codec_status::DecodeStatusLayer;
 use crate::session::registry::Registry;
 use locus_proto::v1::localization_server::LocalizationServer;
 use std::future::Future;
@@ -46,6 +47,7 @@ pub async fn run(
         })
     });
     let serve = Server::builder()
+        .layer(DecodeStatusLayer)
         .trace_fn(|req| tracing::debug_span!("grpc", path = %req.uri().path()))
         .add_service(LocalizationServer::new(service))
         .add_service(health_service)

@@ -24,7 +24,7 @@ pub enum FrameError {
         min: f64,
         max: f64,
     },
-    #[error("{field}: unknown {kind} '{id}' on this field")]
+    #[error("{field}: unknown {kind} '{}' on this field", locus_field::ids::clip(.id))]
     UnknownId {
         field: String,
         kind: &'static str,

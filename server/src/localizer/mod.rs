@@ -21,6 +21,13 @@ pub enum LocalizerKind {
     BorderFixedGain,
 }
 
+impl LocalizerKind {
+    /// Border-line localizers see nothing on a field without walls.
+    pub fn needs_walls(self) -> bool {
+        matches!(self, LocalizerKind::BorderKalman | LocalizerKind::BorderFixedGain)
+    }
+}
+
 /// A pose with its standard deviations, to start or reset a localizer.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoseWithSigma {

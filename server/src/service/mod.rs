@@ -1,6 +1,7 @@
 //! The `locus.v1.Localization` gRPC service: request checks, conversion and status
 //! codes around the domain core. No filter math lives here.
 
+pub mod codec_status;
 pub mod convert;
 pub mod status;
 
@@ -8,6 +9,7 @@ use crate::error::LocusError;
 use crate::localizer::RobotSetup;
 use crate::session::registry::{FieldHandle, MapSource, Registry};
 use convert::*;
+use locus_field::ids::clip;
 use locus_proto::convert::map_to_proto;
 use locus_proto::v1 as pb;
 use locus_proto::v1::localization_server::Localization;
@@ -307,8 +309,21 @@ impl Localization for LocalizationService {
             // The (field, robot) the first frame named; every later frame must match.
             let mut bound: Option<(Arc<FieldHandle>, String)> = None;
             loop {
+                let on_delete = bound.as_ref().map(|(handle, _)| handle.on_delete());
+                let field_deleted = async {
+                    match &on_delete {
+                        Some(token) => token.cancelled().await,
+                        None => std::future::pending().await,
+                    }
+                };
                 let next = tokio::select! {
                     _ = shutdown.cancelled() => break,
+                    () = field_deleted => {
+                        if let Some((handle, _)) = &bound {
+                            let _ = tx.send(Err(to_status(handle.deleted_error()))).await;
+                        }
+                        break;
+                    }
                     next = inbound.message() => next,
                 };
                 let frame = match next {
@@ -334,7 +349,8 @@ impl Localization for LocalizationService {
                                 "field_id",
                                 format!(
                                     "'{}' differs from this stream's field '{}'",
-                                    frame.field_id, handle.id
+                                    clip(&frame.field_id),
+                                    handle.id
                                 ),
                             )))
                         } else if &frame.robot_id != robot_id {
@@ -342,7 +358,7 @@ impl Localization for LocalizationService {
                                 "robot_id",
                                 format!(
                                     "'{}' differs from this stream's robot '{robot_id}'",
-                                    frame.robot_id
+                                    clip(&frame.robot_id)
                                 ),
                             )))
                         } else {
@@ -403,10 +419,15 @@ impl Localization for LocalizationService {
         let task = async move {
             let mut ticks = tokio::time::interval(period);
             ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            let on_delete = handle.on_delete();
             loop {
                 tokio::select! {
                     _ = shutdown.cancelled() => break,
                     _ = tx.closed() => break,
+                    () = on_delete.cancelled() => {
+                        let _ = tx.send(Err(to_status(handle.deleted_error()))).await;
+                        break;
+                    }
                     _ = ticks.tick() => {}
                 }
                 let item = handle

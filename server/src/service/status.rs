@@ -3,10 +3,22 @@
 use crate::error::LocusError;
 use tonic::Status;
 
-/// INVALID_ARGUMENT, NOT_FOUND, ALREADY_EXISTS or RESOURCE_EXHAUSTED, with the message
-/// naming the offending request field.
+/// Longest status message sent, in bytes: client strings inside are already clipped
+/// (`locus_field::ids::clip`); this is the backstop that keeps `grpc-message` small.
+pub const MAX_STATUS_MESSAGE: usize = 512;
+
+/// INVALID_ARGUMENT, NOT_FOUND, ALREADY_EXISTS, RESOURCE_EXHAUSTED or
+/// FAILED_PRECONDITION, with the message naming the offending request field.
 pub fn to_status(e: LocusError) -> Status {
-    let message = e.to_string();
+    let mut message = e.to_string();
+    if message.len() > MAX_STATUS_MESSAGE {
+        let mut end = MAX_STATUS_MESSAGE;
+        while !message.is_char_boundary(end) {
+            end -= 1;
+        }
+        message.truncate(end);
+        message.push('…');
+    }
     match e {
         LocusError::InvalidArgument { .. } | LocusError::Frame(_) => {
             Status::invalid_argument(message)
@@ -14,6 +26,7 @@ pub fn to_status(e: LocusError) -> Status {
         LocusError::NotFound(_) => Status::not_found(message),
         LocusError::AlreadyExists(_) => Status::already_exists(message),
         LocusError::ResourceExhausted(_) => Status::resource_exhausted(message),
+        LocusError::FailedPrecondition(_) => Status::failed_precondition(message),
     }
 }
 

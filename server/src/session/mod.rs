@@ -97,6 +97,12 @@ impl FieldSession {
         if let Some(p) = &setup.initial {
             validate_pose("initial_pose", p, &self.map)?;
         }
+        if setup.kind.needs_walls() && self.map.walls.is_empty() {
+            return Err(LocusError::FailedPrecondition(format!(
+                "localizer: {:?} localizes against border walls, and this field has none",
+                setup.kind
+            )));
+        }
         if self.robots.contains_key(robot_id) {
             return Err(LocusError::AlreadyExists(format!(
                 "robot_id: robot '{robot_id}' is already registered on this field"

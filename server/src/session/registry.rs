@@ -16,6 +16,7 @@ use parking_lot::{Mutex, RwLock};
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use tokio_util::sync::CancellationToken;
 
 /// Where a new field's map comes from.
 #[derive(Debug, Clone)]
@@ -31,6 +32,9 @@ pub struct FieldHandle {
     pub fusion: BallFusionMode,
     session: Mutex<FieldSession>,
     deleted: AtomicBool,
+    /// Cancelled on deletion, so idle streams and watchers of the field end at once
+    /// (and drop their hold on its memory) instead of at their next message.
+    on_delete: CancellationToken,
 }
 
 impl FieldHandle {
@@ -41,12 +45,19 @@ impl FieldHandle {
     ) -> Result<T, LocusError> {
         let mut session = self.session.lock();
         if self.is_deleted() {
-            return Err(LocusError::NotFound(format!(
-                "field_id: field '{}' was deleted",
-                self.id
-            )));
+            return Err(self.deleted_error());
         }
         f(&mut session)
+    }
+
+    /// The error every request on this field gets once it was deleted.
+    pub fn deleted_error(&self) -> LocusError {
+        LocusError::NotFound(format!("field_id: field '{}' was deleted", self.id))
+    }
+
+    /// Completes when the field is deleted.
+    pub fn on_delete(&self) -> CancellationToken {
+        self.on_delete.clone()
     }
 
     pub fn is_deleted(&self) -> bool {
@@ -113,6 +124,7 @@ impl Registry {
             fusion,
             session: Mutex::new(FieldSession::new(map, fusion, settings)),
             deleted: AtomicBool::new(false),
+            on_delete: CancellationToken::new(),
         });
         let mut fields = self.fields.write();
         if fields.contains_key(field_id) {
@@ -154,6 +166,7 @@ impl Registry {
             .remove(field_id)
             .ok_or_else(|| LocusError::NotFound(format!("field_id: no field '{field_id}'")))?;
         handle.deleted.store(true, Ordering::Release);
+        handle.on_delete.cancel();
         Ok(())
     }
 }
