@@ -29,6 +29,28 @@ pub struct Limits {
     pub max_particle_sample: u32,
     /// Longest wait for open streams to end on shutdown, s.
     pub shutdown_grace_s: f64,
+    /// Most robots on all fields together (RegisterRobot past it: RESOURCE_EXHAUSTED).
+    pub max_robots: usize,
+    /// Most WatchWorld streams open at once (past it: RESOURCE_EXHAUSTED).
+    pub max_watchers: usize,
+    /// Most TCP connections open at once; one more is accepted and closed at once.
+    pub max_connections: usize,
+    /// Most concurrent HTTP/2 streams (calls) on one connection.
+    pub max_streams_per_connection: u32,
+    /// A connection whose peer sends nothing this long after connecting is closed, s.
+    pub handshake_timeout_s: f64,
+    /// A connection whose peer sends nothing for this long is closed, s. Live clients
+    /// answer the keepalive pings, so keep it above `http2_keepalive_interval_s`.
+    pub idle_timeout_s: f64,
+    /// The server pings each connection this often, s.
+    pub http2_keepalive_interval_s: f64,
+    /// A connection that does not answer a ping within this is closed, s.
+    pub http2_keepalive_timeout_s: f64,
+    /// Sustained RPC calls per second from one peer address (past it:
+    /// RESOURCE_EXHAUSTED); messages on an open stream are not counted.
+    pub requests_per_s_per_peer: f64,
+    /// Calls one peer may make at once above the sustained rate.
+    pub request_burst_per_peer: u32,
 }
 
 impl Default for Limits {
@@ -40,6 +62,16 @@ impl Default for Limits {
             max_watch_rate_hz: 100.0,
             max_particle_sample: 10_000,
             shutdown_grace_s: 5.0,
+            max_robots: 4096,
+            max_watchers: 256,
+            max_connections: 1024,
+            max_streams_per_connection: 256,
+            handshake_timeout_s: 10.0,
+            idle_timeout_s: 120.0,
+            http2_keepalive_interval_s: 30.0,
+            http2_keepalive_timeout_s: 20.0,
+            requests_per_s_per_peer: 2000.0,
+            request_burst_per_peer: 4000,
         }
     }
 }
@@ -47,6 +79,46 @@ impl Default for Limits {
 impl Limits {
     pub fn shutdown_grace(&self) -> Duration {
         Duration::from_secs_f64(self.shutdown_grace_s)
+    }
+    pub fn handshake_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.handshake_timeout_s)
+    }
+    pub fn idle_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.idle_timeout_s)
+    }
+    pub fn http2_keepalive_interval(&self) -> Duration {
+        Duration::from_secs_f64(self.http2_keepalive_interval_s)
+    }
+    pub fn http2_keepalive_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.http2_keepalive_timeout_s)
+    }
+
+    /// The connection and rate limits: all positive, durations within a day.
+    fn validate_connections(&self) -> Result<(), String> {
+        if self.max_robots == 0
+            || self.max_watchers == 0
+            || self.max_connections == 0
+            || self.max_streams_per_connection == 0
+            || self.request_burst_per_peer == 0
+        {
+            return Err("limits: max_robots, max_watchers, max_connections, \
+                 max_streams_per_connection and request_burst_per_peer must be > 0"
+                .into());
+        }
+        for (name, v) in [
+            ("handshake_timeout_s", self.handshake_timeout_s),
+            ("idle_timeout_s", self.idle_timeout_s),
+            ("http2_keepalive_interval_s", self.http2_keepalive_interval_s),
+            ("http2_keepalive_timeout_s", self.http2_keepalive_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
+                return Err(format!("limits.{name} must be in (0, 86400]"));
+            }
+        }
+        if !(self.requests_per_s_per_peer.is_finite() && self.requests_per_s_per_peer > 0.0) {
+            return Err("limits.requests_per_s_per_peer must be > 0".into());
+        }
+        Ok(())
     }
 }
 
@@ -142,6 +214,7 @@ impl ServerConfig {
         if !(l.shutdown_grace_s.is_finite() && (0.0..=3600.0).contains(&l.shutdown_grace_s)) {
             return Err("limits.shutdown_grace_s must be in [0, 3600]".into());
         }
+        l.validate_connections()?;
         self.sensor_model.validate()?;
         self.motion_noise.validate()?;
         self.ball_model.validate()?;

@@ -17,11 +17,14 @@
 
 pub(crate) mod ball;
 pub mod config;
+pub(crate) mod connections;
 pub(crate) mod error;
 pub(crate) mod estimate;
 pub(crate) mod frame;
 pub(crate) mod localizer;
 pub(crate) mod particles;
+pub(crate) mod rate_limit;
+pub(crate) mod refusals;
 mod server;
 pub(crate) mod service;
 pub(crate) mod session;

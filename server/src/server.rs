@@ -2,6 +2,9 @@
 //! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`.
 
 use crate::config::ServerConfig;
+use crate::connections;
+use crate::rate_limit::{RateLimitLayer, RateLimiter};
+use crate::refusals::Refusals;
 use crate::service::LocalizationService;
 use crate::service::codec_status::DecodeStatusLayer;
 use crate::session::registry::Registry;
@@ -9,8 +12,6 @@ use locus_proto::v1::localization_server::LocalizationServer;
 use std::future::Future;
 use std::sync::Arc;
 use tokio::net::TcpListener;
-use tokio_stream::StreamExt;
-use tokio_stream::wrappers::TcpListenerStream;
 use tokio_util::sync::CancellationToken;
 use tonic::transport::Server;
 use tracing::{info, warn};
@@ -26,7 +27,9 @@ pub async fn run(
     let grace = config.limits.shutdown_grace();
     let registry = Arc::new(Registry::with_config_fields(Arc::new(config))?);
     let stop = CancellationToken::new();
-    let service = LocalizationService::new(registry.clone(), stop.clone());
+    let refusals = Arc::new(Refusals::default());
+    let limits = registry.config().limits;
+    let service = LocalizationService::new(registry.clone(), stop.clone(), refusals.clone());
 
     let (health, health_service) = tonic_health::server::health_reporter();
     health
@@ -41,12 +44,16 @@ pub async fn run(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()?;
 
-    let incoming = TcpListenerStream::new(listener).map(|conn| {
-        conn.inspect(|stream| {
-            let _ = stream.set_nodelay(true);
-        })
-    });
+    let incoming = connections::incoming(listener, &limits, refusals.clone(), stop.clone());
+    let rate_limit = RateLimitLayer::new(
+        RateLimiter::new(limits.requests_per_s_per_peer, limits.request_burst_per_peer),
+        refusals,
+    );
     let serve = Server::builder()
+        .http2_keepalive_interval(Some(limits.http2_keepalive_interval()))
+        .http2_keepalive_timeout(Some(limits.http2_keepalive_timeout()))
+        .max_concurrent_streams(limits.max_streams_per_connection)
+        .layer(rate_limit)
         .layer(DecodeStatusLayer)
         .trace_fn(|req| tracing::debug_span!("grpc", path = %req.uri().path()))
         .add_service(LocalizationServer::new(service))

@@ -17,7 +17,8 @@ use status::{missing, to_status};
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
-use tokio::sync::mpsc;
+use crate::refusals::Refusals;
+use tokio::sync::{Semaphore, mpsc};
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_util::sync::CancellationToken;
@@ -40,12 +41,40 @@ pub fn now_us() -> u64 {
 pub struct LocalizationService {
     registry: Arc<Registry>,
     shutdown: CancellationToken,
+    refusals: Arc<Refusals>,
+    /// One permit per open WatchWorld stream (`limits.max_watchers`).
+    watchers: Arc<Semaphore>,
 }
 
 impl LocalizationService {
-    /// `shutdown` ends open streams (with OK) when cancelled.
-    pub fn new(registry: Arc<Registry>, shutdown: CancellationToken) -> Self {
-        Self { registry, shutdown }
+    /// `shutdown` ends open streams (with OK) when cancelled; `refusals` logs every
+    /// refused request.
+    pub fn new(
+        registry: Arc<Registry>,
+        shutdown: CancellationToken,
+        refusals: Arc<Refusals>,
+    ) -> Self {
+        let watchers = Arc::new(Semaphore::new(registry.config().limits.max_watchers));
+        Self {
+            registry,
+            shutdown,
+            refusals,
+            watchers,
+        }
+    }
+
+    /// Logs a refused request (see `refusals`) and passes its status on.
+    fn refused(
+        &self,
+        rpc: &str,
+        field: &str,
+        robot: &str,
+        peer: Option<std::net::SocketAddr>,
+        status: Status,
+    ) -> Status {
+        self.refusals
+            .request_refused(rpc, field, robot, peer, &status);
+        status
     }
 
     fn field(&self, field_id: &str) -> Result<Arc<FieldHandle>, Status> {
@@ -167,131 +196,203 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::CreateFieldRequest>,
     ) -> Result<Response<pb::Field>, Status> {
-        let req = request.into_inner();
-        let fusion = fusion_from_proto(req.ball_fusion).map_err(to_status)?;
-        let source = match req.source {
-            Some(pb::create_field_request::Source::Preset(name)) => MapSource::Preset(name),
-            Some(pb::create_field_request::Source::Map(map)) => {
-                MapSource::Map(map_from_proto(map).map_err(to_status)?)
-            }
-            None => return Err(to_status(missing("source (preset or map)"))),
+        let peer = request.remote_addr();
+        let (field, robot) = {
+            let r = request.get_ref();
+            (r.field_id.clone(), String::new())
         };
-        let handle = self
-            .registry
-            .create_field(&req.field_id, source, fusion)
-            .map_err(to_status)?;
-        info!(field_id = %handle.id, "field created");
-        Ok(Response::new(Self::field_message(&handle)))
+        let result = async move {
+            let req = request.into_inner();
+            let fusion = fusion_from_proto(req.ball_fusion).map_err(to_status)?;
+            let source = match req.source {
+                Some(pb::create_field_request::Source::Preset(name)) => MapSource::Preset(name),
+                Some(pb::create_field_request::Source::Map(map)) => {
+                    MapSource::Map(map_from_proto(map).map_err(to_status)?)
+                }
+                None => return Err(to_status(missing("source (preset or map)"))),
+            };
+            let handle = self
+                .registry
+                .create_field(&req.field_id, source, fusion)
+                .map_err(to_status)?;
+            info!(field_id = %handle.id, "field created");
+            Ok(Response::new(Self::field_message(&handle)))
+        }
+        .await;
+        result.map_err(|s| self.refused("CreateField", &field, &robot, peer, s))
     }
 
     async fn get_field(
         &self,
         request: Request<pb::GetFieldRequest>,
     ) -> Result<Response<pb::Field>, Status> {
-        let handle = self.field(&request.get_ref().field_id)?;
-        Ok(Response::new(Self::field_message(&handle)))
+        let peer = request.remote_addr();
+        let (field, robot) = {
+            let r = request.get_ref();
+            (r.field_id.clone(), String::new())
+        };
+        let result = async move {
+            let handle = self.field(&request.get_ref().field_id)?;
+            Ok(Response::new(Self::field_message(&handle)))
+        }
+        .await;
+        result.map_err(|s| self.refused("GetField", &field, &robot, peer, s))
     }
 
     async fn list_fields(
         &self,
-        _request: Request<pb::ListFieldsRequest>,
+        request: Request<pb::ListFieldsRequest>,
     ) -> Result<Response<pb::ListFieldsResponse>, Status> {
-        let fields = self
-            .registry
-            .list()
-            .iter()
-            .map(|h| Self::field_message(h))
-            .collect();
-        Ok(Response::new(pb::ListFieldsResponse { fields }))
+        let peer = request.remote_addr();
+        let (field, robot) = (String::new(), String::new());
+        let result = async move {
+            let fields = self
+                .registry
+                .list()
+                .iter()
+                .map(|h| Self::field_message(h))
+                .collect();
+            Ok(Response::new(pb::ListFieldsResponse { fields }))
+        }
+        .await;
+        result.map_err(|s| self.refused("ListFields", &field, &robot, peer, s))
     }
 
     async fn delete_field(
         &self,
         request: Request<pb::DeleteFieldRequest>,
     ) -> Result<Response<pb::DeleteFieldResponse>, Status> {
-        let id = &request.get_ref().field_id;
-        self.registry.delete(id).map_err(to_status)?;
-        info!(field_id = %id, "field deleted");
-        Ok(Response::new(pb::DeleteFieldResponse {}))
+        let peer = request.remote_addr();
+        let (field, robot) = {
+            let r = request.get_ref();
+            (r.field_id.clone(), String::new())
+        };
+        let result = async move {
+            let id = &request.get_ref().field_id;
+            self.registry.delete(id).map_err(to_status)?;
+            info!(field_id = %id, "field deleted");
+            Ok(Response::new(pb::DeleteFieldResponse {}))
+        }
+        .await;
+        result.map_err(|s| self.refused("DeleteField", &field, &robot, peer, s))
     }
 
     async fn register_robot(
         &self,
         request: Request<pb::RegisterRobotRequest>,
     ) -> Result<Response<pb::RegisterRobotResponse>, Status> {
-        let req = request.into_inner();
-        let handle = self.field(&req.field_id)?;
-        let kind = localizer_from_proto(req.localizer).map_err(to_status)?;
-        let initial = req
-            .initial_pose
-            .map(|p| pose_with_sigma_from_proto(p, "initial_pose"))
-            .transpose()
-            .map_err(to_status)?;
-        let robot = handle
-            .with_session(|s| {
-                s.register(
-                    &req.robot_id,
-                    &req.team,
-                    RobotSetup {
-                        kind,
-                        initial,
-                        ignore_modeled_ball: req.ignore_modeled_ball,
-                    },
-                )
-            })
-            .map_err(to_status)?;
-        info!(field_id = %handle.id, robot_id = %req.robot_id, ?kind, "robot registered");
-        Ok(Response::new(pb::RegisterRobotResponse {
-            robot: Some(robot_state(&handle.id, &robot)),
-        }))
+        let peer = request.remote_addr();
+        let (field, robot) = {
+            let r = request.get_ref();
+            (r.field_id.clone(), r.robot_id.clone())
+        };
+        let result = async move {
+            let req = request.into_inner();
+            let handle = self.field(&req.field_id)?;
+            let kind = localizer_from_proto(req.localizer).map_err(to_status)?;
+            let initial = req
+                .initial_pose
+                .map(|p| pose_with_sigma_from_proto(p, "initial_pose"))
+                .transpose()
+                .map_err(to_status)?;
+            let slot = self.registry.reserve_robot().map_err(to_status)?;
+            let robot = handle
+                .with_session(|s| {
+                    s.register(
+                        &req.robot_id,
+                        &req.team,
+                        RobotSetup {
+                            kind,
+                            initial,
+                            ignore_modeled_ball: req.ignore_modeled_ball,
+                        },
+                    )
+                })
+                .map_err(to_status)?;
+            slot.keep();
+            debug!(field_id = %handle.id, robot_id = %req.robot_id, ?kind, "robot registered");
+            Ok(Response::new(pb::RegisterRobotResponse {
+                robot: Some(robot_state(&handle.id, &robot)),
+            }))
+        }
+        .await;
+        result.map_err(|s| self.refused("RegisterRobot", &field, &robot, peer, s))
     }
 
     async fn reset_robot(
         &self,
         request: Request<pb::ResetRobotRequest>,
     ) -> Result<Response<pb::ResetRobotResponse>, Status> {
-        let req = request.into_inner();
-        let handle = self.field(&req.field_id)?;
-        let pose = req
-            .pose
-            .map(|p| pose_with_sigma_from_proto(p, "pose"))
-            .transpose()
-            .map_err(to_status)?;
-        let robot = handle
-            .with_session(|s| s.reset(&req.robot_id, pose))
-            .map_err(to_status)?;
-        Ok(Response::new(pb::ResetRobotResponse {
-            robot: Some(robot_state(&handle.id, &robot)),
-        }))
+        let peer = request.remote_addr();
+        let (field, robot) = {
+            let r = request.get_ref();
+            (r.field_id.clone(), r.robot_id.clone())
+        };
+        let result = async move {
+            let req = request.into_inner();
+            let handle = self.field(&req.field_id)?;
+            let pose = req
+                .pose
+                .map(|p| pose_with_sigma_from_proto(p, "pose"))
+                .transpose()
+                .map_err(to_status)?;
+            let robot = handle
+                .with_session(|s| s.reset(&req.robot_id, pose))
+                .map_err(to_status)?;
+            Ok(Response::new(pb::ResetRobotResponse {
+                robot: Some(robot_state(&handle.id, &robot)),
+            }))
+        }
+        .await;
+        result.map_err(|s| self.refused("ResetRobot", &field, &robot, peer, s))
     }
 
     async fn unregister_robot(
         &self,
         request: Request<pb::UnregisterRobotRequest>,
     ) -> Result<Response<pb::UnregisterRobotResponse>, Status> {
-        let req = request.into_inner();
-        let handle = self.field(&req.field_id)?;
-        handle
-            .with_session(|s| s.unregister(&req.robot_id))
-            .map_err(to_status)?;
-        info!(field_id = %handle.id, robot_id = %req.robot_id, "robot unregistered");
-        Ok(Response::new(pb::UnregisterRobotResponse {}))
+        let peer = request.remote_addr();
+        let (field, robot) = {
+            let r = request.get_ref();
+            (r.field_id.clone(), r.robot_id.clone())
+        };
+        let result = async move {
+            let req = request.into_inner();
+            let handle = self.field(&req.field_id)?;
+            handle
+                .with_session(|s| s.unregister(&req.robot_id))
+                .map_err(to_status)?;
+            self.registry.release_robots(1);
+            debug!(field_id = %handle.id, robot_id = %req.robot_id, "robot unregistered");
+            Ok(Response::new(pb::UnregisterRobotResponse {}))
+        }
+        .await;
+        result.map_err(|s| self.refused("UnregisterRobot", &field, &robot, peer, s))
     }
 
     async fn push_frame(
         &self,
         request: Request<pb::Frame>,
     ) -> Result<Response<pb::Estimate>, Status> {
-        let frame = request.into_inner();
-        let _span = tracing::debug_span!(
-            "push_frame",
-            field_id = %frame.field_id,
-            robot_id = %frame.robot_id,
-            sequence = frame.sequence
-        )
-        .entered();
-        let handle = self.field(&frame.field_id)?;
-        apply_frame(&handle, &frame).map(Response::new)
+        let peer = request.remote_addr();
+        let (field, robot) = {
+            let r = request.get_ref();
+            (r.field_id.clone(), r.robot_id.clone())
+        };
+        let result = async move {
+            let frame = request.into_inner();
+            let _span = tracing::debug_span!(
+                "push_frame",
+                field_id = %frame.field_id,
+                robot_id = %frame.robot_id,
+                sequence = frame.sequence
+            )
+            .entered();
+            let handle = self.field(&frame.field_id)?;
+            apply_frame(&handle, &frame).map(Response::new)
+        }
+        .await;
+        result.map_err(|s| self.refused("PushFrame", &field, &robot, peer, s))
     }
 
     type StreamFramesStream = ResponseStream<pb::Estimate>;
@@ -300,97 +401,123 @@ impl Localization for LocalizationService {
         &self,
         request: Request<Streaming<pb::Frame>>,
     ) -> Result<Response<Self::StreamFramesStream>, Status> {
-        let on_invalid = OnInvalidFrame::from_metadata(request.metadata())?;
-        let mut inbound = request.into_inner();
-        let (tx, rx) = mpsc::channel(STREAM_BUFFER);
-        let registry = self.registry.clone();
-        let shutdown = self.shutdown.clone();
-        let task = async move {
-            // The (field, robot) the first frame named; every later frame must match.
-            let mut bound: Option<(Arc<FieldHandle>, String)> = None;
-            loop {
-                let on_delete = bound.as_ref().map(|(handle, _)| handle.on_delete());
-                let field_deleted = async {
-                    match &on_delete {
-                        Some(token) => token.cancelled().await,
-                        None => std::future::pending().await,
-                    }
-                };
-                let next = tokio::select! {
-                    _ = shutdown.cancelled() => break,
-                    () = field_deleted => {
-                        if let Some((handle, _)) = &bound {
-                            let _ = tx.send(Err(to_status(handle.deleted_error()))).await;
+        let peer = request.remote_addr();
+        let (field, robot) = (String::new(), String::new());
+        let result = async move {
+            let on_invalid = OnInvalidFrame::from_metadata(request.metadata())?;
+            let mut inbound = request.into_inner();
+            let (tx, rx) = mpsc::channel(STREAM_BUFFER);
+            let registry = self.registry.clone();
+            let shutdown = self.shutdown.clone();
+            let refusals = self.refusals.clone();
+            let task = async move {
+                // The (field, robot) the first frame named; every later frame must match.
+                let mut bound: Option<(Arc<FieldHandle>, String)> = None;
+                loop {
+                    let on_delete = bound.as_ref().map(|(handle, _)| handle.on_delete());
+                    let field_deleted = async {
+                        match &on_delete {
+                            Some(token) => token.cancelled().await,
+                            None => std::future::pending().await,
                         }
+                    };
+                    let next = tokio::select! {
+                        _ = shutdown.cancelled() => break,
+                        () = field_deleted => {
+                            if let Some((handle, _)) = &bound {
+                                let _ = tx.send(Err(to_status(handle.deleted_error()))).await;
+                            }
+                            break;
+                        }
+                        next = inbound.message() => next,
+                    };
+                    let frame = match next {
+                        Ok(Some(frame)) => frame,
+                        Ok(None) => break,
+                        Err(status) => {
+                            debug!(%status, "frame stream ended: its next frame could not be read");
+                            if let Some(end) = unreadable_frame(&status) {
+                                let _ = tx.send(Err(end)).await;
+                            }
+                            break;
+                        }
+                    };
+                    let result = match &bound {
+                        None => lookup_field(&registry, &frame.field_id).and_then(|handle| {
+                            let estimate = apply_frame(&handle, &frame)?;
+                            bound = Some((handle, frame.robot_id.clone()));
+                            Ok(estimate)
+                        }),
+                        Some((handle, robot_id)) => {
+                            if frame.field_id != handle.id {
+                                Err(to_status(LocusError::invalid(
+                                    "field_id",
+                                    format!(
+                                        "'{}' differs from this stream's field '{}'",
+                                        clip(&frame.field_id),
+                                        handle.id
+                                    ),
+                                )))
+                            } else if &frame.robot_id != robot_id {
+                                Err(to_status(LocusError::invalid(
+                                    "robot_id",
+                                    format!(
+                                        "'{}' differs from this stream's robot '{robot_id}'",
+                                        clip(&frame.robot_id)
+                                    ),
+                                )))
+                            } else {
+                                apply_frame(handle, &frame)
+                            }
+                        }
+                    };
+                    if let Err(status) = &result {
+                        refusals.request_refused(
+                            "StreamFrames",
+                            &frame.field_id,
+                            &frame.robot_id,
+                            peer,
+                            status,
+                        );
+                    }
+                    let (result, end) = match result {
+                        Err(status) if on_invalid == OnInvalidFrame::Answer => {
+                            (Ok(rejection(&frame, &status)), false)
+                        }
+                        Err(status) => (Err(status), true),
+                        ok => (ok, false),
+                    };
+                    if tx.send(result).await.is_err() || end {
                         break;
                     }
-                    next = inbound.message() => next,
-                };
-                let frame = match next {
-                    Ok(Some(frame)) => frame,
-                    Ok(None) => break,
-                    Err(status) => {
-                        debug!(%status, "frame stream ended: its next frame could not be read");
-                        if let Some(end) = unreadable_frame(&status) {
-                            let _ = tx.send(Err(end)).await;
-                        }
-                        break;
-                    }
-                };
-                let result = match &bound {
-                    None => lookup_field(&registry, &frame.field_id).and_then(|handle| {
-                        let estimate = apply_frame(&handle, &frame)?;
-                        bound = Some((handle, frame.robot_id.clone()));
-                        Ok(estimate)
-                    }),
-                    Some((handle, robot_id)) => {
-                        if frame.field_id != handle.id {
-                            Err(to_status(LocusError::invalid(
-                                "field_id",
-                                format!(
-                                    "'{}' differs from this stream's field '{}'",
-                                    clip(&frame.field_id),
-                                    handle.id
-                                ),
-                            )))
-                        } else if &frame.robot_id != robot_id {
-                            Err(to_status(LocusError::invalid(
-                                "robot_id",
-                                format!(
-                                    "'{}' differs from this stream's robot '{robot_id}'",
-                                    clip(&frame.robot_id)
-                                ),
-                            )))
-                        } else {
-                            apply_frame(handle, &frame)
-                        }
-                    }
-                };
-                let (result, end) = match result {
-                    Err(status) if on_invalid == OnInvalidFrame::Answer => {
-                        (Ok(rejection(&frame, &status)), false)
-                    }
-                    Err(status) => (Err(status), true),
-                    ok => (ok, false),
-                };
-                if tx.send(result).await.is_err() || end {
-                    break;
                 }
-            }
-        };
-        tokio::spawn(task.instrument(info_span!("stream_frames")));
-        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+            };
+            tokio::spawn(task.instrument(info_span!("stream_frames")));
+            let stream: Self::StreamFramesStream = Box::pin(ReceiverStream::new(rx));
+            Ok(Response::new(stream))
+        }
+        .await;
+        result.map_err(|s| self.refused("StreamFrames", &field, &robot, peer, s))
     }
 
     async fn get_world(
         &self,
         request: Request<pb::GetWorldRequest>,
     ) -> Result<Response<pb::World>, Status> {
-        let req = request.into_inner();
-        let handle = self.field(&req.field_id)?;
-        let n = self.particle_sample(req.particle_sample)?;
-        let snapshot = handle.with_session(|s| Ok(s.world(n))).map_err(to_status)?;
-        Ok(Response::new(world(&handle.id, &snapshot, now_us())))
+        let peer = request.remote_addr();
+        let (field, robot) = {
+            let r = request.get_ref();
+            (r.field_id.clone(), String::new())
+        };
+        let result = async move {
+            let req = request.into_inner();
+            let handle = self.field(&req.field_id)?;
+            let n = self.particle_sample(req.particle_sample)?;
+            let snapshot = handle.with_session(|s| Ok(s.world(n))).map_err(to_status)?;
+            Ok(Response::new(world(&handle.id, &snapshot, now_us())))
+        }
+        .await;
+        result.map_err(|s| self.refused("GetWorld", &field, &robot, peer, s))
     }
 
     type WatchWorldStream = ResponseStream<pb::World>;
@@ -399,48 +526,66 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::WatchWorldRequest>,
     ) -> Result<Response<Self::WatchWorldStream>, Status> {
-        let req = request.into_inner();
-        let handle = self.field(&req.field_id)?;
-        let n = self.particle_sample(req.particle_sample)?;
-        let max_rate = self.registry.config().limits.max_watch_rate_hz;
-        // The lower bound keeps 1/rate a representable Duration (and a useful stream).
-        if !req.rate_hz.is_finite() || req.rate_hz < MIN_WATCH_RATE_HZ || req.rate_hz > max_rate {
-            return Err(to_status(LocusError::invalid(
-                "rate_hz",
-                format!(
-                    "{} must be in [{MIN_WATCH_RATE_HZ}, {max_rate}]",
-                    req.rate_hz
-                ),
-            )));
-        }
-        let period = Duration::from_secs_f64(1.0 / req.rate_hz);
-        let (tx, rx) = mpsc::channel(4);
-        let shutdown = self.shutdown.clone();
-        let task = async move {
-            let mut ticks = tokio::time::interval(period);
-            ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-            let on_delete = handle.on_delete();
-            loop {
-                tokio::select! {
-                    _ = shutdown.cancelled() => break,
-                    _ = tx.closed() => break,
-                    () = on_delete.cancelled() => {
-                        let _ = tx.send(Err(to_status(handle.deleted_error()))).await;
+        let peer = request.remote_addr();
+        let (field, robot) = {
+            let r = request.get_ref();
+            (r.field_id.clone(), String::new())
+        };
+        let result = async move {
+            let req = request.into_inner();
+            let handle = self.field(&req.field_id)?;
+            let n = self.particle_sample(req.particle_sample)?;
+            let max_rate = self.registry.config().limits.max_watch_rate_hz;
+            // The lower bound keeps 1/rate a representable Duration (and a useful stream).
+            if !req.rate_hz.is_finite() || req.rate_hz < MIN_WATCH_RATE_HZ || req.rate_hz > max_rate {
+                return Err(to_status(LocusError::invalid(
+                    "rate_hz",
+                    format!(
+                        "{} must be in [{MIN_WATCH_RATE_HZ}, {max_rate}]",
+                        req.rate_hz
+                    ),
+                )));
+            }
+            let period = Duration::from_secs_f64(1.0 / req.rate_hz);
+            let watcher = self.watchers.clone().try_acquire_owned().map_err(|_| {
+                to_status(LocusError::ResourceExhausted(format!(
+                    "server already has {} WatchWorld streams open, the limit",
+                    self.registry.config().limits.max_watchers
+                )))
+            })?;
+            let (tx, rx) = mpsc::channel(4);
+            let shutdown = self.shutdown.clone();
+            let task = async move {
+                // Held while the stream is open.
+                let _watcher = watcher;
+                let mut ticks = tokio::time::interval(period);
+                ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+                let on_delete = handle.on_delete();
+                loop {
+                    tokio::select! {
+                        _ = shutdown.cancelled() => break,
+                        _ = tx.closed() => break,
+                        () = on_delete.cancelled() => {
+                            let _ = tx.send(Err(to_status(handle.deleted_error()))).await;
+                            break;
+                        }
+                        _ = ticks.tick() => {}
+                    }
+                    let item = handle
+                        .with_session(|s| Ok(s.world(n)))
+                        .map(|w| world(&handle.id, &w, now_us()))
+                        .map_err(to_status);
+                    let failed = item.is_err();
+                    if tx.send(item).await.is_err() || failed {
                         break;
                     }
-                    _ = ticks.tick() => {}
                 }
-                let item = handle
-                    .with_session(|s| Ok(s.world(n)))
-                    .map(|w| world(&handle.id, &w, now_us()))
-                    .map_err(to_status);
-                let failed = item.is_err();
-                if tx.send(item).await.is_err() || failed {
-                    break;
-                }
-            }
-        };
-        tokio::spawn(task.instrument(info_span!("watch_world", field_id = %req.field_id)));
-        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+            };
+            tokio::spawn(task.instrument(info_span!("watch_world", field_id = %req.field_id)));
+            let stream: Self::WatchWorldStream = Box::pin(ReceiverStream::new(rx));
+            Ok(Response::new(stream))
+        }
+        .await;
+        result.map_err(|s| self.refused("WatchWorld", &field, &robot, peer, s))
     }
 }

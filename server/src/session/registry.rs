@@ -15,7 +15,7 @@ use locus_field::presets;
 use parking_lot::{Mutex, RwLock};
 use std::collections::BTreeMap;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use tokio_util::sync::CancellationToken;
 
 /// Where a new field's map comes from.
@@ -72,6 +72,29 @@ impl FieldHandle {
 pub struct Registry {
     fields: RwLock<BTreeMap<String, Arc<FieldHandle>>>,
     config: Arc<ServerConfig>,
+    /// Robots on all fields together (`limits.max_robots`).
+    robots: Arc<AtomicUsize>,
+}
+
+/// A robot counted against `limits.max_robots` while a registration runs: released on
+/// drop unless `keep` says the robot was registered.
+pub struct RobotSlot {
+    robots: Arc<AtomicUsize>,
+    kept: bool,
+}
+
+impl RobotSlot {
+    pub fn keep(mut self) {
+        self.kept = true;
+    }
+}
+
+impl Drop for RobotSlot {
+    fn drop(&mut self) {
+        if !self.kept {
+            self.robots.fetch_sub(1, Ordering::AcqRel);
+        }
+    }
 }
 
 impl Registry {
@@ -80,6 +103,7 @@ impl Registry {
         Self {
             fields: RwLock::new(BTreeMap::new()),
             config,
+            robots: Arc::new(AtomicUsize::new(0)),
         }
     }
 
@@ -97,6 +121,27 @@ impl Registry {
 
     pub fn config(&self) -> &ServerConfig {
         &self.config
+    }
+
+    /// A slot for one more robot, or RESOURCE_EXHAUSTED at `limits.max_robots`.
+    pub fn reserve_robot(&self) -> Result<RobotSlot, LocusError> {
+        let max = self.config.limits.max_robots;
+        let before = self.robots.fetch_add(1, Ordering::AcqRel);
+        let slot = RobotSlot {
+            robots: self.robots.clone(),
+            kept: false,
+        };
+        if before >= max {
+            return Err(LocusError::ResourceExhausted(format!(
+                "server already has {max} robots, the limit"
+            )));
+        }
+        Ok(slot)
+    }
+
+    /// `n` robots are gone (unregistered, or their field deleted).
+    pub fn release_robots(&self, n: usize) {
+        self.robots.fetch_sub(n, Ordering::AcqRel);
     }
 
     pub fn create_field(
@@ -165,7 +210,13 @@ impl Registry {
             .write()
             .remove(field_id)
             .ok_or_else(|| LocusError::NotFound(format!("field_id: no field '{field_id}'")))?;
-        handle.deleted.store(true, Ordering::Release);
+        // Under the session lock: no registration slips in between.
+        let robots = {
+            let session = handle.session.lock();
+            handle.deleted.store(true, Ordering::Release);
+            session.robot_count()
+        };
+        self.release_robots(robots);
         handle.on_delete.cancel();
         Ok(())
     }
