@@ -1,0 +1,218 @@
+//! Connection hygiene and resource caps (issue 13, item 3), against the real server on
+//! 127.0.0.1:0: the connection cap, the idle timeout, the per-peer rate limit and the
+//! caps on watchers and robots.
+
+use locus_client::RobotSpec;
+use locus_client::proto;
+use locus_server::config::ServerConfig;
+use locus_tests::TestServer;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+use tonic::Code;
+use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_client::HealthClient;
+
+fn robot(field: &str, id: &str) -> RobotSpec {
+    RobotSpec {
+        field_id: field.into(),
+        robot_id: id.into(),
+        team: String::new(),
+        localizer: proto::LocalizerKind::Mcl,
+        initial_pose: None,
+        ignore_modeled_ball: false,
+    }
+}
+
+/// How long until the server closes `socket` (it reads end-of-file or an error);
+/// `None` if it is still open after `wait`.
+async fn closed_within(socket: &mut TcpStream, wait: Duration) -> Option<Duration> {
+    let start = Instant::now();
+    let mut buf = [0u8; 1024];
+    loop {
+        match tokio::time::timeout(wait.saturating_sub(start.elapsed()), socket.read(&mut buf))
+            .await
+        {
+            Err(_) => return None,
+            Ok(Ok(0)) | Ok(Err(_)) => return Some(start.elapsed()),
+            // The server's HTTP/2 preface: keep reading.
+            Ok(Ok(_)) => continue,
+        }
+    }
+}
+
+#[tokio::test]
+async fn with_the_connection_cap_full_health_answers_and_the_next_connection_is_refused() {
+    let cap = 64;
+    let mut config = ServerConfig::default();
+    config.limits.max_connections = cap;
+    let server = TestServer::start(config).await;
+    let channel = tonic::transport::Endpoint::from_shared(server.url())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut health = HealthClient::new(channel);
+    health
+        .check(HealthCheckRequest::default())
+        .await
+        .expect("health before");
+    // Fill the rest of the cap with idle sockets that never speak.
+    let mut idle = Vec::new();
+    for _ in 1..cap {
+        idle.push(TcpStream::connect(server.addr).await.unwrap());
+    }
+    // One more: accepted and closed at once.
+    let mut extra = TcpStream::connect(server.addr).await.unwrap();
+    let refused = closed_within(&mut extra, Duration::from_secs(5)).await;
+    let refused = refused.expect("the connection over the cap is closed at once");
+    println!("connection over the cap closed after {refused:?}");
+    assert!(refused < Duration::from_secs(2), "{refused:?}");
+
+    let mut latencies = Vec::new();
+    for _ in 0..500 {
+        let t = Instant::now();
+        health
+            .check(HealthCheckRequest::default())
+            .await
+            .expect("health answers with the cap full");
+        latencies.push(t.elapsed());
+    }
+    latencies.sort();
+    let p99 = latencies[latencies.len() * 99 / 100];
+    println!(
+        "Health/Check with {cap} connections held: p50 {:?}, p99 {p99:?} (target ≤ 10 ms)",
+        latencies[latencies.len() / 2]
+    );
+    assert!(p99 < Duration::from_millis(500), "p99 {p99:?}");
+
+    // Freeing one slot lets a new client in.
+    drop(idle.pop());
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let mut c = locus_client::LocusClient::connect(&server.url(), Duration::from_secs(5))
+        .await
+        .expect("a new client connects once a slot is free");
+    c.list_fields().await.expect("and is served");
+    drop(idle);
+    server.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn silent_connections_are_closed_after_the_handshake_and_idle_timeouts() {
+    let mut config = ServerConfig::default();
+    config.limits.handshake_timeout_s = 0.5;
+    config.limits.idle_timeout_s = 1.0;
+    config.limits.http2_keepalive_interval_s = 0.3;
+    let server = TestServer::start(config).await;
+    let mut silent = TcpStream::connect(server.addr).await.unwrap();
+    let closed = closed_within(&mut silent, Duration::from_secs(10))
+        .await
+        .expect("a socket that never speaks is closed");
+    println!("silent socket closed after {closed:?}");
+    assert!(closed >= Duration::from_millis(400), "{closed:?}");
+    // A peer that completes the HTTP/2 preface and then goes silent (it ignores the
+    // server's pings): closed after the idle timeout.
+    let mut quiet = TcpStream::connect(server.addr).await.unwrap();
+    quiet
+        .write_all(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n\0\0\0\x04\0\0\0\0\0")
+        .await
+        .unwrap();
+    let closed = closed_within(&mut quiet, Duration::from_secs(10))
+        .await
+        .expect("an idle connection is closed");
+    println!("idle HTTP/2 connection closed after {closed:?}");
+    assert!(closed >= Duration::from_millis(900), "{closed:?}");
+    // A live client answers keepalive pings, so it outlives the idle timeout.
+    let mut c = server.client().await;
+    c.list_fields().await.unwrap();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    c.list_fields()
+        .await
+        .expect("a live client is never idle");
+    server.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn the_per_peer_rate_limit_answers_resource_exhausted() {
+    let mut config = ServerConfig::default();
+    config.limits.requests_per_s_per_peer = 5.0;
+    config.limits.request_burst_per_peer = 10;
+    let server = TestServer::start(config).await;
+    let mut c = server.client().await;
+    let mut codes = Vec::new();
+    for _ in 0..30 {
+        codes.push(match c.list_fields().await {
+            Ok(_) => Code::Ok,
+            Err(locus_client::ClientError::Status(s)) => {
+                if s.code() == Code::ResourceExhausted {
+                    assert!(s.message().starts_with("rate limit"), "{s:?}");
+                }
+                s.code()
+            }
+            Err(e) => panic!("{e:?}"),
+        });
+    }
+    let ok = codes.iter().filter(|c| **c == Code::Ok).count();
+    let limited = codes
+        .iter()
+        .filter(|c| **c == Code::ResourceExhausted)
+        .count();
+    assert_eq!(ok + limited, 30, "{codes:?}");
+    assert!((10..=13).contains(&ok), "burst of 10 and a little refill: {ok}");
+    // After a pause the bucket has refilled.
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    c.list_fields().await.expect("refilled after a pause");
+    server.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn watcher_and_robot_caps_answer_resource_exhausted() {
+    let mut config = ServerConfig::default();
+    config.limits.max_watchers = 2;
+    config.limits.max_robots = 3;
+    let server = TestServer::start(config).await;
+    let mut c = server.client().await;
+    let w1 = c.watch_world("default", 1.0, 0).await.unwrap();
+    let _w2 = c.watch_world("default", 1.0, 0).await.unwrap();
+    match c.watch_world("default", 1.0, 0).await {
+        Err(locus_client::ClientError::Status(s)) => {
+            assert_eq!(s.code(), Code::ResourceExhausted, "{s:?}")
+        }
+        other => panic!("third watcher: {other:?}"),
+    }
+    drop(w1);
+    // The closed watcher's slot comes back once the server notices.
+    let mut reopened = false;
+    for _ in 0..50 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        if c.watch_world("default", 1.0, 0).await.is_ok() {
+            reopened = true;
+            break;
+        }
+    }
+    assert!(reopened, "a closed watcher frees its slot");
+
+    // Three robots on two fields, then the cap.
+    c.create_field("b", "middle-size-2001", proto::BallFusionMode::Unspecified)
+        .await
+        .unwrap();
+    c.register_robot(&robot("default", "r1")).await.unwrap();
+    c.register_robot(&robot("b", "r2")).await.unwrap();
+    c.register_robot(&robot("b", "r3")).await.unwrap();
+    let refused = c.register_robot(&robot("default", "r4")).await;
+    match refused {
+        Err(locus_client::ClientError::Status(s)) => {
+            assert_eq!(s.code(), Code::ResourceExhausted, "{s:?}")
+        }
+        other => panic!("fourth robot: {other:?}"),
+    }
+    // Unregistering and deleting a field give slots back.
+    c.unregister_robot("default", "r1").await.unwrap();
+    c.register_robot(&robot("default", "r4")).await.unwrap();
+    c.delete_field("b").await.unwrap();
+    c.register_robot(&robot("default", "r5")).await.unwrap();
+    c.register_robot(&robot("default", "r6")).await.unwrap();
+    assert!(c.register_robot(&robot("default", "r7")).await.is_err());
+    assert_eq!(c.get_world("default", 0).await.unwrap().robots.len(), 3);
+    server.stop().await.unwrap();
+}
