@@ -108,7 +108,10 @@ impl Limits {
         for (name, v) in [
             ("handshake_timeout_s", self.handshake_timeout_s),
             ("idle_timeout_s", self.idle_timeout_s),
-            ("http2_keepalive_interval_s", self.http2_keepalive_interval_s),
+            (
+                "http2_keepalive_interval_s",
+                self.http2_keepalive_interval_s,
+            ),
             ("http2_keepalive_timeout_s", self.http2_keepalive_timeout_s),
         ] {
             if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {

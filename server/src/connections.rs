@@ -158,10 +158,8 @@ pub(crate) fn incoming(
                 }
             };
             let Ok(slot) = slots.clone().try_acquire_owned() else {
-                refusals.connection_refused(
-                    Some(peer),
-                    &format!("{max} connections open, the limit"),
-                );
+                refusals
+                    .connection_refused(Some(peer), &format!("{max} connections open, the limit"));
                 drop(stream);
                 continue;
             };

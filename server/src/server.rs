@@ -46,7 +46,10 @@ pub async fn run(
 
     let incoming = connections::incoming(listener, &limits, refusals.clone(), stop.clone());
     let rate_limit = RateLimitLayer::new(
-        RateLimiter::new(limits.requests_per_s_per_peer, limits.request_burst_per_peer),
+        RateLimiter::new(
+            limits.requests_per_s_per_peer,
+            limits.request_burst_per_peer,
+        ),
         refusals,
     );
     let serve = Server::builder()

@@ -106,12 +106,22 @@ async fn a_frame_from_the_far_future_does_not_freeze_the_ball() {
         );
     }
     let (x, y) = ball_position(last.as_ref().unwrap());
-    assert!((x - first.0).abs() < 0.2 && (y - first.1).abs() < 0.2, "({x}, {y})");
+    assert!(
+        (x - first.0).abs() < 0.2 && (y - first.1).abs() < 0.2,
+        "({x}, {y})"
+    );
 
     // The liar's clock is 3 × 10^9 years ahead.
-    c.push_frame(seeing_ball(&map, "liar", 1, 100_000_000_000_000_000, &at, first))
-        .await
-        .expect("a frame with a far-future capture time is accepted");
+    c.push_frame(seeing_ball(
+        &map,
+        "liar",
+        1,
+        100_000_000_000_000_000,
+        &at,
+        first,
+    ))
+    .await
+    .expect("a frame with a far-future capture time is accepted");
 
     // The ball is kicked elsewhere; robot a's frames must still move it.
     let second = (-1.0, -0.5);
@@ -156,7 +166,9 @@ async fn raw_unary<M: prost::Message + Default + Send + Sync + 'static>(
 async fn push_frame_oversize_and_undecodable_answer_the_documented_codes() {
     let server = TestServer::start(ServerConfig::default()).await;
     let mut c = server.client().await;
-    c.register_robot(&robot("default", "a", None)).await.unwrap();
+    c.register_robot(&robot("default", "a", None))
+        .await
+        .unwrap();
     // Over the 4 MiB limit: RESOURCE_EXHAUSTED (tonic says OUT_OF_RANGE).
     let mut huge = proto::Frame {
         field_id: "default".into(),
@@ -179,7 +191,10 @@ async fn push_frame_oversize_and_undecodable_answer_the_documented_codes() {
     };
     let s = raw_unary(&server, "/locus.v1.Localization/PushFrame", odometry).await;
     assert_eq!(s.code(), Code::InvalidArgument, "{s:?}");
-    assert!(s.message().starts_with("request: could not be decoded"), "{s:?}");
+    assert!(
+        s.message().starts_with("request: could not be decoded"),
+        "{s:?}"
+    );
     // Nothing happened to robot a.
     let world = c.get_world("default", 0).await.unwrap();
     assert_eq!(world.robots[0].frames, 0);
@@ -190,7 +205,9 @@ async fn push_frame_oversize_and_undecodable_answer_the_documented_codes() {
 async fn a_megabyte_id_is_echoed_only_as_a_short_prefix() {
     let server = TestServer::start(ServerConfig::default()).await;
     let mut c = server.client().await;
-    c.register_robot(&robot("default", "a", None)).await.unwrap();
+    c.register_robot(&robot("default", "a", None))
+        .await
+        .unwrap();
     let frame = proto::Frame {
         field_id: "default".into(),
         robot_id: "a".into(),
@@ -206,12 +223,19 @@ async fn a_megabyte_id_is_echoed_only_as_a_short_prefix() {
     let s = status_of(c.push_frame(frame).await);
     assert_eq!(s.code(), Code::InvalidArgument, "{s:?}");
     assert!(s.message().starts_with("flags[0].landmark_id"), "{s:?}");
-    assert!(s.message().contains(&format!("{}…", "y".repeat(64))), "{s:?}");
+    assert!(
+        s.message().contains(&format!("{}…", "y".repeat(64))),
+        "{s:?}"
+    );
     assert!(s.message().len() < 200, "{} bytes", s.message().len());
     // A huge preset name and a stream switching to a huge robot id: short too.
     let s = status_of(
-        c.create_field("x", &"p".repeat(100_000), proto::BallFusionMode::Unspecified)
-            .await,
+        c.create_field(
+            "x",
+            &"p".repeat(100_000),
+            proto::BallFusionMode::Unspecified,
+        )
+        .await,
     );
     assert_eq!(s.code(), Code::InvalidArgument);
     assert!(s.message().len() < 300, "{} bytes", s.message().len());
@@ -318,11 +342,19 @@ async fn degenerate_maps_are_invalid_argument_naming_the_field() {
         assert_eq!(s.code(), Code::InvalidArgument, "{field}: {s:?}");
         assert!(s.message().starts_with(field), "{field}: {s:?}");
     }
-    assert_eq!(c.list_fields().await.unwrap().len(), 1, "no field was created");
+    assert_eq!(
+        c.list_fields().await.unwrap().len(),
+        1,
+        "no field was created"
+    );
     // The small map itself is fine.
-    c.create_field_from("ok", Source::Map(small_map()), proto::BallFusionMode::Unspecified)
-        .await
-        .unwrap();
+    c.create_field_from(
+        "ok",
+        Source::Map(small_map()),
+        proto::BallFusionMode::Unspecified,
+    )
+    .await
+    .unwrap();
     server.stop().await.unwrap();
 }
 
@@ -341,9 +373,13 @@ async fn a_border_line_robot_on_a_field_without_walls_is_failed_precondition() {
     }
     assert!(c.get_world("default", 0).await.unwrap().robots.is_empty());
     // A walled field takes it.
-    c.create_field("walled", "middle-size-2001", proto::BallFusionMode::Unspecified)
-        .await
-        .unwrap();
+    c.create_field(
+        "walled",
+        "middle-size-2001",
+        proto::BallFusionMode::Unspecified,
+    )
+    .await
+    .unwrap();
     let mut spec = robot("walled", "border", None);
     spec.localizer = proto::LocalizerKind::BorderKalman;
     c.register_robot(&spec).await.unwrap();

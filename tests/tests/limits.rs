@@ -126,9 +126,7 @@ async fn silent_connections_are_closed_after_the_handshake_and_idle_timeouts() {
     let mut c = server.client().await;
     c.list_fields().await.unwrap();
     tokio::time::sleep(Duration::from_secs(2)).await;
-    c.list_fields()
-        .await
-        .expect("a live client is never idle");
+    c.list_fields().await.expect("a live client is never idle");
     server.stop().await.unwrap();
 }
 
@@ -158,7 +156,10 @@ async fn the_per_peer_rate_limit_answers_resource_exhausted() {
         .filter(|c| **c == Code::ResourceExhausted)
         .count();
     assert_eq!(ok + limited, 30, "{codes:?}");
-    assert!((10..=13).contains(&ok), "burst of 10 and a little refill: {ok}");
+    assert!(
+        (10..=13).contains(&ok),
+        "burst of 10 and a little refill: {ok}"
+    );
     // After a pause the bucket has refilled.
     tokio::time::sleep(Duration::from_millis(600)).await;
     c.list_fields().await.expect("refilled after a pause");

@@ -24,7 +24,10 @@ pub enum LocalizerKind {
 impl LocalizerKind {
     /// Border-line localizers see nothing on a field without walls.
     pub fn needs_walls(self) -> bool {
-        matches!(self, LocalizerKind::BorderKalman | LocalizerKind::BorderFixedGain)
+        matches!(
+            self,
+            LocalizerKind::BorderKalman | LocalizerKind::BorderFixedGain
+        )
     }
 }
 

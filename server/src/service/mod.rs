@@ -3,10 +3,13 @@
 
 pub mod codec_status;
 pub mod convert;
+#[cfg(test)]
+mod properties;
 pub mod status;
 
 use crate::error::LocusError;
 use crate::localizer::RobotSetup;
+use crate::refusals::Refusals;
 use crate::session::registry::{FieldHandle, MapSource, Registry};
 use convert::*;
 use locus_field::ids::clip;
@@ -17,7 +20,6 @@ use status::{missing, to_status};
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
-use crate::refusals::Refusals;
 use tokio::sync::{Semaphore, mpsc};
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
@@ -537,7 +539,8 @@ impl Localization for LocalizationService {
             let n = self.particle_sample(req.particle_sample)?;
             let max_rate = self.registry.config().limits.max_watch_rate_hz;
             // The lower bound keeps 1/rate a representable Duration (and a useful stream).
-            if !req.rate_hz.is_finite() || req.rate_hz < MIN_WATCH_RATE_HZ || req.rate_hz > max_rate {
+            if !req.rate_hz.is_finite() || req.rate_hz < MIN_WATCH_RATE_HZ || req.rate_hz > max_rate
+            {
                 return Err(to_status(LocusError::invalid(
                     "rate_hz",
                     format!(
