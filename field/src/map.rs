@@ -252,7 +252,7 @@ impl FieldMap {
                 for post in [g.left(), g.right()] {
                     if (post - other.left()).norm() < 1e-3 || (post - other.right()).norm() < 1e-3 {
                         return Err(err(
-                            format!("{f}"),
+                            f.clone(),
                             format!("shares a post with map.goals[{j}]"),
                         ));
                     }
