@@ -4,6 +4,7 @@
 //! border-line vision of the robot side (`lines`) and the load generator (`load`).
 
 pub mod frames;
+pub mod fuzz;
 pub mod lines;
 pub mod load;
 pub mod noise;

@@ -2,6 +2,7 @@
 
 use clap::builder::PossibleValuesParser;
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
+use locus_client::fuzz::{FuzzConfig, run_fuzz};
 use locus_client::load::{LoadConfig, run_load};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -196,6 +197,26 @@ enum Command {
         #[command(flatten)]
         server: ServerArgs,
     },
+    /// Fuzz a server on this machine (loopback only) with seeded hostile frames;
+    /// prints answers by status and exits non-zero on an undocumented status, a
+    /// non-finite number in an answer or a broken stream. Creates field fuzz-SEED
+    /// and deletes it afterwards.
+    Fuzz {
+        /// Frames to send in all (1 to 10^9).
+        #[arg(long, default_value_t = 100_000)]
+        frames: u64,
+        /// Seed of the frame generator: the same seed sends the same frames.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Robots fuzzed at once, each with its own stream (1 to 256).
+        #[arg(long, default_value_t = 8)]
+        streams: usize,
+        /// Print the report as one JSON object.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        server: ServerArgs,
+    },
     /// Print a shell completion script to stdout (e.g. `locus completions bash >
     /// ~/.local/share/bash-completion/completions/locus`). Offline.
     Completions {
@@ -334,6 +355,53 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     "latency p50 {} µs, p90 {} µs, p99 {} µs, max {} µs",
                     r.latency_p50_us, r.latency_p90_us, r.latency_p99_us, r.latency_max_us
                 );
+            }
+        }
+        Command::Fuzz {
+            frames,
+            seed,
+            streams,
+            json,
+            server,
+        } => {
+            locus_client::load::check_loopback(&server.server)
+                .map_err(|e| UsageError(format!("--server: {e:#}")))?;
+            if !(1..=1_000_000_000).contains(&frames) || !(1..=256).contains(&streams) {
+                return Err(UsageError(
+                    "--frames must be in [1, 10^9] and --streams in [1, 256]".into(),
+                )
+                .into());
+            }
+            let cfg = FuzzConfig {
+                server: server.server.clone(),
+                frames,
+                seed,
+                streams,
+                connect_timeout: server.timeout()?,
+            };
+            let r = run_fuzz(&cfg).await?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{} frames in {:.1} s ({:.0}/s)",
+                    r.frames,
+                    r.elapsed_s,
+                    r.frames as f64 / r.elapsed_s.max(1e-9)
+                );
+                for (status, n) in &r.by_status {
+                    println!("  {status:<20} {n}");
+                }
+                println!(
+                    "undocumented statuses {}, non-finite answers {}, broken streams {}",
+                    r.undocumented, r.non_finite, r.broken_streams
+                );
+                for f in &r.failures {
+                    println!("  failure: {f}");
+                }
+            }
+            if r.failed() {
+                anyhow::bail!("fuzzing found failures");
             }
         }
         Command::Completions { shell } => {

@@ -251,10 +251,7 @@ impl FieldMap {
             for (j, other) in self.goals[..i].iter().enumerate() {
                 for post in [g.left(), g.right()] {
                     if (post - other.left()).norm() < 1e-3 || (post - other.right()).norm() < 1e-3 {
-                        return Err(err(
-                            f.clone(),
-                            format!("shares a post with map.goals[{j}]"),
-                        ));
+                        return Err(err(f.clone(), format!("shares a post with map.goals[{j}]")));
                     }
                 }
             }

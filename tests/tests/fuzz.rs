@@ -1,0 +1,62 @@
+//! `locus fuzz` end to end: 10^5 seeded hostile frames against the real server on
+//! 127.0.0.1:0; no broken stream, no non-finite answer, only documented statuses.
+
+use locus_client::fuzz::{FuzzConfig, run_fuzz};
+use locus_server::config::ServerConfig;
+use locus_tests::TestServer;
+use std::time::Duration;
+
+fn config(server: String, frames: u64) -> FuzzConfig {
+    FuzzConfig {
+        server,
+        frames,
+        seed: 7,
+        streams: 8,
+        connect_timeout: Duration::from_secs(5),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_hundred_thousand_fuzzed_frames_get_only_documented_answers() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let report = run_fuzz(&config(server.url(), 100_000)).await.unwrap();
+    println!(
+        "{} frames in {:.1} s: {:?}",
+        report.frames, report.elapsed_s, report.by_status
+    );
+    assert_eq!(report.frames, 100_000);
+    assert!(!report.failed(), "{:#?}", report);
+    // The generator reaches both sides: accepted frames and refused ones.
+    assert!(
+        report.by_status.get("OK").copied().unwrap_or(0) > 10_000,
+        "{report:?}"
+    );
+    assert!(
+        report
+            .by_status
+            .get("INVALID_ARGUMENT")
+            .copied()
+            .unwrap_or(0)
+            > 10_000,
+        "{report:?}"
+    );
+    // The fuzz field is gone again; the server still serves.
+    let mut c = server.client().await;
+    let ids: Vec<_> = c
+        .list_fields()
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|f| f.field_id)
+        .collect();
+    assert_eq!(ids, ["default"]);
+    server.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn fuzz_refuses_addresses_other_than_loopback() {
+    let e = run_fuzz(&config("http://192.168.1.20:50051".into(), 10))
+        .await
+        .unwrap_err();
+    assert!(e.to_string().contains("loopback"), "{e}");
+}
