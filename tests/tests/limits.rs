@@ -217,3 +217,89 @@ async fn watcher_and_robot_caps_answer_resource_exhausted() {
     assert_eq!(c.get_world("default", 0).await.unwrap().robots.len(), 3);
     server.stop().await.unwrap();
 }
+
+/// Resident memory of this process (server and client sides together), KiB.
+fn rss_kib() -> u64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0)
+}
+
+/// Memory per idle connection, open frame stream, robot and field: the costs that,
+/// times the `[limits]`, bound what abuse can take. Prints; run it by itself (RSS is
+/// per process):
+/// `cargo test -p locus-tests --test limits memory_per_item -- --ignored --nocapture`
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "measurement; prints numbers"]
+async fn memory_per_item() {
+    let mut config = ServerConfig::default();
+    config.limits.max_fields = 2000;
+    let server = TestServer::start(config).await;
+    let mut c = server.client().await;
+    let settle = || tokio::time::sleep(Duration::from_millis(300));
+    settle().await;
+
+    let fields = 300;
+    let before = rss_kib();
+    for f in 0..fields {
+        c.create_field(
+            &format!("m{f}"),
+            "four-legged-2005",
+            proto::BallFusionMode::Unspecified,
+        )
+        .await
+        .unwrap();
+    }
+    settle().await;
+    let per_field = (rss_kib() - before) as f64 / fields as f64;
+
+    let robots = 1000;
+    let before = rss_kib();
+    for r in 0..robots {
+        c.register_robot(&robot(&format!("m{}", r % fields), &format!("r{r}")))
+            .await
+            .unwrap();
+    }
+    settle().await;
+    let per_robot = (rss_kib() - before) as f64 / robots as f64;
+
+    // Streams of robots registered above, each bound by one frame.
+    let n = 200;
+    let before = rss_kib();
+    let mut streams = Vec::new();
+    for r in 0..n {
+        let mut s = c.open_frame_stream().await.unwrap();
+        let frame = proto::Frame {
+            field_id: format!("m{}", r % fields),
+            robot_id: format!("r{r}"),
+            sequence: 1,
+            ..Default::default()
+        };
+        s.exchange(frame).await.unwrap();
+        streams.push(s);
+    }
+    settle().await;
+    let per_stream = (rss_kib() - before) as f64 / n as f64;
+
+    let n = 300;
+    let before = rss_kib();
+    let mut sockets = Vec::new();
+    for _ in 0..n {
+        let mut s = TcpStream::connect(server.addr).await.unwrap();
+        s.write_all(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n\0\0\0\x04\0\0\0\0\0")
+            .await
+            .unwrap();
+        sockets.push(s);
+    }
+    settle().await;
+    let per_connection = (rss_kib() - before) as f64 / n as f64;
+    println!("RSS per idle HTTP/2 connection: {per_connection:.1} KiB");
+    println!("RSS per open frame stream (client and server side): {per_stream:.1} KiB");
+    println!("RSS per field (four-legged-2005, no robots): {per_field:.1} KiB");
+    println!("RSS per MCL robot: {per_robot:.1} KiB");
+    drop((sockets, streams));
+    server.stop().await.unwrap();
+}
