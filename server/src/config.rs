@@ -33,6 +33,8 @@ pub struct Limits {
     pub max_robots: usize,
     /// Most WatchWorld streams open at once (past it: RESOURCE_EXHAUSTED).
     pub max_watchers: usize,
+    /// Most StreamFrames streams open at once (past it: RESOURCE_EXHAUSTED).
+    pub max_frame_streams: usize,
     /// Most TCP connections open at once; one more is accepted and closed at once.
     pub max_connections: usize,
     /// Most concurrent HTTP/2 streams (calls) on one connection.
@@ -64,6 +66,7 @@ impl Default for Limits {
             shutdown_grace_s: 5.0,
             max_robots: 4096,
             max_watchers: 256,
+            max_frame_streams: 4096,
             max_connections: 1024,
             max_streams_per_connection: 256,
             handshake_timeout_s: 10.0,
@@ -97,13 +100,16 @@ impl Limits {
     fn validate_connections(&self) -> Result<(), String> {
         if self.max_robots == 0
             || self.max_watchers == 0
+            || self.max_frame_streams == 0
             || self.max_connections == 0
             || self.max_streams_per_connection == 0
             || self.request_burst_per_peer == 0
         {
-            return Err("limits: max_robots, max_watchers, max_connections, \
+            return Err(
+                "limits: max_robots, max_watchers, max_frame_streams, max_connections, \
                  max_streams_per_connection and request_burst_per_peer must be > 0"
-                .into());
+                    .into(),
+            );
         }
         for (name, v) in [
             ("handshake_timeout_s", self.handshake_timeout_s),

@@ -170,6 +170,7 @@ async fn the_per_peer_rate_limit_answers_resource_exhausted() {
 async fn watcher_and_robot_caps_answer_resource_exhausted() {
     let mut config = ServerConfig::default();
     config.limits.max_watchers = 2;
+    config.limits.max_frame_streams = 1;
     config.limits.max_robots = 3;
     let server = TestServer::start(config).await;
     let mut c = server.client().await;
@@ -192,6 +193,17 @@ async fn watcher_and_robot_caps_answer_resource_exhausted() {
         }
     }
     assert!(reopened, "a closed watcher frees its slot");
+
+    // One frame stream, then the cap.
+    let first = c.open_frame_stream().await.unwrap();
+    match c.open_frame_stream().await {
+        Err(locus_client::ClientError::Status(s)) => {
+            assert_eq!(s.code(), Code::ResourceExhausted, "{s:?}")
+        }
+        Err(e) => panic!("second frame stream: {e:?}"),
+        Ok(_) => panic!("second frame stream accepted"),
+    }
+    drop(first);
 
     // Three robots on two fields, then the cap.
     c.create_field("b", "middle-size-2001", proto::BallFusionMode::Unspecified)

@@ -46,6 +46,8 @@ pub struct LocalizationService {
     refusals: Arc<Refusals>,
     /// One permit per open WatchWorld stream (`limits.max_watchers`).
     watchers: Arc<Semaphore>,
+    /// One permit per open StreamFrames stream (`limits.max_frame_streams`).
+    frame_streams: Arc<Semaphore>,
 }
 
 impl LocalizationService {
@@ -56,12 +58,15 @@ impl LocalizationService {
         shutdown: CancellationToken,
         refusals: Arc<Refusals>,
     ) -> Self {
-        let watchers = Arc::new(Semaphore::new(registry.config().limits.max_watchers));
+        let limits = &registry.config().limits;
+        let watchers = Arc::new(Semaphore::new(limits.max_watchers));
+        let frame_streams = Arc::new(Semaphore::new(limits.max_frame_streams));
         Self {
             registry,
             shutdown,
             refusals,
             watchers,
+            frame_streams,
         }
     }
 
@@ -407,12 +412,24 @@ impl Localization for LocalizationService {
         let (field, robot) = (String::new(), String::new());
         let result = async move {
             let on_invalid = OnInvalidFrame::from_metadata(request.metadata())?;
+            let slot = self
+                .frame_streams
+                .clone()
+                .try_acquire_owned()
+                .map_err(|_| {
+                    to_status(LocusError::ResourceExhausted(format!(
+                        "server already has {} frame streams open, the limit",
+                        self.registry.config().limits.max_frame_streams
+                    )))
+                })?;
             let mut inbound = request.into_inner();
             let (tx, rx) = mpsc::channel(STREAM_BUFFER);
             let registry = self.registry.clone();
             let shutdown = self.shutdown.clone();
             let refusals = self.refusals.clone();
             let task = async move {
+                // Held while the stream is open.
+                let _slot = slot;
                 // The (field, robot) the first frame named; every later frame must match.
                 let mut bound: Option<(Arc<FieldHandle>, String)> = None;
                 loop {
