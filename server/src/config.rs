@@ -1,10 +1,12 @@
 //! Server configuration (TOML): fields to create at start, sensor model, limits.
 
+use crate::auth::AuthConfig;
 use crate::ball::fusion::BallFusionMode;
 use crate::ball::model::BallModelParams;
 use crate::localizer::border_kalman::BorderKalmanParams;
 use crate::localizer::mcl::MclParams;
 use crate::localizer::motion::MotionNoise;
+use crate::tls::TlsConfig;
 use locus_field::ids::check_id;
 use locus_field::map::FieldMap;
 use locus_field::presets::{self, FOUR_LEGGED_2005};
@@ -102,6 +104,10 @@ pub struct ServerConfig {
     /// so a run with the same frames gives the same estimates.
     pub seed: u64,
     pub fields: Vec<FieldConfig>,
+    /// Bearer tokens with roles; none: open (loopback only unless allowed).
+    pub auth: AuthConfig,
+    /// Certificate and key for TLS, and a CA for client certificates (mTLS).
+    pub tls: TlsConfig,
 }
 
 impl Default for ServerConfig {
@@ -115,6 +121,8 @@ impl Default for ServerConfig {
             border_kalman: BorderKalmanParams::default(),
             seed: 0x10C05,
             fields: default_fields(),
+            auth: AuthConfig::default(),
+            tls: TlsConfig::default(),
         }
     }
 }
@@ -155,6 +163,8 @@ impl ServerConfig {
             }
             f.resolve_map()?;
         }
+        self.auth.validate()?;
+        self.tls.validate()?;
         if self.fields.len() > l.max_fields {
             return Err("fields: more entries than limits.max_fields".into());
         }

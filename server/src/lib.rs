@@ -8,6 +8,8 @@
 //! - `particles`: what the particle filters share (resampling, the robust likelihood,
 //!   summaries and entropy, SIMD lane helpers);
 //! - `session`: one field's story of a frame, and the registry of fields;
+//! - `auth`: tokens (stored as hashes), roles and scopes, without gRPC types, shared
+//!   by the gRPC interceptor and any HTTP layer;
 //! - `service`: the only place with gRPC types (handlers, conversion, status codes).
 //!
 //! Geometry, maps, presets, ball motion, the observation and sensor models come from
@@ -15,6 +17,7 @@
 //! `run`) and the benchmarks (`filters`) need; everything else is `pub(crate)`, so the
 //! dead-code lint sees all of it.
 
+pub mod auth;
 pub(crate) mod ball;
 pub mod config;
 pub(crate) mod error;
@@ -26,6 +29,7 @@ mod server;
 pub(crate) mod service;
 pub(crate) mod session;
 pub mod telemetry;
+pub mod tls;
 
 pub use server::{run, shutdown_signal};
 

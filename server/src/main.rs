@@ -39,6 +39,48 @@ struct Args {
     /// NO_COLOR is not set (to a non-empty value).
     #[arg(long, value_enum, default_value = "auto")]
     color: ColorChoice,
+
+    /// PEM certificate (chain) to serve TLS with; needs --tls-key. Overrides
+    /// `[tls] cert`. Clients then connect with https://.
+    #[arg(long, value_name = "FILE")]
+    tls_cert: Option<PathBuf>,
+
+    /// PEM private key of --tls-cert. Overrides `[tls] key`.
+    #[arg(long, value_name = "FILE")]
+    tls_key: Option<PathBuf>,
+
+    /// PEM CA certificate: only clients with a certificate it signed may connect
+    /// (mutual TLS). Overrides `[tls] client_ca`.
+    #[arg(long, value_name = "FILE")]
+    tls_client_ca: Option<PathBuf>,
+
+    /// Serve a non-loopback --listen address with no [[auth.tokens]] configured
+    /// (anyone who reaches the port may do anything). Without it the server refuses
+    /// to start that way.
+    #[arg(long)]
+    allow_unauthenticated: bool,
+
+    #[command(subcommand)]
+    command: Option<Tool>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum Tool {
+    /// Print the SHA-256 of a token read from stdin (one line; the newline is not
+    /// part of it): the `sha256` of an [[auth.tokens]] entry.
+    HashToken,
+}
+
+/// Reads one token from stdin and prints its hash.
+fn hash_token() -> anyhow::Result<()> {
+    let mut line = String::new();
+    std::io::stdin()
+        .read_line(&mut line)
+        .context("reading the token from stdin")?;
+    let token = line.trim_end_matches(['\r', '\n']);
+    anyhow::ensure!(!token.is_empty(), "no token on stdin");
+    println!("{}", locus_server::auth::hash_token(token));
+    Ok(())
 }
 
 /// Binds the first address `listen` resolves to that accepts the bind.
@@ -65,8 +107,11 @@ async fn bind(listen: &str) -> anyhow::Result<tokio::net::TcpListener> {
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
+    if let Some(Tool::HashToken) = args.command {
+        return hash_token();
+    }
     telemetry::init(args.log_format, args.color);
-    let config = match &args.config {
+    let mut config = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading config {}", path.display()))?;
@@ -76,7 +121,24 @@ async fn main() -> anyhow::Result<()> {
         }
         None => ServerConfig::default(),
     };
+    if args.tls_cert.is_some() {
+        config.tls.cert = args.tls_cert;
+    }
+    if args.tls_key.is_some() {
+        config.tls.key = args.tls_key;
+    }
+    if args.tls_client_ca.is_some() {
+        config.tls.client_ca = args.tls_client_ca;
+    }
+    config.auth.allow_unauthenticated |= args.allow_unauthenticated;
     let listener = bind(&args.listen).await?;
-    tracing::info!(addr = %listener.local_addr()?, fields = config.fields.len(), "locus-server listening");
+    tracing::info!(
+        addr = %listener.local_addr()?,
+        fields = config.fields.len(),
+        tls = config.tls.enabled(),
+        mutual_tls = config.tls.client_ca.is_some(),
+        tokens = config.auth.tokens.len(),
+        "locus-server listening"
+    );
     locus_server::run(listener, config, locus_server::shutdown_signal()).await
 }

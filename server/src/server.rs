@@ -1,7 +1,11 @@
 //! Runs the gRPC server: the Localization service, reflection (v1 and v1alpha),
-//! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`.
+//! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`; TLS when
+//! `[tls]` names a certificate, tokens on the Localization service when `[auth]` has
+//! some (health and reflection stay open).
 
+use crate::auth::Tokens;
 use crate::config::ServerConfig;
+use crate::service::auth::Authenticate;
 use crate::service::LocalizationService;
 use crate::session::registry::Registry;
 use locus_proto::v1::localization_server::LocalizationServer;
@@ -22,6 +26,9 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<()> {
     config.validate().map_err(anyhow::Error::msg)?;
+    let tokens = Arc::new(Tokens::new(&config.auth));
+    check_exposure(&listener, &config, &tokens)?;
+    let tls = config.tls.server_config()?;
     let grace = config.limits.shutdown_grace();
     let registry = Arc::new(Registry::with_config_fields(Arc::new(config))?);
     let stop = CancellationToken::new();
@@ -45,9 +52,16 @@ pub async fn run(
             let _ = stream.set_nodelay(true);
         })
     });
-    let serve = Server::builder()
+    let mut builder = Server::builder();
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls)?;
+    }
+    let serve = builder
         .trace_fn(|req| tracing::debug_span!("grpc", path = %req.uri().path()))
-        .add_service(LocalizationServer::new(service))
+        .add_service(LocalizationServer::with_interceptor(
+            service,
+            Authenticate::new(tokens),
+        ))
         .add_service(health_service)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
@@ -71,6 +85,33 @@ pub async fn run(
         ),
     }
     info!("stopped");
+    Ok(())
+}
+
+/// Refuses to serve anyone on the network without tokens unless the config (or
+/// `--allow-unauthenticated`) says so; warns when it does, and when tokens would
+/// cross the network in plaintext.
+fn check_exposure(
+    listener: &TcpListener,
+    config: &ServerConfig,
+    tokens: &Tokens,
+) -> anyhow::Result<()> {
+    let addr = listener.local_addr()?;
+    if addr.ip().is_loopback() {
+        return Ok(());
+    }
+    if tokens.is_open() {
+        if !config.auth.allow_unauthenticated {
+            anyhow::bail!(
+                "refusing to serve {addr} without tokens: anyone who can reach it could \
+                 delete fields and drive robots. Configure [[auth.tokens]] (see README, \
+                 \"Security on a LAN\"), listen on 127.0.0.1, or pass --allow-unauthenticated"
+            );
+        }
+        warn!(%addr, "serving a non-loopback address WITHOUT authentication (--allow-unauthenticated)");
+    } else if !config.tls.enabled() {
+        warn!(%addr, "tokens travel in plaintext: give --tls-cert and --tls-key");
+    }
     Ok(())
 }
 

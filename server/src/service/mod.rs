@@ -1,9 +1,11 @@
 //! The `locus.v1.Localization` gRPC service: request checks, conversion and status
 //! codes around the domain core. No filter math lives here.
 
+pub mod auth;
 pub mod convert;
 pub mod status;
 
+use crate::auth::Action;
 use crate::error::LocusError;
 use crate::localizer::RobotSetup;
 use crate::session::registry::{FieldHandle, MapSource, Registry};
@@ -165,6 +167,7 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::CreateFieldRequest>,
     ) -> Result<Response<pb::Field>, Status> {
+        auth::authorize(&request, Action::ManageFields, &request.get_ref().field_id, None)?;
         let req = request.into_inner();
         let fusion = fusion_from_proto(req.ball_fusion).map_err(to_status)?;
         let source = match req.source {
@@ -186,18 +189,22 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::GetFieldRequest>,
     ) -> Result<Response<pb::Field>, Status> {
+        auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
         let handle = self.field(&request.get_ref().field_id)?;
         Ok(Response::new(Self::field_message(&handle)))
     }
 
     async fn list_fields(
         &self,
-        _request: Request<pb::ListFieldsRequest>,
+        request: Request<pb::ListFieldsRequest>,
     ) -> Result<Response<pb::ListFieldsResponse>, Status> {
+        // Every caller may list; a robot token sees only its own field.
+        let caller = auth::principal(&request)?;
         let fields = self
             .registry
             .list()
             .iter()
+            .filter(|h| caller.may(Action::Read, &h.id, None).is_ok())
             .map(|h| Self::field_message(h))
             .collect();
         Ok(Response::new(pb::ListFieldsResponse { fields }))
@@ -208,6 +215,7 @@ impl Localization for LocalizationService {
         request: Request<pb::DeleteFieldRequest>,
     ) -> Result<Response<pb::DeleteFieldResponse>, Status> {
         let id = &request.get_ref().field_id;
+        auth::authorize(&request, Action::ManageFields, id, None)?;
         self.registry.delete(id).map_err(to_status)?;
         info!(field_id = %id, "field deleted");
         Ok(Response::new(pb::DeleteFieldResponse {}))
@@ -217,6 +225,8 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::RegisterRobotRequest>,
     ) -> Result<Response<pb::RegisterRobotResponse>, Status> {
+        let r = request.get_ref();
+        auth::authorize(&request, Action::DriveRobot, &r.field_id, Some(&r.robot_id))?;
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
         let kind = localizer_from_proto(req.localizer).map_err(to_status)?;
@@ -248,6 +258,8 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::ResetRobotRequest>,
     ) -> Result<Response<pb::ResetRobotResponse>, Status> {
+        let r = request.get_ref();
+        auth::authorize(&request, Action::DriveRobot, &r.field_id, Some(&r.robot_id))?;
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
         let pose = req
@@ -267,6 +279,8 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::UnregisterRobotRequest>,
     ) -> Result<Response<pb::UnregisterRobotResponse>, Status> {
+        let r = request.get_ref();
+        auth::authorize(&request, Action::DriveRobot, &r.field_id, Some(&r.robot_id))?;
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
         handle
@@ -280,6 +294,8 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::Frame>,
     ) -> Result<Response<pb::Estimate>, Status> {
+        let f = request.get_ref();
+        auth::authorize(&request, Action::DriveRobot, &f.field_id, Some(&f.robot_id))?;
         let frame = request.into_inner();
         let _span = tracing::debug_span!(
             "push_frame",
@@ -299,6 +315,8 @@ impl Localization for LocalizationService {
         request: Request<Streaming<pb::Frame>>,
     ) -> Result<Response<Self::StreamFramesStream>, Status> {
         let on_invalid = OnInvalidFrame::from_metadata(request.metadata())?;
+        // Checked frame by frame: the first frame names the stream's field and robot.
+        let caller = auth::principal(&request)?;
         let mut inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(STREAM_BUFFER);
         let registry = self.registry.clone();
@@ -322,7 +340,10 @@ impl Localization for LocalizationService {
                         break;
                     }
                 };
-                let result = match &bound {
+                let allowed = caller
+                    .may(Action::DriveRobot, &frame.field_id, Some(&frame.robot_id))
+                    .map_err(auth::denied);
+                let result = allowed.and_then(|()| match &bound {
                     None => lookup_field(&registry, &frame.field_id).and_then(|handle| {
                         let estimate = apply_frame(&handle, &frame)?;
                         bound = Some((handle, frame.robot_id.clone()));
@@ -349,7 +370,7 @@ impl Localization for LocalizationService {
                             apply_frame(handle, &frame)
                         }
                     }
-                };
+                });
                 let (result, end) = match result {
                     Err(status) if on_invalid == OnInvalidFrame::Answer => {
                         (Ok(rejection(&frame, &status)), false)
@@ -370,6 +391,7 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::GetWorldRequest>,
     ) -> Result<Response<pb::World>, Status> {
+        auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
         let n = self.particle_sample(req.particle_sample)?;
@@ -383,6 +405,7 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::WatchWorldRequest>,
     ) -> Result<Response<Self::WatchWorldStream>, Status> {
+        auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
         let n = self.particle_sample(req.particle_sample)?;
