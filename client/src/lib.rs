@@ -3,12 +3,14 @@
 //! noise, scenarios, the batch maximum-likelihood reference, reports, plots), the
 //! border-line vision of the robot side (`lines`) and the load generator (`load`).
 
+pub mod connection;
 pub mod frames;
 pub mod lines;
 pub mod load;
 pub mod noise;
 pub mod sim;
 
+pub use connection::{BearerToken, ConnectOptions};
 pub use locus_proto::v1 as proto;
 
 use proto::localization_client::LocalizationClient;
@@ -17,7 +19,8 @@ use thiserror::Error;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::Streaming;
-use tonic::transport::{Channel, Endpoint};
+use tonic::codegen::InterceptedService;
+use tonic::transport::Channel;
 
 /// Frames buffered on the client side of a frame stream.
 const FRAME_BUFFER: usize = 64;
@@ -26,12 +29,9 @@ const FRAME_BUFFER: usize = 64;
 pub enum ClientError {
     #[error("invalid server URL '{url}': {reason}")]
     Url { url: String, reason: String },
-    /// An `https://` URL: this build of the client has no TLS support.
-    #[error(
-        "'{url}' asks for TLS (https://), which this build of locus does not support; \
-         use http://HOST:PORT for a plaintext server"
-    )]
-    TlsUnsupported { url: String },
+    /// TLS or token options that cannot be used (a missing file, --ca with http://).
+    #[error("{0}")]
+    Tls(String),
     /// The causes are part of the message (repeats dropped), so `error` is not
     /// reported as a source a second time.
     #[error("cannot connect to {url}: {}", connect_cause(.error))]
@@ -75,10 +75,7 @@ impl ClientError {
 
     /// True for a URL the client cannot use as given (a usage error).
     pub fn is_usage(&self) -> bool {
-        matches!(
-            self,
-            ClientError::Url { .. } | ClientError::TlsUnsupported { .. }
-        )
+        matches!(self, ClientError::Url { .. } | ClientError::Tls(_))
     }
 
     /// A hint for the user where one helps.
@@ -149,8 +146,8 @@ fn connect_cause(e: &tonic::transport::Error) -> String {
 }
 
 /// The URL the client connects to: `host:port` without a scheme is taken as
-/// `http://host:port`; `https://` is refused (no TLS in this build) rather than
-/// silently spoken in plaintext.
+/// `http://host:port` (plaintext, as before TLS existed); `https://` is TLS and
+/// never falls back to plaintext (`connection::ConnectOptions`).
 pub fn normalize_url(url: &str) -> Result<String, ClientError> {
     let url = url.trim();
     let full = if url.contains("://") {
@@ -161,10 +158,12 @@ pub fn normalize_url(url: &str) -> Result<String, ClientError> {
     let scheme = full.split("://").next().unwrap_or("").to_ascii_lowercase();
     match scheme.as_str() {
         "http" => Ok(full),
-        "https" => Err(ClientError::TlsUnsupported { url: url.into() }),
+        "https" => Ok(full),
         other => Err(ClientError::Url {
             url: url.into(),
-            reason: format!("unknown scheme '{other}' (use http://HOST:PORT or HOST:PORT)"),
+            reason: format!(
+                "unknown scheme '{other}' (use http://HOST:PORT, https://HOST:PORT or HOST:PORT)"
+            ),
         }),
     }
 }
@@ -184,46 +183,32 @@ pub struct RobotSpec {
 /// A typed client; cheap to clone (clones share one HTTP/2 connection).
 #[derive(Debug, Clone)]
 pub struct LocusClient {
-    inner: LocalizationClient<Channel>,
+    inner: LocalizationClient<InterceptedService<Channel, BearerToken>>,
 }
 
 impl LocusClient {
     /// Connects to `url` (e.g. `http://127.0.0.1:50051`, or `127.0.0.1:50051`: no
-    /// scheme means `http://`), giving up after `timeout`.
+    /// scheme means `http://`; `https://` verifies against the webpki roots), giving
+    /// up after `timeout`; the token comes from `LOCUS_TOKEN` if set. For a CA file,
+    /// client certificates or an explicit token use `ConnectOptions`.
     pub async fn connect(url: &str, timeout: Duration) -> Result<Self, ClientError> {
-        let full = normalize_url(url)?;
-        let endpoint = Endpoint::from_shared(full.clone()).map_err(|e| ClientError::Url {
-            url: url.to_string(),
-            reason: e.to_string(),
-        })?;
-        let authority = endpoint
-            .uri()
-            .authority()
-            .map_or_else(|| full.clone(), |a| a.to_string());
-        let endpoint = endpoint.connect_timeout(timeout).tcp_nodelay(true);
-        let channel = tokio::time::timeout(timeout, endpoint.connect())
-            .await
-            .map_err(|_| ClientError::ConnectTimeout {
-                url: full.clone(),
-                authority: authority.clone(),
-                timeout,
-            })?
-            .map_err(|error| ClientError::Connect {
-                url: full.clone(),
-                authority,
-                error,
-            })?;
-        Ok(Self::from_channel(channel))
+        ConnectOptions::new(url, timeout).connect().await
     }
 
+    /// A client on an existing channel, without a token.
     pub fn from_channel(channel: Channel) -> Self {
+        Self::with_token(channel, BearerToken::default())
+    }
+
+    /// A client on an existing channel that sends `token` with every call.
+    pub fn with_token(channel: Channel, token: BearerToken) -> Self {
         Self {
-            inner: LocalizationClient::new(channel),
+            inner: LocalizationClient::with_interceptor(channel, token),
         }
     }
 
     /// The generated client, for calls this wrapper does not cover.
-    pub fn raw(&mut self) -> &mut LocalizationClient<Channel> {
+    pub fn raw(&mut self) -> &mut LocalizationClient<InterceptedService<Channel, BearerToken>> {
         &mut self.inner
     }
 
@@ -414,7 +399,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn urls_without_scheme_are_http_and_https_is_refused() {
+    fn urls_without_scheme_are_http_and_https_is_kept() {
         assert_eq!(
             normalize_url("127.0.0.1:50051").unwrap(),
             "http://127.0.0.1:50051"
@@ -423,10 +408,10 @@ mod tests {
             normalize_url("http://[::1]:50051").unwrap(),
             "http://[::1]:50051"
         );
-        assert!(matches!(
-            normalize_url("https://robots.example:443"),
-            Err(ClientError::TlsUnsupported { .. })
-        ));
+        assert_eq!(
+            normalize_url("https://robots.example:443").unwrap(),
+            "https://robots.example:443"
+        );
         assert!(matches!(
             normalize_url("ftp://x:1"),
             Err(ClientError::Url { .. })

@@ -36,7 +36,8 @@ Exit status:
 /// Command-line client of the Locus localization server.
 ///
 /// Commands that talk to a server take --server URL (default http://127.0.0.1:50051;
-/// HOST:PORT without a scheme means http://) and --connect-timeout SECONDS.
+/// HOST:PORT without a scheme means http://; https:// is TLS, verified with --ca FILE
+/// or the webpki roots), --token TOKEN (or LOCUS_TOKEN) and --connect-timeout SECONDS.
 #[derive(Debug, Parser)]
 #[command(name = "locus", version, after_help = EXIT_CODES)]
 struct Cli {
@@ -313,7 +314,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             locus_client::load::check_loopback(&server.server)
                 .map_err(|e| UsageError(format!("--server: {e:#}")))?;
             let cfg = LoadConfig {
-                server: server.server.clone(),
+                server: server.url_only("load")?,
                 fields,
                 robots_per_field,
                 rate_hz: rate,

@@ -7,7 +7,8 @@ pub mod sim;
 pub mod table;
 
 use clap::Args;
-use locus_client::{ClientError, LocusClient};
+use locus_client::{ClientError, ConnectOptions, LocusClient};
+use std::path::PathBuf;
 use std::time::Duration;
 
 /// A bad value on the command line that clap could not catch (exit status 2).
@@ -25,10 +26,28 @@ pub const EXIT_CONNECTION: u8 = 4;
 /// Where the server is: for the commands that talk to one.
 #[derive(Debug, Clone, Args)]
 pub struct ServerArgs {
-    /// Server URL: http://HOST:PORT, or HOST:PORT (taken as http://). https:// (TLS)
-    /// is refused: this build speaks plaintext gRPC only.
+    /// Server URL: http://HOST:PORT (plaintext), https://HOST:PORT (TLS, the server
+    /// verified against --ca or else the webpki roots; never falls back to
+    /// plaintext), or HOST:PORT (taken as http://).
     #[arg(long, value_name = "URL", default_value = "http://127.0.0.1:50051")]
     pub server: String,
+
+    /// PEM CA certificate to verify an https:// server with.
+    #[arg(long, value_name = "FILE")]
+    pub ca: Option<PathBuf>,
+
+    /// PEM client certificate, for a server that requires mutual TLS (with
+    /// --client-key).
+    #[arg(long, value_name = "FILE")]
+    pub client_cert: Option<PathBuf>,
+
+    /// PEM private key of --client-cert.
+    #[arg(long, value_name = "FILE")]
+    pub client_key: Option<PathBuf>,
+
+    /// Bearer token sent with every call (a server with [[auth.tokens]] needs one).
+    #[arg(long, value_name = "TOKEN", env = "LOCUS_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
 
     /// Seconds (>= 0) to wait for the connection before giving up (exit status 4).
     #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
@@ -41,7 +60,33 @@ impl ServerArgs {
     }
 
     pub async fn connect(&self) -> anyhow::Result<LocusClient> {
-        Ok(LocusClient::connect(&self.server, self.timeout()?).await?)
+        let options = ConnectOptions {
+            url: self.server.clone(),
+            timeout: self.timeout()?,
+            ca: self.ca.clone(),
+            client_cert: self.client_cert.clone(),
+            client_key: self.client_key.clone(),
+            token: self.token.clone(),
+        };
+        Ok(options.connect().await?)
+    }
+
+    /// The URL, for commands that open their own connections (`sim`, `load`): they
+    /// read the token from LOCUS_TOKEN and verify https:// against the webpki roots
+    /// only, so flags they cannot honour are an error instead of being ignored.
+    pub fn url_only(&self, command: &str) -> Result<String, UsageError> {
+        let from_env = std::env::var(locus_client::connection::TOKEN_ENV).ok();
+        if self.ca.is_some()
+            || self.client_cert.is_some()
+            || self.client_key.is_some()
+            || (self.token.is_some() && self.token != from_env)
+        {
+            return Err(UsageError(format!(
+                "`locus {command}` takes no --ca/--client-cert/--client-key/--token; \
+                 set LOCUS_TOKEN for the token"
+            )));
+        }
+        Ok(self.server.clone())
     }
 }
 

@@ -210,7 +210,7 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
         usage((1..=64).contains(&n), "--robots must be in 1..=64")?;
     }
     let opts = SimOptions {
-        server: a.server.server.clone(),
+        server: a.server.url_only("sim")?,
         connect_timeout: a.server.timeout()?,
         field_id: a.field,
         scenario: a.scenario,
