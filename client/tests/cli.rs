@@ -102,18 +102,24 @@ async fn nothing_listening_gives_a_hint_and_exit_4() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_url_without_scheme_is_http_and_https_is_refused() {
+async fn a_url_without_scheme_is_http_and_https_never_falls_back_to_plaintext() {
     let s = server().await;
     let bare = s.addr.to_string();
     let o = locus(&["fields", "--server", &bare]).await;
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     assert!(stdout(&o).contains("default"));
 
+    // The server speaks plaintext: https:// is a failed connection, not plaintext.
     let o = locus(&["fields", "--server", &format!("https://{bare}")]).await;
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    assert!(stdout(&o).is_empty());
     let err = stderr(&o);
-    assert!(err.starts_with("error: ") && err.contains("TLS"), "{err}");
-    assert!(err.contains("does not support"), "{err}");
+    assert!(err.starts_with("error: cannot connect to https://"), "{err}");
+
+    // TLS flags with a plaintext URL are a usage error, not ignored.
+    let o = locus(&["fields", "--server", &bare, "--ca", "/nonexistent.pem"]).await;
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("need an https:// server URL"), "{}", stderr(&o));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
