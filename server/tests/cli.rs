@@ -60,3 +60,100 @@ fn a_listen_address_that_does_not_resolve_is_an_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--listen no-such-host.invalid:50051"), "{err}");
 }
+
+#[test]
+fn a_non_loopback_address_without_tokens_refuses_to_start() {
+    let out = Command::new(env!("CARGO_BIN_EXE_locus-server"))
+        .args(["--listen", "0.0.0.0:0"])
+        .env("NO_COLOR", "1")
+        .env_remove("RUST_LOG")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("refusing to serve 0.0.0.0:"), "{err}");
+    assert!(err.contains("--allow-unauthenticated"), "{err}");
+}
+
+/// Starts the server with `args` and returns its log lines up to the first that
+/// contains `marker` (or all it wrote within 10 s, or until it exited), then stops it.
+fn log_until(args: &[&str], marker: &str) -> String {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_locus-server"))
+        .args(args)
+        .env("NO_COLOR", "1")
+        .env_remove("RUST_LOG")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start locus-server");
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut log = String::new();
+    while let Ok(line) = rx.recv_timeout(std::time::Duration::from_secs(10)) {
+        log.push_str(&line);
+        log.push('\n');
+        if line.contains(marker) {
+            break;
+        }
+    }
+    child.kill().ok();
+    child.wait().ok();
+    log
+}
+
+#[test]
+fn allow_unauthenticated_starts_on_any_address_and_warns() {
+    let log = log_until(
+        &["--listen", "0.0.0.0:0", "--allow-unauthenticated"],
+        "WITHOUT authentication",
+    );
+    assert!(log.contains("WITHOUT authentication"), "{log}");
+    assert!(log.contains("locus-server listening"), "{log}");
+}
+
+#[test]
+fn tokens_in_the_config_let_it_start_on_any_address() {
+    let dir = std::env::temp_dir().join(format!("locus-server-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("tokens.toml");
+    let hash = locus_server::auth::hash_token("s3cret");
+    std::fs::write(
+        &config,
+        format!("[[auth.tokens]]\nname = \"boss\"\nrole = \"admin\"\nsha256 = \"{hash}\"\n"),
+    )
+    .unwrap();
+    let log = log_until(
+        &["--listen", "0.0.0.0:0", "--config", config.to_str().unwrap()],
+        "tokens travel in plaintext",
+    );
+    assert!(log.contains("locus-server listening"), "{log}");
+    assert!(log.contains("tokens=1"), "{log}");
+    // No TLS: the tokens would cross the network in plaintext, and it says so.
+    assert!(log.contains("tokens travel in plaintext"), "{log}");
+}
+
+#[test]
+fn hash_token_prints_the_sha256_of_stdin() {
+    use std::io::Write;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_locus-server"))
+        .arg("hash-token")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(b"abc\n").unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    // FIPS 180-2 test vector for "abc".
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).trim(),
+        "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+    );
+}
