@@ -28,3 +28,23 @@ fn etc_default_toml_names_every_parameter() {
         );
     }
 }
+
+#[test]
+fn the_commented_auth_and_tls_keys_of_etc_default_toml_parse() {
+    // [tls] and [[auth.tokens]] have no keys by default, so the file shows them as
+    // comments: uncommented (with a real hash), they must be a valid config.
+    let text = default_file();
+    let entry: Vec<&str> = text.lines().filter_map(|l| l.strip_prefix("#   ")).collect();
+    let tls_section = text.split("\n[tls]\n").nth(1).expect("[tls] section");
+    let tls: Vec<&str> = tls_section
+        .lines()
+        .map_while(|l| l.strip_prefix("# "))
+        .collect();
+    let doc = format!("[tls]\n{}\n{}\n", tls.join("\n"), entry.join("\n"))
+        .replace("64 hex digits", &locus_server::auth::hash_token("t"));
+    let config = ServerConfig::from_toml(&doc).unwrap_or_else(|e| panic!("{e}\n{doc}"));
+    assert_eq!(config.auth.tokens.len(), 1, "{doc}");
+    assert_eq!(config.auth.tokens[0].robots, ["r1"]);
+    assert!(config.tls.cert.is_some() && config.tls.key.is_some());
+    assert!(config.tls.client_ca.is_some());
+}
