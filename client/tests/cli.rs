@@ -114,12 +114,19 @@ async fn a_url_without_scheme_is_http_and_https_never_falls_back_to_plaintext() 
     assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
     assert!(stdout(&o).is_empty());
     let err = stderr(&o);
-    assert!(err.starts_with("error: cannot connect to https://"), "{err}");
+    assert!(
+        err.starts_with("error: cannot connect to https://"),
+        "{err}"
+    );
 
     // TLS flags with a plaintext URL are a usage error, not ignored.
     let o = locus(&["fields", "--server", &bare, "--ca", "/nonexistent.pem"]).await;
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("need an https:// server URL"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("need an https:// server URL"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -5,8 +5,8 @@
 
 use crate::auth::Tokens;
 use crate::config::ServerConfig;
-use crate::service::auth::Authenticate;
 use crate::service::LocalizationService;
+use crate::service::auth::Authenticate;
 use crate::session::registry::Registry;
 use locus_proto::v1::localization_server::LocalizationServer;
 use std::future::Future;

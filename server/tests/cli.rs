@@ -130,7 +130,12 @@ fn tokens_in_the_config_let_it_start_on_any_address() {
     )
     .unwrap();
     let log = log_until(
-        &["--listen", "0.0.0.0:0", "--config", config.to_str().unwrap()],
+        &[
+            "--listen",
+            "0.0.0.0:0",
+            "--config",
+            config.to_str().unwrap(),
+        ],
         "tokens travel in plaintext",
     );
     assert!(log.contains("locus-server listening"), "{log}");

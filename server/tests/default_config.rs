@@ -34,7 +34,10 @@ fn the_commented_auth_and_tls_keys_of_etc_default_toml_parse() {
     // [tls] and [[auth.tokens]] have no keys by default, so the file shows them as
     // comments: uncommented (with a real hash), they must be a valid config.
     let text = default_file();
-    let entry: Vec<&str> = text.lines().filter_map(|l| l.strip_prefix("#   ")).collect();
+    let entry: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("#   "))
+        .collect();
     let tls_section = text.split("\n[tls]\n").nth(1).expect("[tls] section");
     let tls: Vec<&str> = tls_section
         .lines()

@@ -88,10 +88,7 @@ fn expected(token: &str, rpc: Rpc, field: &str, robot: &str) -> Code {
         "admin-secret" => true,
         "observer-secret" => read,
         // ListFields is allowed to robots (it lists only their field).
-        "robot-secret" => {
-            rpc == ListFields
-                || (!manage && field == HOME && (read || robot == OWN))
-        }
+        "robot-secret" => rpc == ListFields || (!manage && field == HOME && (read || robot == OWN)),
         "team-secret" => rpc == ListFields || (!manage && field == HOME),
         other => panic!("unknown token {other}"),
     };
@@ -146,7 +143,10 @@ async fn client(server: &TestServer, token: Option<&str>) -> LocusClient {
 /// field for a CreateField.
 async fn prepare(admin: &mut LocusClient, rpc: Rpc, field: &str, robot: &str) {
     if rpc == Rpc::CreateField {
-        admin.delete_field(field).await.expect("delete target field");
+        admin
+            .delete_field(field)
+            .await
+            .expect("delete target field");
         return;
     }
     for f in [HOME, AWAY] {
@@ -190,8 +190,12 @@ fn code<T>(r: Result<T, ClientError>) -> (Code, String) {
 async fn call(c: &mut LocusClient, rpc: Rpc, field: &str, robot: &str) -> (Code, String) {
     match rpc {
         Rpc::CreateField => code(
-            c.create_field(field, "four-legged-2005", proto::BallFusionMode::PerceptRelations)
-                .await,
+            c.create_field(
+                field,
+                "four-legged-2005",
+                proto::BallFusionMode::PerceptRelations,
+            )
+            .await,
         ),
         Rpc::GetField => code(c.get_field(field).await),
         Rpc::ListFields => match c.list_fields().await {
@@ -267,7 +271,12 @@ async fn every_role_rpc_and_scope_gets_its_exact_code() {
         }
     }
     assert_eq!(cells, TOKENS.len() * RPCS.len() * SCOPES.len());
-    assert!(failures.is_empty(), "{} wrong cells:\n{}", failures.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} wrong cells:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -293,7 +302,12 @@ async fn no_token_or_a_bad_token_is_unauthenticated_on_every_rpc() {
     assert_eq!(e.code(), Code::Unauthenticated, "{e:?}");
     // Nothing changed: both fields, four robots, no frames.
     assert_eq!(state(&mut admin).await.len(), 2 + 4);
-    assert!(state(&mut admin).await.iter().all(|s| !s.contains("frames=1")));
+    assert!(
+        state(&mut admin)
+            .await
+            .iter()
+            .all(|s| !s.contains("frames=1"))
+    );
     server.stop().await.unwrap();
 }
 

@@ -48,14 +48,16 @@ impl Ca {
 
     /// Signs a leaf for `names` (DNS names or IP addresses); writes NAME.crt, NAME.key.
     fn leaf(&self, dir: &Path, name: &str, names: &[&str]) -> (PathBuf, PathBuf) {
-        let mut params = CertificateParams::new(
-            names.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
-        )
-        .expect("params");
+        let mut params =
+            CertificateParams::new(names.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+                .expect("params");
         params.distinguished_name.push(DnType::CommonName, name);
         let key = KeyPair::generate().expect("key");
         let cert = params.signed_by(&key, &self.issuer).expect("sign leaf");
-        let (crt, pem_key) = (dir.join(format!("{name}.crt")), dir.join(format!("{name}.key")));
+        let (crt, pem_key) = (
+            dir.join(format!("{name}.crt")),
+            dir.join(format!("{name}.key")),
+        );
         std::fs::write(&crt, cert.pem()).expect("write cert");
         std::fs::write(&pem_key, key.serialize_pem()).expect("write key");
         (crt, pem_key)
@@ -184,9 +186,12 @@ async fn no_silent_fallback_between_tls_and_plaintext() {
     // https:// to a plaintext server fails instead of speaking plaintext.
     let plain = TestServer::start(ServerConfig::default()).await;
     let port = plain.addr.port();
-    let e = list(&options(format!("https://127.0.0.1:{port}"), Some(ca_file.clone())))
-        .await
-        .expect_err("https:// to a plaintext server");
+    let e = list(&options(
+        format!("https://127.0.0.1:{port}"),
+        Some(ca_file.clone()),
+    ))
+    .await
+    .expect_err("https:// to a plaintext server");
     assert!(e.is_connection_failure(), "{}", all_messages(&e));
     // The same server over http:// works, so the failure above was the TLS.
     let mut c = LocusClient::connect(&format!("http://127.0.0.1:{port}"), TIMEOUT)

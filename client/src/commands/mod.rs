@@ -46,7 +46,12 @@ pub struct ServerArgs {
     pub client_key: Option<PathBuf>,
 
     /// Bearer token sent with every call (a server with [[auth.tokens]] needs one).
-    #[arg(long, value_name = "TOKEN", env = "LOCUS_TOKEN", hide_env_values = true)]
+    #[arg(
+        long,
+        value_name = "TOKEN",
+        env = "LOCUS_TOKEN",
+        hide_env_values = true
+    )]
     pub token: Option<String>,
 
     /// Seconds (>= 0) to wait for the connection before giving up (exit status 4).

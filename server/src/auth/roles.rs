@@ -155,6 +155,12 @@ mod tests {
             "token 'r' (Robot) may not drive robot 'r3' on field 'home'"
         );
         let long = "x".repeat(10_000);
-        assert!(any.may(Action::Read, &long, None).unwrap_err().to_string().len() < 300);
+        assert!(
+            any.may(Action::Read, &long, None)
+                .unwrap_err()
+                .to_string()
+                .len()
+                < 300
+        );
     }
 }

@@ -217,7 +217,10 @@ mod tests {
             t.authenticate_header(Some("Basic s3cret")),
             Err(AuthError::Malformed)
         );
-        assert_eq!(t.authenticate_header(Some("s3cret")), Err(AuthError::Malformed));
+        assert_eq!(
+            t.authenticate_header(Some("s3cret")),
+            Err(AuthError::Malformed)
+        );
         assert_eq!(
             t.authenticate_header(Some("Bearer s3cre")),
             Err(AuthError::Unknown)

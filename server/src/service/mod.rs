@@ -167,7 +167,12 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::CreateFieldRequest>,
     ) -> Result<Response<pb::Field>, Status> {
-        auth::authorize(&request, Action::ManageFields, &request.get_ref().field_id, None)?;
+        auth::authorize(
+            &request,
+            Action::ManageFields,
+            &request.get_ref().field_id,
+            None,
+        )?;
         let req = request.into_inner();
         let fusion = fusion_from_proto(req.ball_fusion).map_err(to_status)?;
         let source = match req.source {
