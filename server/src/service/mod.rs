@@ -1,12 +1,14 @@
 //! The `locus.v1.Localization` gRPC service: request checks, conversion and status
 //! codes around the domain core. No filter math lives here.
 
+pub mod auth;
 pub mod codec_status;
 pub mod convert;
 #[cfg(test)]
 mod properties;
 pub mod status;
 
+use crate::auth::Action;
 use crate::error::LocusError;
 use crate::localizer::RobotSetup;
 use crate::refusals::Refusals;
@@ -209,6 +211,7 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), String::new())
         };
         let result = async move {
+            auth::authorize(&request, Action::ManageFields, &request.get_ref().field_id, None)?;
             let req = request.into_inner();
             let fusion = fusion_from_proto(req.ball_fusion).map_err(to_status)?;
             let source = match req.source {
@@ -239,6 +242,7 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), String::new())
         };
         let result = async move {
+            auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
             let handle = self.field(&request.get_ref().field_id)?;
             Ok(Response::new(Self::field_message(&handle)))
         }
@@ -253,10 +257,13 @@ impl Localization for LocalizationService {
         let peer = request.remote_addr();
         let (field, robot) = (String::new(), String::new());
         let result = async move {
+            // Every caller may list; a robot token sees only its own field.
+            let caller = auth::principal(&request)?;
             let fields = self
                 .registry
                 .list()
                 .iter()
+                .filter(|h| caller.may(Action::Read, &h.id, None).is_ok())
                 .map(|h| Self::field_message(h))
                 .collect();
             Ok(Response::new(pb::ListFieldsResponse { fields }))
@@ -275,6 +282,7 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), String::new())
         };
         let result = async move {
+            auth::authorize(&request, Action::ManageFields, &request.get_ref().field_id, None)?;
             let id = &request.get_ref().field_id;
             self.registry.delete(id).map_err(to_status)?;
             info!(field_id = %id, "field deleted");
@@ -294,6 +302,8 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), r.robot_id.clone())
         };
         let result = async move {
+            let r = request.get_ref();
+            auth::authorize(&request, Action::DriveRobot, &r.field_id, Some(&r.robot_id))?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             let kind = localizer_from_proto(req.localizer).map_err(to_status)?;
@@ -336,6 +346,8 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), r.robot_id.clone())
         };
         let result = async move {
+            let r = request.get_ref();
+            auth::authorize(&request, Action::DriveRobot, &r.field_id, Some(&r.robot_id))?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             let pose = req
@@ -364,6 +376,8 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), r.robot_id.clone())
         };
         let result = async move {
+            let r = request.get_ref();
+            auth::authorize(&request, Action::DriveRobot, &r.field_id, Some(&r.robot_id))?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             handle
@@ -387,6 +401,8 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), r.robot_id.clone())
         };
         let result = async move {
+            let f = request.get_ref();
+            auth::authorize(&request, Action::DriveRobot, &f.field_id, Some(&f.robot_id))?;
             let frame = request.into_inner();
             let _span = tracing::debug_span!(
                 "push_frame",
@@ -411,6 +427,8 @@ impl Localization for LocalizationService {
         let peer = request.remote_addr();
         let (field, robot) = (String::new(), String::new());
         let result = async move {
+            // Checked frame by frame: the first frame names the stream's field and robot.
+            let caller = auth::principal(&request)?;
             let on_invalid = OnInvalidFrame::from_metadata(request.metadata())?;
             let slot = self
                 .frame_streams
@@ -461,7 +479,10 @@ impl Localization for LocalizationService {
                             break;
                         }
                     };
-                    let result = match &bound {
+                    let allowed = caller
+                        .may(Action::DriveRobot, &frame.field_id, Some(&frame.robot_id))
+                        .map_err(auth::denied);
+                    let result = allowed.and_then(|()| match &bound {
                         None => lookup_field(&registry, &frame.field_id).and_then(|handle| {
                             let estimate = apply_frame(&handle, &frame)?;
                             bound = Some((handle, frame.robot_id.clone()));
@@ -489,7 +510,7 @@ impl Localization for LocalizationService {
                                 apply_frame(handle, &frame)
                             }
                         }
-                    };
+                    });
                     if let Err(status) = &result {
                         refusals.request_refused(
                             "StreamFrames",
@@ -529,6 +550,7 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), String::new())
         };
         let result = async move {
+            auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             let n = self.particle_sample(req.particle_sample)?;
@@ -551,6 +573,7 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), String::new())
         };
         let result = async move {
+            auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             let n = self.particle_sample(req.particle_sample)?;
