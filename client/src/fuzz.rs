@@ -118,6 +118,12 @@ fn number(rng: &mut SmallRng, plain: f64) -> f64 {
     }
 }
 
+/// A plain value drawn from `range`, or now and then a hostile one.
+fn hostile_in(rng: &mut SmallRng, range: std::ops::Range<f64>) -> f64 {
+    let plain = rng.random_range(range);
+    number(rng, plain)
+}
+
 fn id(rng: &mut SmallRng, usual: &str) -> String {
     match rng.random_range(0..30) {
         0 => String::new(),
@@ -169,31 +175,16 @@ fn fuzzed_frame(
             0
         },
         odometry: Some(proto::Odometry {
-            dx: {
-                let plain = rng.random_range(-0.05..0.05);
-                number(rng, plain)
-            },
-            dy: {
-                let plain = rng.random_range(-0.05..0.05);
-                number(rng, plain)
-            },
-            dtheta: {
-                let plain = rng.random_range(-0.1..0.1);
-                number(rng, plain)
-            },
+            dx: hostile_in(rng, -0.05..0.05),
+            dy: hostile_in(rng, -0.05..0.05),
+            dtheta: hostile_in(rng, -0.1..0.1),
         }),
         ..Default::default()
     };
     if rng.random_bool(0.5) {
         frame.ball = Some(proto::BallPercept {
-            bearing: {
-                let plain = rng.random_range(-1.5..1.5);
-                number(rng, plain)
-            },
-            distance: {
-                let plain = rng.random_range(0.1..5.0);
-                number(rng, plain)
-            },
+            bearing: hostile_in(rng, -1.5..1.5),
+            distance: hostile_in(rng, 0.1..5.0),
         });
     }
     for _ in 0..rng.random_range(0..4) {
@@ -203,10 +194,7 @@ fn fuzzed_frame(
             landmark_id: id(rng, &l.id),
             left_bearing: number(rng, b + 0.05),
             right_bearing: number(rng, b),
-            distance: rng.random_bool(0.3).then(|| {
-                let plain = rng.random_range(0.2..6.0);
-                number(rng, plain)
-            }),
+            distance: rng.random_bool(0.3).then(|| hostile_in(rng, 0.2..6.0)),
         });
     }
     for _ in 0..rng.random_range(0..2) {

@@ -49,6 +49,29 @@ fn seeing_ball(
     }
 }
 
+/// `n` frames of robot "a" at the origin seeing the ball at `ball`; the shared ball's
+/// position in the last answer.
+async fn push_seeing(
+    c: &mut LocusClient,
+    map: &proto::FieldMap,
+    seq: &mut u64,
+    n: usize,
+    ball: (f64, f64),
+) -> (f64, f64) {
+    let at = Pose {
+        x: 0.0,
+        y: 0.0,
+        theta: 0.0,
+    };
+    let mut last = None;
+    for _ in 0..n {
+        *seq += 1;
+        let frame = seeing_ball(map, "a", *seq, *seq * 33_333, &at, ball);
+        last = Some(c.push_frame(frame).await.unwrap());
+    }
+    ball_position(last.as_ref().expect("n > 0"))
+}
+
 fn ball_position(e: &proto::Estimate) -> (f64, f64) {
     let p = e
         .ball
@@ -96,16 +119,7 @@ async fn a_frame_from_the_far_future_does_not_freeze_the_ball() {
     };
     let first = (1.0, 0.3);
     let mut seq = 0;
-    let mut last = None;
-    for _ in 0..20 {
-        seq += 1;
-        last = Some(
-            c.push_frame(seeing_ball(&map, "a", seq, seq * 33_333, &at, first))
-                .await
-                .unwrap(),
-        );
-    }
-    let (x, y) = ball_position(last.as_ref().unwrap());
+    let (x, y) = push_seeing(&mut c, &map, &mut seq, 20, first).await;
     assert!(
         (x - first.0).abs() < 0.2 && (y - first.1).abs() < 0.2,
         "({x}, {y})"
@@ -125,15 +139,7 @@ async fn a_frame_from_the_far_future_does_not_freeze_the_ball() {
 
     // The ball is kicked elsewhere; robot a's frames must still move it.
     let second = (-1.0, -0.5);
-    for _ in 0..40 {
-        seq += 1;
-        last = Some(
-            c.push_frame(seeing_ball(&map, "a", seq, seq * 33_333, &at, second))
-                .await
-                .unwrap(),
-        );
-    }
-    let (x, y) = ball_position(last.as_ref().unwrap());
+    let (x, y) = push_seeing(&mut c, &map, &mut seq, 40, second).await;
     assert!(
         (x - second.0).abs() < 0.3 && (y - second.1).abs() < 0.3,
         "the ball follows robot a after the far-future frame: ({x}, {y})"
