@@ -15,7 +15,7 @@ use std::task::{Context, Poll};
 use std::time::Instant;
 use tonic::Status;
 use tonic::codegen::http;
-use tonic::transport::server::TcpConnectInfo;
+use tonic::transport::server::{TcpConnectInfo, TlsConnectInfo};
 use tower::{Layer, Service};
 
 /// Who a request is counted against.
@@ -72,11 +72,17 @@ impl RateLimiter {
     }
 }
 
-/// The peer of a request, from the connection info tonic attaches.
+/// The peer of a request, from the connection info tonic attaches (wrapped in
+/// `TlsConnectInfo` on a TLS connection: without that case TLS peers would share no
+/// bucket and never be limited).
 fn peer_of<B>(req: &http::Request<B>) -> Option<SocketAddr> {
-    req.extensions()
-        .get::<TcpConnectInfo>()
+    let ext = req.extensions();
+    ext.get::<TcpConnectInfo>()
         .and_then(|i| i.remote_addr())
+        .or_else(|| {
+            ext.get::<TlsConnectInfo<TcpConnectInfo>>()
+                .and_then(|i| i.get_ref().remote_addr())
+        })
 }
 
 #[derive(Clone)]
