@@ -8,9 +8,10 @@ cargo build --release -p locus-server
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 addr="127.0.0.1:${port}"
 log=$(mktemp)
-./target/release/locus-server --listen "$addr" >"$log" 2>&1 &
+data=$(mktemp -d)
+./target/release/locus-server --listen "$addr" --data-dir "$data" >"$log" 2>&1 &
 pid=$!
-trap 'kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true' EXIT
+trap 'kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true; rm -rf "$data"' EXIT
 
 for _ in $(seq 1 100); do
   grpcurl -plaintext "$addr" grpc.health.v1.Health/Check >/dev/null 2>&1 && break
@@ -55,5 +56,8 @@ for _ in $(seq 1 100); do
   sleep 0.1
 done
 kill -0 "$pid" 2>/dev/null && fail "server still running 10 s after SIGTERM"
+grep -q 'final snapshot written' "$log" || fail "no final snapshot at shutdown"
+test -s "$data/locus.redb" || fail "no store file in --data-dir"
 trap - EXIT
+rm -rf "$data"
 echo "grpcurl-check: ok"

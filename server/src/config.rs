@@ -50,6 +50,67 @@ impl Limits {
     }
 }
 
+/// `[store]`: where the server keeps what a restart must not lose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StoreConfig {
+    /// Directory of the embedded store (`locus.redb` inside). Empty: not set, so the
+    /// library keeps everything in memory and the `locus-server` binary uses
+    /// `./locus-data`; `none`: in memory. `--data-dir` overrides it.
+    pub data_dir: String,
+    /// Seconds between snapshots (one more at graceful shutdown): what SIGKILL can lose.
+    pub snapshot_interval_s: f64,
+    /// How fast a restored robot's position σ grows per second it was down, m/s.
+    pub pose_sigma_growth_m_per_s: f64,
+    /// How fast a restored robot's heading σ grows per second it was down, rad/s.
+    pub heading_sigma_growth_rad_per_s: f64,
+}
+
+impl Default for StoreConfig {
+    fn default() -> Self {
+        Self {
+            data_dir: String::new(),
+            snapshot_interval_s: 2.0,
+            pose_sigma_growth_m_per_s: 0.1,
+            heading_sigma_growth_rad_per_s: 0.1,
+        }
+    }
+}
+
+impl StoreConfig {
+    /// The store directory, or `None` for in-memory (empty or `none`).
+    pub fn dir(&self) -> Option<std::path::PathBuf> {
+        match self.data_dir.as_str() {
+            "" | "none" => None,
+            d => Some(d.into()),
+        }
+    }
+
+    pub fn snapshot_interval(&self) -> Duration {
+        Duration::from_secs_f64(self.snapshot_interval_s)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.snapshot_interval_s.is_finite()
+            && (0.05..=3600.0).contains(&self.snapshot_interval_s))
+        {
+            return Err("store.snapshot_interval_s must be in [0.05, 3600]".into());
+        }
+        for (name, v) in [
+            ("pose_sigma_growth_m_per_s", self.pose_sigma_growth_m_per_s),
+            (
+                "heading_sigma_growth_rad_per_s",
+                self.heading_sigma_growth_rad_per_s,
+            ),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("store.{name} must be a finite number >= 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A field to create at start: a preset or a full map.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -101,6 +162,7 @@ pub struct ServerConfig {
     /// Base seed of every filter's random generator (mixed with field and robot ids),
     /// so a run with the same frames gives the same estimates.
     pub seed: u64,
+    pub store: StoreConfig,
     pub fields: Vec<FieldConfig>,
 }
 
@@ -114,6 +176,7 @@ impl Default for ServerConfig {
             mcl: MclParams::default(),
             border_kalman: BorderKalmanParams::default(),
             seed: 0x10C05,
+            store: StoreConfig::default(),
             fields: default_fields(),
         }
     }
@@ -147,6 +210,7 @@ impl ServerConfig {
         self.ball_model.validate()?;
         self.mcl.validate()?;
         self.border_kalman.validate()?;
+        self.store.validate()?;
         let mut seen = HashSet::new();
         for f in &self.fields {
             check_id("fields.id", &f.id).map_err(|e| format!("{}: {}", e.field, e.reason))?;

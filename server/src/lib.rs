@@ -8,7 +8,8 @@
 //! - `particles`: what the particle filters share (resampling, the robust likelihood,
 //!   summaries and entropy, SIMD lane helpers);
 //! - `session`: one field's story of a frame, and the registry of fields;
-//! - `service`: the only place with gRPC types (handlers, conversion, status codes).
+//! - `service`: the only place with gRPC types (handlers, conversion, status codes);
+//! - `store`: persistence of fields, robots and ball in an embedded redb file.
 //!
 //! Geometry, maps, presets, ball motion, the observation and sensor models come from
 //! `locus-field`. The public API is what the binary, the end-to-end tests (`config`,
@@ -25,6 +26,7 @@ pub(crate) mod particles;
 mod server;
 pub(crate) mod service;
 pub(crate) mod session;
+pub(crate) mod store;
 pub mod telemetry;
 
 pub use server::{run, shutdown_signal};

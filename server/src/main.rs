@@ -31,6 +31,13 @@ struct Args {
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
 
+    /// Directory of the embedded store (fields, robots and their last poses, the ball
+    /// survive a restart), or `none` to keep everything in memory. Default: the
+    /// config's `[store] data_dir`, else `./locus-data` (relative to the working
+    /// directory).
+    #[arg(long, value_name = "DIR|none")]
+    data_dir: Option<String>,
+
     /// Log line format on stderr; RUST_LOG sets the levels (default: info).
     #[arg(long, value_enum, default_value = "text")]
     log_format: LogFormat,
@@ -40,6 +47,9 @@ struct Args {
     #[arg(long, value_enum, default_value = "auto")]
     color: ColorChoice,
 }
+
+/// The binary's store directory when neither `--data-dir` nor `[store] data_dir` names one.
+const DEFAULT_DATA_DIR: &str = "./locus-data";
 
 /// Binds the first address `listen` resolves to that accepts the bind.
 async fn bind(listen: &str) -> anyhow::Result<tokio::net::TcpListener> {
@@ -76,7 +86,13 @@ async fn main() -> anyhow::Result<()> {
         }
         None => ServerConfig::default(),
     };
+    let mut config = config;
+    config.store.data_dir = match (args.data_dir, config.store.data_dir.as_str()) {
+        (Some(flag), _) => flag,
+        (None, "") => DEFAULT_DATA_DIR.to_string(),
+        (None, file) => file.to_string(),
+    };
     let listener = bind(&args.listen).await?;
-    tracing::info!(addr = %listener.local_addr()?, fields = config.fields.len(), "locus-server listening");
+    tracing::info!(addr = %listener.local_addr()?, data_dir = %config.store.data_dir, "locus-server listening");
     locus_server::run(listener, config, locus_server::shutdown_signal()).await
 }

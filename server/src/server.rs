@@ -1,9 +1,12 @@
 //! Runs the gRPC server: the Localization service, reflection (v1 and v1alpha),
-//! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`.
+//! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`. With a
+//! `[store]` data directory it restores the store before serving, snapshots it every
+//! interval and once more after the shutdown.
 
 use crate::config::ServerConfig;
 use crate::service::LocalizationService;
 use crate::session::registry::Registry;
+use crate::store::Store;
 use locus_proto::v1::localization_server::LocalizationServer;
 use std::future::Future;
 use std::sync::Arc;
@@ -23,8 +26,17 @@ pub async fn run(
 ) -> anyhow::Result<()> {
     config.validate().map_err(anyhow::Error::msg)?;
     let grace = config.limits.shutdown_grace();
-    let registry = Arc::new(Registry::with_config_fields(Arc::new(config))?);
+    let snapshot_interval = config.store.snapshot_interval();
+    let config = Arc::new(config);
+    let store = Store::open(&config.store)?.map(Arc::new);
+    let registry = Arc::new(match &store {
+        Some(store) => store.restore(config)?,
+        None => Registry::with_config_fields(config)?,
+    });
     let stop = CancellationToken::new();
+    let snapshots = store
+        .clone()
+        .map(|s| s.spawn_snapshots(registry.clone(), snapshot_interval, stop.clone()));
     let service = LocalizationService::new(registry.clone(), stop.clone());
 
     let (health, health_service) = tonic_health::server::health_reporter();
@@ -69,6 +81,14 @@ pub async fn run(
             ?grace,
             "connections still open after the grace period; closing"
         ),
+    }
+    if let Some(store) = store {
+        if let Some(task) = snapshots {
+            let _ = task.await;
+        }
+        let registry = registry.clone();
+        tokio::task::spawn_blocking(move || store.snapshot(&registry)).await??;
+        info!("final snapshot written");
     }
     info!("stopped");
     Ok(())

@@ -4,10 +4,11 @@
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 
-/// Starts the server with `args`, returns its first log line, and stops it.
+/// Starts the server (in-memory) with `args`, returns its first log line, and stops it.
 fn first_log_line(args: &[&str], env: &[(&str, &str)]) -> String {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_locus-server"));
     cmd.args(args)
+        .args(["--data-dir", "none"])
         .env_remove("NO_COLOR")
         .env_remove("RUST_LOG")
         .stdout(Stdio::null())
@@ -52,7 +53,12 @@ fn color_flag_and_no_color() {
 #[test]
 fn a_listen_address_that_does_not_resolve_is_an_error() {
     let out = Command::new(env!("CARGO_BIN_EXE_locus-server"))
-        .args(["--listen", "no-such-host.invalid:50051"])
+        .args([
+            "--listen",
+            "no-such-host.invalid:50051",
+            "--data-dir",
+            "none",
+        ])
         .env("NO_COLOR", "1")
         .output()
         .unwrap();

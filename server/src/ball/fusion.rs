@@ -157,6 +157,19 @@ impl SharedBall {
         self.belief = Belief::Merged(points);
     }
 
+    /// Restarts the belief around a saved estimate (a server restart): the particle
+    /// model around its position and covariance, the merged belief at its position.
+    pub fn restart_around(&mut self, estimate: BallEstimate) {
+        if !estimate.available {
+            return;
+        }
+        match &mut self.belief {
+            Belief::Relations(model) => model.restart_around(&estimate),
+            Belief::Merged(points) => *points = vec![(estimate.position, 1.0)],
+        }
+        self.estimate = estimate;
+    }
+
     /// Up to `n` weighted particles of the belief.
     pub fn sample(&self, n: usize) -> Vec<(Vec2, f64)> {
         match &self.belief {

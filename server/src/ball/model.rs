@@ -224,6 +224,32 @@ impl BallModel {
         m
     }
 
+    /// Restarts the particles around a saved estimate (a server restart): positions
+    /// drawn from its position and covariance (at least the mode radius, as the ball
+    /// may have moved), velocities as for new particles. The robot clocks after the
+    /// restart set the model's time again.
+    pub fn restart_around(&mut self, estimate: &BallEstimate) {
+        let c = estimate.covariance;
+        let floor = self.params.mode_radius_m * self.params.mode_radius_m;
+        let sx = c[(0, 0)].max(floor).sqrt();
+        let sy = c[(1, 1)].max(floor).sqrt();
+        for i in 0..self.xs.len() {
+            let (gx, gy) = (self.gauss(), self.gauss());
+            self.xs[i] =
+                (estimate.position.x + sx * gx).clamp(self.carpet.x_min, self.carpet.x_max);
+            self.ys[i] =
+                (estimate.position.y + sy * gy).clamp(self.carpet.y_min, self.carpet.y_max);
+            (self.vxs[i], self.vys[i]) = self.new_velocity(None);
+        }
+        let n = self.ws.len() as f64;
+        self.ws.fill(1.0 / n);
+        self.time_us = None;
+        self.last_update_us = estimate.last_update_us;
+        self.averages.restart();
+        self.track = BallTrack::default();
+        self.current = estimate.clone();
+    }
+
     /// The velocity of a new particle: random, or else still or (`track`: injected
     /// while the ball rolls) drawn around the track's velocity with σ `track.1`.
     fn new_velocity(&mut self, track: Option<(Vec2, f64)>) -> (f64, f64) {

@@ -19,7 +19,7 @@ use crate::localizer::{FrameContext, PoseWithSigma, RobotSetup, make_localizer};
 use locus_field::geometry::Vec2;
 use locus_field::ids::check_id;
 use locus_field::map::FieldMap;
-use robot::{RobotSession, RobotSnapshot, validate_pose};
+use robot::{FrameHistory, RobotSession, RobotSnapshot, validate_pose};
 use settings::{SessionSettings, seed_for};
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -114,10 +114,43 @@ impl FieldSession {
             &self.map,
             seed_for(self.settings.seed, robot_id),
         );
-        let robot = RobotSession::new(team, setup.kind, localizer);
+        let robot = RobotSession::new(team, setup, localizer);
         let snap = robot.snapshot(robot_id, 0);
         self.robots.insert(robot_id.to_string(), robot);
         Ok(snap)
+    }
+
+    /// Registers a robot from the store: as `register`, then its frame counters and
+    /// order continue where they were saved.
+    pub fn restore_robot(
+        &mut self,
+        robot_id: &str,
+        team: &str,
+        setup: RobotSetup,
+        history: FrameHistory,
+    ) -> Result<(), LocusError> {
+        self.register(robot_id, team, setup)?;
+        let robot = self.robot_mut(robot_id)?;
+        robot.frames = history.frames;
+        robot.last_sequence = history.last_sequence;
+        robot.last_capture_time_us = history.last_capture_time_us;
+        robot.order = history.order;
+        Ok(())
+    }
+
+    /// The shared ball restarts around a saved estimate.
+    pub fn restore_ball(&mut self, estimate: BallEstimate) {
+        self.ball.restart_around(estimate);
+    }
+
+    /// The robots in id order, for snapshots.
+    pub fn robots(&self) -> impl Iterator<Item = (&str, &RobotSession)> {
+        self.robots.iter().map(|(id, r)| (id.as_str(), r))
+    }
+
+    /// The shared ball's current estimate.
+    pub fn ball(&self) -> &BallEstimate {
+        self.ball.estimate()
     }
 
     pub fn reset(

@@ -5,7 +5,7 @@ use crate::ball::merge::EgoBall;
 use crate::error::LocusError;
 use crate::estimate::PoseEstimate;
 use crate::frame::validation::FrameOrder;
-use crate::localizer::{LocalizerKind, PoseWithSigma, SelfLocalizer};
+use crate::localizer::{LocalizerKind, PoseWithSigma, RobotSetup, SelfLocalizer};
 use locus_field::geometry::Pose2;
 use locus_field::map::FieldMap;
 use std::f64::consts::PI;
@@ -13,6 +13,8 @@ use std::f64::consts::PI;
 pub(crate) struct RobotSession {
     pub team: String,
     pub kind: LocalizerKind,
+    /// MCL never uses the modeled ball (the registration's setting).
+    pub ignore_modeled_ball: bool,
     pub localizer: Box<dyn SelfLocalizer>,
     pub frames: u64,
     pub last_sequence: Option<u64>,
@@ -21,6 +23,15 @@ pub(crate) struct RobotSession {
     pub order: FrameOrder,
     /// The robot's egocentric ball, for BELIEF_MERGE.
     pub ego_ball: EgoBall,
+}
+
+/// Where a restored robot's frames stood when it was saved.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct FrameHistory {
+    pub frames: u64,
+    pub last_sequence: Option<u64>,
+    pub last_capture_time_us: u64,
+    pub order: FrameOrder,
 }
 
 /// A robot as GetWorld and RegisterRobot report it.
@@ -37,11 +48,12 @@ pub(crate) struct RobotSnapshot {
 }
 
 impl RobotSession {
-    pub fn new(team: &str, kind: LocalizerKind, localizer: Box<dyn SelfLocalizer>) -> Self {
+    pub fn new(team: &str, setup: RobotSetup, localizer: Box<dyn SelfLocalizer>) -> Self {
         Self {
             ego_ball: EgoBall::default(),
             team: team.to_string(),
-            kind,
+            kind: setup.kind,
+            ignore_modeled_ball: setup.ignore_modeled_ball,
             localizer,
             frames: 0,
             last_sequence: None,
@@ -64,6 +76,16 @@ impl RobotSession {
                 self.order.last_boot_id
             },
         };
+    }
+
+    /// Its frame counters and order, as a snapshot keeps them.
+    pub fn history(&self) -> FrameHistory {
+        FrameHistory {
+            frames: self.frames,
+            last_sequence: self.last_sequence,
+            last_capture_time_us: self.last_capture_time_us,
+            order: self.order,
+        }
     }
 
     /// The robot with up to `particles` particles of its belief.

@@ -1,0 +1,259 @@
+//! State survives a restart: an in-process server stopped gracefully and started again
+//! on the same data directory gets its fields, robots (team, localizer, frame order),
+//! poses and ball back; a restored MCL robot goes on near the truth instead of
+//! relocalizing globally. The truth is the walking robot's simulated pose.
+
+use locus_client::frames::{Pose, normalize_angle, pose_from_estimate};
+use locus_client::noise::NoiseModel;
+use locus_client::{RobotSpec, proto};
+use locus_server::config::ServerConfig;
+use locus_tests::experiments::{self, Viewer};
+use locus_tests::walker::frame;
+use locus_tests::{TempDir, TestServer};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+
+const HZ: f64 = 30.0;
+const FRAME_US: u64 = 33_333;
+const BALL: (f64, f64) = (0.6, -0.4);
+
+fn config(dir: &TempDir) -> ServerConfig {
+    let mut c = ServerConfig::default();
+    c.store.data_dir = dir.path().join("data").display().to_string();
+    // Only the snapshot at the graceful shutdown matters here.
+    c.store.snapshot_interval_s = 600.0;
+    c
+}
+
+/// A 0.8 m circle at 0.25 m/s, head panning ±50°.
+fn walk(t: f64) -> (Pose, f64) {
+    let a = 0.25 / 0.8 * t;
+    let pose = Pose {
+        x: 0.8 * a.cos(),
+        y: 0.8 * a.sin(),
+        theta: normalize_angle(a + std::f64::consts::FRAC_PI_2),
+    };
+    (pose, 50f64.to_radians() * (std::f64::consts::PI * t).sin())
+}
+
+fn spec(field: &str, id: &str, team: &str, localizer: proto::LocalizerKind) -> RobotSpec {
+    RobotSpec {
+        field_id: field.into(),
+        robot_id: id.into(),
+        team: team.into(),
+        localizer,
+        initial_pose: None,
+        ignore_modeled_ball: false,
+    }
+}
+
+fn xy(p: &proto::PoseEstimate) -> (f64, f64, f64) {
+    let q = p.pose.unwrap_or_default();
+    (q.x, q.y, q.theta)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() {
+    let dir = TempDir::new("store-restart");
+    let server = TestServer::start(config(&dir)).await;
+    let mut c = server.client().await;
+    c.create_field(
+        "pitch",
+        "four-legged-2005",
+        proto::BallFusionMode::PerceptRelations,
+    )
+    .await
+    .unwrap();
+    c.create_field(
+        "walled",
+        "middle-size-2001",
+        proto::BallFusionMode::BeliefMerge,
+    )
+    .await
+    .unwrap();
+    c.create_field(
+        "gone",
+        "four-legged-2005",
+        proto::BallFusionMode::PerceptRelations,
+    )
+    .await
+    .unwrap();
+    c.delete_field("gone").await.unwrap();
+    // The configured field: deleted through the API, it must stay deleted.
+    c.delete_field("default").await.unwrap();
+    let map = c.get_field("pitch").await.unwrap().map.unwrap();
+    c.register_robot(&spec("pitch", "walker", "blue", proto::LocalizerKind::Mcl))
+        .await
+        .unwrap();
+    c.register_robot(&spec(
+        "walled",
+        "kf",
+        "red",
+        proto::LocalizerKind::BorderKalman,
+    ))
+    .await
+    .unwrap();
+
+    // A robot standing with every flag and the ball in view models the ball.
+    let eye = Viewer {
+        robot_id: "eye".into(),
+        pose: Pose {
+            x: -1.2,
+            y: 0.5,
+            theta: -0.9,
+        },
+        flags: map.landmarks.iter().map(|l| l.id.clone()).collect(),
+        goals: vec![],
+        sees_ball: true,
+    };
+    let mut eye_spec = spec("pitch", "eye", "blue", proto::LocalizerKind::Mcl);
+    eye_spec.initial_pose = Some(locus_client::frames::pose_with_sigma(&eye.pose, 0.05, 0.05));
+    c.register_robot(&eye_spec).await.unwrap();
+    let mut eye_stream = c.open_frame_stream().await.unwrap();
+
+    // 10 s of walking: the walker localizes, the ball is modeled.
+    let mut rng = StdRng::seed_from_u64(7);
+    let mut prev = walk(0.0).0;
+    let frames = (10.0 * HZ) as u64;
+    let mut s = c.open_frame_stream().await.unwrap();
+    for k in 1..=frames {
+        let (pose, pan) = walk(k as f64 / HZ);
+        let f = frame(
+            &map,
+            "pitch",
+            "walker",
+            k,
+            k * FRAME_US,
+            &prev,
+            &pose,
+            pan,
+            Some(BALL),
+            NoiseModel::default(),
+            true,
+            &mut rng,
+        );
+        s.exchange(f).await.unwrap();
+        prev = pose;
+        let f = experiments::frame(
+            &map,
+            &eye,
+            "pitch",
+            k,
+            k * FRAME_US + 1_000,
+            BALL,
+            proto::Odometry::default(),
+            NoiseModel::default(),
+            &mut rng,
+        );
+        eye_stream.exchange(f).await.unwrap();
+    }
+    s.finish();
+    eye_stream.finish();
+    let before = c.get_world("pitch", 0).await.unwrap();
+    let walker = &before.robots[1];
+    assert_eq!(walker.robot_id, "walker");
+    let pose_before = walker.pose.unwrap();
+    assert_eq!(
+        pose_before.quality,
+        proto::Quality::Good as i32,
+        "{pose_before:?}"
+    );
+    let ball_before = before.ball.clone().unwrap();
+    assert!(ball_before.available);
+    let kf_before = c.get_world("walled", 0).await.unwrap().robots[0].clone();
+    server.stop().await.unwrap();
+
+    let server = TestServer::start(config(&dir)).await;
+    let mut c = server.client().await;
+    let ids: Vec<String> = c
+        .list_fields()
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|f| f.field_id)
+        .collect();
+    assert_eq!(ids, ["pitch", "walled"], "deleted fields stay deleted");
+    assert_eq!(c.get_field("pitch").await.unwrap().map.unwrap(), map);
+    let after = c.get_world("pitch", 0).await.unwrap();
+    let ids: Vec<&str> = after.robots.iter().map(|r| r.robot_id.as_str()).collect();
+    assert_eq!(ids, ["eye", "walker"]);
+    let w = &after.robots[1];
+    assert_eq!((w.robot_id.as_str(), w.team.as_str()), ("walker", "blue"));
+    assert_eq!(w.localizer, proto::LocalizerKind::Mcl as i32);
+    assert_eq!(
+        (w.frames, w.last_sequence),
+        (walker.frames, walker.last_sequence)
+    );
+    // The particles restart around the saved pose: their mean is within a few
+    // standard errors of it (σ ≈ the saved σ, 300 particles).
+    let (x0, y0, t0) = xy(&pose_before);
+    let (x1, y1, t1) = xy(&w.pose.unwrap());
+    assert!((x1 - x0).hypot(y1 - y0) < 0.03, "{x0},{y0} -> {x1},{y1}");
+    assert!(normalize_angle(t1 - t0).abs() < 0.03, "{t0} -> {t1}");
+    let ball = after.ball.unwrap();
+    assert!(ball.available);
+    assert_eq!(
+        ball.position, ball_before.position,
+        "the saved ball estimate"
+    );
+    let kf = &c.get_world("walled", 0).await.unwrap().robots[0];
+    assert_eq!((kf.robot_id.as_str(), kf.team.as_str()), ("kf", "red"));
+    assert_eq!(kf.localizer, proto::LocalizerKind::BorderKalman as i32);
+    let (kx0, ky0, _) = xy(&kf_before.pose.unwrap());
+    let (kx1, ky1, _) = xy(&kf.pose.unwrap());
+    assert!(
+        (kx1 - kx0).hypot(ky1 - ky0) < 1e-9,
+        "the Kalman mean is the saved one"
+    );
+
+    // The frame order was restored: the last sequence again is stale, the next one is
+    // accepted; and the robot walks on near the truth at once (a global restart would
+    // be metres off in its first frames).
+    let (pose, pan) = walk((frames + 1) as f64 / HZ);
+    let stale = frame(
+        &map,
+        "pitch",
+        "walker",
+        frames,
+        (frames + 1) * FRAME_US,
+        &prev,
+        &pose,
+        pan,
+        Some(BALL),
+        NoiseModel::default(),
+        true,
+        &mut rng,
+    );
+    let e = c.push_frame(stale).await.unwrap_err().to_string();
+    assert!(e.contains("sequence"), "{e}");
+    let mut s = c.open_frame_stream().await.unwrap();
+    let mut worst = 0.0f64;
+    for k in frames + 1..=frames + 15 {
+        let (pose, pan) = walk(k as f64 / HZ);
+        let f = frame(
+            &map,
+            "pitch",
+            "walker",
+            k,
+            k * FRAME_US,
+            &prev,
+            &pose,
+            pan,
+            Some(BALL),
+            NoiseModel::default(),
+            true,
+            &mut rng,
+        );
+        let est = s.exchange(f).await.unwrap();
+        let (p, _) = pose_from_estimate(&est);
+        worst = worst.max((p.x - pose.x).hypot(p.y - pose.y));
+        prev = pose;
+    }
+    // The walk localizes within 0.1 m (self_localization.rs); 0.25 m leaves room for
+    // the grown covariance.
+    assert!(
+        worst < 0.25,
+        "worst position error after the restart {worst} m"
+    );
+    server.stop().await.unwrap();
+}
