@@ -3,10 +3,12 @@
 //! noise, scenarios, the batch maximum-likelihood reference, reports, plots), the
 //! border-line vision of the robot side (`lines`) and the load generator (`load`).
 
+pub mod cleanup;
 pub mod frames;
 pub mod lines;
 pub mod load;
 pub mod noise;
+pub mod reconnect;
 pub mod sim;
 
 pub use locus_proto::v1 as proto;

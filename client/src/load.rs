@@ -1,10 +1,14 @@
 //! The load generator: many robots, each with its own frame stream at a fixed rate,
 //! against a server on this machine. Reports throughput and latency percentiles.
 //!
-//! It creates its own fields (`load-0`, `load-1`, …), deletes them afterwards, and
-//! refuses any server address that is not loopback.
+//! It creates its own fields (`load-<run tag>-0`, `load-<run tag>-1`, …, the tag unique
+//! to the run), deletes them afterwards — also on Ctrl-C, SIGTERM and failure — and
+//! refuses any server address that is not loopback. Its robots reconnect by themselves
+//! (`reconnect`): a server restart costs downtime, reported, not the run.
 
+use crate::cleanup::{delete_fields_with_prefix, interrupted, run_tag};
 use crate::frames::{Pose, ball_percept, flag_percept, odometry_between};
+use crate::reconnect::{Backoff, FieldRecipe, ReconnectStats, ReconnectingRobot};
 use crate::{LocusClient, RobotSpec, proto};
 use anyhow::{Context, bail};
 use hdrhistogram::Histogram;
@@ -23,9 +27,12 @@ pub struct LoadConfig {
     pub duration: Duration,
     /// HTTP/2 connections the robots' streams are spread over.
     pub connections: usize,
+    /// Prefix of the field ids; the run's tag follows it.
     pub field_prefix: String,
     /// How long to wait for each connection.
     pub connect_timeout: Duration,
+    /// A robot whose server stays away longer than this fails for good.
+    pub give_up_after: Duration,
 }
 
 /// What was measured.
@@ -40,6 +47,17 @@ pub struct LoadReport {
     pub latency_p90_us: u64,
     pub latency_p99_us: u64,
     pub latency_max_us: u64,
+    /// The run's fields are `{field_prefix}0`, `{field_prefix}1`, …
+    pub field_prefix: String,
+    /// Outages the robots rode out (summed over robots), and re-registrations.
+    pub reconnects: u64,
+    pub reregistrations: u64,
+    /// The longest outage of any robot, s.
+    pub max_downtime_s: f64,
+    /// When the last robot came back after its last outage, µs since the Unix epoch.
+    pub last_recovered_unix_us: Option<u64>,
+    /// Robots that failed for good (refused, or their server stayed away).
+    pub robots_failed: usize,
 }
 
 /// Accepts only loopback hosts (127.0.0.0/8, ::1, localhost).
@@ -98,21 +116,26 @@ fn frame_at(
     (frame, pose)
 }
 
+/// What one robot's run gave.
+struct RobotOutcome {
+    latencies: Histogram<u64>,
+    errors: u64,
+    failed: bool,
+    stats: ReconnectStats,
+}
+
 async fn robot_loop(
-    mut client: LocusClient,
+    mut robot: ReconnectingRobot,
     field_id: String,
     robot_id: String,
     map: proto::FieldMap,
     period: Duration,
     deadline: Instant,
     phase: f64,
-) -> (Histogram<u64>, u64) {
+) -> RobotOutcome {
     let mut hist = new_histogram();
     let mut errors = 0;
-    let mut stream = match client.open_frame_stream().await {
-        Ok(s) => s,
-        Err(_) => return (hist, 1),
-    };
+    let mut failed = false;
     let mut ticks = tokio::time::interval(period);
     ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut sequence = 0;
@@ -124,58 +147,80 @@ async fn robot_loop(
         sequence += 1;
         let (frame, _) = frame_at(&field_id, &robot_id, sequence, phase, &map);
         let sent = Instant::now();
-        match stream.exchange(frame).await {
-            Ok(_) => {
+        match robot.exchange(frame).await {
+            Ok(Some(_)) => {
                 let _ = hist.record(sent.elapsed().as_micros().max(1) as u64);
             }
+            Ok(None) => {}
             Err(_) => {
                 errors += 1;
+                failed = true;
                 break;
             }
         }
     }
-    stream.finish();
-    (hist, errors)
+    robot.finish();
+    RobotOutcome {
+        latencies: hist,
+        errors,
+        failed,
+        stats: robot.stats,
+    }
 }
 
-/// Runs the load and cleans up its fields.
+/// Runs the load and deletes its fields afterwards, also when it fails or is
+/// interrupted (Ctrl-C, SIGTERM: an error after the cleanup).
 pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
     check_loopback(&cfg.server)?;
     if !(cfg.rate_hz.is_finite() && (0.01..=10_000.0).contains(&cfg.rate_hz)) {
         bail!("--rate must be in [0.01, 10000] frames per second per robot");
     }
+    let mut admin = LocusClient::connect(&cfg.server, cfg.connect_timeout).await?;
+    let prefix = format!("{}{}-", cfg.field_prefix, run_tag());
+    let result = tokio::select! {
+        r = load(cfg, &prefix) => r,
+        () = interrupted() => Err(anyhow::anyhow!("interrupted; the run's fields were deleted")),
+    };
+    delete_fields_with_prefix(&mut admin, &prefix).await;
+    result
+}
+
+async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     let timeout = cfg.connect_timeout;
     let mut clients = Vec::new();
     for _ in 0..cfg.connections.max(1) {
         clients.push(LocusClient::connect(&cfg.server, timeout).await?);
     }
     let mut admin = clients[0].clone();
+    let recipe = FieldRecipe {
+        preset: locus_field::presets::FOUR_LEGGED_2005.into(),
+        fusion: proto::BallFusionMode::PerceptRelations,
+    };
+    let spec = |field_id: &str, r: usize| RobotSpec {
+        field_id: field_id.to_string(),
+        robot_id: format!("r{r}"),
+        team: "load".into(),
+        localizer: proto::LocalizerKind::Mcl,
+        initial_pose: None,
+        ignore_modeled_ball: false,
+    };
     let mut fields = Vec::new();
     for f in 0..cfg.fields {
-        let id = format!("{}{f}", cfg.field_prefix);
+        let id = format!("{prefix}{f}");
         let field = admin
-            .create_field(
-                &id,
-                locus_field::presets::FOUR_LEGGED_2005,
-                proto::BallFusionMode::PerceptRelations,
-            )
+            .create_field(&id, &recipe.preset, recipe.fusion)
             .await
             .with_context(|| format!("creating field {id}"))?;
         for r in 0..cfg.robots_per_field {
-            admin
-                .register_robot(&RobotSpec {
-                    field_id: id.clone(),
-                    robot_id: format!("r{r}"),
-                    team: "load".into(),
-                    localizer: proto::LocalizerKind::Mcl,
-                    initial_pose: None,
-                    ignore_modeled_ball: false,
-                })
-                .await?;
+            admin.register_robot(&spec(&id, r)).await?;
         }
         fields.push((id, field.map.unwrap_or_default()));
     }
 
+    let backoff = Backoff {
+        give_up_after: cfg.give_up_after,
+        ..Backoff::default()
+    };
     let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
     let start = Instant::now();
     let deadline = start + cfg.duration;
@@ -183,10 +228,15 @@ pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
     let mut n = 0usize;
     for (id, map) in &fields {
         for r in 0..cfg.robots_per_field {
-            let client = clients[n % clients.len()].clone();
+            let robot = ReconnectingRobot::new(
+                clients[n % clients.len()].clone(),
+                spec(id, r),
+                Some(recipe.clone()),
+                backoff,
+            );
             let phase = n as f64 * 0.37;
             tasks.spawn(robot_loop(
-                client,
+                robot,
                 id.clone(),
                 format!("r{r}"),
                 map.clone(),
@@ -198,16 +248,21 @@ pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
         }
     }
     let mut total = new_histogram();
-    let mut errors = 0;
+    let (mut errors, mut failed) = (0, 0);
+    let mut stats = ReconnectStats::default();
     while let Some(joined) = tasks.join_next().await {
-        let (hist, e) = joined.context("robot task panicked")?;
-        total.add(&hist).context("merging histograms")?;
-        errors += e;
+        let o = joined.context("robot task panicked")?;
+        total.add(&o.latencies).context("merging histograms")?;
+        errors += o.errors;
+        failed += usize::from(o.failed);
+        stats.reconnects += o.stats.reconnects;
+        stats.reregistrations += o.stats.reregistrations;
+        stats.max_downtime_s = stats.max_downtime_s.max(o.stats.max_downtime_s);
+        stats.last_recovered_unix_us = stats
+            .last_recovered_unix_us
+            .max(o.stats.last_recovered_unix_us);
     }
     let elapsed = start.elapsed().as_secs_f64();
-    for (id, _) in &fields {
-        let _ = admin.delete_field(id).await;
-    }
     let frames = total.len();
     Ok(LoadReport {
         robots: n,
@@ -219,6 +274,12 @@ pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
         latency_p90_us: total.value_at_quantile(0.90),
         latency_p99_us: total.value_at_quantile(0.99),
         latency_max_us: total.max(),
+        field_prefix: prefix.to_string(),
+        reconnects: stats.reconnects,
+        reregistrations: stats.reregistrations,
+        max_downtime_s: stats.max_downtime_s,
+        last_recovered_unix_us: stats.last_recovered_unix_us,
+        robots_failed: failed,
     })
 }
 

@@ -187,9 +187,14 @@ enum Command {
         /// HTTP/2 connections to spread the streams over.
         #[arg(long, default_value_t = 8)]
         connections: usize,
-        /// Prefix of the field ids it creates.
+        /// Prefix of the field ids it creates; a tag unique to the run follows
+        /// (`load-<tag>-0`, …), so concurrent runs never collide.
         #[arg(long, default_value = "load-")]
         field_prefix: String,
+        /// Seconds a robot keeps reconnecting to a server that went away before it
+        /// fails for good (then the command exits non-zero).
+        #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
+        give_up_after: f64,
         /// Print the report as one JSON object.
         #[arg(long)]
         json: bool,
@@ -307,6 +312,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             duration,
             connections,
             field_prefix,
+            give_up_after,
             json,
             server,
         } => {
@@ -321,6 +327,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 connections,
                 field_prefix,
                 connect_timeout: server.timeout()?,
+                give_up_after: seconds("--give-up-after", give_up_after)?,
             };
             let r = run_load(&cfg).await?;
             if json {
@@ -333,6 +340,17 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 println!(
                     "latency p50 {} µs, p90 {} µs, p99 {} µs, max {} µs",
                     r.latency_p50_us, r.latency_p90_us, r.latency_p99_us, r.latency_max_us
+                );
+                println!(
+                    "reconnects {} (re-registered {}), longest downtime {:.2} s, {} robots failed",
+                    r.reconnects, r.reregistrations, r.max_downtime_s, r.robots_failed
+                );
+            }
+            if r.robots_failed > 0 {
+                anyhow::bail!(
+                    "{} of {} robots failed for good (their server stayed away or refused them)",
+                    r.robots_failed,
+                    r.robots
                 );
             }
         }

@@ -17,9 +17,15 @@ pub struct TestServer {
 impl TestServer {
     /// Starts the server with `config` on an ephemeral loopback port.
     pub async fn start(config: ServerConfig) -> TestServer {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        Self::start_at("127.0.0.1:0".parse().expect("an address"), config).await
+    }
+
+    /// Starts the server with `config` on `addr` (e.g. the port of a server stopped
+    /// before, to restart it).
+    pub async fn start_at(addr: SocketAddr, config: ServerConfig) -> TestServer {
+        let listener = tokio::net::TcpListener::bind(addr)
             .await
-            .expect("bind 127.0.0.1:0");
+            .expect("bind the loopback address");
         let addr = listener.local_addr().expect("local addr");
         let (tx, rx) = oneshot::channel();
         let handle = tokio::spawn(locus_server::run(listener, config, async {

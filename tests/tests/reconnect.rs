@@ -1,0 +1,131 @@
+//! Clients come back by themselves: `locus load` (its library function) keeps running
+//! across a server restart on the same port and data directory, every robot streams
+//! again within 2 s of the server answering health, and the run cleans up its fields;
+//! a server that never comes back fails the robots for good.
+
+use locus_client::load::{LoadConfig, LoadReport, run_load};
+use locus_server::config::ServerConfig;
+use locus_tests::{TempDir, TestServer};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::health_client::HealthClient;
+
+fn unix_us() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_micros() as u64
+}
+
+fn load_config(url: &str, duration_s: f64, give_up_s: f64) -> LoadConfig {
+    LoadConfig {
+        server: url.to_string(),
+        fields: 4,
+        robots_per_field: 5,
+        rate_hz: 20.0,
+        duration: Duration::from_secs_f64(duration_s),
+        connections: 2,
+        field_prefix: "restart-".into(),
+        connect_timeout: Duration::from_secs(5),
+        give_up_after: Duration::from_secs_f64(give_up_s),
+    }
+}
+
+/// Polls health until SERVING; returns when it first answered so, µs since the epoch.
+async fn serving_since(url: &str) -> u64 {
+    for _ in 0..500 {
+        if let Ok(channel) = tonic::transport::Endpoint::from_shared(url.to_string())
+            .expect("a URL")
+            .connect()
+            .await
+            && let Ok(r) = HealthClient::new(channel)
+                .check(HealthCheckRequest {
+                    service: String::new(),
+                })
+                .await
+            && r.into_inner().status == ServingStatus::Serving as i32
+        {
+            return unix_us();
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("server at {url} never answered health");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_robot_streams_again_within_2_s_of_a_server_restart() {
+    let dir = TempDir::new("reconnect");
+    let mut config = ServerConfig::default();
+    config.store.data_dir = dir.path().display().to_string();
+    let server = TestServer::start(config.clone()).await;
+    let (addr, url) = (server.addr, server.url());
+    let load = tokio::spawn({
+        let cfg = load_config(&url, 6.0, 10.0);
+        async move { run_load(&cfg).await }
+    });
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    server.stop().await.unwrap();
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let server = TestServer::start_at(addr, config).await;
+    let healthy_at = serving_since(&url).await;
+    let r: LoadReport = load.await.unwrap().expect("the load run succeeds");
+    let back_s = r.last_recovered_unix_us.expect("the robots recovered") as f64 * 1e-6
+        - healthy_at as f64 * 1e-6;
+    println!(
+        "{} robots: {} reconnects, {} re-registrations, longest downtime {:.2} s, \
+         last robot back {:.3} s after health answered SERVING",
+        r.robots, r.reconnects, r.reregistrations, r.max_downtime_s, back_s
+    );
+    assert_eq!(r.robots_failed, 0, "{r:?}");
+    assert!(
+        r.reconnects >= r.robots as u64,
+        "every robot reconnected: {r:?}"
+    );
+    assert_eq!(r.reregistrations, 0, "the store kept every robot");
+    assert!(back_s <= 2.0, "last robot back {back_s:.3} s after health");
+    // Frames flowed after the restart too: 6 s at 20 Hz, about 1 s down.
+    assert!(r.frames as f64 > r.robots as f64 * 20.0 * 4.0, "{r:?}");
+    let mut c = server.client().await;
+    let left: Vec<String> = c
+        .list_fields()
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|f| f.field_id)
+        .filter(|id| id.starts_with(&r.field_prefix))
+        .collect();
+    assert!(left.is_empty(), "fields left behind: {left:?}");
+    server.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_in_memory_restart_registers_the_robots_and_fields_again() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let (addr, url) = (server.addr, server.url());
+    let load = tokio::spawn({
+        let cfg = load_config(&url, 4.0, 10.0);
+        async move { run_load(&cfg).await }
+    });
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    server.stop().await.unwrap();
+    let server = TestServer::start_at(addr, ServerConfig::default()).await;
+    let r = load.await.unwrap().expect("the load run succeeds");
+    assert_eq!(r.robots_failed, 0, "{r:?}");
+    assert_eq!(r.reregistrations, r.robots as u64, "{r:?}");
+    server.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_server_that_never_comes_back_fails_the_robots_for_good() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let url = server.url();
+    let load = tokio::spawn({
+        let cfg = load_config(&url, 6.0, 1.0);
+        async move { run_load(&cfg).await }
+    });
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    server.stop().await.unwrap();
+    let r = load.await.unwrap().expect("a report");
+    assert_eq!(r.robots_failed, r.robots, "{r:?}");
+}
