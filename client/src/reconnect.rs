@@ -65,6 +65,19 @@ pub struct ReconnectStats {
     pub last_recovered_unix_us: Option<u64>,
 }
 
+impl ReconnectStats {
+    /// Adds another robot's: counts and downtime summed, the longest and latest kept.
+    pub fn add(&mut self, other: &ReconnectStats) {
+        self.reconnects += other.reconnects;
+        self.reregistrations += other.reregistrations;
+        self.total_downtime_s += other.total_downtime_s;
+        self.max_downtime_s = self.max_downtime_s.max(other.max_downtime_s);
+        self.last_recovered_unix_us = self
+            .last_recovered_unix_us
+            .max(other.last_recovered_unix_us);
+    }
+}
+
 /// How a failed exchange goes on.
 enum Failure {
     /// The connection or stream is gone: reconnect.

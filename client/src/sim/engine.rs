@@ -2,12 +2,14 @@
 //! connection and one frame stream per compared method, and sends a frame at each of
 //! its capture times — in simulated time as fast as the server answers (lockstep), or
 //! paced to the wall clock. Frames may be dropped (the odometry then adds up into the
-//! next one) or delayed (sent after the robot's next capture time).
+//! next one) or delayed (sent after the robot's next capture time). The streams
+//! reconnect by themselves (`reconnect`).
 
 use super::world::{SimBall, SimRobot, compose, percepts};
 use crate::frames::{Pose, normalize_angle, pose_from_estimate};
 use crate::noise::{ImageNoise, NoiseModel};
-use crate::{ClientError, FrameStream, LocusClient, proto};
+use crate::reconnect::{Backoff, ReconnectStats, ReconnectingRobot};
+use crate::{ClientError, LocusClient, RobotSpec, proto};
 use indicatif::{ProgressBar, ProgressStyle};
 use locus_field::observation::AiboCamera;
 use rand::rngs::StdRng;
@@ -62,21 +64,35 @@ struct Outgoing {
     ball: (f64, f64),
 }
 
-/// Streams every robot's frames to every target and returns what came back.
+/// Streams every robot's frames to every target and returns what came back, with
+/// what reconnecting cost. `specs[m][r]` registered robot `r` on target `m`: a robot
+/// the server forgot is registered again with it. A robot that fails for good (its
+/// server stayed away, or refused it) fails the run.
 pub async fn run_engine(
     map: &proto::FieldMap,
     robots: &[SimRobot],
     ball: &SimBall,
     targets: &[Target],
+    specs: &[Vec<RobotSpec>],
     opts: &EngineOptions,
-) -> Result<Vec<Sample>, ClientError> {
+) -> Result<(Vec<Sample>, ReconnectStats), ClientError> {
     // Each robot its own connection, with one stream per method.
-    let mut streams: Vec<Vec<FrameStream>> = Vec::new();
-    for _ in robots {
-        let mut c = LocusClient::connect(&opts.server, opts.connect_timeout).await?;
+    let mut streams: Vec<Vec<ReconnectingRobot>> = Vec::new();
+    for r in 0..robots.len() {
+        let c = LocusClient::connect(&opts.server, opts.connect_timeout).await?;
         let mut per = Vec::new();
-        for _ in targets {
-            per.push(c.open_frame_stream().await?);
+        for m in 0..targets.len() {
+            let spec = specs
+                .get(m)
+                .and_then(|s| s.get(r))
+                .cloned()
+                .ok_or_else(|| ClientError::Invalid(format!("no registration of robot {r}")))?;
+            per.push(ReconnectingRobot::new(
+                c.clone(),
+                spec,
+                None,
+                Backoff::default(),
+            ));
         }
         streams.push(per);
     }
@@ -181,19 +197,22 @@ pub async fn run_engine(
                 let mut frame = o.frame.clone();
                 frame.field_id = target.field_id.clone();
                 frame.robot_id = target.robot_ids[r].clone();
-                let e = streams[r][m].exchange(frame).await?;
-                samples.push(sample(&e, &o, m, r));
+                if let Some(e) = streams[r][m].exchange(frame).await? {
+                    samples.push(sample(&e, &o, m, r));
+                }
             }
         }
         bar.inc(1);
     }
+    let mut stats = ReconnectStats::default();
     for per in &mut streams {
         for s in per {
             s.finish();
+            stats.add(&s.stats);
         }
     }
     bar.finish_and_clear();
-    Ok(samples)
+    Ok((samples, stats))
 }
 
 fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sample {

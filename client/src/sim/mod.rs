@@ -13,7 +13,7 @@ pub mod world;
 use crate::frames::pose_with_sigma;
 use crate::lines::run::{BorderReport, BorderRun, PoseTrack, run_border};
 use crate::noise::NoiseKind;
-use crate::{ClientError, LocusClient, RobotSpec, proto};
+use crate::{ClientError, LocusClient, RobotSpec, cleanup, proto};
 use engine::{EngineOptions, run_engine};
 use locus_field::observation::AiboCamera;
 use report::{BallReport, MethodReport, MethodSeries, Report, RobotReport, method_report};
@@ -71,15 +71,35 @@ impl SimOptions {
 /// Trials of `placements` unless --trials says otherwise.
 pub const DEFAULT_TRIALS: usize = 200;
 
-/// Runs a scenario against the server and returns its report. Fields the scenario
-/// creates are deleted afterwards, also when the run fails.
+/// Runs a scenario against the server and returns its report. The fields the
+/// scenario creates carry a tag unique to the run (two runs of one scenario never
+/// collide) and are deleted afterwards, also when the run fails or is interrupted
+/// (Ctrl-C, SIGTERM: an error after the cleanup).
 pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
+    let tag = cleanup::run_tag();
+    let mut admin = LocusClient::connect(&o.server, o.connect_timeout).await?;
+    let result = tokio::select! {
+        r = run_tagged(o, &tag) => r,
+        () = cleanup::interrupted() => Err(ClientError::Invalid(
+            "interrupted; the run's fields were deleted".into(),
+        )),
+    };
+    // Every field with the run's tag, also what an interrupted run left half done.
+    for f in admin.list_fields().await.unwrap_or_default() {
+        if f.field_id.starts_with("sim-") && f.field_id.contains(&format!("-{tag}")) {
+            let _ = admin.delete_field(&f.field_id).await;
+        }
+    }
+    result
+}
+
+async fn run_tagged(o: &SimOptions, tag: &str) -> Result<Report, ClientError> {
     let (default_duration, default_rate) = o.scenario.defaults();
     let duration_s = o.duration_s.unwrap_or(default_duration);
     let rate_hz = o.rate_hz.unwrap_or(default_rate);
     let mut client = LocusClient::connect(&o.server, o.connect_timeout).await?;
     if o.scenario == Scenario::Border {
-        return run_border_scenario(&mut client, o, duration_s, rate_hz).await;
+        return run_border_scenario(&mut client, o, tag, duration_s, rate_hz).await;
     }
     if o.scenario == Scenario::Placements {
         let popts = placements::PlacementsOptions {
@@ -93,7 +113,7 @@ pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
             rate_hz,
             progress: o.progress,
         };
-        let p = placements::run_placements(&popts, "sim-placements").await?;
+        let p = placements::run_placements(&popts, &format!("sim-placements-{tag}")).await?;
         return Ok(Report {
             scenario: p.scenario.clone(),
             seed: o.seed,
@@ -121,6 +141,7 @@ pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
         duration_s,
         rate_hz,
         seed: o.seed,
+        run_tag: tag.to_string(),
     };
     let Some(plan) = plan(o.scenario, &popts, area) else {
         return Err(ClientError::Invalid("scenario has no plan".into()));
@@ -151,19 +172,22 @@ async fn run_plan(
     plan: &Plan,
     duration_s: f64,
 ) -> Result<Report, ClientError> {
+    let mut specs = Vec::new();
     for m in &plan.methods {
+        let mut per = Vec::new();
         for (r, reg) in m.registrations.iter().enumerate() {
-            client
-                .register_robot(&RobotSpec {
-                    field_id: m.target.field_id.clone(),
-                    robot_id: m.target.robot_ids[r].clone(),
-                    team: "blue".into(),
-                    localizer: reg.localizer,
-                    initial_pose: reg.initial_pose.map(|p| pose_with_sigma(&p, 0.1, 0.1)),
-                    ignore_modeled_ball: reg.ignore_modeled_ball,
-                })
-                .await?;
+            let spec = RobotSpec {
+                field_id: m.target.field_id.clone(),
+                robot_id: m.target.robot_ids[r].clone(),
+                team: "blue".into(),
+                localizer: reg.localizer,
+                initial_pose: reg.initial_pose.map(|p| pose_with_sigma(&p, 0.1, 0.1)),
+                ignore_modeled_ball: reg.ignore_modeled_ball,
+            };
+            client.register_robot(&spec).await?;
+            per.push(spec);
         }
+        specs.push(per);
     }
     let field = client.get_field(&plan.methods[0].target.field_id).await?;
     let map = field.map.unwrap_or_default();
@@ -179,7 +203,8 @@ async fn run_plan(
         seed: o.seed,
         connect_timeout: o.connect_timeout,
     };
-    let samples = run_engine(&map, &plan.robots, &plan.ball, &targets, &eopts).await?;
+    let (samples, reconnects) =
+        run_engine(&map, &plan.robots, &plan.ball, &targets, &specs, &eopts).await?;
     let mut reports = Vec::new();
     let mut series = Vec::new();
     for (i, m) in plan.methods.iter().enumerate() {
@@ -209,6 +234,7 @@ async fn run_plan(
         baseline: reports.next(),
         series,
         placements: None,
+        reconnects,
     })
 }
 
@@ -242,10 +268,11 @@ fn track_series(method: &str, id: &str, t: &PoseTrack) -> MethodSeries {
 async fn run_border_scenario(
     client: &mut LocusClient,
     o: &SimOptions,
+    tag: &str,
     duration_s: f64,
     rate_hz: f64,
 ) -> Result<Report, ClientError> {
-    let field_id = format!("sim-border-{}", o.seed);
+    let field_id = format!("sim-border-{}-{tag}", o.seed);
     let _ = client.delete_field(&field_id).await;
     client
         .create_field(
@@ -277,6 +304,7 @@ async fn run_border_scenario(
             track_series("fixed gain", "border-robot", &r.fixed_gain),
         ],
         placements: None,
+        reconnects: Default::default(),
     })
 }
 

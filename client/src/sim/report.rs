@@ -78,6 +78,8 @@ pub struct Report {
     /// The placements scenario's trials and distribution (its JSON is this alone).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub placements: Option<PlacementsReport>,
+    /// What riding out server outages cost the robots' streams.
+    pub reconnects: crate::reconnect::ReconnectStats,
 }
 
 /// Error and entropy over time of one method.
@@ -243,6 +245,12 @@ pub fn print_table(r: &Report) {
         "scenario {} (seed {}): {:.1} s, {} frames",
         r.scenario, r.seed, r.duration_s, r.frames
     );
+    if r.reconnects.reconnects > 0 {
+        println!(
+            "reconnects {} (re-registered {}), longest downtime {:.2} s",
+            r.reconnects.reconnects, r.reconnects.reregistrations, r.reconnects.max_downtime_s
+        );
+    }
     let header = [
         "",
         "method",

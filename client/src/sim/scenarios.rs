@@ -104,6 +104,8 @@ pub struct PlanOptions {
     pub duration_s: f64,
     pub rate_hz: f64,
     pub seed: u64,
+    /// Unique to the run (`cleanup::run_tag`), in every field id the plan creates.
+    pub run_tag: String,
 }
 
 fn still(pose: Pose, o: &PlanOptions) -> Vec<DriveStep> {
@@ -220,7 +222,7 @@ const FOUR_LEGGED: &str = locus_field::presets::FOUR_LEGGED_2005;
 /// runs on.
 pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> Option<Plan> {
     let mut rng = StdRng::seed_from_u64(o.seed ^ 0x5151);
-    let prefix = format!("sim-{}-{}", scenario.name(), o.seed);
+    let prefix = format!("sim-{}-{}-{}", scenario.name(), o.seed, o.run_tag);
     let relations = proto::BallFusionMode::PerceptRelations;
     let merge = proto::BallFusionMode::BeliefMerge;
     let pose = |x, y, theta| Pose { x, y, theta };
