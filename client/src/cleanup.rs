@@ -5,10 +5,14 @@
 use crate::LocusClient;
 use rand::Rng;
 
-/// A short tag unique to this run: the process id and 16 random bits, in hex.
+/// A short tag unique to this run: the process id, a count of the runs in this
+/// process and 16 random bits, in hex.
 pub fn run_tag() -> String {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static RUNS: AtomicU32 = AtomicU32::new(0);
+    let n = RUNS.fetch_add(1, Ordering::Relaxed);
     let r: u16 = rand::rng().random();
-    format!("{:x}{r:04x}", std::process::id())
+    format!("{:x}{n:x}{r:04x}", std::process::id())
 }
 
 /// Completes on Ctrl-C (SIGINT) or, on Unix, SIGTERM.

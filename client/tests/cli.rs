@@ -349,3 +349,57 @@ async fn completions_are_printed_for_each_shell() {
         );
     }
 }
+
+/// SIGTERM in the middle of `locus load`: the run deletes its fields and exits non-zero.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sigterm_load_leaves_no_fields_behind() {
+    let s = server().await;
+    let child = Command::new(env!("CARGO_BIN_EXE_locus"))
+        .args([
+            "load",
+            "--server",
+            &url(&s),
+            "--fields",
+            "3",
+            "--robots-per-field",
+            "2",
+        ])
+        .args(["--duration", "60"])
+        .env_remove("RUST_LOG")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start locus load");
+    let mut c = LocusClient::connect(&url(&s), Duration::from_secs(5))
+        .await
+        .unwrap();
+    let load_fields = |fields: Vec<proto::Field>| {
+        fields
+            .into_iter()
+            .filter(|f| f.field_id.starts_with("load-"))
+            .count()
+    };
+    let mut seen = 0;
+    for _ in 0..200 {
+        seen = load_fields(c.list_fields().await.unwrap());
+        if seen == 3 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+    assert_eq!(seen, 3, "the load created its fields");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let pid = child.id().to_string();
+    let term = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    assert!(term.success());
+    let out = tokio::task::spawn_blocking(move || child.wait_with_output().unwrap())
+        .await
+        .unwrap();
+    assert!(!out.status.success(), "an interrupted load exits non-zero");
+    assert!(stderr(&out).contains("interrupted"), "{}", stderr(&out));
+    assert_eq!(
+        load_fields(c.list_fields().await.unwrap()),
+        0,
+        "fields left behind"
+    );
+}

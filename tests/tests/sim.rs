@@ -227,3 +227,16 @@ fn calibration_writes_a_config_the_server_loads() {
     assert!((sm.flag_ball.distance_sigma_m - c.flag_ball.sigma.distance_sigma_m).abs() < 1e-3);
     assert_eq!(sm.ball.reference_distance_m, 1.5);
 }
+
+/// Two runs of the same scenario and seed at once: each has its own fields (run tags),
+/// so neither deletes the other's, and both clean up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_concurrent_runs_of_one_scenario_both_succeed() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let o = options(&server, Scenario::ExperimentA, 2.0);
+    let (a, b) = tokio::join!(run(&o), run(&o));
+    let (a, b) = (a.expect("first run"), b.expect("second run"));
+    assert_eq!(a.frames, 2 * 60 * 2);
+    assert_eq!(b.frames, a.frames);
+    assert_cleaned_up(&server).await;
+}
