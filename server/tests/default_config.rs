@@ -28,3 +28,20 @@ fn etc_default_toml_names_every_parameter() {
         );
     }
 }
+
+#[test]
+fn the_store_section_keeps_the_library_in_memory() {
+    // `[store]` is in the file, and its default (data_dir "") means no store: the
+    // in-process tests write no files unless they set a data_dir.
+    let file: toml::Value = toml::from_str(&default_file()).expect("parses as TOML");
+    assert!(file.get("store").is_some_and(|s| s.get("data_dir").is_some()));
+    let c = ServerConfig::default();
+    assert_eq!(c.store.dir(), None);
+    let mut none = c.clone();
+    none.store.data_dir = "none".into();
+    assert_eq!(none.store.dir(), None);
+    none.store.data_dir = "/var/lib/locus".into();
+    assert_eq!(none.store.dir(), Some("/var/lib/locus".into()));
+    let e = ServerConfig::from_toml("[store]\nsnapshot_interval_s = 0\n").unwrap_err();
+    assert!(e.contains("store.snapshot_interval_s"), "{e}");
+}
