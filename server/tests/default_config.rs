@@ -34,7 +34,10 @@ fn the_store_section_keeps_the_library_in_memory() {
     // `[store]` is in the file, and its default (data_dir "") means no store: the
     // in-process tests write no files unless they set a data_dir.
     let file: toml::Value = toml::from_str(&default_file()).expect("parses as TOML");
-    assert!(file.get("store").is_some_and(|s| s.get("data_dir").is_some()));
+    assert!(
+        file.get("store")
+            .is_some_and(|s| s.get("data_dir").is_some())
+    );
     let c = ServerConfig::default();
     assert_eq!(c.store.dir(), None);
     let mut none = c.clone();

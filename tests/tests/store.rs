@@ -36,6 +36,32 @@ fn walk(t: f64) -> (Pose, f64) {
     (pose, 50f64.to_radians() * (std::f64::consts::PI * t).sin())
 }
 
+/// The walker's noisy frame `k` on `pitch`, the ball in the world.
+fn walker_frame(
+    map: &proto::FieldMap,
+    k: u64,
+    capture_time_us: u64,
+    prev: &Pose,
+    pose: &Pose,
+    pan: f64,
+    rng: &mut StdRng,
+) -> proto::Frame {
+    frame(
+        map,
+        "pitch",
+        "walker",
+        k,
+        capture_time_us,
+        prev,
+        pose,
+        pan,
+        Some(BALL),
+        NoiseModel::default(),
+        true,
+        rng,
+    )
+}
+
 fn spec(field: &str, id: &str, team: &str, localizer: proto::LocalizerKind) -> RobotSpec {
     RobotSpec {
         field_id: field.into(),
@@ -118,20 +144,7 @@ async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() 
     let mut s = c.open_frame_stream().await.unwrap();
     for k in 1..=frames {
         let (pose, pan) = walk(k as f64 / HZ);
-        let f = frame(
-            &map,
-            "pitch",
-            "walker",
-            k,
-            k * FRAME_US,
-            &prev,
-            &pose,
-            pan,
-            Some(BALL),
-            NoiseModel::default(),
-            true,
-            &mut rng,
-        );
+        let f = walker_frame(&map, k, k * FRAME_US, &prev, &pose, pan, &mut rng);
         s.exchange(f).await.unwrap();
         prev = pose;
         let f = experiments::frame(
@@ -210,18 +223,13 @@ async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() 
     // accepted; and the robot walks on near the truth at once (a global restart would
     // be metres off in its first frames).
     let (pose, pan) = walk((frames + 1) as f64 / HZ);
-    let stale = frame(
+    let stale = walker_frame(
         &map,
-        "pitch",
-        "walker",
         frames,
         (frames + 1) * FRAME_US,
         &prev,
         &pose,
         pan,
-        Some(BALL),
-        NoiseModel::default(),
-        true,
         &mut rng,
     );
     let e = c.push_frame(stale).await.unwrap_err().to_string();
@@ -230,20 +238,7 @@ async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() 
     let mut worst = 0.0f64;
     for k in frames + 1..=frames + 15 {
         let (pose, pan) = walk(k as f64 / HZ);
-        let f = frame(
-            &map,
-            "pitch",
-            "walker",
-            k,
-            k * FRAME_US,
-            &prev,
-            &pose,
-            pan,
-            Some(BALL),
-            NoiseModel::default(),
-            true,
-            &mut rng,
-        );
+        let f = walker_frame(&map, k, k * FRAME_US, &prev, &pose, pan, &mut rng);
         let est = s.exchange(f).await.unwrap();
         let (p, _) = pose_from_estimate(&est);
         worst = worst.max((p.x - pose.x).hypot(p.y - pose.y));
