@@ -306,7 +306,16 @@ async fn json_output_parses_and_matches_the_tables() {
 async fn sim_report_marks_robots_not_expected_to_localize() {
     let s = server().await;
     let u = url(&s);
-    let args = ["sim", "experiment-a", "--duration", "0.5", "--server", &u];
+    let args = [
+        "sim",
+        "experiment-a",
+        "--duration",
+        "0.5",
+        "--server",
+        &u,
+        "--run-tag",
+        "t1",
+    ];
     let o = locus(&[&args[..], &["--json"]].concat()).await;
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let v: Value = serde_json::from_str(&stdout(&o)).unwrap();

@@ -63,6 +63,11 @@ pub struct SimArgs {
     /// Trials of the placements scenario.
     #[arg(long, default_value_t = locus_client::sim::DEFAULT_TRIALS)]
     pub trials: usize,
+    /// Tag in the ids of the fields the run creates (default: one unique to the run,
+    /// so concurrent runs never collide). The server seeds its filters from the field
+    /// ids: give the same tag (and --seed) to repeat a run exactly.
+    #[arg(long, value_name = "TAG")]
+    pub run_tag: Option<String>,
     /// Print the report as one JSON object (documented in the README).
     #[arg(long)]
     pub json: bool,
@@ -225,6 +230,7 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
         noise: a.noise,
         noise_scale: a.noise_scale,
         trials: Some(a.trials),
+        run_tag: a.run_tag,
     };
     let report = run(&opts).await?;
     if let (true, Some(p)) = (a.json, &report.placements) {

@@ -41,6 +41,10 @@ pub struct SimOptions {
     pub noise_scale: f64,
     /// Trials of the placements scenario (default 200).
     pub trials: Option<usize>,
+    /// The tag in the run's field ids; None: one unique to the run. The server seeds
+    /// its filters from the field ids, so a run repeats exactly only with the same tag
+    /// (and seed), one run at a time.
+    pub run_tag: Option<String>,
 }
 
 impl SimOptions {
@@ -64,6 +68,7 @@ impl SimOptions {
             noise: NoiseKind::default(),
             noise_scale: 1.0,
             trials: None,
+            run_tag: None,
         }
     }
 }
@@ -76,7 +81,7 @@ pub const DEFAULT_TRIALS: usize = 200;
 /// collide) and are deleted afterwards, also when the run fails or is interrupted
 /// (Ctrl-C, SIGTERM: an error after the cleanup).
 pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
-    let tag = cleanup::run_tag();
+    let tag = o.run_tag.clone().unwrap_or_else(cleanup::run_tag);
     let mut admin = LocusClient::connect(&o.server, o.connect_timeout).await?;
     let result = tokio::select! {
         r = run_tagged(o, &tag) => r,
