@@ -138,6 +138,8 @@ async fn sweep(
         let r = run(&SimOptions {
             duration_s: Some(duration_s),
             seed,
+            // The sweep's numbers are those of the fixed field ids (no run tag).
+            run_tag: Some(String::new()),
             ..SimOptions::new(server.url(), scenario)
         })
         .await

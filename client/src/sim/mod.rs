@@ -89,8 +89,14 @@ pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
             "interrupted; the run's fields were deleted".into(),
         )),
     };
-    // Every field with the run's tag, also what an interrupted run left half done.
-    for f in admin.list_fields().await.unwrap_or_default() {
+    // Every field with the run's tag, also what an interrupted run left half done
+    // (an empty tag, the fixed names of one run at a time, has nothing to sweep).
+    let swept = if tag.is_empty() {
+        Vec::new()
+    } else {
+        admin.list_fields().await.unwrap_or_default()
+    };
+    for f in swept {
         if f.field_id.starts_with("sim-") && f.field_id.contains(&format!("-{tag}")) {
             let _ = admin.delete_field(&f.field_id).await;
         }

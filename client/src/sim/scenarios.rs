@@ -222,7 +222,10 @@ const FOUR_LEGGED: &str = locus_field::presets::FOUR_LEGGED_2005;
 /// runs on.
 pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> Option<Plan> {
     let mut rng = StdRng::seed_from_u64(o.seed ^ 0x5151);
-    let prefix = format!("sim-{}-{}-{}", scenario.name(), o.seed, o.run_tag);
+    let prefix = match o.run_tag.as_str() {
+        "" => format!("sim-{}-{}", scenario.name(), o.seed),
+        tag => format!("sim-{}-{}-{tag}", scenario.name(), o.seed),
+    };
     let relations = proto::BallFusionMode::PerceptRelations;
     let merge = proto::BallFusionMode::BeliefMerge;
     let pose = |x, y, theta| Pose { x, y, theta };
