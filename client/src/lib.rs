@@ -3,12 +3,14 @@
 //! noise, scenarios, the batch maximum-likelihood reference, reports, plots), the
 //! border-line vision of the robot side (`lines`) and the load generator (`load`).
 
+pub mod cleanup;
 pub mod connection;
 pub mod frames;
 pub mod fuzz;
 pub mod lines;
 pub mod load;
 pub mod noise;
+pub mod reconnect;
 pub mod sim;
 
 pub use connection::{BearerToken, ConnectOptions};

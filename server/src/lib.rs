@@ -10,7 +10,8 @@
 //! - `session`: one field's story of a frame, and the registry of fields;
 //! - `auth`: tokens (stored as hashes), roles and scopes, without gRPC types, shared
 //!   by the gRPC interceptor and any HTTP layer;
-//! - `service`: the only place with gRPC types (handlers, conversion, status codes).
+//! - `service`: the only place with gRPC types (handlers, conversion, status codes);
+//! - `store`: persistence of fields, robots and ball in an embedded redb file.
 //!
 //! Geometry, maps, presets, ball motion, the observation and sensor models come from
 //! `locus-field`. The public API is what the binary, the end-to-end tests (`config`,
@@ -31,6 +32,7 @@ pub(crate) mod refusals;
 mod server;
 pub(crate) mod service;
 pub(crate) mod session;
+pub(crate) mod store;
 pub mod telemetry;
 pub mod tls;
 

@@ -24,12 +24,19 @@ struct Args {
 
     /// TOML file; every section is optional: seed, [limits], [sensor_model.ball],
     /// [sensor_model.flag], [sensor_model.goal], [sensor_model.flag_ball],
-    /// [sensor_model.goal_ball], [motion_noise], [ball_model], [mcl], [border_kalman]
-    /// and [[fields]] (fields to create at start). etc/default.toml lists every
+    /// [sensor_model.goal_ball], [motion_noise], [ball_model], [mcl], [border_kalman],
+    /// [store] and [[fields]] (fields to create at start). etc/default.toml lists every
     /// parameter with its default. Without [[fields]] the built-in `default` field is
     /// created.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
+
+    /// Directory of the embedded store (fields, robots and their last poses, the ball
+    /// survive a restart), or `none` to keep everything in memory. Default: the
+    /// config's `[store] data_dir`, else `./locus-data` (relative to the working
+    /// directory).
+    #[arg(long, value_name = "DIR|none")]
+    data_dir: Option<String>,
 
     /// Log line format on stderr; RUST_LOG sets the levels (default: info).
     #[arg(long, value_enum, default_value = "text")]
@@ -83,6 +90,9 @@ fn hash_token() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The binary's store directory when neither `--data-dir` nor `[store] data_dir` names one.
+const DEFAULT_DATA_DIR: &str = "./locus-data";
+
 /// Binds the first address `listen` resolves to that accepts the bind.
 async fn bind(listen: &str) -> anyhow::Result<tokio::net::TcpListener> {
     let mut addrs: Vec<SocketAddr> = tokio::net::lookup_host(listen)
@@ -131,10 +141,16 @@ async fn main() -> anyhow::Result<()> {
         config.tls.client_ca = args.tls_client_ca;
     }
     config.auth.allow_unauthenticated |= args.allow_unauthenticated;
+    config.store.data_dir = match (args.data_dir, config.store.data_dir.as_str()) {
+        (Some(flag), _) => flag,
+        (None, "") => DEFAULT_DATA_DIR.to_string(),
+        (None, file) => file.to_string(),
+    };
     let listener = bind(&args.listen).await?;
     tracing::info!(
         addr = %listener.local_addr()?,
         fields = config.fields.len(),
+        data_dir = %config.store.data_dir,
         tls = config.tls.enabled(),
         mutual_tls = config.tls.client_ca.is_some(),
         tokens = config.auth.tokens.len(),

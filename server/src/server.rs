@@ -2,6 +2,8 @@
 //! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`; TLS when
 //! `[tls]` names a certificate, tokens on the Localization service when `[auth]` has
 //! some (health and reflection stay open).
+//! With a `[store]` data directory it restores the store before serving, snapshots it
+//! every interval and once more after the shutdown.
 
 use crate::auth::Tokens;
 use crate::config::ServerConfig;
@@ -12,6 +14,7 @@ use crate::service::LocalizationService;
 use crate::service::auth::Authenticate;
 use crate::service::codec_status::DecodeStatusLayer;
 use crate::session::registry::Registry;
+use crate::store::Store;
 use locus_proto::v1::localization_server::LocalizationServer;
 use std::future::Future;
 use std::sync::Arc;
@@ -32,8 +35,17 @@ pub async fn run(
     check_exposure(&listener, &config, &tokens)?;
     let tls = config.tls.server_config()?;
     let grace = config.limits.shutdown_grace();
-    let registry = Arc::new(Registry::with_config_fields(Arc::new(config))?);
+    let snapshot_interval = config.store.snapshot_interval();
+    let config = Arc::new(config);
+    let store = Store::open(&config.store)?.map(Arc::new);
+    let registry = Arc::new(match &store {
+        Some(store) => store.restore(config)?,
+        None => Registry::with_config_fields(config)?,
+    });
     let stop = CancellationToken::new();
+    let snapshots = store
+        .clone()
+        .map(|s| s.spawn_snapshots(registry.clone(), snapshot_interval, stop.clone()));
     let refusals = Arc::new(Refusals::default());
     let limits = registry.config().limits;
     let service = LocalizationService::new(registry.clone(), stop.clone(), refusals.clone());
@@ -95,6 +107,14 @@ pub async fn run(
             ?grace,
             "connections still open after the grace period; closing"
         ),
+    }
+    if let Some(store) = store {
+        if let Some(task) = snapshots {
+            let _ = task.await;
+        }
+        let registry = registry.clone();
+        tokio::task::spawn_blocking(move || store.snapshot(&registry)).await??;
+        info!("final snapshot written");
     }
     info!("stopped");
     Ok(())

@@ -17,9 +17,15 @@ pub struct TestServer {
 impl TestServer {
     /// Starts the server with `config` on an ephemeral loopback port.
     pub async fn start(config: ServerConfig) -> TestServer {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        Self::start_at("127.0.0.1:0".parse().expect("an address"), config).await
+    }
+
+    /// Starts the server with `config` on `addr` (e.g. the port of a server stopped
+    /// before, to restart it).
+    pub async fn start_at(addr: SocketAddr, config: ServerConfig) -> TestServer {
+        let listener = tokio::net::TcpListener::bind(addr)
             .await
-            .expect("bind 127.0.0.1:0");
+            .expect("bind the loopback address");
         let addr = listener.local_addr().expect("local addr");
         let (tx, rx) = oneshot::channel();
         let handle = tokio::spawn(locus_server::run(listener, config, async {
@@ -176,5 +182,30 @@ pub mod walker {
             goals,
             ..Default::default()
         }
+    }
+}
+
+/// A fresh directory under the system temp dir, removed on drop (for store tests).
+pub struct TempDir(pub std::path::PathBuf);
+
+impl TempDir {
+    pub fn new(tag: &str) -> TempDir {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static NEXT: AtomicU32 = AtomicU32::new(0);
+        let n = NEXT.fetch_add(1, Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("locus-{tag}-{}-{n}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("create a temp dir");
+        TempDir(dir)
+    }
+
+    pub fn path(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
     }
 }
