@@ -102,7 +102,7 @@ fn classify(e: &ClientError) -> Failure {
             | tonic::Code::Unimplemented => Failure::Refused,
             _ => Failure::Connection,
         },
-        ClientError::Url { .. } | ClientError::TlsUnsupported { .. } | ClientError::Invalid(_) => {
+        ClientError::Url { .. } | ClientError::Tls(_) | ClientError::Invalid(_) => {
             Failure::Refused
         }
         _ => Failure::Connection,
