@@ -50,6 +50,25 @@ impl Limits {
     }
 }
 
+/// The HTTP side's live monitor feed; where it listens is the binary's `--http` flag.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HttpSettings {
+    /// World states per second on each monitor feed, Hz (at most limits.max_watch_rate_hz).
+    pub feed_rate_hz: f64,
+    /// Ball and pose particles per filter in each feed state (at most limits.max_particle_sample).
+    pub feed_particles: u32,
+}
+
+impl Default for HttpSettings {
+    fn default() -> Self {
+        Self {
+            feed_rate_hz: 20.0,
+            feed_particles: 100,
+        }
+    }
+}
+
 /// A field to create at start: a preset or a full map.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -98,6 +117,7 @@ pub struct ServerConfig {
     pub ball_model: BallModelParams,
     pub mcl: MclParams,
     pub border_kalman: BorderKalmanParams,
+    pub http: HttpSettings,
     /// Base seed of every filter's random generator (mixed with field and robot ids),
     /// so a run with the same frames gives the same estimates.
     pub seed: u64,
@@ -113,6 +133,7 @@ impl Default for ServerConfig {
             ball_model: BallModelParams::default(),
             mcl: MclParams::default(),
             border_kalman: BorderKalmanParams::default(),
+            http: HttpSettings::default(),
             seed: 0x10C05,
             fields: default_fields(),
         }
@@ -141,6 +162,14 @@ impl ServerConfig {
         }
         if !(l.shutdown_grace_s.is_finite() && (0.0..=3600.0).contains(&l.shutdown_grace_s)) {
             return Err("limits.shutdown_grace_s must be in [0, 3600]".into());
+        }
+        let h = &self.http;
+        if !(h.feed_rate_hz.is_finite() && h.feed_rate_hz > 0.0 && h.feed_rate_hz <= l.max_watch_rate_hz)
+        {
+            return Err("http.feed_rate_hz must be in (0, limits.max_watch_rate_hz]".into());
+        }
+        if h.feed_particles > l.max_particle_sample {
+            return Err("http.feed_particles must be at most limits.max_particle_sample".into());
         }
         self.sensor_model.validate()?;
         self.motion_noise.validate()?;
@@ -220,6 +249,8 @@ mod tests {
         assert!(e.contains("shutdown_grace_s"), "{e}");
         let e = ServerConfig::from_toml("[motion_noise]\ntranslation_per_m = -0.1\n").unwrap_err();
         assert!(e.contains("motion_noise.translation_per_m"), "{e}");
+        let e = ServerConfig::from_toml("[http]\nfeed_rate_hz = 0\n").unwrap_err();
+        assert!(e.contains("http.feed_rate_hz"), "{e}");
         let e = ServerConfig::from_toml("bogus = 1\n").unwrap_err();
         assert!(e.contains("bogus"), "{e}");
     }

@@ -8,7 +8,11 @@
 //! - `particles`: what the particle filters share (resampling, the robust likelihood,
 //!   summaries and entropy, SIMD lane helpers);
 //! - `session`: one field's story of a frame, and the registry of fields;
-//! - `service`: the only place with gRPC types (handlers, conversion, status codes).
+//! - `service`: the only place with gRPC types (handlers, conversion, status codes);
+//! - `http`: the HTTP side (axum): the live monitor and its world feed, `/metrics`,
+//!   `/healthz` and `/readyz`.
+//!
+//! `metrics` names every Prometheus metric and is what service and session record with.
 //!
 //! Geometry, maps, presets, ball motion, the observation and sensor models come from
 //! `locus-field`. The public API is what the binary, the end-to-end tests (`config`,
@@ -20,14 +24,16 @@ pub mod config;
 pub(crate) mod error;
 pub(crate) mod estimate;
 pub(crate) mod frame;
+pub(crate) mod http;
 pub(crate) mod localizer;
+pub(crate) mod metrics;
 pub(crate) mod particles;
 mod server;
 pub(crate) mod service;
 pub(crate) mod session;
 pub mod telemetry;
 
-pub use server::{run, shutdown_signal};
+pub use server::{run, run_with_http, shutdown_signal};
 
 /// The filters as the benchmarks (`benches/filters.rs`) time them: the ball model with
 /// its relations, MCL and the border-line filter on validated frames.

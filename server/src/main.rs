@@ -22,6 +22,11 @@ struct Args {
     #[arg(long, value_name = "HOST:PORT", default_value = "127.0.0.1:50051")]
     listen: String,
 
+    /// Address of the HTTP side, HOST:PORT like --listen: the live monitor at /,
+    /// /metrics (Prometheus), /healthz and /readyz. `none` turns it off.
+    #[arg(long, value_name = "HOST:PORT|none", default_value = "127.0.0.1:8080")]
+    http: String,
+
     /// TOML file; every section is optional: seed, [limits], [sensor_model.ball],
     /// [sensor_model.flag], [sensor_model.goal], [sensor_model.flag_ball],
     /// [sensor_model.goal_ball], [motion_noise], [ball_model], [mcl], [border_kalman]
@@ -41,11 +46,11 @@ struct Args {
     color: ColorChoice,
 }
 
-/// Binds the first address `listen` resolves to that accepts the bind.
-async fn bind(listen: &str) -> anyhow::Result<tokio::net::TcpListener> {
+/// Binds the first address `listen` (the value of `flag`) resolves to that accepts the bind.
+async fn bind(flag: &str, listen: &str) -> anyhow::Result<tokio::net::TcpListener> {
     let mut addrs: Vec<SocketAddr> = tokio::net::lookup_host(listen)
         .await
-        .with_context(|| format!("--listen {listen}: not a HOST:PORT that resolves"))?
+        .with_context(|| format!("{flag} {listen}: not a HOST:PORT that resolves"))?
         .collect();
     // IPv4 first, so that `localhost:50051` also serves the default client URL
     // http://127.0.0.1:50051.
@@ -59,7 +64,7 @@ async fn bind(listen: &str) -> anyhow::Result<tokio::net::TcpListener> {
     }
     Err(last
         .unwrap_or_else(|| anyhow::anyhow!("no addresses"))
-        .context(format!("--listen {listen}")))
+        .context(format!("{flag} {listen}")))
 }
 
 #[tokio::main]
@@ -76,7 +81,12 @@ async fn main() -> anyhow::Result<()> {
         }
         None => ServerConfig::default(),
     };
-    let listener = bind(&args.listen).await?;
+    let listener = bind("--listen", &args.listen).await?;
     tracing::info!(addr = %listener.local_addr()?, fields = config.fields.len(), "locus-server listening");
-    locus_server::run(listener, config, locus_server::shutdown_signal()).await
+    if args.http == "none" {
+        return locus_server::run(listener, config, locus_server::shutdown_signal()).await;
+    }
+    let http = bind("--http", &args.http).await?;
+    tracing::info!(addr = %http.local_addr()?, "HTTP monitor and metrics listening");
+    locus_server::run_with_http(listener, http, config, locus_server::shutdown_signal()).await
 }

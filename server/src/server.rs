@@ -1,7 +1,10 @@
 //! Runs the gRPC server: the Localization service, reflection (v1 and v1alpha),
-//! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`.
+//! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`; and, when
+//! given a listener for it, the HTTP side (`http`: monitor, metrics, probes).
 
 use crate::config::ServerConfig;
+use crate::http::health::Readiness;
+use crate::http::{HttpAuth, HttpState};
 use crate::service::LocalizationService;
 use crate::session::registry::Registry;
 use locus_proto::v1::localization_server::LocalizationServer;
@@ -14,18 +17,55 @@ use tokio_util::sync::CancellationToken;
 use tonic::transport::Server;
 use tracing::{info, warn};
 
-/// Serves on `listener` until `shutdown` completes, then ends open streams and
-/// returns within the configured grace period.
+/// Serves gRPC on `listener` until `shutdown` completes, then ends open streams and
+/// returns within the configured grace period. No HTTP side (see `run_with_http`).
 pub async fn run(
     listener: TcpListener,
     config: ServerConfig,
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<()> {
+    serve(listener, None, config, shutdown).await
+}
+
+/// As `run`, with the HTTP side (monitor, `/metrics`, `/healthz`, `/readyz`) on
+/// `http`; bind it to 127.0.0.1:0 to learn an ephemeral address from the listener.
+pub async fn run_with_http(
+    listener: TcpListener,
+    http: TcpListener,
+    config: ServerConfig,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<()> {
+    serve(listener, Some(http), config, shutdown).await
+}
+
+async fn serve(
+    listener: TcpListener,
+    http: Option<TcpListener>,
+    config: ServerConfig,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<()> {
     config.validate().map_err(anyhow::Error::msg)?;
     let grace = config.limits.shutdown_grace();
+    let http_settings = config.http;
     let registry = Arc::new(Registry::with_config_fields(Arc::new(config))?);
     let stop = CancellationToken::new();
     let service = LocalizationService::new(registry.clone(), stop.clone());
+    let readiness = Arc::new(Readiness::default());
+    let http_task = http.map(|listener| {
+        // Installs the metrics recorder before the first request is counted.
+        crate::metrics::handle();
+        // Merge point for the token store: an observer token admits the monitor,
+        // its API and /metrics. None: every HTTP request is allowed.
+        let auth: Option<HttpAuth> = None;
+        let state = HttpState {
+            registry: registry.clone(),
+            settings: http_settings,
+            readiness: readiness.clone(),
+            stop: stop.clone(),
+            auth,
+        };
+        tokio::spawn(crate::http::serve(listener, state))
+    });
 
     let (health, health_service) = tonic_health::server::health_reporter();
     health
@@ -53,17 +93,28 @@ pub async fn run(
         .add_service(reflection_v1alpha)
         .serve_with_incoming_shutdown(incoming, stop.clone().cancelled_owned());
     tokio::pin!(serve);
+    readiness.set(true);
 
     tokio::select! {
         result = &mut serve => return result.map_err(Into::into),
         () = shutdown => {}
     }
     info!(fields = registry.list().len(), "shutting down");
+    readiness.set(false);
     health
         .set_not_serving::<LocalizationServer<LocalizationService>>()
         .await;
     stop.cancel();
-    match tokio::time::timeout(grace, serve).await {
+    let http_done = async {
+        if let Some(task) = http_task {
+            match task.await {
+                Ok(Err(e)) => warn!(error = %e, "HTTP side ended with an error"),
+                Err(e) => warn!(error = %e, "HTTP side panicked"),
+                Ok(Ok(())) => {}
+            }
+        }
+    };
+    match tokio::time::timeout(grace, async { tokio::join!(serve, http_done).0 }).await {
         Ok(result) => result?,
         Err(_) => warn!(
             ?grace,

@@ -195,6 +195,14 @@ pub fn robot_state(field_id: &str, r: &RobotSnapshot) -> pb::RobotState {
                 weight: *w,
             })
             .collect(),
+        last_border_lines: r
+            .last_border_lines
+            .iter()
+            .map(|l| pb::LineSegment {
+                start: Some(vec2(l.start)),
+                end: Some(vec2(l.end)),
+            })
+            .collect(),
     }
 }
 

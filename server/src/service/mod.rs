@@ -11,10 +11,12 @@ use convert::*;
 use locus_proto::convert::map_to_proto;
 use locus_proto::v1 as pb;
 use locus_proto::v1::localization_server::Localization;
-use status::{missing, to_status};
+use crate::metrics::{self, OpenGauge};
+use crate::session::WorldSnapshot;
+use status::{code_name, missing, to_status};
 use std::pin::Pin;
 use std::sync::Arc;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::mpsc;
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
@@ -50,15 +52,6 @@ impl LocalizationService {
         lookup_field(&self.registry, field_id)
     }
 
-    fn field_message(handle: &FieldHandle) -> pb::Field {
-        pb::Field {
-            field_id: handle.id.clone(),
-            map: Some(map_to_proto(&handle.map)),
-            ball_fusion: fusion_to_proto(handle.fusion),
-            robot_count: handle.robot_count() as u32,
-        }
-    }
-
     fn particle_sample(&self, requested: u32) -> Result<usize, Status> {
         let max = self.registry.config().limits.max_particle_sample;
         if requested > max {
@@ -71,14 +64,52 @@ impl LocalizationService {
     }
 }
 
+/// A field as CreateField, GetField and ListFields (and the HTTP monitor) report it.
+pub(crate) fn field_message(handle: &FieldHandle) -> pb::Field {
+    pb::Field {
+        field_id: handle.id.clone(),
+        map: Some(map_to_proto(&handle.map)),
+        ball_fusion: fusion_to_proto(handle.fusion),
+        robot_count: handle.robot_count() as u32,
+    }
+}
+
+/// Every field, as ListFields (and the HTTP monitor) report them.
+pub(crate) fn fields_message(registry: &Registry) -> pb::ListFieldsResponse {
+    let fields = registry.list().iter().map(|h| field_message(h)).collect();
+    pb::ListFieldsResponse { fields }
+}
+
+/// The World of a field with up to `particles` particles per filter: what GetWorld
+/// answers, WatchWorld streams and the HTTP monitor's feed sends.
+pub(crate) fn world_message(handle: &FieldHandle, particles: usize) -> Result<pb::World, LocusError> {
+    let snapshot: WorldSnapshot = handle.with_session(|s| Ok(s.world(particles)))?;
+    Ok(world(&handle.id, &snapshot, now_us()))
+}
+
 /// The field with this id: INVALID_ARGUMENT for a malformed id, NOT_FOUND for an
 /// unknown one.
 fn lookup_field(registry: &Registry, field_id: &str) -> Result<Arc<FieldHandle>, Status> {
     registry.get(field_id).map_err(to_status)
 }
 
-/// Validates and applies one frame on an already looked-up field.
+/// Validates and applies one frame on an already looked-up field, counted in the
+/// frame metrics.
 fn apply_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
+    let started = Instant::now();
+    let result = estimate_frame(handle, frame);
+    metrics::frame(&handle.id, code_name(&result), started.elapsed());
+    result
+}
+
+/// A frame refused before it reached a field's session (unknown field, or a stream's
+/// field or robot changed), counted in the frame metrics under `field`.
+fn refused_frame(field: &str, status: Status) -> Status {
+    metrics::frame(field, code_name::<()>(&Err(status.clone())), Duration::ZERO);
+    status
+}
+
+fn estimate_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
     let input = frame_from_proto(frame).map_err(to_status)?;
     let outcome = handle
         .with_session(|s| s.apply_frame(&frame.robot_id, &input, now_us()))
@@ -145,7 +176,7 @@ fn rejection(frame: &pb::Frame, status: &Status) -> pb::Estimate {
 /// own cancellation passes through; a frame that could not be decoded is
 /// INVALID_ARGUMENT, one over the size limit RESOURCE_EXHAUSTED — never OK.
 fn unreadable_frame(status: &Status) -> Option<Status> {
-    match status.code() {
+    let end = match status.code() {
         tonic::Code::Cancelled | tonic::Code::Unavailable => None,
         tonic::Code::OutOfRange | tonic::Code::ResourceExhausted => Some(
             Status::resource_exhausted(format!("frame: too large ({})", status.message())),
@@ -154,7 +185,11 @@ fn unreadable_frame(status: &Status) -> Option<Status> {
             "frame: could not be decoded ({})",
             status.message()
         ))),
+    };
+    if end.is_some() {
+        metrics::rejected("unreadable_frame");
     }
+    end
 }
 
 type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
@@ -179,7 +214,7 @@ impl Localization for LocalizationService {
             .create_field(&req.field_id, source, fusion)
             .map_err(to_status)?;
         info!(field_id = %handle.id, "field created");
-        Ok(Response::new(Self::field_message(&handle)))
+        Ok(Response::new(field_message(&handle)))
     }
 
     async fn get_field(
@@ -187,20 +222,14 @@ impl Localization for LocalizationService {
         request: Request<pb::GetFieldRequest>,
     ) -> Result<Response<pb::Field>, Status> {
         let handle = self.field(&request.get_ref().field_id)?;
-        Ok(Response::new(Self::field_message(&handle)))
+        Ok(Response::new(field_message(&handle)))
     }
 
     async fn list_fields(
         &self,
         _request: Request<pb::ListFieldsRequest>,
     ) -> Result<Response<pb::ListFieldsResponse>, Status> {
-        let fields = self
-            .registry
-            .list()
-            .iter()
-            .map(|h| Self::field_message(h))
-            .collect();
-        Ok(Response::new(pb::ListFieldsResponse { fields }))
+        Ok(Response::new(fields_message(&self.registry)))
     }
 
     async fn delete_field(
@@ -288,7 +317,9 @@ impl Localization for LocalizationService {
             sequence = frame.sequence
         )
         .entered();
-        let handle = self.field(&frame.field_id)?;
+        let handle = self
+            .field(&frame.field_id)
+            .map_err(|s| refused_frame("", s))?;
         apply_frame(&handle, &frame).map(Response::new)
     }
 
@@ -304,6 +335,7 @@ impl Localization for LocalizationService {
         let registry = self.registry.clone();
         let shutdown = self.shutdown.clone();
         let task = async move {
+            let _open = OpenGauge::stream();
             // The (field, robot) the first frame named; every later frame must match.
             let mut bound: Option<(Arc<FieldHandle>, String)> = None;
             loop {
@@ -323,12 +355,15 @@ impl Localization for LocalizationService {
                     }
                 };
                 let result = match &bound {
-                    None => lookup_field(&registry, &frame.field_id).and_then(|handle| {
+                    None => lookup_field(&registry, &frame.field_id)
+                        .map_err(|s| refused_frame("", s))
+                        .and_then(|handle| {
                         let estimate = apply_frame(&handle, &frame)?;
                         bound = Some((handle, frame.robot_id.clone()));
                         Ok(estimate)
                     }),
                     Some((handle, robot_id)) => {
+                        let refused = |s| refused_frame(&handle.id, s);
                         if frame.field_id != handle.id {
                             Err(to_status(LocusError::invalid(
                                 "field_id",
@@ -337,6 +372,7 @@ impl Localization for LocalizationService {
                                     frame.field_id, handle.id
                                 ),
                             )))
+                            .map_err(refused)
                         } else if &frame.robot_id != robot_id {
                             Err(to_status(LocusError::invalid(
                                 "robot_id",
@@ -345,6 +381,7 @@ impl Localization for LocalizationService {
                                     frame.robot_id
                                 ),
                             )))
+                            .map_err(refused)
                         } else {
                             apply_frame(handle, &frame)
                         }
@@ -373,8 +410,9 @@ impl Localization for LocalizationService {
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
         let n = self.particle_sample(req.particle_sample)?;
-        let snapshot = handle.with_session(|s| Ok(s.world(n))).map_err(to_status)?;
-        Ok(Response::new(world(&handle.id, &snapshot, now_us())))
+        world_message(&handle, n)
+            .map(Response::new)
+            .map_err(to_status)
     }
 
     type WatchWorldStream = ResponseStream<pb::World>;
@@ -401,6 +439,7 @@ impl Localization for LocalizationService {
         let (tx, rx) = mpsc::channel(4);
         let shutdown = self.shutdown.clone();
         let task = async move {
+            let _open = OpenGauge::watcher("grpc");
             let mut ticks = tokio::time::interval(period);
             ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
             loop {
@@ -409,10 +448,7 @@ impl Localization for LocalizationService {
                     _ = tx.closed() => break,
                     _ = ticks.tick() => {}
                 }
-                let item = handle
-                    .with_session(|s| Ok(s.world(n)))
-                    .map(|w| world(&handle.id, &w, now_us()))
-                    .map_err(to_status);
+                let item = world_message(&handle, n).map_err(to_status);
                 let failed = item.is_err();
                 if tx.send(item).await.is_err() || failed {
                     break;

@@ -7,6 +7,7 @@ use tonic::Status;
 /// naming the offending request field.
 pub fn to_status(e: LocusError) -> Status {
     let message = e.to_string();
+    crate::metrics::rejected(rejection_reason(&e));
     match e {
         LocusError::InvalidArgument { .. } | LocusError::Frame(_) => {
             Status::invalid_argument(message)
@@ -20,4 +21,40 @@ pub fn to_status(e: LocusError) -> Status {
 /// A required message field was absent.
 pub fn missing(field: &str) -> LocusError {
     LocusError::invalid(field, "is required")
+}
+
+/// The `reason` label of a refused request in `locus_rejected_requests_total`.
+fn rejection_reason(e: &LocusError) -> &'static str {
+    match e {
+        LocusError::InvalidArgument { .. } => "invalid_argument",
+        LocusError::Frame(_) => "invalid_frame",
+        LocusError::NotFound(_) => "not_found",
+        LocusError::AlreadyExists(_) => "already_exists",
+        LocusError::ResourceExhausted(_) => "resource_exhausted",
+    }
+}
+
+/// The gRPC code name of a result, as the `code` label of `locus_frames_total` spells it.
+pub fn code_name<T>(result: &Result<T, Status>) -> &'static str {
+    use tonic::Code::*;
+    let Err(status) = result else { return "ok" };
+    match status.code() {
+        Ok => "ok",
+        Cancelled => "cancelled",
+        Unknown => "unknown",
+        InvalidArgument => "invalid_argument",
+        DeadlineExceeded => "deadline_exceeded",
+        NotFound => "not_found",
+        AlreadyExists => "already_exists",
+        PermissionDenied => "permission_denied",
+        ResourceExhausted => "resource_exhausted",
+        FailedPrecondition => "failed_precondition",
+        Aborted => "aborted",
+        OutOfRange => "out_of_range",
+        Unimplemented => "unimplemented",
+        Internal => "internal",
+        Unavailable => "unavailable",
+        DataLoss => "data_loss",
+        Unauthenticated => "unauthenticated",
+    }
 }

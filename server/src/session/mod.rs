@@ -15,7 +15,7 @@ use crate::error::LocusError;
 use crate::estimate::{BallEstimate, PoseEstimate};
 use crate::frame::FrameInput;
 use crate::frame::validation::{Continuity, FrameOrder, validate_frame};
-use crate::localizer::{FrameContext, PoseWithSigma, RobotSetup, make_localizer};
+use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, RobotSetup, make_localizer};
 use locus_field::geometry::Vec2;
 use locus_field::ids::check_id;
 use locus_field::map::FieldMap;
@@ -23,6 +23,7 @@ use robot::{RobotSession, RobotSnapshot, validate_pose};
 use settings::{SessionSettings, seed_for};
 use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::time::Instant;
 use tracing::debug;
 
 /// The answer to one frame.
@@ -58,6 +59,14 @@ fn robot_not_found(robot_id: &str) -> LocusError {
     LocusError::NotFound(format!(
         "robot_id: robot '{robot_id}' is not registered on this field"
     ))
+}
+
+/// The `filter` label of a localizer's update time.
+fn filter_name(kind: LocalizerKind) -> &'static str {
+    match kind {
+        LocalizerKind::Mcl => "mcl",
+        LocalizerKind::BorderKalman | LocalizerKind::BorderFixedGain => "border",
+    }
 }
 
 impl FieldSession {
@@ -181,8 +190,11 @@ impl FieldSession {
             sensor_model: sm,
             ball: self.ball.estimate(),
         };
+        let started = Instant::now();
         robot.localizer.apply(&frame, &ctx);
+        crate::metrics::filter_update(filter_name(robot.kind), started.elapsed());
         robot.accepted(frame.sequence, frame.capture_time_us, input.boot_id);
+        robot.last_border_lines.clone_from(&frame.border_lines);
         robot.ego_ball.predict(&frame.odometry);
         if let Some(b) = &frame.ball {
             robot.ego_ball.update(b, sm);
@@ -196,6 +208,7 @@ impl FieldSession {
         };
 
         // 3. The shared ball takes what the frame says about it.
+        let started = Instant::now();
         match self.ball.mode() {
             BallFusionMode::PerceptRelations => {
                 let relations =
@@ -214,6 +227,7 @@ impl FieldSession {
             }
             BallFusionMode::BeliefMerge => {}
         }
+        crate::metrics::filter_update("ball", started.elapsed());
 
         // 4. The answer: the robot's pose, the shared ball and its teammates.
         let team = self.robots.get(robot_id).map_or("", |r| r.team.as_str());

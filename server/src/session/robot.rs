@@ -4,6 +4,7 @@
 use crate::ball::merge::EgoBall;
 use crate::error::LocusError;
 use crate::estimate::PoseEstimate;
+use crate::frame::LineSegment;
 use crate::frame::validation::FrameOrder;
 use crate::localizer::{LocalizerKind, PoseWithSigma, SelfLocalizer};
 use locus_field::geometry::Pose2;
@@ -21,6 +22,8 @@ pub(crate) struct RobotSession {
     pub order: FrameOrder,
     /// The robot's egocentric ball, for BELIEF_MERGE.
     pub ego_ball: EgoBall,
+    /// Border lines of the last accepted frame (robot frame), for the monitor.
+    pub last_border_lines: Vec<LineSegment>,
 }
 
 /// A robot as GetWorld and RegisterRobot report it.
@@ -34,6 +37,7 @@ pub(crate) struct RobotSnapshot {
     pub last_sequence: u64,
     pub last_capture_time_us: u64,
     pub particles: Vec<(Pose2, f64)>,
+    pub last_border_lines: Vec<LineSegment>,
 }
 
 impl RobotSession {
@@ -47,6 +51,7 @@ impl RobotSession {
             last_sequence: None,
             last_capture_time_us: 0,
             order: FrameOrder::default(),
+            last_border_lines: Vec::new(),
         }
     }
 
@@ -81,6 +86,7 @@ impl RobotSession {
             } else {
                 Vec::new()
             },
+            last_border_lines: self.last_border_lines.clone(),
         }
     }
 }
