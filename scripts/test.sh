@@ -8,6 +8,9 @@ cd "$(dirname "$0")/.."
 # apt packages: installed only when missing, so a second run is quick.
 need_apt=()
 # (tests that drive a Debian program add `command -v X || need_apt+=(pkg)` here)
+# tests/tests/monitor.rs: headless Chromium driven over WebDriver.
+command -v chromium >/dev/null || need_apt+=(chromium)
+command -v chromedriver >/dev/null || need_apt+=(chromium-driver)
 if ((${#need_apt[@]})); then
   echo "== installing ${need_apt[*]}"
   SUDO=""

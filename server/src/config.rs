@@ -58,6 +58,10 @@ pub struct HttpSettings {
     pub feed_rate_hz: f64,
     /// Ball and pose particles per filter in each feed state (at most limits.max_particle_sample).
     pub feed_particles: u32,
+    /// On shutdown, `/readyz` (and gRPC health) report not serving for this long, s,
+    /// while everything still serves, so a load balancer stops sending first; then
+    /// streams end. 0: end at once. At most 60.
+    pub shutdown_drain_s: f64,
 }
 
 impl Default for HttpSettings {
@@ -65,6 +69,7 @@ impl Default for HttpSettings {
         Self {
             feed_rate_hz: 20.0,
             feed_particles: 100,
+            shutdown_drain_s: 0.0,
         }
     }
 }
@@ -167,6 +172,9 @@ impl ServerConfig {
         if !(h.feed_rate_hz.is_finite() && h.feed_rate_hz > 0.0 && h.feed_rate_hz <= l.max_watch_rate_hz)
         {
             return Err("http.feed_rate_hz must be in (0, limits.max_watch_rate_hz]".into());
+        }
+        if !(h.shutdown_drain_s.is_finite() && (0.0..=60.0).contains(&h.shutdown_drain_s)) {
+            return Err("http.shutdown_drain_s must be in [0, 60]".into());
         }
         if h.feed_particles > l.max_particle_sample {
             return Err("http.feed_particles must be at most limits.max_particle_sample".into());

@@ -27,6 +27,17 @@ impl LocusError {
             reason: reason.into(),
         }
     }
+
+    /// The `reason` label of a refused request in `locus_rejected_requests_total`.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            LocusError::InvalidArgument { .. } => "invalid_argument",
+            LocusError::Frame(_) => "invalid_frame",
+            LocusError::NotFound(_) => "not_found",
+            LocusError::AlreadyExists(_) => "already_exists",
+            LocusError::ResourceExhausted(_) => "resource_exhausted",
+        }
+    }
 }
 
 impl From<MapError> for LocusError {

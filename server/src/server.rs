@@ -10,6 +10,7 @@ use crate::session::registry::Registry;
 use locus_proto::v1::localization_server::LocalizationServer;
 use std::future::Future;
 use std::sync::Arc;
+use std::time::Duration;
 use tokio::net::TcpListener;
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::TcpListenerStream;
@@ -47,6 +48,7 @@ async fn serve(
     config.validate().map_err(anyhow::Error::msg)?;
     let grace = config.limits.shutdown_grace();
     let http_settings = config.http;
+    let drain = Duration::from_secs_f64(http_settings.shutdown_drain_s);
     let registry = Arc::new(Registry::with_config_fields(Arc::new(config))?);
     let stop = CancellationToken::new();
     let service = LocalizationService::new(registry.clone(), stop.clone());
@@ -104,6 +106,10 @@ async fn serve(
     health
         .set_not_serving::<LocalizationServer<LocalizationService>>()
         .await;
+    if !drain.is_zero() {
+        info!(?drain, "not ready; draining before streams end");
+        tokio::time::sleep(drain).await;
+    }
     stop.cancel();
     let http_done = async {
         if let Some(task) = http_task {

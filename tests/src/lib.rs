@@ -10,6 +10,8 @@ use tokio::task::JoinHandle;
 /// A running server; `stop` shuts it down gracefully.
 pub struct TestServer {
     pub addr: SocketAddr,
+    /// The HTTP side's address, for servers started with `start_with_http`.
+    pub http_addr: Option<SocketAddr>,
     shutdown: Option<oneshot::Sender<()>>,
     handle: Option<JoinHandle<anyhow::Result<()>>>,
 }
@@ -27,8 +29,41 @@ impl TestServer {
         }));
         TestServer {
             addr,
+            http_addr: None,
             shutdown: Some(tx),
             handle: Some(handle),
+        }
+    }
+
+    /// As `start`, with the HTTP side (monitor, metrics, probes) on another ephemeral
+    /// loopback port, `http_addr`.
+    pub async fn start_with_http(config: ServerConfig) -> TestServer {
+        let bind = || tokio::net::TcpListener::bind("127.0.0.1:0");
+        let listener = bind().await.expect("bind 127.0.0.1:0");
+        let http = bind().await.expect("bind 127.0.0.1:0");
+        let addr = listener.local_addr().expect("local addr");
+        let http_addr = http.local_addr().expect("local addr");
+        let (tx, rx) = oneshot::channel();
+        let handle = tokio::spawn(locus_server::run_with_http(listener, http, config, async {
+            let _ = rx.await;
+        }));
+        TestServer {
+            addr,
+            http_addr: Some(http_addr),
+            shutdown: Some(tx),
+            handle: Some(handle),
+        }
+    }
+
+    /// `http://` and the HTTP side's address; panics for a server without one.
+    pub fn http_url(&self) -> String {
+        format!("http://{}", self.http_addr.expect("started with start_with_http"))
+    }
+
+    /// Signals shutdown without waiting for it (see `stop`).
+    pub fn signal_shutdown(&mut self) {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
         }
     }
 
@@ -176,5 +211,53 @@ pub mod walker {
             goals,
             ..Default::default()
         }
+    }
+}
+
+/// A minimal HTTP/1.1 GET for the tests of the HTTP side (one request per connection).
+pub mod http {
+    use std::net::SocketAddr;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    /// Status code and body of `GET path` on `addr`.
+    pub async fn get(addr: SocketAddr, path: &str) -> std::io::Result<(u16, String)> {
+        let mut stream = tokio::net::TcpStream::connect(addr).await?;
+        let request =
+            format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+        stream.write_all(request.as_bytes()).await?;
+        let mut raw = Vec::new();
+        stream.read_to_end(&mut raw).await?;
+        let bad = || std::io::Error::new(std::io::ErrorKind::InvalidData, "not an HTTP answer");
+        let split = raw.windows(4).position(|w| w == b"\r\n\r\n").ok_or_else(bad)?;
+        let head = String::from_utf8_lossy(&raw[..split]).into_owned();
+        let body = &raw[split + 4..];
+        let code = head
+            .split_whitespace()
+            .nth(1)
+            .and_then(|c| c.parse().ok())
+            .ok_or_else(bad)?;
+        let chunked = head
+            .lines()
+            .any(|l| l.eq_ignore_ascii_case("transfer-encoding: chunked"));
+        let body = if chunked { dechunk(body) } else { body.to_vec() };
+        Ok((code, String::from_utf8_lossy(&body).into_owned()))
+    }
+
+    /// The body of a chunked transfer encoding.
+    fn dechunk(mut rest: &[u8]) -> Vec<u8> {
+        let mut out = Vec::new();
+        while let Some(eol) = rest.windows(2).position(|w| w == b"\r\n") {
+            let size = String::from_utf8_lossy(&rest[..eol]);
+            let Ok(n) = usize::from_str_radix(size.trim(), 16) else {
+                break;
+            };
+            let tail = &rest[eol + 2..];
+            if n == 0 || tail.len() < n {
+                break;
+            }
+            out.extend_from_slice(&tail[..n]);
+            rest = tail[n..].strip_prefix(b"\r\n").unwrap_or(&tail[n..]);
+        }
+        out
     }
 }

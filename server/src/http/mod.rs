@@ -97,6 +97,7 @@ impl From<LocusError> for HttpError {
 
 impl IntoResponse for HttpError {
     fn into_response(self) -> Response {
+        crate::metrics::rejected(self.0.reason());
         let code = match &self.0 {
             LocusError::InvalidArgument { .. } | LocusError::Frame(_) => StatusCode::BAD_REQUEST,
             LocusError::NotFound(_) => StatusCode::NOT_FOUND,

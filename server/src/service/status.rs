@@ -7,7 +7,7 @@ use tonic::Status;
 /// naming the offending request field.
 pub fn to_status(e: LocusError) -> Status {
     let message = e.to_string();
-    crate::metrics::rejected(rejection_reason(&e));
+    crate::metrics::rejected(e.reason());
     match e {
         LocusError::InvalidArgument { .. } | LocusError::Frame(_) => {
             Status::invalid_argument(message)
@@ -23,16 +23,6 @@ pub fn missing(field: &str) -> LocusError {
     LocusError::invalid(field, "is required")
 }
 
-/// The `reason` label of a refused request in `locus_rejected_requests_total`.
-fn rejection_reason(e: &LocusError) -> &'static str {
-    match e {
-        LocusError::InvalidArgument { .. } => "invalid_argument",
-        LocusError::Frame(_) => "invalid_frame",
-        LocusError::NotFound(_) => "not_found",
-        LocusError::AlreadyExists(_) => "already_exists",
-        LocusError::ResourceExhausted(_) => "resource_exhausted",
-    }
-}
 
 /// The gRPC code name of a result, as the `code` label of `locus_frames_total` spells it.
 pub fn code_name<T>(result: &Result<T, Status>) -> &'static str {

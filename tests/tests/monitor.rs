@@ -1,0 +1,375 @@
+//! The live monitor in a real browser: a server with its HTTP side on an ephemeral
+//! port, a simulated match of 10 robots (`locus sim` free scenario, real time) on the
+//! `default` field, headless Chromium driven over WebDriver (chromedriver). The test
+//! reads back what the page drew — each robot's marker and the ball's dominant mode
+//! where the browser laid them out — and checks it against GetWorld, projecting the
+//! poses onto the page itself from the field's carpet and the SVG's on-screen box.
+//! Saves the screenshot the README shows (`docs/monitor.png`).
+//!
+//! Needs `chromium` and `chromedriver` on PATH (scripts/test.sh installs Debian's
+//! chromium and chromium-driver).
+
+use fantoccini::{Client, ClientBuilder};
+use locus_client::proto;
+use locus_client::sim::scenarios::Scenario;
+use locus_client::sim::{SimOptions, run};
+use locus_server::config::ServerConfig;
+use locus_tests::TestServer;
+use serde_json::{Value, json};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const ROBOTS: usize = 10;
+
+/// A program on PATH, or a panic that says what to install.
+fn program(names: &[&str], package: &str) -> PathBuf {
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    for dir in std::env::split_paths(&path) {
+        for name in names {
+            let p = dir.join(name);
+            if p.is_file() {
+                return p;
+            }
+        }
+    }
+    panic!("{names:?} not on PATH: install Debian's {package} (bash scripts/test.sh does)");
+}
+
+/// chromedriver on a free loopback port, killed when dropped.
+struct Driver {
+    child: Child,
+    port: u16,
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+async fn start_driver() -> Driver {
+    let exe = program(&["chromedriver"], "chromium-driver");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port();
+    let child = Command::new(exe)
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start chromedriver");
+    let driver = Driver { child, port };
+    let addr: SocketAddr = ([127, 0, 0, 1], port).into();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        if let Ok((200, _)) = locus_tests::http::get(addr, "/status").await {
+            return driver;
+        }
+        assert!(Instant::now() < deadline, "chromedriver did not start");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+async fn open_browser(driver: &Driver) -> Client {
+    let chromium = program(&["chromium", "chromium-browser"], "chromium");
+    let caps = json!({
+        "browserName": "chrome",
+        "goog:chromeOptions": {
+            "binary": chromium,
+            "args": ["--headless=new", "--no-sandbox", "--disable-gpu",
+                     "--disable-dev-shm-usage", "--window-size=1400,900",
+                     "--hide-scrollbars"],
+        },
+    });
+    let Value::Object(caps) = caps else {
+        unreachable!("an object literal")
+    };
+    ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+        .capabilities(caps)
+        .connect(&format!("http://127.0.0.1:{}", driver.port))
+        .await
+        .expect("a WebDriver session with headless Chromium")
+}
+
+/// What the page drew, read back from the browser's layout (page pixels).
+#[derive(Debug)]
+struct Drawn {
+    frames: u64,
+    server_time_us: u64,
+    robot_count: usize,
+    /// The SVG's on-screen box: left, top, width, height.
+    svg: [f64; 4],
+    /// Each robot marker: id, centre of its body circle, quality it shows.
+    robots: Vec<(String, [f64; 2], String)>,
+    /// Centre of the ball's dominant (rank-0) mode ellipse.
+    ball_mode: Option<[f64; 2]>,
+}
+
+const READ_BACK: &str = r#"
+const svg = document.getElementById("field");
+const r = svg.getBoundingClientRect();
+const centre = (el) => { const b = el.getBoundingClientRect(); return [b.left + b.width / 2, b.top + b.height / 2]; };
+const robots = [...document.querySelectorAll("g.robot")].map((g) =>
+  [g.dataset.robotId, centre(g.querySelector("circle.body")), g.dataset.quality]);
+const mode = document.querySelector('g.ball-mode[data-rank="0"] ellipse');
+return {
+  frames: svg.dataset.frames || "0",
+  serverTimeUs: svg.dataset.serverTimeUs || "0",
+  robotCount: svg.dataset.robotCount || "0",
+  svg: [r.left, r.top, r.width, r.height],
+  robots,
+  ballMode: mode ? centre(mode) : null,
+};
+"#;
+
+fn point(v: &Value) -> [f64; 2] {
+    [v[0].as_f64().expect("x"), v[1].as_f64().expect("y")]
+}
+
+fn number(v: &Value) -> u64 {
+    v.as_str()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("a number: {v}"))
+}
+
+async fn read_back(browser: &Client) -> Drawn {
+    let v = browser.execute(READ_BACK, vec![]).await.expect("read back");
+    Drawn {
+        frames: number(&v["frames"]),
+        server_time_us: number(&v["serverTimeUs"]),
+        robot_count: number(&v["robotCount"]) as usize,
+        svg: [0, 1, 2, 3].map(|i| v["svg"][i].as_f64().expect("svg box")),
+        robots: v["robots"]
+            .as_array()
+            .expect("robots")
+            .iter()
+            .map(|r| {
+                (
+                    r[0].as_str().expect("id").to_string(),
+                    point(&r[1]),
+                    r[2].as_str().expect("quality").to_string(),
+                )
+            })
+            .collect(),
+        ball_mode: (!v["ballMode"].is_null()).then(|| point(&v["ballMode"])),
+    }
+}
+
+/// Reads back until `ok` holds; at most `secs`.
+async fn wait_for(browser: &Client, what: &str, secs: u64, ok: impl Fn(&Drawn) -> bool) -> Drawn {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    loop {
+        let d = read_back(browser).await;
+        if ok(&d) {
+            return d;
+        }
+        assert!(Instant::now() < deadline, "{what}: not drawn within {secs} s: {d:?}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// The page pixel of field point (x, y): the carpet stretched over the SVG's box,
+/// y up on the field and down on screen.
+fn project(carpet: &proto::Rect, svg: [f64; 4], x: f64, y: f64) -> [f64; 2] {
+    [
+        svg[0] + (x - carpet.x_min) / (carpet.x_max - carpet.x_min) * svg[2],
+        svg[1] + (carpet.y_max - y) / (carpet.y_max - carpet.y_min) * svg[3],
+    ]
+}
+
+fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// Distance from `p` to the segment a–b.
+fn to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 {
+        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    distance(p, [a[0] + t * dx, a[1] + t * dy])
+}
+
+fn robot_xy(w: &proto::World, id: &str) -> Option<[f64; 2]> {
+    let r = w.robots.iter().find(|r| r.robot_id == id)?;
+    let p = r.pose.as_ref()?.pose.as_ref()?;
+    Some([p.x, p.y])
+}
+
+fn mode_xy(w: &proto::World) -> Option<[f64; 2]> {
+    let b = w.ball.as_ref().filter(|b| b.available)?;
+    let p = b.modes.first()?.position.as_ref()?;
+    Some([p.x, p.y])
+}
+
+fn quality_name(w: &proto::World, id: &str) -> &'static str {
+    let q = w
+        .robots
+        .iter()
+        .find(|r| r.robot_id == id)
+        .and_then(|r| r.pose.as_ref())
+        .map_or(0, |p| p.quality);
+    match proto::Quality::try_from(q) {
+        Ok(proto::Quality::Good) => "good",
+        Ok(proto::Quality::Ok) => "ok",
+        Ok(proto::Quality::Poor) => "poor",
+        _ => "unknown",
+    }
+}
+
+/// Page pixels of what GetWorld says, for every robot and the ball's dominant mode.
+struct Expected {
+    robots: Vec<(String, [f64; 2])>,
+    ball_mode: Option<[f64; 2]>,
+}
+
+fn expected(w: &proto::World, carpet: &proto::Rect, svg: [f64; 4]) -> Expected {
+    Expected {
+        robots: w
+            .robots
+            .iter()
+            .filter_map(|r| {
+                let [x, y] = robot_xy(w, &r.robot_id)?;
+                Some((r.robot_id.clone(), project(carpet, svg, x, y)))
+            })
+            .collect(),
+        ball_mode: mode_xy(w).map(|[x, y]| project(carpet, svg, x, y)),
+    }
+}
+
+fn expected_robot(e: &Expected, id: &str) -> [f64; 2] {
+    e.robots
+        .iter()
+        .find(|(r, _)| r == id)
+        .map(|(_, p)| *p)
+        .unwrap_or_else(|| panic!("GetWorld has no robot {id}"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_monitor_draws_the_live_match_as_get_world_reports_it() {
+    let server = TestServer::start_with_http(ServerConfig::default()).await;
+    let mut c = server.client().await;
+    let carpet = c
+        .get_field("default")
+        .await
+        .unwrap()
+        .map
+        .and_then(|m| m.carpet)
+        .expect("the default field's carpet");
+    let sim = tokio::spawn(run(&SimOptions {
+        robots: Some(ROBOTS),
+        duration_s: Some(60.0),
+        realtime: true,
+        ..SimOptions::new(server.url(), Scenario::Free)
+    }));
+
+    let driver = start_driver().await;
+    let browser = open_browser(&driver).await;
+    browser
+        .goto(&format!("{}/?field=default", server.http_url()))
+        .await
+        .expect("open the monitor");
+    wait_for(&browser, "10 robots", 30, |d| {
+        d.robot_count == ROBOTS && d.robots.len() == ROBOTS
+    })
+    .await;
+
+    // Live updates: the drawn-world counter advances; the rate is measured, printed.
+    let d0 = read_back(&browser).await;
+    let t0 = Instant::now();
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    let d1 = read_back(&browser).await;
+    let hz = (d1.frames - d0.frames) as f64 / t0.elapsed().as_secs_f64();
+    println!(
+        "monitor: {} worlds drawn in {:.1} s = {hz:.1} Hz with {} robots (feed at {} Hz)",
+        d1.frames - d0.frames,
+        t0.elapsed().as_secs_f64(),
+        d1.robot_count,
+        ServerConfig::default().http.feed_rate_hz
+    );
+    assert!(d1.frames >= d0.frames + 4, "no live updates: {d0:?} then {d1:?}");
+    assert!(d1.server_time_us > d0.server_time_us);
+
+    // While the match runs: the drawn world is newer than one GetWorld and older than
+    // the next, so each marker lies on the way between their projections, within 3 px
+    // plus what the robot moved between the two (about one feed period).
+    for round in 0..3 {
+        let w1 = c.get_world("default", 0).await.unwrap();
+        let d = wait_for(&browser, "a world newer than GetWorld", 5, |d| {
+            d.server_time_us > w1.server_time_us
+        })
+        .await;
+        let w2 = c.get_world("default", 0).await.unwrap();
+        assert!(d.server_time_us <= w2.server_time_us);
+        assert_eq!(d.robots.len(), w2.robots.len());
+        let (e1, e2) = (expected(&w1, &carpet, d.svg), expected(&w2, &carpet, d.svg));
+        let mut worst = 0.0f64;
+        for (id, at, _) in &d.robots {
+            let (a, b) = (expected_robot(&e1, id), expected_robot(&e2, id));
+            let off = to_segment(*at, a, b);
+            let tol = 3.0 + distance(a, b);
+            assert!(off <= tol, "round {round}: robot {id} drawn at {at:?}, GetWorld between {a:?} and {b:?} (off {off:.1} px > {tol:.1})");
+            worst = worst.max(off);
+        }
+        println!(
+            "live round {round}: {} robots within {worst:.2} px of GetWorld ({:.0} ms between the two GetWorlds)",
+            d.robots.len(),
+            (w2.server_time_us - w1.server_time_us) as f64 / 1e3
+        );
+    }
+
+    let shot = screenshot(&browser).await;
+    println!("screenshot: {}", shot.display());
+
+    // Stopped: nothing changes any more, so the drawn world is GetWorld's, to the pixel.
+    sim.abort();
+    let _ = sim.await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let w = c.get_world("default", 0).await.unwrap();
+    assert_eq!(w.robots.len(), ROBOTS, "the aborted match left its robots");
+    let d = wait_for(&browser, "the still world", 5, |d| {
+        d.server_time_us > w.server_time_us
+    })
+    .await;
+    let e = expected(&w, &carpet, d.svg);
+    assert_eq!(d.robot_count, w.robots.len());
+    let mut drawn_ids: Vec<&str> = d.robots.iter().map(|(id, _, _)| id.as_str()).collect();
+    drawn_ids.sort_unstable();
+    let world_ids: Vec<&str> = w.robots.iter().map(|r| r.robot_id.as_str()).collect();
+    assert_eq!(drawn_ids, world_ids);
+    for (id, at, quality) in &d.robots {
+        let want = expected_robot(&e, id);
+        assert!(distance(*at, want) <= 1.0, "robot {id} drawn at {at:?}, GetWorld at {want:?}");
+        assert_eq!(quality, quality_name(&w, id), "robot {id}'s quality colour");
+    }
+    match (d.ball_mode, e.ball_mode) {
+        (Some(at), Some(want)) => assert!(
+            distance(at, want) <= 1.0,
+            "ball mode drawn at {at:?}, GetWorld's at {want:?}"
+        ),
+        other => panic!("ball mode drawn / in GetWorld: {other:?}"),
+    }
+    println!("still world: {} robots and the ball's dominant mode within 1 px", d.robots.len());
+
+    browser.close().await.expect("close the browser");
+}
+
+/// Saves `docs/monitor.png` of the running match and checks it is a PNG with the
+/// field in it.
+async fn screenshot(browser: &Client) -> PathBuf {
+    let png = browser.screenshot().await.expect("screenshot");
+    let img = image::load_from_memory(&png).expect("a PNG").to_rgb8();
+    assert!(img.width() >= 900 && img.height() >= 500, "{}x{}", img.width(), img.height());
+    // The carpet's green (#1f7a33) is on it.
+    assert!(img.pixels().filter(|p| p.0 == [0x1f, 0x7a, 0x33]).count() > 10_000);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/monitor.png");
+    std::fs::write(&path, &png).expect("write docs/monitor.png");
+    path
+}
