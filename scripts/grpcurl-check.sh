@@ -8,7 +8,7 @@ cargo build --release -p locus-server
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 addr="127.0.0.1:${port}"
 log=$(mktemp)
-./target/release/locus-server --listen "$addr" >"$log" 2>&1 &
+./target/release/locus-server --listen "$addr" --http none >"$log" 2>&1 &
 pid=$!
 trap 'kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true' EXIT
 

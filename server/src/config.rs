@@ -169,7 +169,9 @@ impl ServerConfig {
             return Err("limits.shutdown_grace_s must be in [0, 3600]".into());
         }
         let h = &self.http;
-        if !(h.feed_rate_hz.is_finite() && h.feed_rate_hz > 0.0 && h.feed_rate_hz <= l.max_watch_rate_hz)
+        if !(h.feed_rate_hz.is_finite()
+            && h.feed_rate_hz > 0.0
+            && h.feed_rate_hz <= l.max_watch_rate_hz)
         {
             return Err("http.feed_rate_hz must be in (0, limits.max_watch_rate_hz]".into());
         }

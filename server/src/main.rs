@@ -86,7 +86,9 @@ async fn main() -> anyhow::Result<()> {
     if args.http == "none" {
         return locus_server::run(listener, config, locus_server::shutdown_signal()).await;
     }
-    let http = bind("--http", &args.http).await?;
+    let http = bind("--http", &args.http)
+        .await
+        .context("the HTTP side: give another --http HOST:PORT, or --http none")?;
     tracing::info!(addr = %http.local_addr()?, "HTTP monitor and metrics listening");
     locus_server::run_with_http(listener, http, config, locus_server::shutdown_signal()).await
 }

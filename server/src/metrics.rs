@@ -30,8 +30,8 @@ pub(crate) const ROBOTS: &str = "locus_robots";
 
 /// Histogram buckets, s: 10 µs to 1 s.
 const BUCKETS_S: &[f64] = &[
-    1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25,
-    0.5, 1.0,
+    1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5,
+    1.0,
 ];
 
 /// The process-wide Prometheus recorder, installed on first use.
@@ -52,7 +52,10 @@ pub(crate) fn handle() -> &'static PrometheusHandle {
 }
 
 fn describe() {
-    metrics::describe_counter!(FRAMES, "Frames applied or refused, by field and status code");
+    metrics::describe_counter!(
+        FRAMES,
+        "Frames applied or refused, by field and status code"
+    );
     metrics::describe_histogram!(
         FRAME_LATENCY,
         metrics::Unit::Seconds,
@@ -64,7 +67,10 @@ fn describe() {
         "Time of one filter update, by filter (ball, mcl, border)"
     );
     metrics::describe_gauge!(OPEN_STREAMS, "Open StreamFrames streams");
-    metrics::describe_gauge!(WATCHERS, "Open world watchers (grpc: WatchWorld, http: monitor)");
+    metrics::describe_gauge!(
+        WATCHERS,
+        "Open world watchers (grpc: WatchWorld, http: monitor)"
+    );
     metrics::describe_counter!(REJECTED, "Requests refused, by reason");
 }
 

@@ -57,7 +57,10 @@ impl TestServer {
 
     /// `http://` and the HTTP side's address; panics for a server without one.
     pub fn http_url(&self) -> String {
-        format!("http://{}", self.http_addr.expect("started with start_with_http"))
+        format!(
+            "http://{}",
+            self.http_addr.expect("started with start_with_http")
+        )
     }
 
     /// Signals shutdown without waiting for it (see `stop`).
@@ -222,13 +225,24 @@ pub mod http {
     /// Status code and body of `GET path` on `addr`.
     pub async fn get(addr: SocketAddr, path: &str) -> std::io::Result<(u16, String)> {
         let mut stream = tokio::net::TcpStream::connect(addr).await?;
-        let request =
-            format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+        let request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
         stream.write_all(request.as_bytes()).await?;
+        // Read until the body is complete: some servers (chromedriver) keep the
+        // connection open despite `Connection: close`.
         let mut raw = Vec::new();
-        stream.read_to_end(&mut raw).await?;
+        let mut buf = [0u8; 8192];
+        loop {
+            let n = stream.read(&mut buf).await?;
+            raw.extend_from_slice(&buf[..n]);
+            if n == 0 || complete(&raw) {
+                break;
+            }
+        }
         let bad = || std::io::Error::new(std::io::ErrorKind::InvalidData, "not an HTTP answer");
-        let split = raw.windows(4).position(|w| w == b"\r\n\r\n").ok_or_else(bad)?;
+        let split = raw
+            .windows(4)
+            .position(|w| w == b"\r\n\r\n")
+            .ok_or_else(bad)?;
         let head = String::from_utf8_lossy(&raw[..split]).into_owned();
         let body = &raw[split + 4..];
         let code = head
@@ -239,8 +253,29 @@ pub mod http {
         let chunked = head
             .lines()
             .any(|l| l.eq_ignore_ascii_case("transfer-encoding: chunked"));
-        let body = if chunked { dechunk(body) } else { body.to_vec() };
+        let body = if chunked {
+            dechunk(body)
+        } else {
+            body.to_vec()
+        };
         Ok((code, String::from_utf8_lossy(&body).into_owned()))
+    }
+
+    /// Whether `raw` holds a whole answer: its Content-Length reached, or the last chunk.
+    fn complete(raw: &[u8]) -> bool {
+        let Some(split) = raw.windows(4).position(|w| w == b"\r\n\r\n") else {
+            return false;
+        };
+        let head = String::from_utf8_lossy(&raw[..split]).to_ascii_lowercase();
+        let body = &raw[split + 4..];
+        if let Some(len) = head
+            .lines()
+            .find_map(|l| l.strip_prefix("content-length:"))
+            .and_then(|v| v.trim().parse::<usize>().ok())
+        {
+            return body.len() >= len;
+        }
+        head.contains("transfer-encoding: chunked") && body.ends_with(b"0\r\n\r\n")
     }
 
     /// The body of a chunked transfer encoding.

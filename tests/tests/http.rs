@@ -32,7 +32,9 @@ fn parse_prometheus(text: &str) -> Vec<Sample> {
             continue;
         }
         let (series, value) = line.rsplit_once(' ').expect("sample line has a value");
-        let value: f64 = value.parse().unwrap_or_else(|_| panic!("value in {line:?}"));
+        let value: f64 = value
+            .parse()
+            .unwrap_or_else(|_| panic!("value in {line:?}"));
         let (name, labels) = match series.split_once('{') {
             None => (series.to_string(), BTreeMap::new()),
             Some((name, rest)) => {
@@ -90,7 +92,10 @@ async fn scrape_until(addr: SocketAddr, what: &str, ok: impl Fn(&[Sample]) -> bo
         if ok(&samples) {
             return samples;
         }
-        assert!(Instant::now() < deadline, "{what}: not reached: {samples:?}");
+        assert!(
+            Instant::now() < deadline,
+            "{what}: not reached: {samples:?}"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
@@ -131,11 +136,7 @@ fn robot(field: &str, id: &str) -> RobotSpec {
 
 /// Opens `GET path` and reads the answer until `needle` appears (or 5 s pass);
 /// returns the open connection and what was read.
-async fn read_until(
-    addr: SocketAddr,
-    path: &str,
-    needle: &str,
-) -> (tokio::net::TcpStream, String) {
+async fn read_until(addr: SocketAddr, path: &str, needle: &str) -> (tokio::net::TcpStream, String) {
     let mut stream = tokio::net::TcpStream::connect(addr).await.expect("connect");
     let request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\n\r\n");
     stream.write_all(request.as_bytes()).await.expect("write");
@@ -193,7 +194,8 @@ async fn metrics_count_what_was_sent() {
     // A WatchWorld and a monitor feed, open while scraping.
     let mut watch = c.watch_world(field, 10.0, 0).await.unwrap();
     watch.message().await.unwrap().expect("a first world");
-    let (feed, first) = read_until(http, &format!("/api/fields/{field}/feed"), "event: world").await;
+    let (feed, first) =
+        read_until(http, &format!("/api/fields/{field}/feed"), "event: world").await;
     assert!(first.starts_with("HTTP/1.1 200"), "{first}");
     assert!(first.contains("text/event-stream"), "{first}");
     // An HTTP request for a field that does not exist: 404, counted as a rejection.
@@ -202,7 +204,8 @@ async fn metrics_count_what_was_sent() {
     assert!(body.contains("nope"), "{body}");
 
     let m = scrape(http).await;
-    let frames = |f: &str, code: &str| value(&m, "locus_frames_total", &[("code", code), ("field", f)]);
+    let frames =
+        |f: &str, code: &str| value(&m, "locus_frames_total", &[("code", code), ("field", f)]);
     assert_eq!(frames(field, "ok"), Some(8.0));
     assert_eq!(frames(field, "invalid_argument"), Some(2.0));
     assert_eq!(frames(field, "not_found"), Some(1.0));
@@ -218,9 +221,7 @@ async fn metrics_count_what_was_sent() {
     assert_eq!(latency("_bucket", &[("le", "+Inf")]), Some(11.0));
     assert!(latency("_sum", &[]).unwrap() > 0.0);
     // Filters ran for the 8 applied frames.
-    let filter = |name: &str| {
-        value(&m, "locus_filter_update_seconds_count", &[("filter", name)])
-    };
+    let filter = |name: &str| value(&m, "locus_filter_update_seconds_count", &[("filter", name)]);
     assert_eq!(filter("mcl"), Some(8.0));
     assert_eq!(filter("ball"), Some(8.0));
     assert_eq!(filter("border"), None);
@@ -236,7 +237,10 @@ async fn metrics_count_what_was_sent() {
     // Current state: fields and robots of this server, the open streams and watchers.
     assert_eq!(value(&m, "locus_fields", &[]), Some(2.0));
     assert_eq!(value(&m, "locus_robots", &[("field", field)]), Some(2.0));
-    assert_eq!(value(&m, "locus_robots", &[("field", "default")]), Some(0.0));
+    assert_eq!(
+        value(&m, "locus_robots", &[("field", "default")]),
+        Some(0.0)
+    );
     assert_eq!(value(&m, "locus_open_streams", &[]), Some(1.0));
     assert_eq!(value(&m, "locus_watchers", &[("kind", "grpc")]), Some(1.0));
     assert_eq!(value(&m, "locus_watchers", &[("kind", "http")]), Some(1.0));
@@ -274,19 +278,30 @@ async fn probes_say_alive_and_ready_and_not_ready_while_draining() {
     // Not ready as soon as shutdown begins, alive and serving gRPC while it drains.
     let deadline = Instant::now() + Duration::from_secs(1);
     loop {
-        let (code, body) = get(http, "/readyz").await.expect("HTTP serves while draining");
+        let (code, body) = get(http, "/readyz")
+            .await
+            .expect("HTTP serves while draining");
         if code == 503 {
             assert_eq!(body, "not ready\n");
             break;
         }
         assert_eq!(code, 200, "{body}");
-        assert!(Instant::now() < deadline, "/readyz still 200 after 1 s of shutdown");
+        assert!(
+            Instant::now() < deadline,
+            "/readyz still 200 after 1 s of shutdown"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     assert_eq!(get(http, "/healthz").await.unwrap(), (200, "ok\n".into()));
-    let world = c.get_world("default", 0).await.expect("gRPC serves while draining");
+    let world = c
+        .get_world("default", 0)
+        .await
+        .expect("gRPC serves while draining");
     assert_eq!(world.field_id, "default");
 
     server.stop().await.unwrap();
-    assert!(get(http, "/healthz").await.is_err(), "HTTP side still answers after stop");
+    assert!(
+        get(http, "/healthz").await.is_err(),
+        "HTTP side still answers after stop"
+    );
 }

@@ -167,7 +167,10 @@ async fn wait_for(browser: &Client, what: &str, secs: u64, ok: impl Fn(&Drawn) -
         if ok(&d) {
             return d;
         }
-        assert!(Instant::now() < deadline, "{what}: not drawn within {secs} s: {d:?}");
+        assert!(
+            Instant::now() < deadline,
+            "{what}: not drawn within {secs} s: {d:?}"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
@@ -263,12 +266,13 @@ async fn the_monitor_draws_the_live_match_as_get_world_reports_it() {
         .map
         .and_then(|m| m.carpet)
         .expect("the default field's carpet");
-    let sim = tokio::spawn(run(&SimOptions {
+    let options = SimOptions {
         robots: Some(ROBOTS),
         duration_s: Some(60.0),
         realtime: true,
         ..SimOptions::new(server.url(), Scenario::Free)
-    }));
+    };
+    let sim = tokio::spawn(async move { run(&options).await });
 
     let driver = start_driver().await;
     let browser = open_browser(&driver).await;
@@ -294,7 +298,10 @@ async fn the_monitor_draws_the_live_match_as_get_world_reports_it() {
         d1.robot_count,
         ServerConfig::default().http.feed_rate_hz
     );
-    assert!(d1.frames >= d0.frames + 4, "no live updates: {d0:?} then {d1:?}");
+    assert!(
+        d1.frames >= d0.frames + 4,
+        "no live updates: {d0:?} then {d1:?}"
+    );
     assert!(d1.server_time_us > d0.server_time_us);
 
     // While the match runs: the drawn world is newer than one GetWorld and older than
@@ -315,7 +322,10 @@ async fn the_monitor_draws_the_live_match_as_get_world_reports_it() {
             let (a, b) = (expected_robot(&e1, id), expected_robot(&e2, id));
             let off = to_segment(*at, a, b);
             let tol = 3.0 + distance(a, b);
-            assert!(off <= tol, "round {round}: robot {id} drawn at {at:?}, GetWorld between {a:?} and {b:?} (off {off:.1} px > {tol:.1})");
+            assert!(
+                off <= tol,
+                "round {round}: robot {id} drawn at {at:?}, GetWorld between {a:?} and {b:?} (off {off:.1} px > {tol:.1})"
+            );
             worst = worst.max(off);
         }
         println!(
@@ -346,7 +356,10 @@ async fn the_monitor_draws_the_live_match_as_get_world_reports_it() {
     assert_eq!(drawn_ids, world_ids);
     for (id, at, quality) in &d.robots {
         let want = expected_robot(&e, id);
-        assert!(distance(*at, want) <= 1.0, "robot {id} drawn at {at:?}, GetWorld at {want:?}");
+        assert!(
+            distance(*at, want) <= 1.0,
+            "robot {id} drawn at {at:?}, GetWorld at {want:?}"
+        );
         assert_eq!(quality, quality_name(&w, id), "robot {id}'s quality colour");
     }
     match (d.ball_mode, e.ball_mode) {
@@ -356,7 +369,10 @@ async fn the_monitor_draws_the_live_match_as_get_world_reports_it() {
         ),
         other => panic!("ball mode drawn / in GetWorld: {other:?}"),
     }
-    println!("still world: {} robots and the ball's dominant mode within 1 px", d.robots.len());
+    println!(
+        "still world: {} robots and the ball's dominant mode within 1 px",
+        d.robots.len()
+    );
 
     browser.close().await.expect("close the browser");
 }
@@ -366,7 +382,12 @@ async fn the_monitor_draws_the_live_match_as_get_world_reports_it() {
 async fn screenshot(browser: &Client) -> PathBuf {
     let png = browser.screenshot().await.expect("screenshot");
     let img = image::load_from_memory(&png).expect("a PNG").to_rgb8();
-    assert!(img.width() >= 900 && img.height() >= 500, "{}x{}", img.width(), img.height());
+    assert!(
+        img.width() >= 900 && img.height() >= 500,
+        "{}x{}",
+        img.width(),
+        img.height()
+    );
     // The carpet's green (#1f7a33) is on it.
     assert!(img.pixels().filter(|p| p.0 == [0x1f, 0x7a, 0x33]).count() > 10_000);
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/monitor.png");

@@ -96,7 +96,8 @@ function drawMap(map) {
     out.push(`<g class="beacon" data-landmark-id="${esc(b.id)}">` +
       `<circle cx="${f(px(p.x))}" cy="${f(py(p.y))}" r="${f(r * 1.6)}" fill="${COLORS[b.bottom_color] || "#888"}" stroke="#000"/>` +
       `<circle cx="${f(px(p.x))}" cy="${f(py(p.y))}" r="${f(r * 0.9)}" fill="${COLORS[b.top_color] || "#888"}"/>` +
-      `<text x="${f(px(p.x) + r * 1.8)}" y="${f(py(p.y) - r * 1.8)}">${esc(b.id)}</text></g>`);
+      // The label inside the carpet, so beacons on its edge keep theirs.
+      `<text x="${f(px(p.x) + r * 1.8)}" y="${f(py(p.y) < 20 ? py(p.y) + r * 1.8 + 10 : py(p.y) - r * 1.8)}">${esc(b.id)}</text></g>`);
   }
   mapLayer.innerHTML = out.join("");
 }

@@ -41,9 +41,8 @@ pub(crate) async fn feed(
     Path(field_id): Path<String>,
 ) -> Result<Sse<impl Stream<Item = Result<Event, axum::Error>>>, HttpError> {
     let handle = state.registry.get(&field_id)?;
-    let mut ticks = tokio::time::interval(Duration::from_secs_f64(
-        1.0 / state.settings.feed_rate_hz,
-    ));
+    let mut ticks =
+        tokio::time::interval(Duration::from_secs_f64(1.0 / state.settings.feed_rate_hz));
     ticks.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let start = Feed {
         handle,

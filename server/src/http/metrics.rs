@@ -25,7 +25,10 @@ pub(crate) async fn metrics(State(state): State<HttpState>) -> impl IntoResponse
         let _ = writeln!(text, "{ROBOTS}{{field=\"{}\"}} {}", f.id, f.robot_count());
     }
     (
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")],
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
         text,
     )
 }

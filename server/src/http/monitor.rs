@@ -26,7 +26,10 @@ pub(crate) async fn script() -> impl IntoResponse {
 }
 
 pub(crate) async fn style() -> impl IntoResponse {
-    ([(header::CONTENT_TYPE, "text/css; charset=utf-8")], MONITOR_CSS)
+    (
+        [(header::CONTENT_TYPE, "text/css; charset=utf-8")],
+        MONITOR_CSS,
+    )
 }
 
 /// Every field with its map, as ListFields answers.

@@ -6,13 +6,13 @@ pub mod status;
 
 use crate::error::LocusError;
 use crate::localizer::RobotSetup;
+use crate::metrics::{self, OpenGauge};
+use crate::session::WorldSnapshot;
 use crate::session::registry::{FieldHandle, MapSource, Registry};
 use convert::*;
 use locus_proto::convert::map_to_proto;
 use locus_proto::v1 as pb;
 use locus_proto::v1::localization_server::Localization;
-use crate::metrics::{self, OpenGauge};
-use crate::session::WorldSnapshot;
 use status::{code_name, missing, to_status};
 use std::pin::Pin;
 use std::sync::Arc;
@@ -82,7 +82,10 @@ pub(crate) fn fields_message(registry: &Registry) -> pb::ListFieldsResponse {
 
 /// The World of a field with up to `particles` particles per filter: what GetWorld
 /// answers, WatchWorld streams and the HTTP monitor's feed sends.
-pub(crate) fn world_message(handle: &FieldHandle, particles: usize) -> Result<pb::World, LocusError> {
+pub(crate) fn world_message(
+    handle: &FieldHandle,
+    particles: usize,
+) -> Result<pb::World, LocusError> {
     let snapshot: WorldSnapshot = handle.with_session(|s| Ok(s.world(particles)))?;
     Ok(world(&handle.id, &snapshot, now_us()))
 }
@@ -358,10 +361,10 @@ impl Localization for LocalizationService {
                     None => lookup_field(&registry, &frame.field_id)
                         .map_err(|s| refused_frame("", s))
                         .and_then(|handle| {
-                        let estimate = apply_frame(&handle, &frame)?;
-                        bound = Some((handle, frame.robot_id.clone()));
-                        Ok(estimate)
-                    }),
+                            let estimate = apply_frame(&handle, &frame)?;
+                            bound = Some((handle, frame.robot_id.clone()));
+                            Ok(estimate)
+                        }),
                     Some((handle, robot_id)) => {
                         let refused = |s| refused_frame(&handle.id, s);
                         if frame.field_id != handle.id {

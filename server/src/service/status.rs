@@ -23,7 +23,6 @@ pub fn missing(field: &str) -> LocusError {
     LocusError::invalid(field, "is required")
 }
 
-
 /// The gRPC code name of a result, as the `code` label of `locus_frames_total` spells it.
 pub fn code_name<T>(result: &Result<T, Status>) -> &'static str {
     use tonic::Code::*;
