@@ -108,7 +108,11 @@ async fn serve(
         .await;
     if !drain.is_zero() {
         info!(?drain, "not ready; draining before streams end");
-        tokio::time::sleep(drain).await;
+        // Still serving (the server future keeps accepting) while load balancers notice.
+        tokio::select! {
+            result = &mut serve => return result.map_err(Into::into),
+            () = tokio::time::sleep(drain) => {}
+        }
     }
     stop.cancel();
     let http_done = async {

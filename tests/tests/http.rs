@@ -298,6 +298,16 @@ async fn probes_say_alive_and_ready_and_not_ready_while_draining() {
         .await
         .expect("gRPC serves while draining");
     assert_eq!(world.field_id, "default");
+    // A new connection is still accepted while draining.
+    let mut fresh = server.client().await;
+    assert_eq!(
+        fresh
+            .list_fields()
+            .await
+            .expect("a new gRPC connection while draining")
+            .len(),
+        1
+    );
 
     server.stop().await.unwrap();
     assert!(

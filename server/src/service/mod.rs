@@ -366,25 +366,23 @@ impl Localization for LocalizationService {
                             Ok(estimate)
                         }),
                     Some((handle, robot_id)) => {
-                        let refused = |s| refused_frame(&handle.id, s);
+                        let refused = |e| Err(refused_frame(&handle.id, to_status(e)));
                         if frame.field_id != handle.id {
-                            Err(to_status(LocusError::invalid(
+                            refused(LocusError::invalid(
                                 "field_id",
                                 format!(
                                     "'{}' differs from this stream's field '{}'",
                                     frame.field_id, handle.id
                                 ),
-                            )))
-                            .map_err(refused)
+                            ))
                         } else if &frame.robot_id != robot_id {
-                            Err(to_status(LocusError::invalid(
+                            refused(LocusError::invalid(
                                 "robot_id",
                                 format!(
                                     "'{}' differs from this stream's robot '{robot_id}'",
                                     frame.robot_id
                                 ),
-                            )))
-                            .map_err(refused)
+                            ))
                         } else {
                             apply_frame(handle, &frame)
                         }
