@@ -374,7 +374,108 @@ async fn the_monitor_draws_the_live_match_as_get_world_reports_it() {
         d.robots.len()
     );
 
+    // The map: one marker per beacon and goal of GetField's map.
+    let map = c.get_field("default").await.unwrap().map.expect("map");
+    let counts = browser
+        .execute(
+            "return [document.querySelectorAll('g.beacon').length, \
+                     document.querySelectorAll('polygon.goal').length];",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(counts, json!([map.landmarks.len(), map.goals.len()]));
+
+    // Border lines of a robot's last frame, drawn in its pose.
+    border_lines_in_the_robots_pose(&browser, &mut c, &carpet).await;
     browser.close().await.expect("close the browser");
+}
+
+/// A robot whose last frame saw two border lines: the page draws both, their ends
+/// turned by the robot's estimated pose from GetWorld.
+async fn border_lines_in_the_robots_pose(
+    browser: &Client,
+    c: &mut locus_client::LocusClient,
+    carpet: &proto::Rect,
+) {
+    let spec = locus_client::RobotSpec {
+        field_id: "default".into(),
+        robot_id: "liner".into(),
+        team: "red".into(),
+        localizer: proto::LocalizerKind::Mcl,
+        initial_pose: Some(proto::PoseWithSigma {
+            pose: Some(proto::Pose2 {
+                x: -1.0,
+                y: 0.5,
+                theta: 0.6,
+            }),
+            sigma_xy: 0.05,
+            sigma_theta: 0.05,
+        }),
+        ignore_modeled_ball: false,
+    };
+    c.register_robot(&spec).await.unwrap();
+    let seen = [([0.5, -0.4], [0.9, 0.3]), ([0.3, 0.2], [1.2, 0.6])];
+    let v2 = |p: [f64; 2]| Some(proto::Vec2 { x: p[0], y: p[1] });
+    c.push_frame(proto::Frame {
+        field_id: "default".into(),
+        robot_id: "liner".into(),
+        sequence: 1,
+        capture_time_us: 1,
+        odometry: Some(proto::Odometry::default()),
+        border_lines: seen
+            .iter()
+            .map(|(a, b)| proto::LineSegment {
+                start: v2(*a),
+                end: v2(*b),
+            })
+            .collect(),
+        ..Default::default()
+    })
+    .await
+    .unwrap();
+    let w = c.get_world("default", 0).await.unwrap();
+    let pose = w
+        .robots
+        .iter()
+        .find(|r| r.robot_id == "liner")
+        .and_then(|r| r.pose.as_ref()?.pose)
+        .expect("liner's pose");
+    let d = wait_for(browser, "the robot with border lines", 5, |d| {
+        d.server_time_us > w.server_time_us
+    })
+    .await;
+    let lines = browser
+        .execute(
+            r#"const svg = document.getElementById("field");
+               const r = svg.getBoundingClientRect(), k = r.width / svg.viewBox.baseVal.width;
+               return [...document.querySelectorAll('line.border-line[data-robot-id="liner"]')]
+                 .map((l) => [r.left + k * l.x1.baseVal.value, r.top + k * l.y1.baseVal.value,
+                              r.left + k * l.x2.baseVal.value, r.top + k * l.y2.baseVal.value]);"#,
+            vec![],
+        )
+        .await
+        .unwrap();
+    let lines = lines.as_array().expect("lines");
+    assert_eq!(lines.len(), seen.len(), "{lines:?}");
+    let (cos, sin) = (pose.theta.cos(), pose.theta.sin());
+    let field = |p: [f64; 2]| {
+        let x = pose.x + cos * p[0] - sin * p[1];
+        let y = pose.y + sin * p[0] + cos * p[1];
+        project(carpet, d.svg, x, y)
+    };
+    for (drawn, (a, b)) in lines.iter().zip(seen) {
+        let got = [0, 1, 2, 3].map(|i| drawn[i].as_f64().expect("coordinate"));
+        let (wa, wb) = (field(a), field(b));
+        assert!(
+            distance([got[0], got[1]], wa) <= 1.0 && distance([got[2], got[3]], wb) <= 1.0,
+            "border line drawn {got:?}, expected {wa:?} – {wb:?}"
+        );
+    }
+    println!(
+        "border lines: {} drawn in the robot's pose within 1 px",
+        lines.len()
+    );
 }
 
 /// Saves `docs/monitor.png` of the running match and checks it is a PNG with the
