@@ -100,6 +100,23 @@ impl Drop for TestServer {
     }
 }
 
+/// A frame of `robot` on `field` with only odometry (1 cm forward) and capture times
+/// 33.3 ms apart, for tests that count or order frames.
+pub fn step_frame(field: &str, robot: &str, sequence: u64) -> locus_client::proto::Frame {
+    locus_client::proto::Frame {
+        field_id: field.into(),
+        robot_id: robot.into(),
+        sequence,
+        capture_time_us: sequence * 33_333,
+        odometry: Some(locus_client::proto::Odometry {
+            dx: 0.01,
+            dy: 0.0,
+            dtheta: 0.0,
+        }),
+        ..Default::default()
+    }
+}
+
 /// A simulated robot standing still in front of landmarks, for the paper's
 /// experiments: the simulator's percept model (`sim::world::percepts`) seeing only
 /// the listed landmarks and the ball.

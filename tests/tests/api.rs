@@ -6,23 +6,9 @@ use locus_client::proto::{self, create_field_request::Source};
 use locus_client::{LocusClient, RobotSpec};
 use locus_server::config::ServerConfig;
 use locus_tests::TestServer;
+use locus_tests::step_frame as frame;
 use std::time::Duration;
 use tonic::Code;
-
-fn frame(field: &str, robot: &str, sequence: u64) -> proto::Frame {
-    proto::Frame {
-        field_id: field.into(),
-        robot_id: robot.into(),
-        sequence,
-        capture_time_us: sequence * 33_333,
-        odometry: Some(proto::Odometry {
-            dx: 0.01,
-            dy: 0.0,
-            dtheta: 0.0,
-        }),
-        ..Default::default()
-    }
-}
 
 fn start_pose(x: f64, y: f64, theta: f64) -> Option<proto::PoseWithSigma> {
     Some(proto::PoseWithSigma {

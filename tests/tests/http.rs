@@ -10,6 +10,7 @@ use locus_client::proto;
 use locus_server::config::ServerConfig;
 use locus_tests::TestServer;
 use locus_tests::http::get;
+use locus_tests::step_frame as frame;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
@@ -97,21 +98,6 @@ async fn scrape_until(addr: SocketAddr, what: &str, ok: impl Fn(&[Sample]) -> bo
             "{what}: not reached: {samples:?}"
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
-fn frame(field: &str, robot: &str, sequence: u64) -> proto::Frame {
-    proto::Frame {
-        field_id: field.into(),
-        robot_id: robot.into(),
-        sequence,
-        capture_time_us: sequence * 33_333,
-        odometry: Some(proto::Odometry {
-            dx: 0.01,
-            dy: 0.0,
-            dtheta: 0.0,
-        }),
-        ..Default::default()
     }
 }
 
