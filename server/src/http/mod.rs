@@ -107,3 +107,89 @@ impl IntoResponse for HttpError {
         (code, format!("{}\n", self.0)).into_response()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ServerConfig;
+    use axum::body::Body;
+    use tower::ServiceExt;
+
+    fn state(auth: Option<HttpAuth>) -> HttpState {
+        let config = Arc::new(ServerConfig::default());
+        HttpState {
+            registry: Arc::new(Registry::with_config_fields(config).unwrap()),
+            settings: HttpSettings::default(),
+            readiness: Arc::new(Readiness::default()),
+            stop: CancellationToken::new(),
+            auth,
+        }
+    }
+
+    async fn status(router: &Router, path: &str, token: Option<&str>) -> StatusCode {
+        let mut request = Request::get(path);
+        if let Some(t) = token {
+            request = request.header("authorization", format!("Bearer {t}"));
+        }
+        let request = request.body(Body::empty()).unwrap();
+        router.clone().oneshot(request).await.unwrap().status()
+    }
+
+    #[tokio::test]
+    async fn the_auth_hook_guards_everything_but_the_probes() {
+        let observer_only: HttpAuth = Arc::new(|parts: &Parts| {
+            match parts.headers.get("authorization").map(|v| v.to_str()) {
+                Some(Ok("Bearer observer")) => Ok(()),
+                Some(_) => Err(StatusCode::FORBIDDEN),
+                None => Err(StatusCode::UNAUTHORIZED),
+            }
+        });
+        let router = router(state(Some(observer_only)));
+        for path in [
+            "/",
+            "/monitor.js",
+            "/api/fields",
+            "/api/fields/default/world",
+            "/metrics",
+        ] {
+            assert_eq!(
+                status(&router, path, None).await,
+                StatusCode::UNAUTHORIZED,
+                "{path}"
+            );
+            assert_eq!(
+                status(&router, path, Some("x")).await,
+                StatusCode::FORBIDDEN,
+                "{path}"
+            );
+            assert_eq!(
+                status(&router, path, Some("observer")).await,
+                StatusCode::OK,
+                "{path}"
+            );
+        }
+        assert_eq!(status(&router, "/healthz", None).await, StatusCode::OK);
+        // Not ready until the server says so; the probe needs no token either way.
+        assert_eq!(
+            status(&router, "/readyz", None).await,
+            StatusCode::SERVICE_UNAVAILABLE
+        );
+        let nope = "/api/fields/nope/world";
+        assert_eq!(
+            status(&router, nope, Some("observer")).await,
+            StatusCode::NOT_FOUND
+        );
+        let bad = "/api/fields/bad%20id/feed";
+        assert_eq!(
+            status(&router, bad, Some("observer")).await,
+            StatusCode::BAD_REQUEST
+        );
+    }
+
+    #[tokio::test]
+    async fn without_a_hook_every_route_answers() {
+        let router = router(state(None));
+        assert_eq!(status(&router, "/", None).await, StatusCode::OK);
+        assert_eq!(status(&router, "/api/fields", None).await, StatusCode::OK);
+    }
+}

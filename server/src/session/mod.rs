@@ -313,6 +313,32 @@ mod tests {
     }
 
     #[test]
+    fn the_world_keeps_the_border_lines_of_each_robots_last_frame() {
+        let mut s = session();
+        s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, start()))
+            .unwrap();
+        let line = crate::frame::LineSegment {
+            start: Vec2::new(0.5, -0.2),
+            end: Vec2::new(0.8, 0.4),
+        };
+        let mut frame = FrameInput {
+            sequence: 1,
+            border_lines: vec![line],
+            ..Default::default()
+        };
+        s.apply_frame("a", &frame, 0).unwrap();
+        assert_eq!(s.world(0).robots[0].last_border_lines, [line]);
+        // A refused frame leaves them; an accepted one without lines clears them.
+        frame.border_lines[0].end.x = f64::NAN;
+        assert!(s.apply_frame("a", &frame, 0).is_err());
+        assert_eq!(s.world(0).robots[0].last_border_lines, [line]);
+        frame.sequence = 2;
+        frame.border_lines.clear();
+        s.apply_frame("a", &frame, 0).unwrap();
+        assert!(s.world(0).robots[0].last_border_lines.is_empty());
+    }
+
+    #[test]
     fn rejected_frames_and_requests_change_nothing() {
         let mut s = session();
         s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, start()))
