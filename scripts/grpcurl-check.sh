@@ -9,7 +9,7 @@ port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); p
 addr="127.0.0.1:${port}"
 log=$(mktemp)
 data=$(mktemp -d)
-./target/release/locus-server --listen "$addr" --data-dir "$data" >"$log" 2>&1 &
+./target/release/locus-server --listen "$addr" --data-dir "$data" --http none >"$log" 2>&1 &
 pid=$!
 trap 'kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true; rm -rf "$data"' EXIT
 

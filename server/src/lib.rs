@@ -12,6 +12,10 @@
 //!   by the gRPC interceptor and any HTTP layer;
 //! - `service`: the only place with gRPC types (handlers, conversion, status codes);
 //! - `store`: persistence of fields, robots and ball in an embedded redb file.
+//! - `http`: the HTTP side (axum): the live monitor and its world feed, `/metrics`,
+//!   `/healthz` and `/readyz`.
+//!
+//! `metrics` names every Prometheus metric and is what service and session record with.
 //!
 //! Geometry, maps, presets, ball motion, the observation and sensor models come from
 //! `locus-field`. The public API is what the binary, the end-to-end tests (`config`,
@@ -25,7 +29,9 @@ pub(crate) mod connections;
 pub(crate) mod error;
 pub(crate) mod estimate;
 pub(crate) mod frame;
+pub(crate) mod http;
 pub(crate) mod localizer;
+pub(crate) mod metrics;
 pub(crate) mod particles;
 pub(crate) mod rate_limit;
 pub(crate) mod refusals;
@@ -36,7 +42,7 @@ pub(crate) mod store;
 pub mod telemetry;
 pub mod tls;
 
-pub use server::{run, shutdown_signal};
+pub use server::{run, run_with_http, shutdown_signal};
 
 /// The filters as the benchmarks (`benches/filters.rs`) time them: the ball model with
 /// its relations, MCL and the border-line filter on validated frames.

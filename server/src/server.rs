@@ -3,11 +3,14 @@
 //! `[tls]` names a certificate, tokens on the Localization service when `[auth]` has
 //! some (health and reflection stay open).
 //! With a `[store]` data directory it restores the store before serving, snapshots it
-//! every interval and once more after the shutdown.
+//! every interval and once more after the shutdown. Given a listener for it, the HTTP
+//! side (`http`: monitor, metrics, probes), behind the same tokens.
 
 use crate::auth::Tokens;
 use crate::config::ServerConfig;
 use crate::connections;
+use crate::http::health::Readiness;
+use crate::http::HttpState;
 use crate::rate_limit::{RateLimitLayer, RateLimiter};
 use crate::refusals::Refusals;
 use crate::service::LocalizationService;
@@ -18,15 +21,36 @@ use crate::store::Store;
 use locus_proto::v1::localization_server::LocalizationServer;
 use std::future::Future;
 use std::sync::Arc;
+use std::time::Duration;
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 use tonic::transport::Server;
 use tracing::{info, warn};
 
-/// Serves on `listener` until `shutdown` completes, then ends open streams and
-/// returns within the configured grace period.
+/// Serves gRPC on `listener` until `shutdown` completes, then ends open streams and
+/// returns within the configured grace period. No HTTP side (see `run_with_http`).
 pub async fn run(
     listener: TcpListener,
+    config: ServerConfig,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<()> {
+    serve(listener, None, config, shutdown).await
+}
+
+/// As `run`, with the HTTP side (monitor, `/metrics`, `/healthz`, `/readyz`) on
+/// `http`; bind it to 127.0.0.1:0 to learn an ephemeral address from the listener.
+pub async fn run_with_http(
+    listener: TcpListener,
+    http: TcpListener,
+    config: ServerConfig,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<()> {
+    serve(listener, Some(http), config, shutdown).await
+}
+
+async fn serve(
+    listener: TcpListener,
+    http: Option<TcpListener>,
     config: ServerConfig,
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<()> {
@@ -36,6 +60,8 @@ pub async fn run(
     let tls = config.tls.server_config()?;
     let grace = config.limits.shutdown_grace();
     let snapshot_interval = config.store.snapshot_interval();
+    let http_settings = config.http;
+    let drain = Duration::from_secs_f64(http_settings.shutdown_drain_s);
     let config = Arc::new(config);
     let store = Store::open(&config.store)?.map(Arc::new);
     let registry = Arc::new(match &store {
@@ -49,6 +75,21 @@ pub async fn run(
     let refusals = Arc::new(Refusals::default());
     let limits = registry.config().limits;
     let service = LocalizationService::new(registry.clone(), stop.clone(), refusals.clone());
+    let readiness = Arc::new(Readiness::default());
+    let http_task = http.map(|listener| {
+        // Installs the metrics recorder before the first request is counted.
+        crate::metrics::handle();
+        let state = HttpState {
+            registry: registry.clone(),
+            settings: http_settings,
+            readiness: readiness.clone(),
+            stop: stop.clone(),
+            // The gRPC side's tokens: an observer (or better) token admits the
+            // monitor, its API and /metrics.
+            auth: crate::http::token_auth(tokens.clone()),
+        };
+        tokio::spawn(crate::http::serve(listener, state))
+    });
 
     let (health, health_service) = tonic_health::server::health_reporter();
     health
@@ -91,17 +132,36 @@ pub async fn run(
         .add_service(reflection_v1alpha)
         .serve_with_incoming_shutdown(incoming, stop.clone().cancelled_owned());
     tokio::pin!(serve);
+    readiness.set(true);
 
     tokio::select! {
         result = &mut serve => return result.map_err(Into::into),
         () = shutdown => {}
     }
     info!(fields = registry.list().len(), "shutting down");
+    readiness.set(false);
     health
         .set_not_serving::<LocalizationServer<LocalizationService>>()
         .await;
+    if !drain.is_zero() {
+        info!(?drain, "not ready; draining before streams end");
+        // Still serving (the server future keeps accepting) while load balancers notice.
+        tokio::select! {
+            result = &mut serve => return result.map_err(Into::into),
+            () = tokio::time::sleep(drain) => {}
+        }
+    }
     stop.cancel();
-    match tokio::time::timeout(grace, serve).await {
+    let http_done = async {
+        if let Some(task) = http_task {
+            match task.await {
+                Ok(Err(e)) => warn!(error = %e, "HTTP side ended with an error"),
+                Err(e) => warn!(error = %e, "HTTP side panicked"),
+                Ok(Ok(())) => {}
+            }
+        }
+    };
+    match tokio::time::timeout(grace, async { tokio::join!(serve, http_done).0 }).await {
         Ok(result) => result?,
         Err(_) => warn!(
             ?grace,

@@ -11,17 +11,19 @@ pub mod status;
 use crate::auth::Action;
 use crate::error::LocusError;
 use crate::localizer::RobotSetup;
+use crate::metrics::{self, OpenGauge};
 use crate::refusals::Refusals;
+use crate::session::WorldSnapshot;
 use crate::session::registry::{FieldHandle, MapSource, Registry};
 use convert::*;
 use locus_field::ids::clip;
 use locus_proto::convert::map_to_proto;
 use locus_proto::v1 as pb;
 use locus_proto::v1::localization_server::Localization;
-use status::{missing, to_status};
+use status::{code_name, missing, to_status};
 use std::pin::Pin;
 use std::sync::Arc;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::{Semaphore, mpsc};
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
@@ -90,15 +92,6 @@ impl LocalizationService {
         lookup_field(&self.registry, field_id)
     }
 
-    fn field_message(handle: &FieldHandle) -> pb::Field {
-        pb::Field {
-            field_id: handle.id.clone(),
-            map: Some(map_to_proto(&handle.map)),
-            ball_fusion: fusion_to_proto(handle.fusion),
-            robot_count: handle.robot_count() as u32,
-        }
-    }
-
     fn particle_sample(&self, requested: u32) -> Result<usize, Status> {
         let max = self.registry.config().limits.max_particle_sample;
         if requested > max {
@@ -111,14 +104,55 @@ impl LocalizationService {
     }
 }
 
+/// A field as CreateField, GetField and ListFields (and the HTTP monitor) report it.
+pub(crate) fn field_message(handle: &FieldHandle) -> pb::Field {
+    pb::Field {
+        field_id: handle.id.clone(),
+        map: Some(map_to_proto(&handle.map)),
+        ball_fusion: fusion_to_proto(handle.fusion),
+        robot_count: handle.robot_count() as u32,
+    }
+}
+
+/// Every field, as ListFields (and the HTTP monitor) report them.
+pub(crate) fn fields_message(registry: &Registry) -> pb::ListFieldsResponse {
+    let fields = registry.list().iter().map(|h| field_message(h)).collect();
+    pb::ListFieldsResponse { fields }
+}
+
+/// The World of a field with up to `particles` particles per filter: what GetWorld
+/// answers, WatchWorld streams and the HTTP monitor's feed sends.
+pub(crate) fn world_message(
+    handle: &FieldHandle,
+    particles: usize,
+) -> Result<pb::World, LocusError> {
+    let snapshot: WorldSnapshot = handle.with_session(|s| Ok(s.world(particles)))?;
+    Ok(world(&handle.id, &snapshot, now_us()))
+}
+
 /// The field with this id: INVALID_ARGUMENT for a malformed id, NOT_FOUND for an
 /// unknown one.
 fn lookup_field(registry: &Registry, field_id: &str) -> Result<Arc<FieldHandle>, Status> {
     registry.get(field_id).map_err(to_status)
 }
 
-/// Validates and applies one frame on an already looked-up field.
+/// Validates and applies one frame on an already looked-up field, counted in the
+/// frame metrics.
 fn apply_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
+    let started = Instant::now();
+    let result = estimate_frame(handle, frame);
+    metrics::frame(&handle.id, code_name(&result), started.elapsed());
+    result
+}
+
+/// A frame refused before it reached a field's session (unknown field, or a stream's
+/// field or robot changed), counted in the frame metrics under `field`.
+fn refused_frame(field: &str, status: Status) -> Status {
+    metrics::frame(field, code_name::<()>(&Err(status.clone())), Duration::ZERO);
+    status
+}
+
+fn estimate_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
     let input = frame_from_proto(frame).map_err(to_status)?;
     let outcome = handle
         .with_session(|s| s.apply_frame(&frame.robot_id, &input, now_us()))
@@ -185,7 +219,7 @@ fn rejection(frame: &pb::Frame, status: &Status) -> pb::Estimate {
 /// own cancellation passes through; a frame that could not be decoded is
 /// INVALID_ARGUMENT, one over the size limit RESOURCE_EXHAUSTED — never OK.
 fn unreadable_frame(status: &Status) -> Option<Status> {
-    match status.code() {
+    let end = match status.code() {
         tonic::Code::Cancelled | tonic::Code::Unavailable => None,
         tonic::Code::OutOfRange | tonic::Code::ResourceExhausted => Some(
             Status::resource_exhausted(format!("frame: too large ({})", status.message())),
@@ -194,7 +228,11 @@ fn unreadable_frame(status: &Status) -> Option<Status> {
             "frame: could not be decoded ({})",
             status.message()
         ))),
+    };
+    if end.is_some() {
+        metrics::rejected("unreadable_frame");
     }
+    end
 }
 
 type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
@@ -226,7 +264,7 @@ impl Localization for LocalizationService {
                 .create_field(&req.field_id, source, fusion)
                 .map_err(to_status)?;
             info!(field_id = %handle.id, "field created");
-            Ok(Response::new(Self::field_message(&handle)))
+            Ok(Response::new(field_message(&handle)))
         }
         .await;
         result.map_err(|s| self.refused("CreateField", &field, &robot, peer, s))
@@ -244,7 +282,7 @@ impl Localization for LocalizationService {
         let result = async move {
             auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
             let handle = self.field(&request.get_ref().field_id)?;
-            Ok(Response::new(Self::field_message(&handle)))
+            Ok(Response::new(field_message(&handle)))
         }
         .await;
         result.map_err(|s| self.refused("GetField", &field, &robot, peer, s))
@@ -264,7 +302,7 @@ impl Localization for LocalizationService {
                 .list()
                 .iter()
                 .filter(|h| caller.may(Action::Read, &h.id, None).is_ok())
-                .map(|h| Self::field_message(h))
+                .map(|h| field_message(h))
                 .collect();
             Ok(Response::new(pb::ListFieldsResponse { fields }))
         }
@@ -411,7 +449,9 @@ impl Localization for LocalizationService {
                 sequence = frame.sequence
             )
             .entered();
-            let handle = self.field(&frame.field_id)?;
+            let handle = self
+                .field(&frame.field_id)
+                .map_err(|s| refused_frame("", s))?;
             apply_frame(&handle, &frame).map(Response::new)
         }
         .await;
@@ -448,6 +488,7 @@ impl Localization for LocalizationService {
             let task = async move {
                 // Held while the stream is open.
                 let _slot = slot;
+                let _open = OpenGauge::stream();
                 // The (field, robot) the first frame named; every later frame must match.
                 let mut bound: Option<(Arc<FieldHandle>, String)> = None;
                 loop {
@@ -483,29 +524,32 @@ impl Localization for LocalizationService {
                         .may(Action::DriveRobot, &frame.field_id, Some(&frame.robot_id))
                         .map_err(auth::denied);
                     let result = allowed.and_then(|()| match &bound {
-                        None => lookup_field(&registry, &frame.field_id).and_then(|handle| {
-                            let estimate = apply_frame(&handle, &frame)?;
-                            bound = Some((handle, frame.robot_id.clone()));
-                            Ok(estimate)
-                        }),
+                        None => lookup_field(&registry, &frame.field_id)
+                            .map_err(|s| refused_frame("", s))
+                            .and_then(|handle| {
+                                let estimate = apply_frame(&handle, &frame)?;
+                                bound = Some((handle, frame.robot_id.clone()));
+                                Ok(estimate)
+                            }),
                         Some((handle, robot_id)) => {
+                            let refused = |e| Err(refused_frame(&handle.id, to_status(e)));
                             if frame.field_id != handle.id {
-                                Err(to_status(LocusError::invalid(
+                                refused(LocusError::invalid(
                                     "field_id",
                                     format!(
                                         "'{}' differs from this stream's field '{}'",
                                         clip(&frame.field_id),
                                         handle.id
                                     ),
-                                )))
+                                ))
                             } else if &frame.robot_id != robot_id {
-                                Err(to_status(LocusError::invalid(
+                                refused(LocusError::invalid(
                                     "robot_id",
                                     format!(
                                         "'{}' differs from this stream's robot '{robot_id}'",
                                         clip(&frame.robot_id)
                                     ),
-                                )))
+                                ))
                             } else {
                                 apply_frame(handle, &frame)
                             }
@@ -554,8 +598,9 @@ impl Localization for LocalizationService {
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             let n = self.particle_sample(req.particle_sample)?;
-            let snapshot = handle.with_session(|s| Ok(s.world(n))).map_err(to_status)?;
-            Ok(Response::new(world(&handle.id, &snapshot, now_us())))
+            world_message(&handle, n)
+                .map(Response::new)
+                .map_err(to_status)
         }
         .await;
         result.map_err(|s| self.refused("GetWorld", &field, &robot, peer, s))
@@ -601,6 +646,7 @@ impl Localization for LocalizationService {
             let task = async move {
                 // Held while the stream is open.
                 let _watcher = watcher;
+                let _open = OpenGauge::watcher("grpc");
                 let mut ticks = tokio::time::interval(period);
                 ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
                 let on_delete = handle.on_delete();
@@ -614,10 +660,7 @@ impl Localization for LocalizationService {
                         }
                         _ = ticks.tick() => {}
                     }
-                    let item = handle
-                        .with_session(|s| Ok(s.world(n)))
-                        .map(|w| world(&handle.id, &w, now_us()))
-                        .map_err(to_status);
+                    let item = world_message(&handle, n).map_err(to_status);
                     let failed = item.is_err();
                     if tx.send(item).await.is_err() || failed {
                         break;

@@ -19,6 +19,7 @@ pub fn to_status(e: LocusError) -> Status {
         message.truncate(end);
         message.push('…');
     }
+    crate::metrics::rejected(e.reason());
     match e {
         LocusError::InvalidArgument { .. } | LocusError::Frame(_) => {
             Status::invalid_argument(message)
@@ -33,4 +34,29 @@ pub fn to_status(e: LocusError) -> Status {
 /// A required message field was absent.
 pub fn missing(field: &str) -> LocusError {
     LocusError::invalid(field, "is required")
+}
+
+/// The gRPC code name of a result, as the `code` label of `locus_frames_total` spells it.
+pub fn code_name<T>(result: &Result<T, Status>) -> &'static str {
+    use tonic::Code::*;
+    let Err(status) = result else { return "ok" };
+    match status.code() {
+        Ok => "ok",
+        Cancelled => "cancelled",
+        Unknown => "unknown",
+        InvalidArgument => "invalid_argument",
+        DeadlineExceeded => "deadline_exceeded",
+        NotFound => "not_found",
+        AlreadyExists => "already_exists",
+        PermissionDenied => "permission_denied",
+        ResourceExhausted => "resource_exhausted",
+        FailedPrecondition => "failed_precondition",
+        Aborted => "aborted",
+        OutOfRange => "out_of_range",
+        Unimplemented => "unimplemented",
+        Internal => "internal",
+        Unavailable => "unavailable",
+        DataLoss => "data_loss",
+        Unauthenticated => "unauthenticated",
+    }
 }

@@ -15,7 +15,7 @@ use crate::error::LocusError;
 use crate::estimate::{BallEstimate, PoseEstimate};
 use crate::frame::FrameInput;
 use crate::frame::validation::{Continuity, FrameOrder, validate_frame};
-use crate::localizer::{FrameContext, PoseWithSigma, RobotSetup, make_localizer};
+use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, RobotSetup, make_localizer};
 use locus_field::geometry::Vec2;
 use locus_field::ids::check_id;
 use locus_field::map::FieldMap;
@@ -23,6 +23,7 @@ use robot::{FrameHistory, RobotSession, RobotSnapshot, validate_pose};
 use settings::{SessionSettings, seed_for};
 use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::time::Instant;
 use tracing::debug;
 
 /// The answer to one frame.
@@ -58,6 +59,14 @@ fn robot_not_found(robot_id: &str) -> LocusError {
     LocusError::NotFound(format!(
         "robot_id: robot '{robot_id}' is not registered on this field"
     ))
+}
+
+/// The `filter` label of a localizer's update time.
+fn filter_name(kind: LocalizerKind) -> &'static str {
+    match kind {
+        LocalizerKind::Mcl => "mcl",
+        LocalizerKind::BorderKalman | LocalizerKind::BorderFixedGain => "border",
+    }
 }
 
 impl FieldSession {
@@ -220,8 +229,11 @@ impl FieldSession {
             sensor_model: sm,
             ball: self.ball.estimate(),
         };
+        let started = Instant::now();
         robot.localizer.apply(&frame, &ctx);
+        crate::metrics::filter_update(filter_name(robot.kind), started.elapsed());
         robot.accepted(frame.sequence, frame.capture_time_us, input.boot_id);
+        robot.last_border_lines.clone_from(&frame.border_lines);
         robot.ego_ball.predict(&frame.odometry);
         if let Some(b) = &frame.ball {
             robot.ego_ball.update(b, sm);
@@ -235,6 +247,7 @@ impl FieldSession {
         };
 
         // 3. The shared ball takes what the frame says about it.
+        let started = Instant::now();
         match self.ball.mode() {
             BallFusionMode::PerceptRelations => {
                 let relations =
@@ -253,6 +266,7 @@ impl FieldSession {
             }
             BallFusionMode::BeliefMerge => {}
         }
+        crate::metrics::filter_update("ball", started.elapsed());
 
         // 4. The answer: the robot's pose, the shared ball and its teammates.
         let team = self.robots.get(robot_id).map_or("", |r| r.team.as_str());
@@ -335,6 +349,32 @@ mod tests {
         assert_eq!(out.teammates.len(), 1);
         assert_eq!(out.teammates[0].0, "b");
         assert_eq!(out.teammates[0].1.quality, Quality::Unknown);
+    }
+
+    #[test]
+    fn the_world_keeps_the_border_lines_of_each_robots_last_frame() {
+        let mut s = session();
+        s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, start()))
+            .unwrap();
+        let line = crate::frame::LineSegment {
+            start: Vec2::new(0.5, -0.2),
+            end: Vec2::new(0.8, 0.4),
+        };
+        let mut frame = FrameInput {
+            sequence: 1,
+            border_lines: vec![line],
+            ..Default::default()
+        };
+        s.apply_frame("a", &frame, 0).unwrap();
+        assert_eq!(s.world(0).robots[0].last_border_lines, [line]);
+        // A refused frame leaves them; an accepted one without lines clears them.
+        frame.border_lines[0].end.x = f64::NAN;
+        assert!(s.apply_frame("a", &frame, 0).is_err());
+        assert_eq!(s.world(0).robots[0].last_border_lines, [line]);
+        frame.sequence = 2;
+        frame.border_lines.clear();
+        s.apply_frame("a", &frame, 0).unwrap();
+        assert!(s.world(0).robots[0].last_border_lines.is_empty());
     }
 
     #[test]
