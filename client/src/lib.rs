@@ -253,6 +253,7 @@ impl LocusClient {
             field_id: field_id.to_string(),
             source: Some(source),
             ball_fusion: ball_fusion as i32,
+            seed_id: String::new(),
         };
         Ok(self.inner.create_field(req).await?.into_inner())
     }

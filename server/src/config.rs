@@ -50,6 +50,61 @@ impl Limits {
     }
 }
 
+/// MCAP recording of everything the server applies (`--record DIR` sets `dir`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordConfig {
+    /// Directory the recordings go to; empty: no recording.
+    pub dir: String,
+    /// A new file starts once the current one holds about this many MB.
+    pub max_file_mb: f64,
+    /// ... or has been written for this long, s.
+    pub max_file_s: f64,
+    /// World snapshots per field and second (0: none).
+    pub world_rate_hz: f64,
+    /// Particles per filter in those snapshots.
+    pub world_particles: u32,
+    /// Events buffered for the file writer; past it events are dropped (counted and
+    /// logged), so recording never slows the request path.
+    pub queue: usize,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            dir: String::new(),
+            max_file_mb: 256.0,
+            max_file_s: 3600.0,
+            world_rate_hz: 2.0,
+            world_particles: 0,
+            queue: 65536,
+        }
+    }
+}
+
+impl RecordConfig {
+    pub fn validate(&self, limits: &Limits) -> Result<(), String> {
+        if !(self.max_file_mb.is_finite() && self.max_file_mb > 0.0) {
+            return Err("record.max_file_mb must be > 0".into());
+        }
+        if !(self.max_file_s.is_finite() && self.max_file_s > 0.0) {
+            return Err("record.max_file_s must be > 0".into());
+        }
+        if !(self.world_rate_hz.is_finite()
+            && (0.0..=limits.max_watch_rate_hz).contains(&self.world_rate_hz))
+        {
+            return Err("record.world_rate_hz must be in [0, limits.max_watch_rate_hz]".into());
+        }
+        if self.world_particles > limits.max_particle_sample {
+            return Err("record.world_particles must be at most limits.max_particle_sample".into());
+        }
+        if self.queue == 0 {
+            return Err("record.queue must be > 0".into());
+        }
+        Ok(())
+    }
+}
+
 /// A field to create at start: a preset or a full map.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -101,6 +156,7 @@ pub struct ServerConfig {
     /// Base seed of every filter's random generator (mixed with field and robot ids),
     /// so a run with the same frames gives the same estimates.
     pub seed: u64,
+    pub record: RecordConfig,
     pub fields: Vec<FieldConfig>,
 }
 
@@ -114,6 +170,7 @@ impl Default for ServerConfig {
             mcl: MclParams::default(),
             border_kalman: BorderKalmanParams::default(),
             seed: 0x10C05,
+            record: RecordConfig::default(),
             fields: default_fields(),
         }
     }
@@ -147,6 +204,7 @@ impl ServerConfig {
         self.ball_model.validate()?;
         self.mcl.validate()?;
         self.border_kalman.validate()?;
+        self.record.validate(l)?;
         let mut seen = HashSet::new();
         for f in &self.fields {
             check_id("fields.id", &f.id).map_err(|e| format!("{}: {}", e.field, e.reason))?;

@@ -8,7 +8,8 @@
 //! - `particles`: what the particle filters share (resampling, the robust likelihood,
 //!   summaries and entropy, SIMD lane helpers);
 //! - `session`: one field's story of a frame, and the registry of fields;
-//! - `service`: the only place with gRPC types (handlers, conversion, status codes).
+//! - `service`: the only place with gRPC types (handlers, conversion, status codes);
+//! - `record`: MCAP recording of what the service applies, off the request path.
 //!
 //! Geometry, maps, presets, ball motion, the observation and sensor models come from
 //! `locus-field`. The public API is what the binary, the end-to-end tests (`config`,
@@ -22,6 +23,7 @@ pub(crate) mod estimate;
 pub(crate) mod frame;
 pub(crate) mod localizer;
 pub(crate) mod particles;
+pub(crate) mod record;
 mod server;
 pub(crate) mod service;
 pub(crate) mod session;

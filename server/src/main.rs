@@ -31,6 +31,13 @@ struct Args {
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
 
+    /// Record every applied frame with its estimate, the fields, robots and World
+    /// snapshots as MCAP files in DIR (created if missing; overrides `[record] dir`).
+    /// Files rotate by `[record] max_file_mb` and `max_file_s`; `locus replay` pushes
+    /// them again.
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
+
     /// Log line format on stderr; RUST_LOG sets the levels (default: info).
     #[arg(long, value_enum, default_value = "text")]
     log_format: LogFormat,
@@ -66,7 +73,7 @@ async fn bind(listen: &str) -> anyhow::Result<tokio::net::TcpListener> {
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     telemetry::init(args.log_format, args.color);
-    let config = match &args.config {
+    let mut config = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading config {}", path.display()))?;
@@ -76,6 +83,9 @@ async fn main() -> anyhow::Result<()> {
         }
         None => ServerConfig::default(),
     };
+    if let Some(dir) = &args.record {
+        config.record.dir = dir.display().to_string();
+    }
     let listener = bind(&args.listen).await?;
     tracing::info!(addr = %listener.local_addr()?, fields = config.fields.len(), "locus-server listening");
     locus_server::run(listener, config, locus_server::shutdown_signal()).await

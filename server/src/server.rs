@@ -2,6 +2,7 @@
 //! health, and a graceful shutdown bounded by `limits.shutdown_grace_s`.
 
 use crate::config::ServerConfig;
+use crate::record::{self, Recorder};
 use crate::service::LocalizationService;
 use crate::session::registry::Registry;
 use locus_proto::v1::localization_server::LocalizationServer;
@@ -23,9 +24,16 @@ pub async fn run(
 ) -> anyhow::Result<()> {
     config.validate().map_err(anyhow::Error::msg)?;
     let grace = config.limits.shutdown_grace();
-    let registry = Arc::new(Registry::with_config_fields(Arc::new(config))?);
+    let config = Arc::new(config);
+    let registry = Arc::new(Registry::with_config_fields(config.clone())?);
     let stop = CancellationToken::new();
-    let service = LocalizationService::new(registry.clone(), stop.clone());
+    let recording = (!config.record.dir.is_empty())
+        .then(|| record::start(config.record.dir.clone().into(), &config, registry.clone()))
+        .transpose()?;
+    let recorder = recording
+        .as_ref()
+        .map_or_else(Recorder::off, |r| r.recorder.clone());
+    let service = LocalizationService::new(registry.clone(), stop.clone()).recording(recorder);
 
     let (health, health_service) = tonic_health::server::health_reporter();
     health
@@ -55,7 +63,12 @@ pub async fn run(
     tokio::pin!(serve);
 
     tokio::select! {
-        result = &mut serve => return result.map_err(Into::into),
+        result = &mut serve => {
+            if let Some(r) = recording {
+                r.finish().await;
+            }
+            return result.map_err(Into::into);
+        }
         () = shutdown => {}
     }
     info!(fields = registry.list().len(), "shutting down");
@@ -69,6 +82,9 @@ pub async fn run(
             ?grace,
             "connections still open after the grace period; closing"
         ),
+    }
+    if let Some(r) = recording {
+        r.finish().await;
     }
     info!("stopped");
     Ok(())

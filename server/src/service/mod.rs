@@ -6,6 +6,7 @@ pub mod status;
 
 use crate::error::LocusError;
 use crate::localizer::RobotSetup;
+use crate::record::{Event, Recorder};
 use crate::session::registry::{FieldHandle, MapSource, Registry};
 use convert::*;
 use locus_proto::convert::map_to_proto;
@@ -38,12 +39,23 @@ pub fn now_us() -> u64 {
 pub struct LocalizationService {
     registry: Arc<Registry>,
     shutdown: CancellationToken,
+    recorder: Recorder,
 }
 
 impl LocalizationService {
     /// `shutdown` ends open streams (with OK) when cancelled.
     pub fn new(registry: Arc<Registry>, shutdown: CancellationToken) -> Self {
-        Self { registry, shutdown }
+        Self {
+            registry,
+            shutdown,
+            recorder: Recorder::off(),
+        }
+    }
+
+    /// Records what the service applies (see `record`).
+    pub(crate) fn recording(mut self, recorder: Recorder) -> Self {
+        self.recorder = recorder;
+        self
     }
 
     fn field(&self, field_id: &str) -> Result<Arc<FieldHandle>, Status> {
@@ -77,28 +89,40 @@ fn lookup_field(registry: &Registry, field_id: &str) -> Result<Arc<FieldHandle>,
     registry.get(field_id).map_err(to_status)
 }
 
-/// Validates and applies one frame on an already looked-up field.
-fn apply_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
+/// Validates and applies one frame on an already looked-up field. An applied frame
+/// is recorded while the session is locked, so recordings keep the order of applying.
+fn apply_frame(
+    handle: &FieldHandle,
+    frame: &pb::Frame,
+    recorder: &Recorder,
+) -> Result<pb::Estimate, Status> {
     let input = frame_from_proto(frame).map_err(to_status)?;
-    let outcome = handle
-        .with_session(|s| s.apply_frame(&frame.robot_id, &input, now_us()))
-        .map_err(to_status)?;
-    Ok(pb::Estimate {
-        field_id: handle.id.clone(),
-        robot_id: frame.robot_id.clone(),
-        sequence: outcome.sequence,
-        pose: Some(pose_estimate(&outcome.pose)),
-        ball: Some(ball_estimate(&outcome.ball)),
-        teammates: outcome
-            .teammates
-            .iter()
-            .map(|(id, pose)| pb::Teammate {
-                robot_id: id.clone(),
-                pose: Some(pose_estimate(pose)),
-            })
-            .collect(),
-        rejected: None,
-    })
+    handle
+        .with_session(|s| {
+            let outcome = s.apply_frame(&frame.robot_id, &input, now_us())?;
+            let estimate = pb::Estimate {
+                field_id: handle.id.clone(),
+                robot_id: frame.robot_id.clone(),
+                sequence: outcome.sequence,
+                pose: Some(pose_estimate(&outcome.pose)),
+                ball: Some(ball_estimate(&outcome.ball)),
+                teammates: outcome
+                    .teammates
+                    .iter()
+                    .map(|(id, pose)| pb::Teammate {
+                        robot_id: id.clone(),
+                        pose: Some(pose_estimate(pose)),
+                    })
+                    .collect(),
+                rejected: None,
+            };
+            recorder.record(|| Event::Frame {
+                frame: frame.clone(),
+                estimate: estimate.clone(),
+            });
+            Ok(estimate)
+        })
+        .map_err(to_status)
 }
 
 /// Metadata with which a StreamFrames client asks for refused frames to be answered
@@ -174,10 +198,16 @@ impl Localization for LocalizationService {
             }
             None => return Err(to_status(missing("source (preset or map)"))),
         };
+        let seed_id = if req.seed_id.is_empty() {
+            &req.field_id
+        } else {
+            &req.seed_id
+        };
         let handle = self
             .registry
-            .create_field(&req.field_id, source, fusion)
+            .create_field_seeded(&req.field_id, seed_id, source, fusion)
             .map_err(to_status)?;
+        self.recorder.field(&handle);
         info!(field_id = %handle.id, "field created");
         Ok(Response::new(Self::field_message(&handle)))
     }
@@ -209,6 +239,8 @@ impl Localization for LocalizationService {
     ) -> Result<Response<pb::DeleteFieldResponse>, Status> {
         let id = &request.get_ref().field_id;
         self.registry.delete(id).map_err(to_status)?;
+        self.recorder
+            .record(|| Event::FieldDeleted(request.get_ref().clone()));
         info!(field_id = %id, "field deleted");
         Ok(Response::new(pb::DeleteFieldResponse {}))
     }
@@ -227,7 +259,7 @@ impl Localization for LocalizationService {
             .map_err(to_status)?;
         let robot = handle
             .with_session(|s| {
-                s.register(
+                let robot = s.register(
                     &req.robot_id,
                     &req.team,
                     RobotSetup {
@@ -235,7 +267,9 @@ impl Localization for LocalizationService {
                         initial,
                         ignore_modeled_ball: req.ignore_modeled_ball,
                     },
-                )
+                )?;
+                self.recorder.record(|| Event::Registered(req.clone()));
+                Ok(robot)
             })
             .map_err(to_status)?;
         info!(field_id = %handle.id, robot_id = %req.robot_id, ?kind, "robot registered");
@@ -256,7 +290,11 @@ impl Localization for LocalizationService {
             .transpose()
             .map_err(to_status)?;
         let robot = handle
-            .with_session(|s| s.reset(&req.robot_id, pose))
+            .with_session(|s| {
+                let robot = s.reset(&req.robot_id, pose)?;
+                self.recorder.record(|| Event::Reset(req.clone()));
+                Ok(robot)
+            })
             .map_err(to_status)?;
         Ok(Response::new(pb::ResetRobotResponse {
             robot: Some(robot_state(&handle.id, &robot)),
@@ -270,7 +308,11 @@ impl Localization for LocalizationService {
         let req = request.into_inner();
         let handle = self.field(&req.field_id)?;
         handle
-            .with_session(|s| s.unregister(&req.robot_id))
+            .with_session(|s| {
+                s.unregister(&req.robot_id)?;
+                self.recorder.record(|| Event::Unregistered(req.clone()));
+                Ok(())
+            })
             .map_err(to_status)?;
         info!(field_id = %handle.id, robot_id = %req.robot_id, "robot unregistered");
         Ok(Response::new(pb::UnregisterRobotResponse {}))
@@ -289,7 +331,7 @@ impl Localization for LocalizationService {
         )
         .entered();
         let handle = self.field(&frame.field_id)?;
-        apply_frame(&handle, &frame).map(Response::new)
+        apply_frame(&handle, &frame, &self.recorder).map(Response::new)
     }
 
     type StreamFramesStream = ResponseStream<pb::Estimate>;
@@ -302,6 +344,7 @@ impl Localization for LocalizationService {
         let mut inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(STREAM_BUFFER);
         let registry = self.registry.clone();
+        let recorder = self.recorder.clone();
         let shutdown = self.shutdown.clone();
         let task = async move {
             // The (field, robot) the first frame named; every later frame must match.
@@ -324,7 +367,7 @@ impl Localization for LocalizationService {
                 };
                 let result = match &bound {
                     None => lookup_field(&registry, &frame.field_id).and_then(|handle| {
-                        let estimate = apply_frame(&handle, &frame)?;
+                        let estimate = apply_frame(&handle, &frame, &recorder)?;
                         bound = Some((handle, frame.robot_id.clone()));
                         Ok(estimate)
                     }),
@@ -346,7 +389,7 @@ impl Localization for LocalizationService {
                                 ),
                             )))
                         } else {
-                            apply_frame(handle, &frame)
+                            apply_frame(handle, &frame, &recorder)
                         }
                     }
                 };

@@ -27,6 +27,9 @@ pub enum MapSource {
 /// One field: its immutable map and its serially updated session.
 pub struct FieldHandle {
     pub id: String,
+    /// The name its random generators are seeded from (its id unless created with
+    /// another one).
+    pub seed_id: String,
     pub map: Arc<FieldMap>,
     pub fusion: BallFusionMode,
     session: Mutex<FieldSession>,
@@ -94,7 +97,20 @@ impl Registry {
         source: MapSource,
         fusion: BallFusionMode,
     ) -> Result<Arc<FieldHandle>, LocusError> {
+        self.create_field_seeded(field_id, field_id, source, fusion)
+    }
+
+    /// Creates a field whose random generators are seeded from `seed_id` instead of
+    /// its own id, so a replay under a new id reproduces a recorded field.
+    pub fn create_field_seeded(
+        &self,
+        field_id: &str,
+        seed_id: &str,
+        source: MapSource,
+        fusion: BallFusionMode,
+    ) -> Result<Arc<FieldHandle>, LocusError> {
         check_id("field_id", field_id)?;
+        check_id("seed_id", seed_id)?;
         let map = match source {
             MapSource::Preset(name) => {
                 presets::lookup(&name).map_err(|e| LocusError::invalid("preset", e))?
@@ -105,10 +121,11 @@ impl Registry {
             }
         };
         let limits = &self.config.limits;
-        let settings = SessionSettings::for_field(&self.config, field_id);
+        let settings = SessionSettings::for_field(&self.config, seed_id);
         let map = Arc::new(map);
         let handle = Arc::new(FieldHandle {
             id: field_id.to_string(),
+            seed_id: seed_id.to_string(),
             map: map.clone(),
             fusion,
             session: Mutex::new(FieldSession::new(map, fusion, settings)),

@@ -29,9 +29,10 @@ pub(crate) fn seed_for(base: u64, name: &str) -> u64 {
 }
 
 impl SessionSettings {
-    /// The settings of the field `field_id`: the filter sections of the configuration,
-    /// its limits, and a seed of the field's own.
-    pub fn for_field(config: &ServerConfig, field_id: &str) -> Self {
+    /// The settings of a field: the filter sections of the configuration, its limits,
+    /// and a seed of the field's own, from `seed_id` (the field's id, or the recorded
+    /// field's id for a replay).
+    pub fn for_field(config: &ServerConfig, seed_id: &str) -> Self {
         Self {
             sensor_model: config.sensor_model,
             ball_model: config.ball_model,
@@ -40,7 +41,7 @@ impl SessionSettings {
                 mcl: config.mcl,
                 border_kalman: config.border_kalman,
             },
-            seed: seed_for(config.seed, field_id),
+            seed: seed_for(config.seed, seed_id),
             max_robots: config.limits.max_robots_per_field,
             max_percepts_per_frame: config.limits.max_percepts_per_frame,
         }
