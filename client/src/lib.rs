@@ -1,12 +1,14 @@
 //! `locus-client`: a typed async client for the Locus localization server, and the
 //! pieces the `locus` command is built from: the simulator (`sim`: world and percept
 //! noise, scenarios, the batch maximum-likelihood reference, reports, plots), the
-//! border-line vision of the robot side (`lines`) and the load generator (`load`).
+//! border-line vision of the robot side (`lines`), the load generator (`load`) and the
+//! replay of recordings (`replay`).
 
 pub mod frames;
 pub mod lines;
 pub mod load;
 pub mod noise;
+pub mod replay;
 pub mod sim;
 
 pub use locus_proto::v1 as proto;

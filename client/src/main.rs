@@ -196,6 +196,31 @@ enum Command {
         #[command(flatten)]
         server: ServerArgs,
     },
+    /// Push a recording of `locus-server --record` to a server again: creates its
+    /// fields (as <id>-replay-<n> where the id is taken, seeded as the recorded ones),
+    /// registers its robots and pushes the frames in the order the recording server
+    /// applied them. With the recording server's seed and parameters the estimates
+    /// come back identical; --compare reports how far they are.
+    Replay {
+        /// Recording files, in order (rotated files in name order continue each other).
+        #[arg(value_name = "FILE", required = true)]
+        files: Vec<PathBuf>,
+        /// Play at this multiple of the recorded speed (> 0).
+        #[arg(long, value_name = "X", default_value_t = 1.0, conflicts_with = "as_fast_as_possible")]
+        speed: f64,
+        /// Push each frame as soon as the previous one is answered.
+        #[arg(long)]
+        as_fast_as_possible: bool,
+        /// Compare the new estimates with the recorded ones (per robot and ball:
+        /// median and max distance, identical count).
+        #[arg(long)]
+        compare: bool,
+        /// Print the report as one JSON object (always with the comparison).
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        server: ServerArgs,
+    },
     /// Print a shell completion script to stdout (e.g. `locus completions bash >
     /// ~/.local/share/bash-completion/completions/locus`). Offline.
     Completions {
@@ -335,6 +360,24 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     r.latency_p50_us, r.latency_p90_us, r.latency_p99_us, r.latency_max_us
                 );
             }
+        }
+        Command::Replay {
+            files,
+            speed,
+            as_fast_as_possible,
+            compare,
+            json,
+            server,
+        } => {
+            let pace = if as_fast_as_possible {
+                locus_client::replay::Pace::AsFastAsPossible
+            } else if speed.is_finite() && speed > 0.0 {
+                locus_client::replay::Pace::Speed(speed)
+            } else {
+                return Err(UsageError("--speed must be a number > 0".into()).into());
+            };
+            let mut client = server.connect().await?;
+            commands::replay::run(&mut client, &files, pace, compare, json).await?;
         }
         Command::Completions { shell } => {
             clap_complete::generate(shell, &mut Cli::command(), "locus", &mut std::io::stdout());

@@ -3,6 +3,7 @@
 
 pub mod lines;
 pub mod read;
+pub mod replay;
 pub mod sim;
 pub mod table;
 
