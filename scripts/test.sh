@@ -19,6 +19,9 @@ fi
 # Python packages the tests call through python3.
 need_pip=()
 # (tests that read files with a Python package add `python3 -c 'import X' || need_pip+=(X)` here)
+# tests/tests/recording.rs reads recordings with tests/read_recording.py.
+python3 -c 'import mcap' 2>/dev/null || need_pip+=(mcap)
+python3 -c 'import mcap_protobuf' 2>/dev/null || need_pip+=(mcap-protobuf-support)
 if ((${#need_pip[@]})); then
   echo "== pip install ${need_pip[*]}"
   python3 -m pip install --quiet "${need_pip[@]}"

@@ -206,7 +206,12 @@ enum Command {
         #[arg(value_name = "FILE", required = true)]
         files: Vec<PathBuf>,
         /// Play at this multiple of the recorded speed (> 0).
-        #[arg(long, value_name = "X", default_value_t = 1.0, conflicts_with = "as_fast_as_possible")]
+        #[arg(
+            long,
+            value_name = "X",
+            default_value_t = 1.0,
+            conflicts_with = "as_fast_as_possible"
+        )]
         speed: f64,
         /// Push each frame as soon as the previous one is answered.
         #[arg(long)]

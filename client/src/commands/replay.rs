@@ -10,7 +10,10 @@ use std::path::PathBuf;
 
 fn spread(s: Option<Spread>, digits: usize) -> [String; 2] {
     s.map_or(["-".into(), "-".into()], |s| {
-        [format!("{:.digits$}", s.median), format!("{:.digits$}", s.max)]
+        [
+            format!("{:.digits$}", s.median),
+            format!("{:.digits$}", s.max),
+        ]
     })
 }
 
@@ -89,8 +92,14 @@ fn print_report(rec: &Recording, r: &ReplayReport, compare: bool) {
     let (l, rr) = (Align::Left, Align::Right);
     print(
         &[
-            "field", "robot", "estimates", "identical", "pos median m", "pos max m",
-            "θ median rad", "θ max rad",
+            "field",
+            "robot",
+            "estimates",
+            "identical",
+            "pos median m",
+            "pos max m",
+            "θ median rad",
+            "θ max rad",
         ],
         &[l, l, rr, rr, rr, rr, rr, rr],
         &rows,

@@ -98,12 +98,16 @@ impl Comparison {
         if let (Some(a), Some(b)) = (pose(recorded), pose(replayed)) {
             let ((ax, ay), (bx, by)) = (xy(&a), xy(&b));
             acc.position.push((ax - bx).hypot(ay - by));
-            acc.heading
-                .push(normalize_angle(a.theta - b.theta).abs());
+            acc.heading.push(normalize_angle(a.theta - b.theta).abs());
         }
         let ball = self.balls.entry(field_id.to_string()).or_default();
         ball.estimates += 1;
-        let seen = |e: &proto::Estimate| e.ball.as_ref().filter(|b| b.available).and_then(|b| b.position);
+        let seen = |e: &proto::Estimate| {
+            e.ball
+                .as_ref()
+                .filter(|b| b.available)
+                .and_then(|b| b.position)
+        };
         match (seen(recorded), seen(replayed)) {
             (Some(a), Some(b)) => ball.position.push((a.x - b.x).hypot(a.y - b.y)),
             (None, None) => {}

@@ -116,7 +116,9 @@ pub async fn replay(
                 robots.retain(|(f, _)| f != &req.field_id);
             }
             Item::Registered(req) => {
-                let Some(id) = live.get(&req.field_id) else { continue };
+                let Some(id) = live.get(&req.field_id) else {
+                    continue;
+                };
                 if !robots.insert((req.field_id.clone(), req.robot_id.clone())) {
                     continue;
                 }
@@ -132,7 +134,9 @@ pub async fn replay(
                 robots_total += 1;
             }
             Item::Reset(req) => {
-                let Some(id) = live.get(&req.field_id) else { continue };
+                let Some(id) = live.get(&req.field_id) else {
+                    continue;
+                };
                 let reset = proto::ResetRobotRequest {
                     field_id: id.clone(),
                     ..req.clone()
@@ -144,12 +148,16 @@ pub async fn replay(
                     .map_err(ClientError::from)?;
             }
             Item::Unregistered(req) => {
-                let Some(id) = live.get(&req.field_id) else { continue };
+                let Some(id) = live.get(&req.field_id) else {
+                    continue;
+                };
                 robots.remove(&(req.field_id.clone(), req.robot_id.clone()));
                 client.unregister_robot(id, &req.robot_id).await?;
             }
             Item::Frame(frame) => {
-                let Some(id) = live.get(&frame.field_id) else { continue };
+                let Some(id) = live.get(&frame.field_id) else {
+                    continue;
+                };
                 frames += 1;
                 let push = proto::Frame {
                     field_id: id.clone(),
@@ -162,7 +170,13 @@ pub async fn replay(
                     Err(ClientError::Status(s)) => {
                         refused += 1;
                         first_refusal.get_or_insert_with(|| {
-                            format!("{}/{} #{}: {}", frame.field_id, frame.robot_id, frame.sequence, crate::status_line(&s))
+                            format!(
+                                "{}/{} #{}: {}",
+                                frame.field_id,
+                                frame.robot_id,
+                                frame.sequence,
+                                crate::status_line(&s)
+                            )
                         });
                     }
                     Err(e) => return Err(e.into()),

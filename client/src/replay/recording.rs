@@ -66,7 +66,11 @@ impl Recording {
         for message in mcap::MessageStream::new(buf)? {
             let message = message?;
             let data = message.data.as_ref();
-            let schema = message.channel.schema.as_ref().map_or("", |s| s.name.as_str());
+            let schema = message
+                .channel
+                .schema
+                .as_ref()
+                .map_or("", |s| s.name.as_str());
             let item = match schema {
                 "locus.v1.CreateFieldRequest" => Item::Field(Message::decode(data)?),
                 "locus.v1.DeleteFieldRequest" => Item::FieldDeleted(Message::decode(data)?),

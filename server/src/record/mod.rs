@@ -75,11 +75,15 @@ impl Recorder {
             time_us: now_us(),
             event: event(),
         };
-        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = q.tx.try_send(Some(stamped))
+        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) =
+            q.tx.try_send(Some(stamped))
         {
             let n = q.dropped.fetch_add(1, Ordering::Relaxed) + 1;
             if n.is_power_of_two() {
-                warn!(dropped = n, "recording queue full or closed: events dropped");
+                warn!(
+                    dropped = n,
+                    "recording queue full or closed: events dropped"
+                );
             }
         }
     }

@@ -64,7 +64,8 @@ impl Live {
                     .insert((r.field_id.clone(), r.robot_id.clone()), event.clone());
             }
             Event::Unregistered(r) => {
-                self.robots.remove(&(r.field_id.clone(), r.robot_id.clone()));
+                self.robots
+                    .remove(&(r.field_id.clone(), r.robot_id.clone()));
             }
             _ => {}
         }
