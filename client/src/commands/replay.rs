@@ -81,7 +81,7 @@ fn print_report(rec: &Recording, r: &ReplayReport, compare: bool) {
                 b.field_id.clone(),
                 "ball".into(),
                 b.estimates.to_string(),
-                format!("{} differ in availability", b.availability_differs),
+                "-".into(),
                 m,
                 x,
                 "-".into(),
@@ -89,6 +89,12 @@ fn print_report(rec: &Recording, r: &ReplayReport, compare: bool) {
             ]
         }))
         .collect();
+    for b in r.ball.iter().filter(|b| b.availability_differs > 0) {
+        println!(
+            "field {}: {} estimates had a ball on one side only",
+            b.field_id, b.availability_differs
+        );
+    }
     let (l, rr) = (Align::Left, Align::Right);
     print(
         &[
