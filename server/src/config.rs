@@ -278,6 +278,10 @@ mod tests {
         assert!(e.contains("shutdown_grace_s"), "{e}");
         let e = ServerConfig::from_toml("[motion_noise]\ntranslation_per_m = -0.1\n").unwrap_err();
         assert!(e.contains("motion_noise.translation_per_m"), "{e}");
+        let e = ServerConfig::from_toml("[record]\nworld_rate_hz = 1000.0\n").unwrap_err();
+        assert!(e.contains("record.world_rate_hz"), "{e}");
+        let e = ServerConfig::from_toml("[record]\nqueue = 0\n").unwrap_err();
+        assert!(e.contains("record.queue"), "{e}");
         let e = ServerConfig::from_toml("bogus = 1\n").unwrap_err();
         assert!(e.contains("bogus"), "{e}");
     }

@@ -24,7 +24,8 @@ struct Args {
 
     /// TOML file; every section is optional: seed, [limits], [sensor_model.ball],
     /// [sensor_model.flag], [sensor_model.goal], [sensor_model.flag_ball],
-    /// [sensor_model.goal_ball], [motion_noise], [ball_model], [mcl], [border_kalman]
+    /// [sensor_model.goal_ball], [motion_noise], [ball_model], [mcl], [border_kalman],
+    /// [record]
     /// and [[fields]] (fields to create at start). etc/default.toml lists every
     /// parameter with its default. Without [[fields]] the built-in `default` field is
     /// created.

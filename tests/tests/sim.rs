@@ -1,10 +1,10 @@
 //! `locus sim` against a real server: every scenario briefly, with its report checked,
 //! and the JSON, CSV and plot outputs.
 
-use locus_client::sim::plot::write_plots;
+use locus_client::sim::plot::{plot_size, write_plots};
 use locus_client::sim::report::{Report, write_csv};
 use locus_client::sim::scenarios::Scenario;
-use locus_client::sim::{SimOptions, plot_subject, run};
+use locus_client::sim::{SimOptions, run};
 use locus_server::config::ServerConfig;
 use locus_tests::TestServer;
 
@@ -208,9 +208,9 @@ async fn border_compares_ekf_with_fixed_gain_and_writes_json_csv_plots() {
     let csv = std::fs::read_to_string(dir.join("robots.csv")).unwrap();
     assert!(csv.starts_with("time_s,method,robot,error_m,heading_error_rad,entropy_bits\n"));
     assert_eq!(csv.lines().count(), 1 + 2 * 200);
-    write_plots(&r, plot_subject(Scenario::Border), &dir).unwrap();
+    write_plots(&r, &dir).unwrap();
     let png = image::open(dir.join("border.png")).unwrap();
-    assert_eq!((png.width(), png.height()), (1200, 450));
+    assert_eq!((png.width(), png.height()), plot_size(&r));
     let svg = std::fs::read_to_string(dir.join("border.svg")).unwrap();
     assert!(svg.contains("<svg") && svg.contains("fixed gain"));
     std::fs::remove_dir_all(&dir).ok();

@@ -238,8 +238,7 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
         write_csv(&report, dir).with_context(|| format!("writing CSV into {}", dir.display()))?;
     }
     if let Some(dir) = &a.plot {
-        let subject = locus_client::sim::plot_subject(a.scenario);
-        write_plots(&report, subject, dir)
+        write_plots(&report, dir)
             .map_err(|e| anyhow::anyhow!("plotting into {}: {e}", dir.display()))?;
     }
     Ok(())

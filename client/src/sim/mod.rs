@@ -208,6 +208,7 @@ async fn run_plan(
         main: reports.next().unwrap_or_default(),
         baseline: reports.next(),
         series,
+        events: plan.events(),
         placements: None,
     })
 }
@@ -276,16 +277,13 @@ async fn run_border_scenario(
             track_series("ekf", "border-robot", &r.ekf),
             track_series("fixed gain", "border-robot", &r.fixed_gain),
         ],
+        events: run
+            .crashes
+            .iter()
+            .map(|c| (c.at_s, "crash".to_string()))
+            .collect(),
         placements: None,
     })
 }
 
-/// What a scenario's plot shows: the ball for experiments A and B, robot r1 for C and
-/// the kidnapped or border robot, every robot otherwise.
-pub fn plot_subject(s: Scenario) -> plot::Subject {
-    match s {
-        Scenario::ExperimentA | Scenario::ExperimentB | Scenario::Placements => plot::Subject::Ball,
-        Scenario::ExperimentC | Scenario::Kidnap | Scenario::Border => plot::Subject::Robot(0),
-        Scenario::Match | Scenario::Free => plot::Subject::Robots,
-    }
-}
+

@@ -1,5 +1,9 @@
 //! Plots of error and entropy over time (PNG and SVG), the compared methods side by
-//! side as in the paper's Fig. 6 and Fig. 8.
+//! side as in the paper's Fig. 6 and Fig. 8: a row for the ball and a row for every
+//! robot (each row only where the run has data for it), legends beside the data,
+//! disturbances (kicks, crashes, a kidnapping) as labelled vertical lines, and the
+//! error axes clipped above the bulk of the data so early global localization does
+//! not flatten the rest (clipped values are drawn at the top edge).
 
 use super::report::Report;
 use plotters::coord::Shift;
@@ -11,6 +15,12 @@ use std::sync::Once;
 /// need no system fonts.
 const FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 
+/// Width of one row and height of one row, px.
+const WIDTH: u32 = 1400;
+const ROW_HEIGHT: u32 = 420;
+/// Width of the legend column beside each panel, px.
+const LEGEND_WIDTH: u32 = 170;
+
 fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
@@ -19,50 +29,74 @@ fn register_font() {
     });
 }
 
-/// What a plot shows.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Subject {
-    Ball,
-    /// One robot (index into the report's robots).
-    Robot(usize),
-    /// Every robot.
-    Robots,
-}
-
 type Line = (String, Vec<(f64, f64)>);
 
-/// (error lines, entropy lines) of the subject, one per method (and robot).
-fn lines(r: &Report, subject: Subject) -> (Vec<Line>, Vec<Line>) {
-    let (mut err, mut ent) = (Vec::new(), Vec::new());
+/// One row of the figure: what it shows and its (error, entropy) lines.
+struct Row {
+    what: &'static str,
+    error: Vec<Line>,
+    entropy: Vec<Line>,
+}
+
+/// The ball row (one line per method) and the robots row (one per method and robot),
+/// each only if it has data.
+fn rows(r: &Report) -> Vec<Row> {
+    let many = r.series.len() > 1;
+    let mut ball = Row {
+        what: "ball",
+        error: Vec::new(),
+        entropy: Vec::new(),
+    };
+    let mut robots = Row {
+        what: "robots",
+        error: Vec::new(),
+        entropy: Vec::new(),
+    };
     for s in &r.series {
-        match subject {
-            Subject::Ball => {
-                err.push((
-                    s.method.clone(),
-                    s.ball.iter().map(|b| (b.0, b.1)).collect(),
-                ));
-                ent.push((
-                    s.method.clone(),
-                    s.ball.iter().map(|b| (b.0, b.2)).collect(),
-                ));
-            }
-            Subject::Robot(_) | Subject::Robots => {
-                for (k, (id, rows)) in s.robots.iter().enumerate() {
-                    if matches!(subject, Subject::Robot(i) if i != k) {
-                        continue;
-                    }
-                    let name = if r.series.len() > 1 {
-                        format!("{} {id}", s.method)
-                    } else {
-                        id.clone()
-                    };
-                    err.push((name.clone(), rows.iter().map(|x| (x.0, x.1)).collect()));
-                    ent.push((name, rows.iter().map(|x| (x.0, x.3)).collect()));
-                }
+        if !s.ball.is_empty() {
+            ball.error
+                .push((s.method.clone(), s.ball.iter().map(|b| (b.0, b.1)).collect()));
+            ball.entropy
+                .push((s.method.clone(), s.ball.iter().map(|b| (b.0, b.2)).collect()));
+        }
+        for (id, rows) in &s.robots {
+            let name = if many {
+                format!("{} {id}", s.method)
+            } else {
+                id.clone()
+            };
+            robots
+                .error
+                .push((name.clone(), rows.iter().map(|x| (x.0, x.1)).collect()));
+            // The border localizers' Gaussian belief has no histogram entropy (0).
+            if rows.iter().any(|x| x.3 > 0.0) {
+                robots
+                    .entropy
+                    .push((name, rows.iter().map(|x| (x.0, x.3)).collect()));
             }
         }
     }
-    (err, ent)
+    [ball, robots]
+        .into_iter()
+        .filter(|row| !row.error.is_empty())
+        .collect()
+}
+
+/// The top of a y axis: a little above the 95th percentile of the values, but never
+/// above their max — so a few huge values (a robot still globally lost) are clipped.
+fn y_top(data: &[Line]) -> f64 {
+    let mut v: Vec<f64> = data
+        .iter()
+        .flat_map(|l| l.1.iter().map(|p| p.1))
+        .filter(|v| v.is_finite())
+        .collect();
+    if v.is_empty() {
+        return 1.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let max = v[v.len() - 1];
+    let p95 = v[((v.len() - 1) as f64 * 0.95) as usize];
+    (p95 * 1.3).max(0.05).min(max * 1.05).max(0.01)
 }
 
 fn panel<DB: DrawingBackend>(
@@ -70,18 +104,21 @@ fn panel<DB: DrawingBackend>(
     title: &str,
     y_label: &str,
     data: &[Line],
+    events: &[(f64, String)],
+    x_max: f64,
+    clip: bool,
 ) -> Result<(), String> {
-    let x_max = data
-        .iter()
-        .flat_map(|l| l.1.iter().map(|p| p.0))
-        .fold(0.1f64, f64::max);
-    let y_max = data
-        .iter()
-        .flat_map(|l| l.1.iter().map(|p| p.1))
-        .filter(|v| v.is_finite())
-        .fold(0.01f64, f64::max)
-        * 1.05;
-    let mut chart = ChartBuilder::on(area)
+    let (plot_area, legend_area) = area.split_horizontally(area.dim_in_pixel().0 - LEGEND_WIDTH);
+    let y_max = if clip {
+        y_top(data)
+    } else {
+        data.iter()
+            .flat_map(|l| l.1.iter().map(|p| p.1))
+            .filter(|v| v.is_finite())
+            .fold(0.01f64, f64::max)
+            * 1.05
+    };
+    let mut chart = ChartBuilder::on(&plot_area)
         .caption(title, ("sans-serif", 20))
         .margin(10)
         .x_label_area_size(35)
@@ -94,74 +131,113 @@ fn panel<DB: DrawingBackend>(
         .y_desc(y_label)
         .draw()
         .map_err(|e| e.to_string())?;
-    for (i, (name, pts)) in data.iter().enumerate() {
-        let color = Palette99::pick(i).to_rgba();
+    // Disturbances first, so the data is drawn over them.
+    let grey = RGBColor(120, 120, 120);
+    for (t, label) in events {
         chart
-            .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
-            .map_err(|e| e.to_string())?
-            .label(name.clone())
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
+            .draw_series(DashedLineSeries::new(
+                [(*t, 0.0), (*t, y_max)],
+                6,
+                4,
+                grey.stroke_width(1),
+            ))
+            .map_err(|e| e.to_string())?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                label.clone(),
+                (*t + x_max * 0.004, y_max * 0.97),
+                ("sans-serif", 13).into_font().color(&grey),
+            )))
+            .map_err(|e| e.to_string())?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
+    for (i, (_, pts)) in data.iter().enumerate() {
+        let style = Palette99::pick(i).to_rgba().stroke_width(2);
+        let clipped: Vec<(f64, f64)> = pts.iter().map(|&(t, v)| (t, v.min(y_max))).collect();
+        // Segment by segment: a wide polyline's miter joins spike far out of the
+        // panel where the error jumps up and down between two frames.
+        chart
+            .draw_series(
+                clipped
+                    .windows(2)
+                    .map(|w| PathElement::new(vec![w[0], w[1]], style)),
+            )
+            .map_err(|e| e.to_string())?;
+    }
+    legend(&legend_area, data)
+}
+
+/// The names of the lines in their colours, in a column beside the panel.
+fn legend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, data: &[Line]) -> Result<(), String> {
+    let step = (((area.dim_in_pixel().1 as i32) - 60) / data.len().max(1) as i32).clamp(10, 22);
+    for (i, (name, _)) in data.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let y = 40 + i as i32 * step;
+        area.draw(&PathElement::new(vec![(4, y), (28, y)], color.stroke_width(3)))
+            .map_err(|e| e.to_string())?;
+        area.draw(&Text::new(
+            name.clone(),
+            (34, y - 7),
+            ("sans-serif", 14).into_font(),
+        ))
         .map_err(|e| e.to_string())?;
+    }
     Ok(())
 }
 
-fn draw<DB: DrawingBackend>(
-    root: DrawingArea<DB, Shift>,
-    r: &Report,
-    subject: Subject,
-) -> Result<(), String> {
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &Report) -> Result<(), String> {
     root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let (left, right) = root.split_horizontally(root.dim_in_pixel().0 / 2);
-    let (err, ent) = lines(r, subject);
-    let what = match subject {
-        Subject::Ball => "ball".to_string(),
-        Subject::Robot(i) => r
-            .series
-            .first()
-            .and_then(|s| s.robots.get(i))
-            .map_or("robot".into(), |x| format!("robot {}", x.0)),
-        Subject::Robots => "robots".to_string(),
-    };
-    panel(
-        &left,
-        &format!("{}: {what} error", r.scenario),
-        "error (m)",
-        &err,
-    )?;
-    panel(
-        &right,
-        &format!("{}: {what} entropy", r.scenario),
-        "entropy (bits)",
-        &ent,
-    )?;
+    let rows = rows(r);
+    let x_max = r
+        .series
+        .iter()
+        .flat_map(|s| {
+            s.ball
+                .iter()
+                .map(|b| b.0)
+                .chain(s.robots.iter().flat_map(|(_, v)| v.iter().map(|x| x.0)))
+        })
+        .fold(0.1f64, f64::max);
+    let areas = root.split_evenly((rows.len().max(1), 1));
+    for (row, area) in rows.iter().zip(&areas) {
+        let (left, right) = area.split_horizontally(area.dim_in_pixel().0 / 2);
+        panel(
+            &left,
+            &format!("{}: {} error", r.scenario, row.what),
+            "error (m)",
+            &row.error,
+            &r.events,
+            x_max,
+            true,
+        )?;
+        if !row.entropy.is_empty() {
+            panel(
+                &right,
+                &format!("{}: {} entropy", r.scenario, row.what),
+                "entropy (bits)",
+                &row.entropy,
+                &r.events,
+                x_max,
+                false,
+            )?;
+        }
+    }
     root.present().map_err(|e| e.to_string())
 }
 
+/// The figure's size: one row for the ball and one for the robots, where present.
+pub fn plot_size(r: &Report) -> (u32, u32) {
+    (WIDTH, ROW_HEIGHT * rows(r).len().max(1) as u32)
+}
+
 /// Writes `<scenario>.png` and `<scenario>.svg` into `dir`.
-pub fn write_plots(r: &Report, subject: Subject, dir: &Path) -> Result<(), String> {
+pub fn write_plots(r: &Report, dir: &Path) -> Result<(), String> {
     register_font();
     std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
-    let (w, h) = (1200u32, 450u32);
+    let (w, h) = plot_size(r);
     let svg = dir.join(format!("{}.svg", r.scenario));
-    draw(
-        SVGBackend::new(&svg, (w, h)).into_drawing_area(),
-        r,
-        subject,
-    )?;
+    draw(SVGBackend::new(&svg, (w, h)).into_drawing_area(), r)?;
     let mut buf = vec![0u8; (w * h * 3) as usize];
-    draw(
-        BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area(),
-        r,
-        subject,
-    )?;
+    draw(BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area(), r)?;
     let img = image::RgbImage::from_raw(w, h, buf).ok_or("bitmap size")?;
     img.save(dir.join(format!("{}.png", r.scenario)))
         .map_err(|e| e.to_string())

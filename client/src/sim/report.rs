@@ -75,6 +75,9 @@ pub struct Report {
     /// Time series behind the numbers (for --csv and --plot), per method.
     #[serde(skip)]
     pub series: Vec<MethodSeries>,
+    /// Disturbances the plots mark: (time s, what), e.g. a kick or a kidnapping.
+    #[serde(skip)]
+    pub events: Vec<(f64, String)>,
     /// The placements scenario's trials and distribution (its JSON is this alone).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub placements: Option<PlacementsReport>,

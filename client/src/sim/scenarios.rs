@@ -2,7 +2,6 @@
 //! the ball, and which methods they compare.
 
 use super::engine::Target;
-use super::plot::Subject;
 use super::world::{HeadScan, SimBall, SimRobot, View};
 use crate::frames::Pose;
 use crate::lines::drive::{Crash, DrivePlan, DriveStep, OdometryDrift, Route, drive};
@@ -93,7 +92,28 @@ pub struct Plan {
     pub methods: Vec<Method>,
     /// Convergence is counted from here (a kidnapping), s.
     pub disturbed_at: f64,
-    pub subject: Subject,
+    /// What a kidnapping is called in the plots: "crash" unless the scenario is one.
+    pub crash_name: &'static str,
+}
+
+impl Plan {
+    /// Disturbances for the plots: every kick of the ball and every crash (or
+    /// kidnapping) of a robot, (time s, label), in time order.
+    pub fn events(&self) -> Vec<(f64, String)> {
+        let mut v: Vec<(f64, String)> = self
+            .ball
+            .kick_times()
+            .into_iter()
+            .map(|t| (t, "kick".to_string()))
+            .collect();
+        for r in &self.robots {
+            for s in r.steps.iter().filter(|s| s.crashed) {
+                v.push((s.time_s, format!("{} {}", self.crash_name, r.id)));
+            }
+        }
+        v.sort_by(|a, b| a.0.total_cmp(&b.0));
+        v
+    }
 }
 
 /// Scenario settings from the command line.
@@ -322,11 +342,7 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
                 ball: SimBall::still(ball),
                 methods,
                 disturbed_at: 0.0,
-                subject: if scenario == Scenario::ExperimentC {
-                    Subject::Robot(0)
-                } else {
-                    Subject::Ball
-                },
+                crash_name: "crash",
             }
         }
         Scenario::Match | Scenario::Free => {
@@ -399,7 +415,7 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
                 ball,
                 methods,
                 disturbed_at: 0.0,
-                subject: Subject::Robots,
+                crash_name: "crash",
             }
         }
         Scenario::Kidnap => {
@@ -450,7 +466,7 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
                 robots,
                 ball: SimBall::still((0.5, 0.5)),
                 disturbed_at: at,
-                subject: Subject::Robot(0),
+                crash_name: "kidnap",
             }
         }
     })

@@ -89,6 +89,11 @@ impl SimBall {
         self.kicks.push((t, p, v));
     }
 
+    /// Times of the kicks after the start, s.
+    pub fn kick_times(&self) -> Vec<f64> {
+        self.kicks.iter().skip(1).map(|k| k.0).collect()
+    }
+
     /// Position and velocity at `t`.
     pub fn at(&self, t: f64) -> ((f64, f64), (f64, f64)) {
         let &(t0, p, v) = self
