@@ -285,5 +285,3 @@ async fn run_border_scenario(
         placements: None,
     })
 }
-
-

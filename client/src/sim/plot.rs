@@ -16,10 +16,10 @@ use std::sync::Once;
 const FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 
 /// Width of one row and height of one row, px.
-const WIDTH: u32 = 1400;
+const WIDTH: u32 = 1440;
 const ROW_HEIGHT: u32 = 420;
 /// Width of the legend column beside each panel, px.
-const LEGEND_WIDTH: u32 = 170;
+const LEGEND_WIDTH: u32 = 200;
 
 fn register_font() {
     static ONCE: Once = Once::new();
@@ -54,10 +54,14 @@ fn rows(r: &Report) -> Vec<Row> {
     };
     for s in &r.series {
         if !s.ball.is_empty() {
-            ball.error
-                .push((s.method.clone(), s.ball.iter().map(|b| (b.0, b.1)).collect()));
-            ball.entropy
-                .push((s.method.clone(), s.ball.iter().map(|b| (b.0, b.2)).collect()));
+            ball.error.push((
+                s.method.clone(),
+                s.ball.iter().map(|b| (b.0, b.1)).collect(),
+            ));
+            ball.entropy.push((
+                s.method.clone(),
+                s.ball.iter().map(|b| (b.0, b.2)).collect(),
+            ));
         }
         for (id, rows) in &s.robots {
             let name = if many {
@@ -172,8 +176,11 @@ fn legend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, data: &[Line]) -> R
     for (i, (name, _)) in data.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
         let y = 40 + i as i32 * step;
-        area.draw(&PathElement::new(vec![(4, y), (28, y)], color.stroke_width(3)))
-            .map_err(|e| e.to_string())?;
+        area.draw(&PathElement::new(
+            vec![(4, y), (28, y)],
+            color.stroke_width(3),
+        ))
+        .map_err(|e| e.to_string())?;
         area.draw(&Text::new(
             name.clone(),
             (34, y - 7),
@@ -237,7 +244,10 @@ pub fn write_plots(r: &Report, dir: &Path) -> Result<(), String> {
     let svg = dir.join(format!("{}.svg", r.scenario));
     draw(SVGBackend::new(&svg, (w, h)).into_drawing_area(), r)?;
     let mut buf = vec![0u8; (w * h * 3) as usize];
-    draw(BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area(), r)?;
+    draw(
+        BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area(),
+        r,
+    )?;
     let img = image::RgbImage::from_raw(w, h, buf).ok_or("bitmap size")?;
     img.save(dir.join(format!("{}.png", r.scenario)))
         .map_err(|e| e.to_string())
