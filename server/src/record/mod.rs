@@ -36,10 +36,10 @@ pub(crate) enum Event {
     Registered(pb::RegisterRobotRequest),
     Reset(pb::ResetRobotRequest),
     Unregistered(pb::UnregisterRobotRequest),
-    /// An applied frame and the estimate that answered it.
+    /// An applied frame and the estimate that answered it (boxed: the largest).
     Frame {
-        frame: pb::Frame,
-        estimate: pb::Estimate,
+        frame: Box<pb::Frame>,
+        estimate: Box<pb::Estimate>,
     },
     World(pb::World),
 }

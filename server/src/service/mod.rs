@@ -117,8 +117,8 @@ fn apply_frame(
                 rejected: None,
             };
             recorder.record(|| Event::Frame {
-                frame: frame.clone(),
-                estimate: estimate.clone(),
+                frame: Box::new(frame.clone()),
+                estimate: Box::new(estimate.clone()),
             });
             Ok(estimate)
         })
