@@ -77,7 +77,7 @@ impl Default for RecordConfig {
             max_file_s: 3600.0,
             world_rate_hz: 2.0,
             world_particles: 0,
-            queue: 65536,
+            queue: 16384,
         }
     }
 }
@@ -98,8 +98,9 @@ impl RecordConfig {
         if self.world_particles > limits.max_particle_sample {
             return Err("record.world_particles must be at most limits.max_particle_sample".into());
         }
-        if self.queue == 0 {
-            return Err("record.queue must be > 0".into());
+        // The queue's slots are allocated when recording starts.
+        if !(1..=1_000_000).contains(&self.queue) {
+            return Err("record.queue must be in [1, 1000000]".into());
         }
         Ok(())
     }
