@@ -1,7 +1,8 @@
 //! `locus-client`: a typed async client for the Locus localization server, and the
 //! pieces the `locus` command is built from: the simulator (`sim`: world and percept
 //! noise, scenarios, the batch maximum-likelihood reference, reports, plots), the
-//! border-line vision of the robot side (`lines`) and the load generator (`load`).
+//! border-line vision of the robot side (`lines`), the load generator (`load`) and the
+//! replay of recordings (`replay`).
 
 pub mod cleanup;
 pub mod connection;
@@ -11,6 +12,7 @@ pub mod lines;
 pub mod load;
 pub mod noise;
 pub mod reconnect;
+pub mod replay;
 pub mod sim;
 
 pub use connection::{BearerToken, ConnectOptions};
@@ -219,6 +221,7 @@ impl LocusClient {
             field_id: field_id.to_string(),
             source: Some(source),
             ball_fusion: ball_fusion as i32,
+            seed_id: String::new(),
         };
         Ok(self.inner.create_field(req).await?.into_inner())
     }

@@ -218,6 +218,62 @@ impl Default for HttpSettings {
     }
 }
 
+/// MCAP recording of everything the server applies (`--record DIR` sets `dir`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordConfig {
+    /// Directory the recordings go to; empty: no recording.
+    pub dir: String,
+    /// A new file starts once the current one holds about this many MB.
+    pub max_file_mb: f64,
+    /// ... or has been written for this long, s.
+    pub max_file_s: f64,
+    /// World snapshots per field and second (0: none).
+    pub world_rate_hz: f64,
+    /// Particles per filter in those snapshots.
+    pub world_particles: u32,
+    /// Events buffered for the file writer; past it events are dropped (counted and
+    /// logged), so recording never slows the request path.
+    pub queue: usize,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            dir: String::new(),
+            max_file_mb: 256.0,
+            max_file_s: 3600.0,
+            world_rate_hz: 2.0,
+            world_particles: 0,
+            queue: 16384,
+        }
+    }
+}
+
+impl RecordConfig {
+    pub fn validate(&self, limits: &Limits) -> Result<(), String> {
+        if !(self.max_file_mb.is_finite() && self.max_file_mb > 0.0) {
+            return Err("record.max_file_mb must be > 0".into());
+        }
+        if !(self.max_file_s.is_finite() && self.max_file_s > 0.0) {
+            return Err("record.max_file_s must be > 0".into());
+        }
+        if !(self.world_rate_hz.is_finite()
+            && (0.0..=limits.max_watch_rate_hz).contains(&self.world_rate_hz))
+        {
+            return Err("record.world_rate_hz must be in [0, limits.max_watch_rate_hz]".into());
+        }
+        if self.world_particles > limits.max_particle_sample {
+            return Err("record.world_particles must be at most limits.max_particle_sample".into());
+        }
+        // The queue's slots are allocated when recording starts.
+        if !(1..=1_000_000).contains(&self.queue) {
+            return Err("record.queue must be in [1, 1000000]".into());
+        }
+        Ok(())
+    }
+}
+
 /// A field to create at start: a preset or a full map.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -271,6 +327,7 @@ pub struct ServerConfig {
     /// so a run with the same frames gives the same estimates.
     pub seed: u64,
     pub store: StoreConfig,
+    pub record: RecordConfig,
     pub fields: Vec<FieldConfig>,
     /// Bearer tokens with roles; none: open (loopback only unless allowed).
     pub auth: AuthConfig,
@@ -290,6 +347,7 @@ impl Default for ServerConfig {
             http: HttpSettings::default(),
             seed: 0x10C05,
             store: StoreConfig::default(),
+            record: RecordConfig::default(),
             fields: default_fields(),
             auth: AuthConfig::default(),
             tls: TlsConfig::default(),
@@ -340,6 +398,7 @@ impl ServerConfig {
         self.mcl.validate()?;
         self.border_kalman.validate()?;
         self.store.validate()?;
+        self.record.validate(l)?;
         let mut seen = HashSet::new();
         for f in &self.fields {
             check_id("fields.id", &f.id).map_err(|e| format!("{}: {}", e.field, e.reason))?;
@@ -417,6 +476,10 @@ mod tests {
         assert!(e.contains("motion_noise.translation_per_m"), "{e}");
         let e = ServerConfig::from_toml("[http]\nfeed_rate_hz = 0\n").unwrap_err();
         assert!(e.contains("http.feed_rate_hz"), "{e}");
+        let e = ServerConfig::from_toml("[record]\nworld_rate_hz = 1000.0\n").unwrap_err();
+        assert!(e.contains("record.world_rate_hz"), "{e}");
+        let e = ServerConfig::from_toml("[record]\nqueue = 0\n").unwrap_err();
+        assert!(e.contains("record.queue"), "{e}");
         let e = ServerConfig::from_toml("bogus = 1\n").unwrap_err();
         assert!(e.contains("bogus"), "{e}");
     }

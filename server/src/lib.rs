@@ -11,7 +11,8 @@
 //! - `auth`: tokens (stored as hashes), roles and scopes, without gRPC types, shared
 //!   by the gRPC interceptor and any HTTP layer;
 //! - `service`: the only place with gRPC types (handlers, conversion, status codes);
-//! - `store`: persistence of fields, robots and ball in an embedded redb file.
+//! - `store`: persistence of fields, robots and ball in an embedded redb file;
+//! - `record`: MCAP recording of what the service applies, off the request path;
 //! - `http`: the HTTP side (axum): the live monitor and its world feed, `/metrics`,
 //!   `/healthz` and `/readyz`.
 //!
@@ -35,6 +36,7 @@ pub(crate) mod metrics;
 pub(crate) mod particles;
 pub(crate) mod rate_limit;
 pub(crate) mod refusals;
+pub(crate) mod record;
 mod server;
 pub(crate) mod service;
 pub(crate) mod session;

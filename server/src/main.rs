@@ -30,7 +30,7 @@ struct Args {
     /// TOML file; every section is optional: seed, [limits], [sensor_model.ball],
     /// [sensor_model.flag], [sensor_model.goal], [sensor_model.flag_ball],
     /// [sensor_model.goal_ball], [motion_noise], [ball_model], [mcl], [border_kalman],
-    /// [store] and [[fields]] (fields to create at start). etc/default.toml lists every
+    /// [store], [record] and [[fields]] (fields to create at start). etc/default.toml lists every
     /// parameter with its default. Without [[fields]] the built-in `default` field is
     /// created.
     #[arg(long, value_name = "FILE")]
@@ -42,6 +42,12 @@ struct Args {
     /// directory).
     #[arg(long, value_name = "DIR|none")]
     data_dir: Option<String>,
+    /// Record every applied frame with its estimate, the fields, robots and World
+    /// snapshots as MCAP files in DIR (created if missing; overrides `[record] dir`).
+    /// Files rotate by `[record] max_file_mb` and `max_file_s`; `locus replay` pushes
+    /// them again.
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
 
     /// Log line format on stderr; RUST_LOG sets the levels (default: info).
     #[arg(long, value_enum, default_value = "text")]
@@ -136,6 +142,9 @@ async fn main() -> anyhow::Result<()> {
         }
         None => ServerConfig::default(),
     };
+    if let Some(dir) = &args.record {
+        config.record.dir = dir.display().to_string();
+    }
     if args.tls_cert.is_some() {
         config.tls.cert = args.tls_cert;
     }

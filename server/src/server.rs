@@ -13,6 +13,7 @@ use crate::http::health::Readiness;
 use crate::http::HttpState;
 use crate::rate_limit::{RateLimitLayer, RateLimiter};
 use crate::refusals::Refusals;
+use crate::record::{self, Recorder};
 use crate::service::LocalizationService;
 use crate::service::auth::Authenticate;
 use crate::service::codec_status::DecodeStatusLayer;
@@ -65,16 +66,23 @@ async fn serve(
     let config = Arc::new(config);
     let store = Store::open(&config.store)?.map(Arc::new);
     let registry = Arc::new(match &store {
-        Some(store) => store.restore(config)?,
-        None => Registry::with_config_fields(config)?,
+        Some(store) => store.restore(config.clone())?,
+        None => Registry::with_config_fields(config.clone())?,
     });
     let stop = CancellationToken::new();
     let snapshots = store
         .clone()
         .map(|s| s.spawn_snapshots(registry.clone(), snapshot_interval, stop.clone()));
+    let recording = (!config.record.dir.is_empty())
+        .then(|| record::start(config.record.dir.clone().into(), &config, registry.clone()))
+        .transpose()?;
+    let recorder = recording
+        .as_ref()
+        .map_or_else(Recorder::off, |r| r.recorder.clone());
     let refusals = Arc::new(Refusals::default());
     let limits = registry.config().limits;
-    let service = LocalizationService::new(registry.clone(), stop.clone(), refusals.clone());
+    let service = LocalizationService::new(registry.clone(), stop.clone(), refusals.clone())
+        .recording(recorder);
     let readiness = Arc::new(Readiness::default());
     let http_task = http.map(|listener| {
         // Installs the metrics recorder before the first request is counted.
@@ -135,7 +143,12 @@ async fn serve(
     readiness.set(true);
 
     tokio::select! {
-        result = &mut serve => return result.map_err(Into::into),
+        result = &mut serve => {
+            if let Some(r) = recording {
+                r.finish().await;
+            }
+            return result.map_err(Into::into);
+        }
         () = shutdown => {}
     }
     info!(fields = registry.list().len(), "shutting down");
@@ -175,6 +188,9 @@ async fn serve(
         let registry = registry.clone();
         tokio::task::spawn_blocking(move || store.snapshot(&registry)).await??;
         info!("final snapshot written");
+    }
+    if let Some(r) = recording {
+        r.finish().await;
     }
     info!("stopped");
     Ok(())

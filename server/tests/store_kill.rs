@@ -77,6 +77,7 @@ async fn sigkill_under_load_loses_at_most_one_snapshot_interval() {
             "four-legged-2005".into(),
         )),
         ball_fusion: proto::BallFusionMode::PerceptRelations as i32,
+        ..Default::default()
     })
     .await
     .unwrap();

@@ -12,6 +12,7 @@ use crate::auth::Action;
 use crate::error::LocusError;
 use crate::localizer::RobotSetup;
 use crate::metrics::{self, OpenGauge};
+use crate::record::{Event, Recorder};
 use crate::refusals::Refusals;
 use crate::session::WorldSnapshot;
 use crate::session::registry::{FieldHandle, MapSource, Registry};
@@ -52,6 +53,7 @@ pub struct LocalizationService {
     watchers: Arc<Semaphore>,
     /// One permit per open StreamFrames stream (`limits.max_frame_streams`).
     frame_streams: Arc<Semaphore>,
+    recorder: Recorder,
 }
 
 impl LocalizationService {
@@ -71,7 +73,14 @@ impl LocalizationService {
             refusals,
             watchers,
             frame_streams,
+            recorder: Recorder::off(),
         }
+    }
+
+    /// Records what the service applies (see `record`).
+    pub(crate) fn recording(mut self, recorder: Recorder) -> Self {
+        self.recorder = recorder;
+        self
     }
 
     /// Logs a refused request (see `refusals`) and passes its status on.
@@ -138,9 +147,13 @@ fn lookup_field(registry: &Registry, field_id: &str) -> Result<Arc<FieldHandle>,
 
 /// Validates and applies one frame on an already looked-up field, counted in the
 /// frame metrics.
-fn apply_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
+fn apply_frame(
+    handle: &FieldHandle,
+    frame: &pb::Frame,
+    recorder: &Recorder,
+) -> Result<pb::Estimate, Status> {
     let started = Instant::now();
-    let result = estimate_frame(handle, frame);
+    let result = estimate_frame(handle, frame, recorder);
     metrics::frame(&handle.id, code_name(&result), started.elapsed());
     result
 }
@@ -152,27 +165,40 @@ fn refused_frame(field: &str, status: Status) -> Status {
     status
 }
 
-fn estimate_frame(handle: &FieldHandle, frame: &pb::Frame) -> Result<pb::Estimate, Status> {
+/// An applied frame is recorded while the session is locked, so recordings keep the
+/// order of applying.
+fn estimate_frame(
+    handle: &FieldHandle,
+    frame: &pb::Frame,
+    recorder: &Recorder,
+) -> Result<pb::Estimate, Status> {
     let input = frame_from_proto(frame).map_err(to_status)?;
-    let outcome = handle
-        .with_session(|s| s.apply_frame(&frame.robot_id, &input, now_us()))
-        .map_err(to_status)?;
-    Ok(pb::Estimate {
-        field_id: handle.id.clone(),
-        robot_id: frame.robot_id.clone(),
-        sequence: outcome.sequence,
-        pose: Some(pose_estimate(&outcome.pose)),
-        ball: Some(ball_estimate(&outcome.ball)),
-        teammates: outcome
-            .teammates
-            .iter()
-            .map(|(id, pose)| pb::Teammate {
-                robot_id: id.clone(),
-                pose: Some(pose_estimate(pose)),
-            })
-            .collect(),
-        rejected: None,
-    })
+    handle
+        .with_session(|s| {
+            let outcome = s.apply_frame(&frame.robot_id, &input, now_us())?;
+            let estimate = pb::Estimate {
+                field_id: handle.id.clone(),
+                robot_id: frame.robot_id.clone(),
+                sequence: outcome.sequence,
+                pose: Some(pose_estimate(&outcome.pose)),
+                ball: Some(ball_estimate(&outcome.ball)),
+                teammates: outcome
+                    .teammates
+                    .iter()
+                    .map(|(id, pose)| pb::Teammate {
+                        robot_id: id.clone(),
+                        pose: Some(pose_estimate(pose)),
+                    })
+                    .collect(),
+                rejected: None,
+            };
+            recorder.record(|| Event::Frame {
+                frame: Box::new(frame.clone()),
+                estimate: Box::new(estimate.clone()),
+            });
+            Ok(estimate)
+        })
+        .map_err(to_status)
 }
 
 /// Metadata with which a StreamFrames client asks for refused frames to be answered
@@ -259,10 +285,16 @@ impl Localization for LocalizationService {
                 }
                 None => return Err(to_status(missing("source (preset or map)"))),
             };
+            let seed_id = if req.seed_id.is_empty() {
+                &req.field_id
+            } else {
+                &req.seed_id
+            };
             let handle = self
                 .registry
-                .create_field(&req.field_id, source, fusion)
+                .create_field_seeded(&req.field_id, seed_id, source, fusion)
                 .map_err(to_status)?;
+            self.recorder.field(&handle);
             info!(field_id = %handle.id, "field created");
             Ok(Response::new(field_message(&handle)))
         }
@@ -323,6 +355,8 @@ impl Localization for LocalizationService {
             auth::authorize(&request, Action::ManageFields, &request.get_ref().field_id, None)?;
             let id = &request.get_ref().field_id;
             self.registry.delete(id).map_err(to_status)?;
+            self.recorder
+                .record(|| Event::FieldDeleted(request.get_ref().clone()));
             info!(field_id = %id, "field deleted");
             Ok(Response::new(pb::DeleteFieldResponse {}))
         }
@@ -353,7 +387,7 @@ impl Localization for LocalizationService {
             let slot = self.registry.reserve_robot().map_err(to_status)?;
             let robot = handle
                 .with_session(|s| {
-                    s.register(
+                    let robot = s.register(
                         &req.robot_id,
                         &req.team,
                         RobotSetup {
@@ -361,7 +395,9 @@ impl Localization for LocalizationService {
                             initial,
                             ignore_modeled_ball: req.ignore_modeled_ball,
                         },
-                    )
+                    )?;
+                    self.recorder.record(|| Event::Registered(req.clone()));
+                    Ok(robot)
                 })
                 .map_err(to_status)?;
             slot.keep();
@@ -394,7 +430,11 @@ impl Localization for LocalizationService {
                 .transpose()
                 .map_err(to_status)?;
             let robot = handle
-                .with_session(|s| s.reset(&req.robot_id, pose))
+                .with_session(|s| {
+                    let robot = s.reset(&req.robot_id, pose)?;
+                    self.recorder.record(|| Event::Reset(req.clone()));
+                    Ok(robot)
+                })
                 .map_err(to_status)?;
             Ok(Response::new(pb::ResetRobotResponse {
                 robot: Some(robot_state(&handle.id, &robot)),
@@ -419,7 +459,11 @@ impl Localization for LocalizationService {
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             handle
-                .with_session(|s| s.unregister(&req.robot_id))
+                .with_session(|s| {
+                    s.unregister(&req.robot_id)?;
+                    self.recorder.record(|| Event::Unregistered(req.clone()));
+                    Ok(())
+                })
                 .map_err(to_status)?;
             self.registry.release_robots(1);
             debug!(field_id = %handle.id, robot_id = %req.robot_id, "robot unregistered");
@@ -452,7 +496,7 @@ impl Localization for LocalizationService {
             let handle = self
                 .field(&frame.field_id)
                 .map_err(|s| refused_frame("", s))?;
-            apply_frame(&handle, &frame).map(Response::new)
+            apply_frame(&handle, &frame, &self.recorder).map(Response::new)
         }
         .await;
         result.map_err(|s| self.refused("PushFrame", &field, &robot, peer, s))
@@ -483,6 +527,7 @@ impl Localization for LocalizationService {
             let mut inbound = request.into_inner();
             let (tx, rx) = mpsc::channel(STREAM_BUFFER);
             let registry = self.registry.clone();
+            let recorder = self.recorder.clone();
             let shutdown = self.shutdown.clone();
             let refusals = self.refusals.clone();
             let task = async move {
@@ -527,7 +572,7 @@ impl Localization for LocalizationService {
                         None => lookup_field(&registry, &frame.field_id)
                             .map_err(|s| refused_frame("", s))
                             .and_then(|handle| {
-                                let estimate = apply_frame(&handle, &frame)?;
+                                let estimate = apply_frame(&handle, &frame, &recorder)?;
                                 bound = Some((handle, frame.robot_id.clone()));
                                 Ok(estimate)
                             }),
@@ -551,7 +596,7 @@ impl Localization for LocalizationService {
                                     ),
                                 ))
                             } else {
-                                apply_frame(handle, &frame)
+                                apply_frame(handle, &frame, &recorder)
                             }
                         }
                     });
