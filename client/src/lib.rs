@@ -185,6 +185,8 @@ pub struct RobotSpec {
 #[derive(Debug, Clone)]
 pub struct LocusClient {
     inner: LocalizationClient<Channel>,
+    /// The connection, for the standard health service.
+    channel: Channel,
 }
 
 impl LocusClient {
@@ -218,13 +220,26 @@ impl LocusClient {
 
     pub fn from_channel(channel: Channel) -> Self {
         Self {
-            inner: LocalizationClient::new(channel),
+            inner: LocalizationClient::new(channel.clone()),
+            channel,
         }
     }
 
     /// The generated client, for calls this wrapper does not cover.
     pub fn raw(&mut self) -> &mut LocalizationClient<Channel> {
         &mut self.inner
+    }
+
+    /// The server's answer to `grpc.health.v1.Health/Check` for the Localization
+    /// service: true when it is SERVING (false while it shuts down).
+    pub async fn serving(&mut self) -> Result<bool, ClientError> {
+        use tonic_health::pb::health_check_response::ServingStatus;
+        let mut health = tonic_health::pb::health_client::HealthClient::new(self.channel.clone());
+        let request = tonic_health::pb::HealthCheckRequest {
+            service: "locus.v1.Localization".into(),
+        };
+        let status = health.check(request).await?.into_inner().status;
+        Ok(status == ServingStatus::Serving as i32)
     }
 
     /// Creates a field from a preset.
@@ -254,14 +269,22 @@ impl LocusClient {
             source: Some(source),
             ball_fusion: ball_fusion as i32,
         };
-        Ok(self.inner.create_field(req).await?.into_inner())
+        Ok(self
+            .inner
+            .create_field(routed(field_id, req))
+            .await?
+            .into_inner())
     }
 
     pub async fn get_field(&mut self, field_id: &str) -> Result<proto::Field, ClientError> {
         let req = proto::GetFieldRequest {
             field_id: field_id.to_string(),
         };
-        Ok(self.inner.get_field(req).await?.into_inner())
+        Ok(self
+            .inner
+            .get_field(routed(field_id, req))
+            .await?
+            .into_inner())
     }
 
     pub async fn list_fields(&mut self) -> Result<Vec<proto::Field>, ClientError> {
@@ -277,7 +300,7 @@ impl LocusClient {
         let req = proto::DeleteFieldRequest {
             field_id: field_id.to_string(),
         };
-        self.inner.delete_field(req).await?;
+        self.inner.delete_field(routed(field_id, req)).await?;
         Ok(())
     }
 
@@ -293,7 +316,11 @@ impl LocusClient {
             initial_pose: spec.initial_pose,
             ignore_modeled_ball: spec.ignore_modeled_ball,
         };
-        let resp = self.inner.register_robot(req).await?.into_inner();
+        let resp = self
+            .inner
+            .register_robot(routed(&spec.field_id, req))
+            .await?
+            .into_inner();
         resp.robot
             .ok_or_else(|| tonic::Status::internal("RegisterRobot returned no robot").into())
     }
@@ -310,7 +337,11 @@ impl LocusClient {
             robot_id: robot_id.to_string(),
             pose,
         };
-        let resp = self.inner.reset_robot(req).await?.into_inner();
+        let resp = self
+            .inner
+            .reset_robot(routed(field_id, req))
+            .await?
+            .into_inner();
         resp.robot
             .ok_or_else(|| tonic::Status::internal("ResetRobot returned no robot").into())
     }
@@ -324,7 +355,7 @@ impl LocusClient {
             field_id: field_id.to_string(),
             robot_id: robot_id.to_string(),
         };
-        self.inner.unregister_robot(req).await?;
+        self.inner.unregister_robot(routed(field_id, req)).await?;
         Ok(())
     }
 
@@ -332,17 +363,35 @@ impl LocusClient {
         &mut self,
         frame: proto::Frame,
     ) -> Result<proto::Estimate, ClientError> {
-        Ok(self.inner.push_frame(frame).await?.into_inner())
+        let field_id = frame.field_id.clone();
+        Ok(self
+            .inner
+            .push_frame(routed(&field_id, frame))
+            .await?
+            .into_inner())
     }
 
-    /// Opens a bidirectional frame stream (one Estimate per Frame, in order).
+    /// Opens a bidirectional frame stream (one Estimate per Frame, in order) without a
+    /// routing key: for a client that talks to one server directly.
     pub async fn open_frame_stream(&mut self) -> Result<FrameStream, ClientError> {
+        self.open_stream(tonic::Request::new(())).await
+    }
+
+    /// Opens a frame stream for the frames of `field_id`, carrying its routing key so a
+    /// proxy sends it to the server that holds the field.
+    pub async fn open_frame_stream_for(
+        &mut self,
+        field_id: &str,
+    ) -> Result<FrameStream, ClientError> {
+        self.open_stream(routed(field_id, ())).await
+    }
+
+    /// Opens StreamFrames with the metadata of `head`.
+    async fn open_stream(&mut self, head: tonic::Request<()>) -> Result<FrameStream, ClientError> {
         let (tx, rx) = mpsc::channel(FRAME_BUFFER);
-        let estimates = self
-            .inner
-            .stream_frames(ReceiverStream::new(rx))
-            .await?
-            .into_inner();
+        let (metadata, extensions, ()) = head.into_parts();
+        let request = tonic::Request::from_parts(metadata, extensions, ReceiverStream::new(rx));
+        let estimates = self.inner.stream_frames(request).await?.into_inner();
         Ok(FrameStream {
             frames: Some(tx),
             estimates,
@@ -358,7 +407,11 @@ impl LocusClient {
             field_id: field_id.to_string(),
             particle_sample,
         };
-        Ok(self.inner.get_world(req).await?.into_inner())
+        Ok(self
+            .inner
+            .get_world(routed(field_id, req))
+            .await?
+            .into_inner())
     }
 
     /// A stream of world states at `rate_hz`.
@@ -373,8 +426,25 @@ impl LocusClient {
             rate_hz,
             particle_sample,
         };
-        Ok(self.inner.watch_world(req).await?.into_inner())
+        Ok(self
+            .inner
+            .watch_world(routed(field_id, req))
+            .await?
+            .into_inner())
     }
+}
+
+/// `message` with the routing key of `field_id` (`locus_proto::ROUTING_HEADER`), so a
+/// proxy in front of several servers routes it to the one that holds the field. An id
+/// that cannot be metadata goes without a key; the server then refuses the id itself.
+fn routed<T>(field_id: &str, message: T) -> tonic::Request<T> {
+    let mut request = tonic::Request::new(message);
+    if let Ok(value) = field_id.parse() {
+        request
+            .metadata_mut()
+            .insert(locus_proto::ROUTING_HEADER, value);
+    }
+    request
 }
 
 /// An open StreamFrames call: send frames, read their estimates in order.
@@ -412,6 +482,17 @@ impl FrameStream {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_routed_request_carries_the_field_key() {
+        let r = routed("shard-7", ());
+        assert_eq!(
+            r.metadata().get(locus_proto::ROUTING_HEADER).unwrap(),
+            "shard-7"
+        );
+        // An id that cannot be metadata goes without a key (the server refuses the id).
+        assert!(routed("bad\nid", ()).metadata().is_empty());
+    }
 
     #[test]
     fn urls_without_scheme_are_http_and_https_is_refused() {

@@ -109,7 +109,7 @@ async fn robot_loop(
 ) -> (Histogram<u64>, u64) {
     let mut hist = new_histogram();
     let mut errors = 0;
-    let mut stream = match client.open_frame_stream().await {
+    let mut stream = match client.open_frame_stream_for(&field_id).await {
         Ok(s) => s,
         Err(_) => return (hist, 1),
     };

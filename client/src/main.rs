@@ -54,6 +54,13 @@ enum Command {
         /// Print a JSON array, one object per field, instead of the table.
         #[arg(long)]
         json: bool,
+        /// List the fields of every server of a sharded deployment instead of one
+        /// (--server is then ignored): comma-separated URLs; a host that resolves to
+        /// several addresses (a Kubernetes headless Service) stands for each of them.
+        /// Adds a SERVER column; a server that does not answer or a field found on two
+        /// servers fails the command.
+        #[arg(long, value_name = "URL,...", value_delimiter = ',', num_args = 1..)]
+        cluster: Vec<String>,
     },
     /// Show one field's map: beacons, goal posts and wall ends (m, field frame).
     Field {
@@ -196,6 +203,13 @@ enum Command {
         #[command(flatten)]
         server: ServerArgs,
     },
+    /// Ask the server's standard health service whether it serves the Localization
+    /// service: prints SERVING and exits 0, or NOT_SERVING and exits 3 (shutting
+    /// down); exit 4 when there is no answer. For container health checks and scripts.
+    Health {
+        #[command(flatten)]
+        server: ServerArgs,
+    },
     /// Print a shell completion script to stdout (e.g. `locus completions bash >
     /// ~/.local/share/bash-completion/completions/locus`). Offline.
     Completions {
@@ -223,7 +237,27 @@ async fn main() -> ExitCode {
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Fields { server, json } => {
+        Command::Health { server } => {
+            if server.connect().await?.serving().await? {
+                println!("SERVING");
+            } else {
+                println!("NOT_SERVING");
+                return Err(
+                    locus_client::ClientError::from(tonic::Status::failed_precondition(
+                        "health: the server is not serving (shutting down)",
+                    ))
+                    .into(),
+                );
+            }
+        }
+        Command::Fields {
+            server,
+            json,
+            cluster,
+        } if !cluster.is_empty() => {
+            commands::cluster::fields(&cluster, server.timeout()?, json).await?;
+        }
+        Command::Fields { server, json, .. } => {
             commands::read::fields(&mut server.connect().await?, json).await?;
         }
         Command::Field {

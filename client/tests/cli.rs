@@ -349,3 +349,66 @@ async fn completions_are_printed_for_each_shell() {
         );
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fields_cluster_lists_every_server_and_flags_a_field_on_two() {
+    let (a, b) = (server().await, server().await);
+    for (s, id) in [(&a, "north"), (&b, "south")] {
+        let mut c = LocusClient::connect(&url(s), Duration::from_secs(5))
+            .await
+            .unwrap();
+        c.create_field(
+            id,
+            "four-legged-2005",
+            proto::BallFusionMode::PerceptRelations,
+        )
+        .await
+        .unwrap();
+    }
+    let cluster = format!("{},{}", url(&a), url(&b));
+    let o = locus(&["fields", "--cluster", &cluster, "--json"]).await;
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let on = |field: &str| -> Vec<String> {
+        rows.as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["field_id"] == field)
+            .map(|r| r["server"].as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(on("north"), vec![url(&a)]);
+    assert_eq!(on("south"), vec![url(&b)]);
+    // Both servers have the built-in `default`: a field on two servers fails the listing.
+    assert_eq!(on("default").len(), 2);
+    let table = locus(&["fields", "--cluster", &cluster]).await;
+    assert!(!table.status.success());
+    assert!(
+        stderr(&table).contains("'default' is on 2 servers"),
+        "{}",
+        stderr(&table)
+    );
+    assert!(stdout(&table).starts_with("SERVER"), "{}", stdout(&table));
+    // A server that does not answer is an error (exit 4) after the others are listed.
+    let dead = format!("{},http://127.0.0.1:1", url(&a));
+    let o = locus(&["fields", "--cluster", &dead, "--connect-timeout", "1"]).await;
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    assert!(stdout(&o).contains("north"), "{}", stdout(&o));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_prints_serving_or_exits_4_without_a_server() {
+    let s = server().await;
+    let o = locus(&["health", "--server", &url(&s)]).await;
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(stdout(&o).trim(), "SERVING");
+    let o = locus(&[
+        "health",
+        "--server",
+        "http://127.0.0.1:1",
+        "--connect-timeout",
+        "1",
+    ])
+    .await;
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+}

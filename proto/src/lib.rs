@@ -14,3 +14,9 @@ pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/locus_descriptor.bin"));
 
 pub mod convert;
+
+/// gRPC metadata that names the field a call is about, so a proxy in front of several
+/// servers can route every call of one field to the same server (e.g. nginx
+/// `hash $http_x_locus_field consistent;`). Optional; when present, the server checks
+/// that it agrees with the field the request names.
+pub const ROUTING_HEADER: &str = "x-locus-field";

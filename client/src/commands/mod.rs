@@ -1,6 +1,7 @@
 //! Subcommands of the `locus` binary that need more than a few lines, the server
 //! flags of the commands that talk to one, and how errors are reported.
 
+pub mod cluster;
 pub mod lines;
 pub mod read;
 pub mod sim;

@@ -52,40 +52,41 @@ pub fn fields_json(fields: &[proto::Field]) -> Value {
     )
 }
 
+/// The columns of `locus fields`, with their alignment.
+pub const FIELD_COLUMNS: [(&str, Align); 7] = [
+    ("FIELD", L),
+    ("PRESET", L),
+    ("BALL FUSION", L),
+    ("ROBOTS", R),
+    ("LANDMARKS", R),
+    ("GOALS", R),
+    ("WALLS", R),
+];
+
+/// One field's row of `locus fields`.
+pub fn field_row(f: &proto::Field) -> Vec<String> {
+    let map = f.map.clone().unwrap_or_default();
+    vec![
+        f.field_id.clone(),
+        preset_name(&map).unwrap_or("custom").into(),
+        fusion_name(f),
+        f.robot_count.to_string(),
+        map.landmarks.len().to_string(),
+        map.goals.len().to_string(),
+        map.walls.len().to_string(),
+    ]
+}
+
 pub async fn fields(client: &mut LocusClient, json: bool) -> Result<(), ClientError> {
     let fields = client.list_fields().await?;
     if json {
         println!("{}", fields_json(&fields));
         return Ok(());
     }
-    let rows: Vec<Vec<String>> = fields
-        .iter()
-        .map(|f| {
-            let map = f.map.clone().unwrap_or_default();
-            vec![
-                f.field_id.clone(),
-                preset_name(&map).unwrap_or("custom").into(),
-                fusion_name(f),
-                f.robot_count.to_string(),
-                map.landmarks.len().to_string(),
-                map.goals.len().to_string(),
-                map.walls.len().to_string(),
-            ]
-        })
-        .collect();
-    print(
-        &[
-            "FIELD",
-            "PRESET",
-            "BALL FUSION",
-            "ROBOTS",
-            "LANDMARKS",
-            "GOALS",
-            "WALLS",
-        ],
-        &[L, L, L, R, R, R, R],
-        &rows,
-    );
+    let rows: Vec<Vec<String>> = fields.iter().map(field_row).collect();
+    let header: Vec<&str> = FIELD_COLUMNS.iter().map(|(name, _)| *name).collect();
+    let align: Vec<Align> = FIELD_COLUMNS.iter().map(|(_, a)| *a).collect();
+    print(&header, &align, &rows);
     Ok(())
 }
 

@@ -123,7 +123,7 @@ pub async fn run_border(
                 ignore_modeled_ball: false,
             })
             .await?;
-        streams.push(client.open_frame_stream().await?);
+        streams.push(client.open_frame_stream_for(&run.field_id).await?);
     }
     let camera = Camera::default();
     let scene = Scene::from_map(&map);

@@ -75,8 +75,8 @@ pub async fn run_engine(
     for _ in robots {
         let mut c = LocusClient::connect(&opts.server, opts.connect_timeout).await?;
         let mut per = Vec::new();
-        for _ in targets {
-            per.push(c.open_frame_stream().await?);
+        for target in targets {
+            per.push(c.open_frame_stream_for(&target.field_id).await?);
         }
         streams.push(per);
     }

@@ -2,6 +2,7 @@
 //! codes around the domain core. No filter math lives here.
 
 pub mod convert;
+mod routing;
 pub mod status;
 
 use crate::error::LocusError;
@@ -11,6 +12,7 @@ use convert::*;
 use locus_proto::convert::map_to_proto;
 use locus_proto::v1 as pb;
 use locus_proto::v1::localization_server::Localization;
+use routing::RoutingKey;
 use status::{missing, to_status};
 use std::pin::Pin;
 use std::sync::Arc;
@@ -165,7 +167,9 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::CreateFieldRequest>,
     ) -> Result<Response<pb::Field>, Status> {
+        let route = RoutingKey::from_metadata(request.metadata())?;
         let req = request.into_inner();
+        route.check(&req.field_id)?;
         let fusion = fusion_from_proto(req.ball_fusion).map_err(to_status)?;
         let source = match req.source {
             Some(pb::create_field_request::Source::Preset(name)) => MapSource::Preset(name),
@@ -186,6 +190,7 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::GetFieldRequest>,
     ) -> Result<Response<pb::Field>, Status> {
+        RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
         let handle = self.field(&request.get_ref().field_id)?;
         Ok(Response::new(Self::field_message(&handle)))
     }
@@ -208,6 +213,7 @@ impl Localization for LocalizationService {
         request: Request<pb::DeleteFieldRequest>,
     ) -> Result<Response<pb::DeleteFieldResponse>, Status> {
         let id = &request.get_ref().field_id;
+        RoutingKey::from_metadata(request.metadata())?.check(id)?;
         self.registry.delete(id).map_err(to_status)?;
         info!(field_id = %id, "field deleted");
         Ok(Response::new(pb::DeleteFieldResponse {}))
@@ -217,7 +223,9 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::RegisterRobotRequest>,
     ) -> Result<Response<pb::RegisterRobotResponse>, Status> {
+        let route = RoutingKey::from_metadata(request.metadata())?;
         let req = request.into_inner();
+        route.check(&req.field_id)?;
         let handle = self.field(&req.field_id)?;
         let kind = localizer_from_proto(req.localizer).map_err(to_status)?;
         let initial = req
@@ -248,7 +256,9 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::ResetRobotRequest>,
     ) -> Result<Response<pb::ResetRobotResponse>, Status> {
+        let route = RoutingKey::from_metadata(request.metadata())?;
         let req = request.into_inner();
+        route.check(&req.field_id)?;
         let handle = self.field(&req.field_id)?;
         let pose = req
             .pose
@@ -267,7 +277,9 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::UnregisterRobotRequest>,
     ) -> Result<Response<pb::UnregisterRobotResponse>, Status> {
+        let route = RoutingKey::from_metadata(request.metadata())?;
         let req = request.into_inner();
+        route.check(&req.field_id)?;
         let handle = self.field(&req.field_id)?;
         handle
             .with_session(|s| s.unregister(&req.robot_id))
@@ -280,6 +292,7 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::Frame>,
     ) -> Result<Response<pb::Estimate>, Status> {
+        let route = RoutingKey::from_metadata(request.metadata())?;
         let frame = request.into_inner();
         let _span = tracing::debug_span!(
             "push_frame",
@@ -288,6 +301,7 @@ impl Localization for LocalizationService {
             sequence = frame.sequence
         )
         .entered();
+        route.check(&frame.field_id)?;
         let handle = self.field(&frame.field_id)?;
         apply_frame(&handle, &frame).map(Response::new)
     }
@@ -299,6 +313,7 @@ impl Localization for LocalizationService {
         request: Request<Streaming<pb::Frame>>,
     ) -> Result<Response<Self::StreamFramesStream>, Status> {
         let on_invalid = OnInvalidFrame::from_metadata(request.metadata())?;
+        let route = RoutingKey::from_metadata(request.metadata())?;
         let mut inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(STREAM_BUFFER);
         let registry = self.registry.clone();
@@ -323,11 +338,14 @@ impl Localization for LocalizationService {
                     }
                 };
                 let result = match &bound {
-                    None => lookup_field(&registry, &frame.field_id).and_then(|handle| {
-                        let estimate = apply_frame(&handle, &frame)?;
-                        bound = Some((handle, frame.robot_id.clone()));
-                        Ok(estimate)
-                    }),
+                    None => route
+                        .check(&frame.field_id)
+                        .and_then(|()| lookup_field(&registry, &frame.field_id))
+                        .and_then(|handle| {
+                            let estimate = apply_frame(&handle, &frame)?;
+                            bound = Some((handle, frame.robot_id.clone()));
+                            Ok(estimate)
+                        }),
                     Some((handle, robot_id)) => {
                         if frame.field_id != handle.id {
                             Err(to_status(LocusError::invalid(
@@ -370,7 +388,9 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::GetWorldRequest>,
     ) -> Result<Response<pb::World>, Status> {
+        let route = RoutingKey::from_metadata(request.metadata())?;
         let req = request.into_inner();
+        route.check(&req.field_id)?;
         let handle = self.field(&req.field_id)?;
         let n = self.particle_sample(req.particle_sample)?;
         let snapshot = handle.with_session(|s| Ok(s.world(n))).map_err(to_status)?;
@@ -383,7 +403,9 @@ impl Localization for LocalizationService {
         &self,
         request: Request<pb::WatchWorldRequest>,
     ) -> Result<Response<Self::WatchWorldStream>, Status> {
+        let route = RoutingKey::from_metadata(request.metadata())?;
         let req = request.into_inner();
+        route.check(&req.field_id)?;
         let handle = self.field(&req.field_id)?;
         let n = self.particle_sample(req.particle_sample)?;
         let max_rate = self.registry.config().limits.max_watch_rate_hz;

@@ -1,0 +1,94 @@
+#!/usr/bin/env bash
+# Throughput and latency of 1, 2 and 3 locus-server instances behind nginx (the
+# shipped deploy/nginx/locus.conf), and of one instance without the proxy, under the
+# same `locus load`, on loopback. Prints one row per setup: delivered frames/s, p50 and
+# p99 latency, and the CPU time per frame of the servers and of nginx (from
+# /proc/PID/stat), so the scaling on a host with more cores can be computed.
+#   bash deploy/bench-proxy.sh [FIELDS] [ROBOTS_PER_FIELD] [RATE_HZ] [SECONDS]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+fields=${1:-60}
+robots=${2:-5}
+rate=${3:-30}
+duration=${4:-10}
+
+command -v nginx >/dev/null || { echo "bench-proxy: nginx is not installed" >&2; exit 1; }
+cargo build --release -q -p locus-server -p locus-client
+server=./target/release/locus-server
+locus=./target/release/locus
+work=$(mktemp -d)
+pids=()
+stop_all() {
+  for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
+  [[ -f "$work/nginx/nginx.pid" ]] && kill "$(cat "$work/nginx/nginx.pid")" 2>/dev/null || true
+  wait 2>/dev/null || true
+  pids=()
+  sleep 0.3
+}
+trap 'stop_all; rm -rf "$work"' EXIT
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+# CPU seconds (user + system) of the processes given, children included.
+cpu_s() { python3 - "$@" <<'PY'
+import os, sys
+tick = os.sysconf("SC_CLK_TCK")
+total = 0
+for pid in sys.argv[1:]:
+    try:
+        f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+        total += sum(int(x) for x in f[11:15])  # utime stime cutime cstime
+    except FileNotFoundError:
+        pass
+print(total / tick)
+PY
+}
+nginx_pids() { pgrep -f "nginx.*$work" | tr '\n' ' '; }
+
+run_setup() { # NAME INSTANCES PROXY(yes|no)
+  local name=$1 n=$2 proxied=$3 ports=() url
+  for ((i = 0; i < n; i++)); do
+    ports+=("$(free_port)")
+    "$server" --listen "127.0.0.1:${ports[$i]}" --config deploy/cluster.toml >"$work/s$i.log" 2>&1 &
+    pids+=($!)
+  done
+  url="http://127.0.0.1:${ports[0]}"
+  if [[ $proxied == yes ]]; then
+    local pp
+    pp=$(free_port)
+    mkdir -p "$work/nginx/tmp"
+    cp deploy/nginx/locus.conf "$work/nginx/"
+    for p in "${ports[@]}"; do echo "server 127.0.0.1:$p max_fails=0;"; done >"$work/nginx/locus-servers.conf"
+    echo "listen 127.0.0.1:$pp http2;" >"$work/nginx/locus-listen.conf"
+    nginx -p "$work/nginx" -c "$work/nginx/locus.conf"
+    url="http://127.0.0.1:$pp"
+  fi
+  for _ in $(seq 1 100); do "$locus" health --server "$url" --connect-timeout 0.2 >/dev/null 2>&1 && break; sleep 0.1; done
+  local ng servers0 nginx0
+  ng=$(nginx_pids)
+  servers0=$(cpu_s "${pids[@]}")
+  nginx0=$(cpu_s $ng)
+  "$locus" load --server "$url" --fields "$fields" --robots-per-field "$robots" --rate "$rate" \
+    --duration "$duration" --json >"$work/load.json"
+  local servers1 nginx1
+  servers1=$(cpu_s "${pids[@]}")
+  nginx1=$(cpu_s $ng)
+  python3 - "$work/load.json" "$name" "$servers0" "$servers1" "$nginx0" "$nginx1" <<'PY'
+import json, sys
+r = json.load(open(sys.argv[1]))
+name = sys.argv[2]
+s0, s1, n0, n1 = map(float, sys.argv[3:7])
+frames = max(r["frames"], 1)
+print(f"| {name} | {r['frames_per_s']:.0f} | {r['latency_p50_us']/1000:.1f} | {r['latency_p99_us']/1000:.1f} "
+      f"| {1e6*(s1-s0)/frames:.0f} | {1e6*(n1-n0)/frames:.0f} | {r['errors']} |")
+PY
+  stop_all
+}
+
+offered=$(python3 -c "print(int($fields * $robots * $rate))")
+echo "locus load --fields $fields --robots-per-field $robots --rate $rate --duration $duration ($offered frames/s offered), $(nproc) cores"
+echo
+echo "| setup | frames/s | p50 ms | p99 ms | server CPU µs/frame | nginx CPU µs/frame | errors |"
+echo "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"
+run_setup "1 instance, direct" 1 no
+run_setup "1 instance behind nginx" 1 yes
+run_setup "2 instances behind nginx" 2 yes
+run_setup "3 instances behind nginx" 3 yes

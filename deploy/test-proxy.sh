@@ -1,0 +1,176 @@
+#!/usr/bin/env bash
+# End-to-end test of sharding behind a real proxy, on loopback only: three release
+# locus-server instances behind nginx configured by deploy/nginx/locus.conf (its ports
+# and instances those of this run). Checks that
+#   1. 30 fields created through the proxy each live on exactly one instance, and on
+#      more than one instance in all;
+#   2. the x-locus-field routing key is checked by the server (a mismatch is
+#      INVALID_ARGUMENT);
+#   3. a `locus sim` scenario through the proxy gives the same estimates as the same
+#      scenario, seed and server parameters on a direct connection;
+#   4. `locus load` through the proxy delivers every frame without errors;
+#   5. stopping one instance affects only its fields: a WatchWorld through the proxy on
+#      another instance's field keeps streaming, the other fields answer, the stopped
+#      instance's fields answer UNAVAILABLE.
+# Needs nginx (scripts/test.sh installs it). Stops everything it started.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+command -v nginx >/dev/null || { echo "test-proxy: nginx is not installed (apt-get install nginx)" >&2; exit 1; }
+cargo build --release -p locus-server -p locus-client
+server=./target/release/locus-server
+locus=./target/release/locus
+
+work=$(mktemp -d)
+pids=()
+cleanup() {
+  for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
+  [[ -f "$work/nginx/nginx.pid" ]] && kill "$(cat "$work/nginx/nginx.pid")" 2>/dev/null || true
+  wait 2>/dev/null || true
+  rm -rf "$work"
+}
+trap cleanup EXIT
+fail() {
+  echo "test-proxy: FAILED: $*" >&2
+  for f in "$work"/*.log; do echo "--- $f" >&2; tail -20 "$f" >&2; done
+  exit 1
+}
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+wait_health() { # URL
+  for _ in $(seq 1 100); do
+    "$locus" health --server "$1" --connect-timeout 0.2 >/dev/null 2>&1 && return 0
+    sleep 0.1
+  done
+  return 1
+}
+
+ports=()
+for i in 0 1 2; do ports+=("$(free_port)"); done
+proxy_port=$(free_port)
+proxy="http://127.0.0.1:$proxy_port"
+direct=()
+start_instance() { # index
+  local i=$1
+  "$server" --listen "127.0.0.1:${ports[$i]}" --config deploy/cluster.toml >"$work/server$i.log" 2>&1 &
+  pids[i]=$!
+}
+for i in 0 1 2; do
+  start_instance "$i"
+  direct+=("http://127.0.0.1:${ports[$i]}")
+done
+for u in "${direct[@]}"; do wait_health "$u" || fail "instance $u did not start"; done
+
+# The shipped deploy/nginx/locus.conf as it is, with this run's instances and port.
+mkdir -p "$work/nginx/tmp"
+cp deploy/nginx/locus.conf "$work/nginx/locus.conf"
+for p in "${ports[@]}"; do echo "server 127.0.0.1:$p max_fails=0;"; done >"$work/nginx/locus-servers.conf"
+echo "listen 127.0.0.1:$proxy_port http2;" >"$work/nginx/locus-listen.conf"
+nginx -t -p "$work/nginx" -c "$work/nginx/locus.conf" >"$work/nginx-t.log" 2>&1 || fail "nginx -t: $(cat "$work/nginx-t.log")"
+nginx -p "$work/nginx" -c "$work/nginx/locus.conf" >"$work/nginx.log" 2>&1 || fail "nginx did not start"
+wait_health "$proxy" || fail "no answer through the proxy"
+cluster=$(IFS=,; echo "${direct[*]}")
+
+echo "== 1. 30 fields through the proxy, each on exactly one instance"
+for i in $(seq -w 1 30); do
+  "$locus" create-field "shard-$i" --server "$proxy" >/dev/null || fail "create-field shard-$i through the proxy"
+done
+"$locus" fields --cluster "$cluster" --json >"$work/cluster.json" || fail "locus fields --cluster"
+"$locus" fields --cluster "$cluster"
+python3 - "$work/cluster.json" <<'PY' || fail "fields are not sharded one per instance"
+import collections, json, sys
+rows = [r for r in json.load(open(sys.argv[1])) if r["field_id"].startswith("shard-")]
+where = collections.defaultdict(list)
+for r in rows:
+    where[r["field_id"]].append(r["server"])
+assert len(where) == 30, f"{len(where)} of 30 fields found"
+two = {f: s for f, s in where.items() if len(s) != 1}
+assert not two, f"fields on more than one instance: {two}"
+per = collections.Counter(s[0] for s in where.values())
+print("fields per instance:", dict(per))
+assert len(per) >= 2, "all fields landed on one instance: the routing key is not hashed"
+PY
+# Each field answers through the proxy (so the proxy routes its reads to its instance).
+for i in $(seq -w 1 30); do
+  "$locus" field "shard-$i" --server "$proxy" --json >/dev/null || fail "GetField shard-$i through the proxy"
+done
+
+echo "== 2. a routing key that disagrees with the request is INVALID_ARGUMENT"
+if command -v grpcurl >/dev/null; then
+  out=$(grpcurl -plaintext -H 'x-locus-field: shard-01' -d '{"field_id": "shard-02"}' \
+    "127.0.0.1:${ports[0]}" locus.v1.Localization/GetField 2>&1 || true)
+  grep -q "InvalidArgument" <<<"$out" || fail "mismatched routing key: $out"
+  grep -q "x-locus-field" <<<"$out" || fail "mismatched routing key error does not name x-locus-field: $out"
+  echo "ok: $out" | head -3
+else
+  echo "(grpcurl not installed: checked by the server's unit tests only)"
+fi
+
+echo "== 3. the same scenario through the proxy and directly gives the same estimates"
+"$locus" sim experiment-a --seed 3 --server "$proxy" --json >"$work/sim-proxy.json" || fail "sim through the proxy"
+"$locus" sim experiment-a --seed 3 --server "${direct[1]}" --json >"$work/sim-direct.json" || fail "sim direct"
+python3 - "$work/sim-proxy.json" "$work/sim-direct.json" <<'PY' || fail "proxied and direct estimates differ"
+import json, sys
+a, b = (json.load(open(p)) for p in sys.argv[1:])
+def estimates(r):
+    # Everything the server answered; wall-clock timings differ between runs.
+    drop = {"elapsed_s", "wall_s", "frames_per_s", "latency", "latency_ms"}
+    def strip(v):
+        if isinstance(v, dict):
+            return {k: strip(x) for k, x in v.items() if k not in drop}
+        if isinstance(v, list):
+            return [strip(x) for x in v]
+        return v
+    return strip(r)
+ea, eb = estimates(a), estimates(b)
+assert ea == eb, "reports differ:\n" + json.dumps(ea)[:600] + "\n" + json.dumps(eb)[:600]
+print("identical reports:", len(json.dumps(ea)), "bytes of estimates and errors")
+PY
+
+echo "== 4. locus load through the proxy"
+"$locus" load --server "$proxy" --fields 12 --robots-per-field 3 --rate 20 --duration 4 --json \
+  >"$work/load.json" || fail "locus load through the proxy"
+python3 - "$work/load.json" <<'PY' || fail "load through the proxy lost frames"
+import json, sys
+r = json.load(open(sys.argv[1]))
+print({k: r[k] for k in r if not isinstance(r[k], (dict, list))})
+assert r["errors"] == 0, r
+assert r["frames"] > 0.9 * 12 * 3 * 20 * 4, r
+PY
+
+echo "== 5. stopping one instance affects only its fields"
+victim=${direct[2]}
+python3 - "$work/cluster.json" "$victim" "$work/victim.txt" "$work/survivors.txt" <<'PY'
+import json, sys
+rows = [r for r in json.load(open(sys.argv[1])) if r["field_id"].startswith("shard-")]
+victim = [r["field_id"] for r in rows if r["server"] == sys.argv[2]]
+others = [r["field_id"] for r in rows if r["server"] != sys.argv[2]]
+open(sys.argv[3], "w").write("\n".join(victim))
+open(sys.argv[4], "w").write("\n".join(others))
+PY
+survivor=$(head -1 "$work/survivors.txt")
+# A watcher through the proxy on a surviving field, spanning the stop.
+"$locus" world "$survivor" --server "$proxy" --watch --rate 10 --count 30 --json >"$work/watch.json" 2>"$work/watch.log" &
+watcher=$!
+sleep 1
+kill "${pids[2]}"; wait "${pids[2]}" 2>/dev/null || true
+wait "$watcher" || fail "the watcher on $survivor (another instance) stopped when instance 3 did"
+states=$(wc -l <"$work/watch.json")
+[[ $states -ge 30 ]] || fail "the watcher on $survivor got $states of 30 states"
+echo "ok: the watcher on $survivor got all 30 states across the stop"
+while read -r f; do
+  [[ -z $f ]] && continue
+  "$locus" world "$f" --server "$proxy" --json >/dev/null || fail "surviving field $f does not answer"
+done <"$work/survivors.txt"
+down=0
+while read -r f; do
+  [[ -z $f ]] && continue
+  set +e
+  "$locus" world "$f" --server "$proxy" --json >/dev/null 2>"$work/down.err"
+  code=$?
+  set -e
+  [[ $code -eq 4 ]] || fail "field $f of the stopped instance: exit $code ($(cat "$work/down.err")), not 4 (UNAVAILABLE)"
+  down=$((down + 1))
+done <"$work/victim.txt"
+echo "ok: $(wc -l <"$work/survivors.txt") fields still answer, $down fields of the stopped instance answer UNAVAILABLE"
+
+echo "test-proxy: all checks passed"
