@@ -144,8 +144,8 @@ import json, sys
 rows = [r for r in json.load(open(sys.argv[1])) if r["field_id"].startswith("shard-")]
 victim = [r["field_id"] for r in rows if r["server"] == sys.argv[2]]
 others = [r["field_id"] for r in rows if r["server"] != sys.argv[2]]
-open(sys.argv[3], "w").write("\n".join(victim))
-open(sys.argv[4], "w").write("\n".join(others))
+open(sys.argv[3], "w").write("".join(f + "\n" for f in victim))
+open(sys.argv[4], "w").write("".join(f + "\n" for f in others))
 PY
 survivor=$(head -1 "$work/survivors.txt")
 # A watcher through the proxy on a surviving field, spanning the stop.
