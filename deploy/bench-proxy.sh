@@ -41,7 +41,13 @@ for pid in sys.argv[1:]:
 print(total / tick)
 PY
 }
-nginx_pids() { pgrep -f "nginx.*$work" | tr '\n' ' '; }
+# nginx's master and its workers.
+nginx_pids() {
+  [[ -f "$work/nginx/nginx.pid" ]] || return 0
+  local master
+  master=$(cat "$work/nginx/nginx.pid")
+  echo "$master" $({ pgrep -P "$master" || true; } | tr "\n" " ")
+}
 
 run_setup() { # NAME INSTANCES PROXY(yes|no)
   local name=$1 n=$2 proxied=$3 ports=() url
