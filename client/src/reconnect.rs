@@ -102,9 +102,7 @@ fn classify(e: &ClientError) -> Failure {
             | tonic::Code::Unimplemented => Failure::Refused,
             _ => Failure::Connection,
         },
-        ClientError::Url { .. } | ClientError::Tls(_) | ClientError::Invalid(_) => {
-            Failure::Refused
-        }
+        ClientError::Url { .. } | ClientError::Tls(_) | ClientError::Invalid(_) => Failure::Refused,
         _ => Failure::Connection,
     }
 }
@@ -152,7 +150,11 @@ impl ReconnectingRobot {
 
     async fn try_exchange(&mut self, frame: &proto::Frame) -> Result<proto::Estimate, ClientError> {
         if self.stream.is_none() {
-            self.stream = Some(self.client.open_frame_stream().await?);
+            self.stream = Some(
+                self.client
+                    .open_frame_stream_for(&self.spec.field_id)
+                    .await?,
+            );
         }
         let stream = self.stream.as_mut().ok_or(ClientError::StreamClosed)?;
         stream.exchange(frame.clone()).await

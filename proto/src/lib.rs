@@ -38,3 +38,9 @@ pub fn code_name(code: tonic::Code) -> &'static str {
         Unauthenticated => "UNAUTHENTICATED",
     }
 }
+
+/// gRPC metadata that names the field a call is about, so a proxy in front of several
+/// servers can route every call of one field to the same server (e.g. nginx
+/// `hash $http_x_locus_field consistent;`). Optional; when present, the server checks
+/// that it agrees with the field the request names.
+pub const ROUTING_HEADER: &str = "x-locus-field";

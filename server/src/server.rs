@@ -9,11 +9,11 @@
 use crate::auth::Tokens;
 use crate::config::ServerConfig;
 use crate::connections;
-use crate::http::health::Readiness;
 use crate::http::HttpState;
+use crate::http::health::Readiness;
 use crate::rate_limit::{RateLimitLayer, RateLimiter};
-use crate::refusals::Refusals;
 use crate::record::{self, Recorder};
+use crate::refusals::Refusals;
 use crate::service::LocalizationService;
 use crate::service::auth::Authenticate;
 use crate::service::codec_status::DecodeStatusLayer;

@@ -86,11 +86,23 @@ mod tests {
         assert!(token_auth(Arc::new(Tokens::new(&AuthConfig::default()))).is_none());
         let auth = token_auth(tokens()).unwrap();
         assert_eq!(code(&auth, "/metrics", None), Err(StatusCode::UNAUTHORIZED));
-        assert_eq!(code(&auth, "/metrics", Some("nope")), Err(StatusCode::UNAUTHORIZED));
+        assert_eq!(
+            code(&auth, "/metrics", Some("nope")),
+            Err(StatusCode::UNAUTHORIZED)
+        );
         assert_eq!(code(&auth, "/metrics", Some("watch")), Ok(()));
-        assert_eq!(code(&auth, "/api/fields/away/feed?token=watch", None), Ok(()));
+        assert_eq!(
+            code(&auth, "/api/fields/away/feed?token=watch", None),
+            Ok(())
+        );
         assert_eq!(code(&auth, "/api/fields/home/world", Some("bot")), Ok(()));
-        assert_eq!(code(&auth, "/api/fields/away/world", Some("bot")), Err(StatusCode::FORBIDDEN));
-        assert_eq!(code(&auth, "/metrics", Some("bot")), Err(StatusCode::FORBIDDEN));
+        assert_eq!(
+            code(&auth, "/api/fields/away/world", Some("bot")),
+            Err(StatusCode::FORBIDDEN)
+        );
+        assert_eq!(
+            code(&auth, "/metrics", Some("bot")),
+            Err(StatusCode::FORBIDDEN)
+        );
     }
 }

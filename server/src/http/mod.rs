@@ -12,10 +12,10 @@ pub(crate) mod health;
 pub(crate) mod metrics;
 pub(crate) mod monitor;
 
-pub(crate) use auth::token_auth;
 use crate::config::HttpSettings;
 use crate::error::LocusError;
 use crate::session::registry::Registry;
+pub(crate) use auth::token_auth;
 use axum::Router;
 use axum::extract::{Request, State};
 use axum::http::StatusCode;

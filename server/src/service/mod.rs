@@ -6,6 +6,7 @@ pub mod codec_status;
 pub mod convert;
 #[cfg(test)]
 mod properties;
+mod routing;
 pub mod status;
 
 use crate::auth::Action;
@@ -21,6 +22,7 @@ use locus_field::ids::clip;
 use locus_proto::convert::map_to_proto;
 use locus_proto::v1 as pb;
 use locus_proto::v1::localization_server::Localization;
+use routing::RoutingKey;
 use status::{code_name, missing, to_status};
 use std::pin::Pin;
 use std::sync::Arc;
@@ -275,7 +277,13 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), String::new())
         };
         let result = async move {
-            auth::authorize(&request, Action::ManageFields, &request.get_ref().field_id, None)?;
+            auth::authorize(
+                &request,
+                Action::ManageFields,
+                &request.get_ref().field_id,
+                None,
+            )?;
+            RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let req = request.into_inner();
             let fusion = fusion_from_proto(req.ball_fusion).map_err(to_status)?;
             let source = match req.source {
@@ -313,6 +321,7 @@ impl Localization for LocalizationService {
         };
         let result = async move {
             auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
+            RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let handle = self.field(&request.get_ref().field_id)?;
             Ok(Response::new(field_message(&handle)))
         }
@@ -352,7 +361,13 @@ impl Localization for LocalizationService {
             (r.field_id.clone(), String::new())
         };
         let result = async move {
-            auth::authorize(&request, Action::ManageFields, &request.get_ref().field_id, None)?;
+            auth::authorize(
+                &request,
+                Action::ManageFields,
+                &request.get_ref().field_id,
+                None,
+            )?;
+            RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let id = &request.get_ref().field_id;
             self.registry.delete(id).map_err(to_status)?;
             self.recorder
@@ -376,6 +391,7 @@ impl Localization for LocalizationService {
         let result = async move {
             let r = request.get_ref();
             auth::authorize(&request, Action::DriveRobot, &r.field_id, Some(&r.robot_id))?;
+            RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             let kind = localizer_from_proto(req.localizer).map_err(to_status)?;
@@ -422,6 +438,7 @@ impl Localization for LocalizationService {
         let result = async move {
             let r = request.get_ref();
             auth::authorize(&request, Action::DriveRobot, &r.field_id, Some(&r.robot_id))?;
+            RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             let pose = req
@@ -456,6 +473,7 @@ impl Localization for LocalizationService {
         let result = async move {
             let r = request.get_ref();
             auth::authorize(&request, Action::DriveRobot, &r.field_id, Some(&r.robot_id))?;
+            RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             handle
@@ -485,6 +503,7 @@ impl Localization for LocalizationService {
         let result = async move {
             let f = request.get_ref();
             auth::authorize(&request, Action::DriveRobot, &f.field_id, Some(&f.robot_id))?;
+            RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let frame = request.into_inner();
             let _span = tracing::debug_span!(
                 "push_frame",
@@ -513,6 +532,7 @@ impl Localization for LocalizationService {
         let result = async move {
             // Checked frame by frame: the first frame names the stream's field and robot.
             let caller = auth::principal(&request)?;
+            let route = RoutingKey::from_metadata(request.metadata())?;
             let on_invalid = OnInvalidFrame::from_metadata(request.metadata())?;
             let slot = self
                 .frame_streams
@@ -569,7 +589,9 @@ impl Localization for LocalizationService {
                         .may(Action::DriveRobot, &frame.field_id, Some(&frame.robot_id))
                         .map_err(auth::denied);
                     let result = allowed.and_then(|()| match &bound {
-                        None => lookup_field(&registry, &frame.field_id)
+                        None => route
+                            .check(&frame.field_id)
+                            .and_then(|()| lookup_field(&registry, &frame.field_id))
                             .map_err(|s| refused_frame("", s))
                             .and_then(|handle| {
                                 let estimate = apply_frame(&handle, &frame, &recorder)?;
@@ -640,6 +662,7 @@ impl Localization for LocalizationService {
         };
         let result = async move {
             auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
+            RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             let n = self.particle_sample(req.particle_sample)?;
@@ -664,6 +687,7 @@ impl Localization for LocalizationService {
         };
         let result = async move {
             auth::authorize(&request, Action::Read, &request.get_ref().field_id, None)?;
+            RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let req = request.into_inner();
             let handle = self.field(&req.field_id)?;
             let n = self.particle_sample(req.particle_sample)?;
