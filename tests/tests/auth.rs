@@ -16,8 +16,16 @@ const AWAY: &str = "away";
 const OWN: &str = "r1";
 const OTHER: &str = "r2";
 
-/// The tokens of the test config: (name, token, role, field, robots).
-const TOKENS: &[(&str, &str, Role, Option<&str>, &[&str])] = &[
+/// One token of the test config: (name, token, role, field, robots).
+type TestToken = (
+    &'static str,
+    &'static str,
+    Role,
+    Option<&'static str>,
+    &'static [&'static str],
+);
+
+const TOKENS: &[TestToken] = &[
     ("boss", "admin-secret", Role::Admin, None, &[]),
     ("robot-one", "robot-secret", Role::Robot, Some(HOME), &[OWN]),
     ("home-team", "team-secret", Role::Robot, Some(HOME), &[]),
