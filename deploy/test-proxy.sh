@@ -108,8 +108,8 @@ else
 fi
 
 echo "== 3. the same scenario through the proxy and directly gives the same estimates"
-"$locus" sim experiment-a --seed 3 --server "$proxy" --json >"$work/sim-proxy.json" || fail "sim through the proxy"
-"$locus" sim experiment-a --seed 3 --server "${direct[1]}" --json >"$work/sim-direct.json" || fail "sim direct"
+"$locus" sim experiment-a --seed 3 --run-tag proxy-check --server "$proxy" --json >"$work/sim-proxy.json" || fail "sim through the proxy"
+"$locus" sim experiment-a --seed 3 --run-tag proxy-check --server "${direct[1]}" --json >"$work/sim-direct.json" || fail "sim direct"
 python3 - "$work/sim-proxy.json" "$work/sim-direct.json" <<'PY' || fail "proxied and direct estimates differ"
 import json, sys
 a, b = (json.load(open(p)) for p in sys.argv[1:])
