@@ -442,8 +442,9 @@ async fn fields_cluster_lists_every_server_and_flags_a_field_on_two() {
         .unwrap();
     }
     let cluster = format!("{},{}", url(&a), url(&b));
+    // Both servers have the built-in `default`: listed on both, and the listing fails.
     let o = locus(&["fields", "--cluster", &cluster, "--json"]).await;
-    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     let rows: Value = serde_json::from_str(&stdout(&o)).unwrap();
     let on = |field: &str| -> Vec<String> {
         rows.as_array()
@@ -455,7 +456,6 @@ async fn fields_cluster_lists_every_server_and_flags_a_field_on_two() {
     };
     assert_eq!(on("north"), vec![url(&a)]);
     assert_eq!(on("south"), vec![url(&b)]);
-    // Both servers have the built-in `default`: a field on two servers fails the listing.
     assert_eq!(on("default").len(), 2);
     let table = locus(&["fields", "--cluster", &cluster]).await;
     assert!(!table.status.success());
