@@ -237,8 +237,13 @@ async fn metrics_count_what_was_sent() {
     let rest = read_more(&mut feed, String::new(), "event: gone").await;
     assert!(rest.contains("was deleted"), "{rest}");
     drop((feed, watch));
-    stream.finish();
-    assert!(stream.next_estimate().await.unwrap().is_none());
+    // Deleting the field ended its frame stream too, with NOT_FOUND.
+    match stream.next_estimate().await {
+        Err(locus_client::ClientError::Status(s)) => {
+            assert_eq!(s.code(), tonic::Code::NotFound, "{s:?}")
+        }
+        other => panic!("the stream should end with NOT_FOUND, got {other:?}"),
+    }
     let m = scrape_until(http, "streams and watchers closed", |m| {
         value(m, "locus_open_streams", &[]) == Some(0.0)
             && value(m, "locus_watchers", &[("kind", "grpc")]) == Some(0.0)
