@@ -558,6 +558,15 @@ mod tests {
                 continue;
             };
             let rest = rest.split(" > ").next().unwrap_or(rest);
+            // A shell substitution ("$(cat FILE)") is one argument; a trailing `\`
+            // continues the command on the next line (checked up to here).
+            let mut rest = rest.trim_end_matches('\\').to_string();
+            while let Some(start) = rest.find("\"$(") {
+                let Some(len) = rest[start..].find(")\"") else {
+                    break;
+                };
+                rest.replace_range(start..start + len + 2, "VALUE");
+            }
             let args = std::iter::once("locus").chain(rest.split_whitespace());
             if let Err(e) = Cli::try_parse_from(args) {
                 assert!(
