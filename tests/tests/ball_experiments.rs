@@ -65,6 +65,9 @@ async fn sweep(scenario: Scenario) -> Vec<Row> {
         let r = run(&SimOptions {
             duration_s: Some(1.0),
             seed,
+            // The sweep's numbers are those of the fixed field ids (no run tag): the
+            // server seeds its filters from field ids.
+            run_tag: Some(String::new()),
             ..SimOptions::new(server.url(), scenario)
         })
         .await

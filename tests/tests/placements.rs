@@ -17,6 +17,8 @@ fn options(server: &TestServer, noise: NoiseKind, noise_scale: f64, trials: usiz
         noise,
         noise_scale,
         trials: Some(trials),
+        // Fixed field ids (no run tag): the server seeds its filters from them.
+        run_tag: Some(String::new()),
         ..SimOptions::new(server.url(), Scenario::Placements)
     }
 }
