@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Regenerates the figures in docs/ (the README shows them): builds the server and the
 # client, starts a server on a free loopback port, runs each scenario with a fixed seed
-# and --plot, copies the PNGs into docs/ and stops the server.
+# and --plot (and a fixed run tag: the server seeds its filters from the field ids),
+# copies the PNGs into docs/ and stops the server; then the browser test's screenshot
+# of the live monitor becomes docs/monitor.png.
 # Usage: bash scripts/figures.sh [SEED]   (default seed 1, the one the README names)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,7 +30,9 @@ echo "== server on $addr"
 
 for s in "${scenarios[@]}"; do
   echo "== locus sim $s --seed $seed"
-  "$bin/locus" sim "$s" --seed "$seed" --plot "$work/plots" --server "http://$addr" >"$work/$s.txt"
+  "$bin/locus" sim "$s" --seed "$seed" --plot "$work/plots" --run-tag "" --server "http://$addr" >"$work/$s.txt"
   cp "$work/plots/$s.png" "docs/$s.png"
 done
 echo "== wrote ${scenarios[*]/%/.png} into docs/"
+LOCUS_SCREENSHOT="$PWD/docs/monitor.png" cargo test -q -p locus-tests --test monitor
+echo "== wrote docs/monitor.png"
