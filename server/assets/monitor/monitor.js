@@ -1,6 +1,7 @@
-// Locus live monitor: lists the fields (/api/fields, as ListFields), draws the chosen
-// field's map once, then redraws robots and ball from its world feed
-// (/api/fields/{id}/feed: Server-Sent Events, each a locus.v1.World as JSON).
+// Locus live monitor: lists the fields (/api/fields, as ListFields; through the proxy
+// every instance's), draws the chosen field's map once, then redraws robots and ball
+// from its world feed (/api/fields/{id}/feed: Server-Sent Events, each a
+// locus.v1.World as JSON).
 //
 // Drawing is SVG, so what was drawn can be read back: the <svg> carries data-frames
 // (worlds drawn so far), data-server-time-us and data-robot-count; each robot is a
@@ -183,17 +184,28 @@ function follow(field) {
   source.onerror = () => { statusEl.textContent = "feed interrupted; reconnecting…"; };
 }
 
+// The field listing: one server's ListFields ({fields}), or through the proxy
+// (deploy/nginx/locus.conf) every instance's ({instances: [ListFields or null]}),
+// merged; `down` counts the instances that did not answer.
+function listing(body) {
+  if (!Array.isArray(body.instances)) return { fields: body.fields || [], down: 0 };
+  const fields = body.instances.flatMap((inst) => (inst && inst.fields) || []);
+  fields.sort((a, b) => (a.field_id < b.field_id ? -1 : a.field_id > b.field_id ? 1 : 0));
+  return { fields, down: body.instances.filter((inst) => !inst).length };
+}
+
 async function start() {
   const res = await fetch(api("/api/fields"));
   if (!res.ok) {
     statusEl.textContent = `fields: ${res.status} ${await res.text()}`;
     return;
   }
-  const fields = (await res.json()).fields || [];
+  const { fields, down } = listing(await res.json());
   if (fields.length === 0) {
-    statusEl.textContent = "no fields";
+    statusEl.textContent = down ? `no fields (${down} instance(s) not answering)` : "no fields";
     return;
   }
+  if (down) document.getElementById("instances").textContent = `${down} instance(s) not answering`;
   select.innerHTML = fields.map((fl) => `<option value="${esc(fl.field_id)}">${esc(fl.field_id)}</option>`).join("");
   const wanted = new URLSearchParams(location.search).get("field");
   const first = fields.find((fl) => fl.field_id === wanted) || fields[0];
