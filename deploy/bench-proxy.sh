@@ -1,16 +1,21 @@
 #!/usr/bin/env bash
 # Throughput and latency of 1, 2 and 3 locus-server instances behind nginx (the
 # shipped deploy/nginx/locus.conf), and of one instance without the proxy, under the
-# same `locus load`, on loopback. Prints one row per setup: delivered frames/s, p50 and
+# same `locus load`, on loopback. Prints one row per run: delivered frames/s, p50 and
 # p99 latency, and the CPU time per frame of the servers and of nginx (from
 # /proc/PID/stat), so the scaling on a host with more cores can be computed.
-#   bash deploy/bench-proxy.sh [FIELDS] [ROBOTS_PER_FIELD] [RATE_HZ] [SECONDS]
+#
+# Direct and proxied runs of one instance alternate ROUNDS times (so a noisy
+# neighbour on a shared machine hits both alike), then a summary gives the median of
+# each and the ratio proxied / direct of frames/s, p50 and p99: what the proxy adds.
+#   bash deploy/bench-proxy.sh [FIELDS] [ROBOTS_PER_FIELD] [RATE_HZ] [SECONDS] [ROUNDS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 fields=${1:-60}
 robots=${2:-5}
 rate=${3:-30}
 duration=${4:-10}
+rounds=${5:-3}
 
 command -v nginx >/dev/null || { echo "bench-proxy: nginx is not installed" >&2; exit 1; }
 cargo build --release -q -p locus-server -p locus-client
@@ -64,6 +69,9 @@ run_setup() { # NAME INSTANCES PROXY(yes|no)
     cp deploy/nginx/locus.conf "$work/nginx/"
     for p in "${ports[@]}"; do echo "server 127.0.0.1:$p max_fails=0;"; done >"$work/nginx/locus-servers.conf"
     echo "listen 127.0.0.1:$pp http2;" >"$work/nginx/locus-listen.conf"
+    # The monitor's server block (not measured here): the instances serve no HTTP.
+    bash deploy/nginx/monitor-instances.sh "${ports[@]/#/127.0.0.1:}" >"$work/nginx/locus-monitor-servers.conf"
+    echo "listen 127.0.0.1:$(free_port);" >"$work/nginx/locus-monitor-listen.conf"
     nginx -p "$work/nginx" -c "$work/nginx/locus.conf"
     url="http://127.0.0.1:$pp"
   fi
@@ -77,7 +85,7 @@ run_setup() { # NAME INSTANCES PROXY(yes|no)
   local servers1 nginx1
   servers1=$(cpu_s "${pids[@]}")
   nginx1=$(cpu_s $ng)
-  python3 - "$work/load.json" "$name" "$servers0" "$servers1" "$nginx0" "$nginx1" <<'PY'
+  python3 - "$work/load.json" "$name" "$servers0" "$servers1" "$nginx0" "$nginx1" "$work/runs.tsv" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))
 name = sys.argv[2]
@@ -85,6 +93,8 @@ s0, s1, n0, n1 = map(float, sys.argv[3:7])
 frames = max(r["frames"], 1)
 print(f"| {name} | {r['frames_per_s']:.0f} | {r['latency_p50_us']/1000:.1f} | {r['latency_p99_us']/1000:.1f} "
       f"| {1e6*(s1-s0)/frames:.0f} | {1e6*(n1-n0)/frames:.0f} | {r['errors']} |")
+with open(sys.argv[7], "a") as out:
+    out.write(f"{name}\t{r['frames_per_s']}\t{r['latency_p50_us']}\t{r['latency_p99_us']}\n")
 PY
   stop_all
 }
@@ -94,7 +104,26 @@ echo "locus load --fields $fields --robots-per-field $robots --rate $rate --dura
 echo
 echo "| setup | frames/s | p50 ms | p99 ms | server CPU µs/frame | nginx CPU µs/frame | errors |"
 echo "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"
-run_setup "1 instance, direct" 1 no
-run_setup "1 instance behind nginx" 1 yes
+for ((round = 1; round <= rounds; round++)); do
+  run_setup "1 instance, direct" 1 no
+  run_setup "1 instance behind nginx" 1 yes
+done
 run_setup "2 instances behind nginx" 2 yes
 run_setup "3 instances behind nginx" 3 yes
+
+echo
+python3 - "$work/runs.tsv" "$rounds" <<'PY'
+import statistics, sys
+runs = [l.rstrip("\n").split("\t") for l in open(sys.argv[1])]
+def median(name, col):
+    return statistics.median(float(r[col]) for r in runs if r[0] == name)
+d, p = "1 instance, direct", "1 instance behind nginx"
+print(f"direct vs proxied, 1 instance, median of {sys.argv[2]} alternating runs each:")
+print()
+print("| | direct | behind nginx | proxied / direct |")
+print("| --- | ---: | ---: | ---: |")
+for label, col, scale in (("frames/s", 1, 1), ("p50 ms", 2, 1e-3), ("p99 ms", 3, 1e-3)):
+    a, b = median(d, col) * scale, median(p, col) * scale
+    fmt = "{:.0f}" if col == 1 else "{:.2f}"
+    print(f"| {label} | {fmt.format(a)} | {fmt.format(b)} | {b / a:.2f} |")
+PY

@@ -9,10 +9,15 @@
 #   3. a `locus sim` scenario through the proxy gives the same estimates as the same
 #      scenario, seed and server parameters on a direct connection;
 #   4. `locus load` through the proxy delivers every frame without errors;
-#   5. stopping one instance affects only its fields: a WatchWorld through the proxy on
+#   5. the web monitor through the proxy (the second server block of locus.conf): its
+#      field listing holds all 30 fields, once each; for a field of each instance the
+#      SSE world feed through the proxy delivers snapshots of that field, and a
+#      WatchWorld through the proxy streams it;
+#   6. stopping one instance affects only its fields: a WatchWorld through the proxy on
 #      another instance's field keeps streaming, the other fields answer, the stopped
-#      instance's fields answer UNAVAILABLE;
-#   6. restarted on its --data-dir, that instance serves its fields again.
+#      instance's fields answer UNAVAILABLE, and the monitor's listing has the other
+#      instances' fields and the stopped one as not answering;
+#   7. restarted on its --data-dir, that instance serves its fields again.
 # Needs nginx (scripts/test.sh installs it). Stops everything it started.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -46,14 +51,19 @@ wait_health() { # URL
 }
 
 ports=()
-for i in 0 1 2; do ports+=("$(free_port)"); done
+http_ports=()
+for i in 0 1 2; do
+  ports+=("$(free_port)")
+  http_ports+=("$(free_port)")
+done
 proxy_port=$(free_port)
 proxy="http://127.0.0.1:$proxy_port"
+monitor="http://127.0.0.1:$(free_port)"
 direct=()
 start_instance() { # index
   local i=$1
   "$server" --listen "127.0.0.1:${ports[$i]}" --config deploy/cluster.toml \
-    --data-dir "$work/data$i" --http none >>"$work/server$i.log" 2>&1 &
+    --data-dir "$work/data$i" --http "127.0.0.1:${http_ports[$i]}" >>"$work/server$i.log" 2>&1 &
   pids[i]=$!
 }
 for i in 0 1 2; do
@@ -67,6 +77,8 @@ mkdir -p "$work/nginx/tmp"
 cp deploy/nginx/locus.conf "$work/nginx/locus.conf"
 for p in "${ports[@]}"; do echo "server 127.0.0.1:$p max_fails=0;"; done >"$work/nginx/locus-servers.conf"
 echo "listen 127.0.0.1:$proxy_port http2;" >"$work/nginx/locus-listen.conf"
+bash deploy/nginx/monitor-instances.sh "${http_ports[@]/#/127.0.0.1:}" >"$work/nginx/locus-monitor-servers.conf"
+echo "listen ${monitor#http://};" >"$work/nginx/locus-monitor-listen.conf"
 nginx -t -p "$work/nginx" -c "$work/nginx/locus.conf" >"$work/nginx-t.log" 2>&1 || fail "nginx -t: $(cat "$work/nginx-t.log")"
 nginx -p "$work/nginx" -c "$work/nginx/locus.conf" >"$work/nginx.log" 2>&1 || fail "nginx did not start"
 wait_health "$proxy" || fail "no answer through the proxy"
@@ -139,7 +151,61 @@ assert r["errors"] == 0, r
 assert r["frames"] > 0.9 * 12 * 3 * 20 * 4, r
 PY
 
-echo "== 5. stopping one instance affects only its fields"
+echo "== 5. the web monitor and WatchWorld through the proxy"
+curl -fsS "$monitor/" | grep -q "<title>Locus monitor</title>" || fail "the monitor page through the proxy"
+curl -fsS "$monitor/monitor.js" -o /dev/null || fail "monitor.js through the proxy"
+curl -fsS "$monitor/api/fields" -o "$work/monitor-fields.json" || fail "the monitor's field listing through the proxy"
+python3 - "$work/monitor-fields.json" "$work/cluster.json" "$work/one-per-instance.txt" <<'PY' || fail "the monitor's listing through the proxy"
+import collections, json, sys
+instances = json.load(open(sys.argv[1]))["instances"]
+assert len(instances) == 3 and all(instances), f"not every instance answered: {instances}"
+ids = collections.Counter(f["field_id"] for inst in instances for f in inst.get("fields", []))
+shards = {f for f in ids if f.startswith("shard-")}
+assert len(shards) == 30, f"{len(shards)} of 30 fields in the monitor's listing"
+twice = {f: n for f, n in ids.items() if n != 1}
+assert not twice, f"fields listed more than once: {twice}"
+rows = [r for r in json.load(open(sys.argv[2])) if r["field_id"].startswith("shard-")]
+assert shards == {r["field_id"] for r in rows}, "the listing and `locus fields --cluster` differ"
+# One field of each instance, for the feeds below.
+first = {}
+for r in sorted(rows, key=lambda r: r["field_id"]):
+    first.setdefault(r["server"], r["field_id"])
+assert len(first) == 3, f"fields on {len(first)} of 3 instances"
+open(sys.argv[3], "w").write("".join(f + "\n" for f in first.values()))
+print("ok: the listing through the proxy holds all 30 fields, once each;",
+      [len(i.get("fields", [])) for i in instances], "fields per instance")
+PY
+while read -r f; do
+  python3 - "$monitor/api/fields/$f/feed" "$f" <<'PY' || fail "the SSE feed of $f through the proxy"
+import json, sys, urllib.request
+url, field = sys.argv[1:]
+worlds, event = 0, None
+with urllib.request.urlopen(url, timeout=10) as feed:
+    for raw in feed:
+        line = raw.decode().rstrip("\n")
+        if line.startswith("event:"):
+            event = line.split(":", 1)[1].strip()
+        elif line.startswith("data:") and event == "world":
+            world = json.loads(line.split(":", 1)[1])
+            assert world["field_id"] == field, f"a world of {world['field_id']} on the feed of {field}"
+            worlds += 1
+            if worlds == 3:
+                break
+        elif line.startswith("data:"):
+            raise SystemExit(f"event {event}: {line}")
+assert worlds == 3, f"{worlds} worlds"
+print(f"ok: the SSE feed of {field} through the proxy delivered {worlds} snapshots of it")
+PY
+  "$locus" world "$f" --server "$proxy" --watch --rate 10 --count 3 --json >"$work/watch-$f.json" ||
+    fail "WatchWorld of $f through the proxy"
+  [[ $(wc -l <"$work/watch-$f.json") -eq 3 ]] || fail "WatchWorld of $f through the proxy: $(wc -l <"$work/watch-$f.json") of 3 states"
+  grep -q "\"$f\"" "$work/watch-$f.json" || fail "WatchWorld of $f through the proxy streamed another field"
+done <"$work/one-per-instance.txt"
+echo "ok: WatchWorld through the proxy streams a field of each instance"
+code=$(curl -s -o /dev/null -w '%{http_code}' "$monitor/api/fields/no-such-field/world")
+[[ $code == 404 ]] || fail "an unknown field through the monitor proxy: HTTP $code, not 404"
+
+echo "== 6. stopping one instance affects only its fields"
 victim=${direct[2]}
 python3 - "$work/cluster.json" "$victim" "$work/victim.txt" "$work/survivors.txt" <<'PY'
 import json, sys
@@ -174,8 +240,18 @@ while read -r f; do
   down=$((down + 1))
 done <"$work/victim.txt"
 echo "ok: $(wc -l <"$work/survivors.txt") fields still answer, $down fields of the stopped instance answer UNAVAILABLE"
+curl -fsS "$monitor/api/fields" -o "$work/monitor-down.json" || fail "the monitor's listing with an instance down"
+python3 - "$work/monitor-down.json" "$work/survivors.txt" <<'PY' || fail "the monitor's listing with an instance down"
+import json, sys
+instances = json.load(open(sys.argv[1]))["instances"]
+assert instances[2] is None and all(instances[:2]), f"instance 3 should be the one not answering: {instances}"
+listed = {f["field_id"] for i in instances[:2] for f in i.get("fields", []) if f["field_id"].startswith("shard-")}
+survivors = {l.strip() for l in open(sys.argv[2]) if l.strip()}
+assert listed == survivors, f"listed {sorted(listed)} != surviving {sorted(survivors)}"
+print(f"ok: the monitor lists the {len(listed)} surviving fields and 1 instance not answering")
+PY
 
-echo "== 6. the stopped instance restarts on its data directory and its fields come back"
+echo "== 7. the stopped instance restarts on its data directory and its fields come back"
 start_instance 2
 wait_health "$victim" || fail "instance 3 did not restart"
 while read -r f; do
