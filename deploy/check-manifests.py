@@ -70,6 +70,17 @@ expected = [f"{sts['metadata']['name']}-{i}.{svc['metadata']['name']}.{namespace
             for i in range(sts["spec"]["replicas"])]
 check(upstreams == expected, f"proxy upstreams {upstreams} != the StatefulSet's pods {expected}")
 print(f"ok  proxy upstreams = {len(expected)} StatefulSet pods")
+# The monitor's instance list: the same pods at their HTTP port, in the same order.
+with open(os.path.join(DEPLOY, "kubernetes/proxy/locus-monitor-servers.conf")) as f:
+    monitor = f.read()
+http_port = next((p["containerPort"] for p in sts["spec"]["template"]["spec"]["containers"][0]["ports"]
+                  if p["name"] == "http"), None)
+monitor_expected = [e.rsplit(":", 1)[0] + f":{http_port}" for e in expected]
+check(re.findall(r"^\s*server\s+(\S+)", monitor, re.M)[: len(expected)] == monitor_expected,
+      f"the proxy's monitor upstreams are not the StatefulSet's pods at their http port {monitor_expected}")
+check(monitor.count('include virtual="/_instance/') == len(expected),
+      "the proxy's monitor listing does not ask every pod")
+print(f"ok  proxy monitor upstreams = {len(expected)} StatefulSet pods")
 
 # Dockerfile.
 dockerfile = DockerfileParser(path=os.path.join(DEPLOY, "Dockerfile"))

@@ -15,5 +15,7 @@ configMapGenerator:
       - nginx/locus.conf
       - locus-servers.conf=kubernetes/proxy/locus-servers.conf
       - locus-listen.conf=kubernetes/proxy/locus-listen.conf
+      - locus-monitor-servers.conf=kubernetes/proxy/locus-monitor-servers.conf
+      - locus-monitor-listen.conf=kubernetes/proxy/locus-monitor-listen.conf
 generatorOptions:
   disableNameSuffixHash: true

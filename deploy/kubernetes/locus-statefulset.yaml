@@ -36,9 +36,14 @@ spec:
             - /etc/locus/locus.toml
             - --data-dir
             - /var/lib/locus
+            # The monitor, /metrics and probes, for the proxy's monitor server block.
+            - --http
+            - 0.0.0.0:8080
           ports:
             - name: grpc
               containerPort: 50051
+            - name: http
+              containerPort: 8080
           env:
             - name: RUST_LOG
               value: info

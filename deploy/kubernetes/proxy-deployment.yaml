@@ -30,6 +30,8 @@ spec:
           ports:
             - name: grpc
               containerPort: 50050
+            - name: monitor
+              containerPort: 8080
           readinessProbe:
             tcpSocket:
               port: grpc

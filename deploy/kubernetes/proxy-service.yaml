@@ -12,3 +12,7 @@ spec:
     - name: grpc
       port: 50050
       targetPort: grpc
+    # The web monitor of all instances (behind the instances' tokens).
+    - name: monitor
+      port: 8080
+      targetPort: monitor
