@@ -14,20 +14,10 @@ cd "$(dirname "$0")/.."
 fields=${1:-30}
 requests=${2:-300}
 
-command -v nginx >/dev/null || { echo "bench-monitor-proxy: nginx is not installed" >&2; exit 1; }
-cargo build --release -q -p locus-server -p locus-client
-server=./target/release/locus-server
-locus=./target/release/locus
-work=$(mktemp -d)
-pids=()
-cleanup() {
-  for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
-  [[ -f "$work/nginx/nginx.pid" ]] && kill "$(cat "$work/nginx/nginx.pid")" 2>/dev/null || true
-  wait 2>/dev/null || true
-  rm -rf "$work"
-}
-trap cleanup EXIT
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+# shellcheck source=deploy/nginx/loopback.sh
+source deploy/nginx/loopback.sh
+loopback_setup bench-monitor-proxy
+trap 'stop_started; rm -rf "$work"' EXIT
 
 grpc=() http=()
 for i in 0 1 2; do
@@ -38,12 +28,7 @@ for i in 0 1 2; do
 done
 proxy="127.0.0.1:$(free_port)"
 monitor="127.0.0.1:$(free_port)"
-mkdir -p "$work/nginx/tmp"
-cp deploy/nginx/locus.conf "$work/nginx/"
-for a in "${grpc[@]}"; do echo "server $a max_fails=0;"; done >"$work/nginx/locus-servers.conf"
-echo "listen $proxy http2;" >"$work/nginx/locus-listen.conf"
-bash deploy/nginx/monitor-instances.sh "${http[@]}" >"$work/nginx/locus-monitor-servers.conf"
-echo "listen $monitor;" >"$work/nginx/locus-monitor-listen.conf"
+nginx_prefix "$work/nginx" "$proxy" "$monitor" "${grpc[*]}" "${http[*]}"
 nginx -p "$work/nginx" -c "$work/nginx/locus.conf"
 for a in "${grpc[@]}" "$proxy"; do
   for _ in $(seq 1 100); do "$locus" health --server "http://$a" --connect-timeout 0.2 >/dev/null 2>&1 && break; sleep 0.1; done

@@ -17,21 +17,15 @@ rate=${3:-30}
 duration=${4:-10}
 rounds=${5:-3}
 
-command -v nginx >/dev/null || { echo "bench-proxy: nginx is not installed" >&2; exit 1; }
-cargo build --release -q -p locus-server -p locus-client
-server=./target/release/locus-server
-locus=./target/release/locus
-work=$(mktemp -d)
-pids=()
+# shellcheck source=deploy/nginx/loopback.sh
+source deploy/nginx/loopback.sh
+loopback_setup bench-proxy
 stop_all() {
-  for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
-  [[ -f "$work/nginx/nginx.pid" ]] && kill "$(cat "$work/nginx/nginx.pid")" 2>/dev/null || true
-  wait 2>/dev/null || true
+  stop_started
   pids=()
   sleep 0.3
 }
 trap 'stop_all; rm -rf "$work"' EXIT
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
 # CPU seconds (user + system) of the processes given, children included.
 cpu_s() { python3 - "$@" <<'PY'
 import os, sys
@@ -65,13 +59,9 @@ run_setup() { # NAME INSTANCES PROXY(yes|no)
   if [[ $proxied == yes ]]; then
     local pp
     pp=$(free_port)
-    mkdir -p "$work/nginx/tmp"
-    cp deploy/nginx/locus.conf "$work/nginx/"
-    for p in "${ports[@]}"; do echo "server 127.0.0.1:$p max_fails=0;"; done >"$work/nginx/locus-servers.conf"
-    echo "listen 127.0.0.1:$pp http2;" >"$work/nginx/locus-listen.conf"
-    # The monitor's server block (not measured here): the instances serve no HTTP.
-    bash deploy/nginx/monitor-instances.sh "${ports[@]/#/127.0.0.1:}" >"$work/nginx/locus-monitor-servers.conf"
-    echo "listen 127.0.0.1:$(free_port);" >"$work/nginx/locus-monitor-listen.conf"
+    # The monitor's server block is not measured here (the instances serve no HTTP).
+    nginx_prefix "$work/nginx" "127.0.0.1:$pp" "127.0.0.1:$(free_port)" \
+      "${ports[*]/#/127.0.0.1:}" "${ports[*]/#/127.0.0.1:}"
     nginx -p "$work/nginx" -c "$work/nginx/locus.conf"
     url="http://127.0.0.1:$pp"
   fi

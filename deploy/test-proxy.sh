@@ -22,26 +22,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-command -v nginx >/dev/null || { echo "test-proxy: nginx is not installed (apt-get install nginx)" >&2; exit 1; }
-cargo build --release -p locus-server -p locus-client
-server=./target/release/locus-server
-locus=./target/release/locus
-
-work=$(mktemp -d)
-pids=()
-cleanup() {
-  for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
-  [[ -f "$work/nginx/nginx.pid" ]] && kill "$(cat "$work/nginx/nginx.pid")" 2>/dev/null || true
-  wait 2>/dev/null || true
-  rm -rf "$work"
-}
-trap cleanup EXIT
+# shellcheck source=deploy/nginx/loopback.sh
+source deploy/nginx/loopback.sh
+loopback_setup test-proxy
+trap 'stop_started; rm -rf "$work"' EXIT
 fail() {
   echo "test-proxy: FAILED: $*" >&2
   for f in "$work"/*.log; do echo "--- $f" >&2; tail -20 "$f" >&2; done
   exit 1
 }
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
 wait_health() { # URL
   for _ in $(seq 1 100); do
     "$locus" health --server "$1" --connect-timeout 0.2 >/dev/null 2>&1 && return 0
@@ -73,12 +62,8 @@ done
 for u in "${direct[@]}"; do wait_health "$u" || fail "instance $u did not start"; done
 
 # The shipped deploy/nginx/locus.conf as it is, with this run's instances and port.
-mkdir -p "$work/nginx/tmp"
-cp deploy/nginx/locus.conf "$work/nginx/locus.conf"
-for p in "${ports[@]}"; do echo "server 127.0.0.1:$p max_fails=0;"; done >"$work/nginx/locus-servers.conf"
-echo "listen 127.0.0.1:$proxy_port http2;" >"$work/nginx/locus-listen.conf"
-bash deploy/nginx/monitor-instances.sh "${http_ports[@]/#/127.0.0.1:}" >"$work/nginx/locus-monitor-servers.conf"
-echo "listen ${monitor#http://};" >"$work/nginx/locus-monitor-listen.conf"
+nginx_prefix "$work/nginx" "127.0.0.1:$proxy_port" "${monitor#http://}" \
+  "${ports[*]/#/127.0.0.1:}" "${http_ports[*]/#/127.0.0.1:}"
 nginx -t -p "$work/nginx" -c "$work/nginx/locus.conf" >"$work/nginx-t.log" 2>&1 || fail "nginx -t: $(cat "$work/nginx-t.log")"
 nginx -p "$work/nginx" -c "$work/nginx/locus.conf" >"$work/nginx.log" 2>&1 || fail "nginx did not start"
 wait_health "$proxy" || fail "no answer through the proxy"
