@@ -17,7 +17,10 @@
 #      another instance's field keeps streaming, the other fields answer, the stopped
 #      instance's fields answer UNAVAILABLE, and the monitor's listing has the other
 #      instances' fields and the stopped one as not answering;
-#   7. restarted on its --data-dir, that instance serves its fields again.
+#   7. restarted on its --data-dir, that instance serves its fields again;
+#   8. with tokens on two more instances behind a second nginx, the monitor's listing
+#      and a field's world through the proxy answer 401 without a token and every
+#      instance answers with one (in the query, as the page sends it, or a header).
 # Needs nginx (scripts/test.sh installs it). Stops everything it started.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -25,7 +28,7 @@ cd "$(dirname "$0")/.."
 # shellcheck source=deploy/nginx/loopback.sh
 source deploy/nginx/loopback.sh
 loopback_setup test-proxy
-trap 'stop_started; rm -rf "$work"' EXIT
+trap 'stop_started; [[ -f $work/nginx-auth/nginx.pid ]] && kill "$(cat "$work/nginx-auth/nginx.pid")" 2>/dev/null; rm -rf "$work"' EXIT
 fail() {
   echo "test-proxy: FAILED: $*" >&2
   for f in "$work"/*.log; do echo "--- $f" >&2; tail -20 "$f" >&2; done
@@ -244,5 +247,37 @@ while read -r f; do
   "$locus" field "$f" --server "$proxy" --json >/dev/null || fail "field $f did not come back after the restart"
 done <"$work/victim.txt"
 echo "ok: the $down fields of instance 3 answer through the proxy again"
+
+echo "== 8. the monitor through the proxy with tokens: the page's token reaches every instance"
+secret=monitor-check-secret
+printf '[[auth.tokens]]\nname = "watcher"\nrole = "observer"\nsha256 = "%s"\n' \
+  "$(printf %s "$secret" | "$server" hash-token)" >"$work/tokens.toml"
+auth_grpc=() auth_http=()
+for i in 0 1; do
+  auth_grpc+=("127.0.0.1:$(free_port)")
+  auth_http+=("127.0.0.1:$(free_port)")
+  "$server" --listen "${auth_grpc[$i]}" --http "${auth_http[$i]}" --config "$work/tokens.toml" \
+    --data-dir none >>"$work/auth$i.log" 2>&1 &
+  pids+=($!)
+done
+auth_monitor="127.0.0.1:$(free_port)"
+nginx_prefix "$work/nginx-auth" "127.0.0.1:$(free_port)" "$auth_monitor" "${auth_grpc[*]}" "${auth_http[*]}"
+nginx -p "$work/nginx-auth" -c "$work/nginx-auth/locus.conf" >"$work/nginx-auth.log" 2>&1 || fail "the second nginx did not start"
+for a in "${auth_grpc[@]}"; do wait_health "http://$a" || fail "token instance $a did not start"; done
+for _ in $(seq 1 50); do curl -fs -o /dev/null "http://${auth_http[1]}/healthz" && break; sleep 0.1; done
+code=$(curl -s -o /dev/null -w '%{http_code}' "http://$auth_monitor/api/fields")
+[[ $code == 401 ]] || fail "the listing through the proxy without a token: HTTP $code, not 401"
+code=$(curl -s -o /dev/null -w '%{http_code}' "http://$auth_monitor/api/fields/default/world")
+[[ $code == 401 ]] || fail "a field's world through the proxy without a token: HTTP $code, not 401"
+for how in "?token=$secret" ""; do
+  curl -fsS -H "authorization: Bearer $secret" "http://$auth_monitor/api/fields$how" -o "$work/auth-fields.json" ||
+    fail "the listing through the proxy with the token ($how)"
+  python3 -c 'import json, sys; i = json.load(open(sys.argv[1]))["instances"]; assert len(i) == 2 and all(i), i' \
+    "$work/auth-fields.json" || fail "not every token instance answered the listing: $(head -c 300 "$work/auth-fields.json")"
+done
+curl -fsS -o /dev/null "http://$auth_monitor/api/fields/default/world?token=$secret" ||
+  fail "a field's world through the proxy with the token in the query"
+kill "$(cat "$work/nginx-auth/nginx.pid")"
+echo "ok: without a token the listing and a field's world answer 401; with it (query or header) every instance answers"
 
 echo "test-proxy: all checks passed"
