@@ -1,11 +1,17 @@
-//! A per-peer request-rate limit: a token bucket per key, refilled at
+//! A per-token / per-peer request-rate limit: a token bucket per key, refilled at
 //! `limits.requests_per_s_per_peer` up to `limits.request_burst_per_peer`. A request
 //! (one RPC call; messages on an open stream are not counted) past it is answered
 //! RESOURCE_EXHAUSTED without reaching the service.
 //!
-//! The key is the peer's IP address today; `RateKey` is where a per-token key goes
-//! once requests carry tokens (a token's bucket would then be looked up first).
+//! A request whose `authorization: Bearer …` names a configured token counts against
+//! that token (by its name from the config: the plain token is neither kept nor
+//! logged), wherever it comes from: two robots behind one NAT address keep their own
+//! budgets, and one token cannot multiply its budget by opening connections from
+//! several addresses. Every other request (no tokens configured, no token, or one the
+//! server does not know) counts against the peer's IP address, so made-up tokens
+//! cannot open fresh buckets.
 
+use crate::auth::Tokens;
 use crate::refusals::Refusals;
 use parking_lot::Mutex;
 use std::collections::HashMap;
@@ -19,9 +25,34 @@ use tonic::transport::server::{TcpConnectInfo, TlsConnectInfo};
 use tower::{Layer, Service};
 
 /// Who a request is counted against.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub(crate) enum RateKey {
     Peer(IpAddr),
+    /// A configured token, by its name (names are unique in the config).
+    Token(Arc<str>),
+}
+
+impl RateKey {
+    /// The key of a request from `peer` with `authorization` (the header's value):
+    /// the token's when it is a configured one, else the peer's address; None for a
+    /// request without either (no connection info: not limited).
+    fn of(tokens: &Tokens, authorization: Option<&str>, peer: Option<SocketAddr>) -> Option<Self> {
+        if !tokens.is_open()
+            && authorization.is_some()
+            && let Ok(principal) = tokens.authenticate_header(authorization)
+        {
+            return Some(Self::Token(principal.name.into()));
+        }
+        peer.map(|p| Self::Peer(p.ip()))
+    }
+
+    /// Whose budget ran out, for the refusal's message.
+    fn describe(&self) -> String {
+        match self {
+            Self::Peer(ip) => format!("from {ip}"),
+            Self::Token(name) => format!("for token '{name}'"),
+        }
+    }
 }
 
 /// Buckets kept before full (idle) ones are dropped, so memory stays bounded.
@@ -89,13 +120,16 @@ fn peer_of<B>(req: &http::Request<B>) -> Option<SocketAddr> {
 pub(crate) struct RateLimitLayer {
     limiter: Arc<RateLimiter>,
     refusals: Arc<Refusals>,
+    /// The configured tokens, to key a request by its token.
+    tokens: Arc<Tokens>,
 }
 
 impl RateLimitLayer {
-    pub fn new(limiter: RateLimiter, refusals: Arc<Refusals>) -> Self {
+    pub fn new(limiter: RateLimiter, refusals: Arc<Refusals>, tokens: Arc<Tokens>) -> Self {
         Self {
             limiter: Arc::new(limiter),
             refusals,
+            tokens,
         }
     }
 }
@@ -134,20 +168,22 @@ where
     }
 
     fn call(&mut self, req: http::Request<B>) -> Self::Future {
-        if let Some(peer) = peer_of(&req)
-            && !self
-                .layer
-                .limiter
-                .admit(RateKey::Peer(peer.ip()), Instant::now())
+        let peer = peer_of(&req);
+        let authorization = req
+            .headers()
+            .get(http::header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok());
+        if let Some(key) = RateKey::of(&self.layer.tokens, authorization, peer)
+            && !self.layer.limiter.admit(key.clone(), Instant::now())
         {
             let status = Status::resource_exhausted(format!(
-                "rate limit: more than {} requests per second from {}",
+                "rate limit: more than {} requests per second {}",
                 self.layer.limiter.rate_per_s,
-                peer.ip()
+                key.describe()
             ));
             self.layer
                 .refusals
-                .request_refused(req.uri().path(), "", "", Some(peer), &status);
+                .request_refused(req.uri().path(), "", "", peer, &status);
             return Box::pin(async move { Ok(status.into_http()) });
         }
         let fut = self.inner.call(req);
@@ -158,6 +194,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::auth::{AuthConfig, Role, TokenEntry, hash_token};
     use std::time::Duration;
 
     #[test]
@@ -166,12 +203,57 @@ mod tests {
         let key = RateKey::Peer(IpAddr::from([127, 0, 0, 1]));
         let other = RateKey::Peer(IpAddr::from([127, 0, 0, 2]));
         let t0 = Instant::now();
-        let admitted = (0..20).filter(|_| limiter.admit(key, t0)).count();
+        let admitted = (0..20).filter(|_| limiter.admit(key.clone(), t0)).count();
         assert_eq!(admitted, 5);
         assert!(limiter.admit(other, t0), "buckets are per key");
         // 0.35 s later: 3 more tokens at 10/s.
         let t1 = t0 + Duration::from_millis(350);
-        let admitted = (0..20).filter(|_| limiter.admit(key, t1)).count();
+        let admitted = (0..20).filter(|_| limiter.admit(key.clone(), t1)).count();
         assert_eq!(admitted, 3);
+    }
+
+    fn tokens() -> Tokens {
+        let entry = |name: &str, token: &str| TokenEntry {
+            name: name.into(),
+            role: Role::Observer,
+            sha256: hash_token(token),
+            field: None,
+            robots: Vec::new(),
+        };
+        Tokens::new(&AuthConfig {
+            allow_unauthenticated: false,
+            tokens: vec![entry("screen", "s3cret"), entry("coach", "c0ach")],
+        })
+    }
+
+    #[test]
+    fn a_known_token_is_its_own_key_anything_else_counts_against_the_peer() {
+        let t = tokens();
+        let a = Some(SocketAddr::from(([10, 0, 0, 1], 5000)));
+        let b = Some(SocketAddr::from(([10, 0, 0, 2], 6000)));
+        let screen = RateKey::Token("screen".into());
+        assert_eq!(
+            RateKey::of(&t, Some("Bearer s3cret"), a),
+            Some(screen.clone())
+        );
+        assert_eq!(
+            RateKey::of(&t, Some("Bearer s3cret"), b),
+            Some(screen.clone())
+        );
+        assert_eq!(
+            RateKey::of(&t, Some("Bearer c0ach"), a),
+            Some(RateKey::Token("coach".into()))
+        );
+        let peer_a = Some(RateKey::Peer(IpAddr::from([10, 0, 0, 1])));
+        for header in [None, Some("Bearer guess"), Some("Basic s3cret"), Some("")] {
+            assert_eq!(RateKey::of(&t, header, a), peer_a, "{header:?}");
+        }
+        // Without tokens configured every caller is the same `open` principal:
+        // counted by address, never in one shared bucket.
+        let open = Tokens::new(&AuthConfig::default());
+        assert_eq!(RateKey::of(&open, Some("Bearer s3cret"), a), peer_a);
+        assert_eq!(RateKey::of(&open, None, None), None);
+        // The message names the token, never the secret.
+        assert_eq!(screen.describe(), "for token 'screen'");
     }
 }

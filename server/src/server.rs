@@ -119,6 +119,7 @@ async fn serve(
             limits.request_burst_per_peer,
         ),
         refusals,
+        tokens.clone(),
     );
     let mut builder = Server::builder();
     if let Some(tls) = tls {
