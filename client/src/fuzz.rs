@@ -8,12 +8,12 @@
 //! server panic looks like from outside). Loopback only; bounded by `--frames`.
 
 use crate::load::check_loopback;
-use crate::{LocusClient, RobotSpec, code_name, proto};
+use crate::{ConnectOptions, LocusClient, RobotSpec, code_name, proto};
 use anyhow::Context;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 use tokio::sync::mpsc;
 use tokio::task::JoinSet;
 use tokio_stream::wrappers::ReceiverStream;
@@ -30,12 +30,12 @@ pub const DOCUMENTED: [Code; 5] = [
 
 #[derive(Debug, Clone)]
 pub struct FuzzConfig {
-    pub server: String,
+    /// The server (loopback only) and how to reach it (TLS, token, timeout).
+    pub connection: ConnectOptions,
     pub frames: u64,
     pub seed: u64,
     /// Robots, each with its own stream, fuzzed at once.
     pub streams: usize,
-    pub connect_timeout: Duration,
 }
 
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -286,8 +286,8 @@ async fn fuzz_robot(
 
 /// Runs the fuzzer: creates field `fuzz-SEED`, fuzzes, checks the world, deletes it.
 pub async fn run_fuzz(cfg: &FuzzConfig) -> anyhow::Result<FuzzReport> {
-    check_loopback(&cfg.server)?;
-    let mut client = LocusClient::connect(&cfg.server, cfg.connect_timeout).await?;
+    check_loopback(&cfg.connection.url)?;
+    let mut client = cfg.connection.connect().await?;
     let field = format!("fuzz-{}", cfg.seed);
     let map = client
         .create_field(
@@ -316,7 +316,7 @@ pub async fn run_fuzz(cfg: &FuzzConfig) -> anyhow::Result<FuzzReport> {
             .await?;
         let share =
             cfg.frames / streams as u64 + u64::from((r as u64) < cfg.frames % streams as u64);
-        let c = LocusClient::connect(&cfg.server, cfg.connect_timeout).await?;
+        let c = cfg.connection.connect().await?;
         let seed = cfg
             .seed
             .wrapping_mul(0x9E37_79B9_7F4A_7C15)

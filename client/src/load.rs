@@ -9,7 +9,7 @@
 use crate::cleanup::{delete_fields_with_prefix, interrupted, run_tag};
 use crate::frames::{Pose, ball_percept, flag_percept, odometry_between};
 use crate::reconnect::{Backoff, FieldRecipe, ReconnectStats, ReconnectingRobot};
-use crate::{LocusClient, RobotSpec, proto};
+use crate::{ConnectOptions, RobotSpec, proto};
 use anyhow::{Context, bail};
 use hdrhistogram::Histogram;
 use std::net::IpAddr;
@@ -19,7 +19,9 @@ use tokio::task::JoinSet;
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct LoadConfig {
-    pub server: String,
+    /// The server (loopback only) and how to reach it: TLS, token, and how long to
+    /// wait for each connection. Every connection of the run is made with it.
+    pub connection: ConnectOptions,
     pub fields: usize,
     pub robots_per_field: usize,
     /// Frames per second per robot.
@@ -29,8 +31,6 @@ pub struct LoadConfig {
     pub connections: usize,
     /// Prefix of the field ids; the run's tag follows it.
     pub field_prefix: String,
-    /// How long to wait for each connection.
-    pub connect_timeout: Duration,
     /// A robot whose server stays away longer than this fails for good.
     pub give_up_after: Duration,
 }
@@ -171,11 +171,11 @@ async fn robot_loop(
 /// Runs the load and deletes its fields afterwards, also when it fails or is
 /// interrupted (Ctrl-C, SIGTERM: an error after the cleanup).
 pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
-    check_loopback(&cfg.server)?;
+    check_loopback(&cfg.connection.url)?;
     if !(cfg.rate_hz.is_finite() && (0.01..=10_000.0).contains(&cfg.rate_hz)) {
         bail!("--rate must be in [0.01, 10000] frames per second per robot");
     }
-    let mut admin = LocusClient::connect(&cfg.server, cfg.connect_timeout).await?;
+    let mut admin = cfg.connection.connect().await?;
     let prefix = format!("{}{}-", cfg.field_prefix, run_tag());
     let result = tokio::select! {
         r = load(cfg, &prefix) => r,
@@ -186,10 +186,9 @@ pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
 }
 
 async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
-    let timeout = cfg.connect_timeout;
     let mut clients = Vec::new();
     for _ in 0..cfg.connections.max(1) {
-        clients.push(LocusClient::connect(&cfg.server, timeout).await?);
+        clients.push(cfg.connection.connect().await?);
     }
     let mut admin = clients[0].clone();
     let recipe = FieldRecipe {

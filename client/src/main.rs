@@ -312,7 +312,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             cluster,
         } if !cluster.is_empty() => {
-            commands::cluster::fields(&cluster, server.timeout()?, json).await?;
+            commands::cluster::fields(&cluster, &server.options()?, json).await?;
         }
         Command::Fields { server, json, .. } => {
             commands::read::fields(&mut server.connect().await?, json).await?;
@@ -405,14 +405,13 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             locus_client::load::check_loopback(&server.server)
                 .map_err(|e| UsageError(format!("--server: {e:#}")))?;
             let cfg = LoadConfig {
-                server: server.url_only("load")?,
+                connection: server.options()?,
                 fields,
                 robots_per_field,
                 rate_hz: rate,
                 duration: seconds("--duration", duration)?,
                 connections,
                 field_prefix,
-                connect_timeout: server.timeout()?,
                 give_up_after: seconds("--give-up-after", give_up_after)?,
             };
             let r = run_load(&cfg).await?;
@@ -456,11 +455,10 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 .into());
             }
             let cfg = FuzzConfig {
-                server: server.server.clone(),
+                connection: server.options()?,
                 frames,
                 seed,
                 streams,
-                connect_timeout: server.timeout()?,
             };
             let r = run_fuzz(&cfg).await?;
             if json {

@@ -1,13 +1,14 @@
 //! Robots that come back by themselves: a frame stream that survives a server restart.
 //!
 //! On a lost connection or stream, a [`ReconnectingRobot`] waits (exponential backoff
-//! with jitter), reopens its stream on the same client (tonic's channel reconnects),
-//! and — when the server answers NOT_FOUND because it forgot the robot or its field
-//! (an in-memory restart) — registers the robot again (and recreates the field where
-//! the caller owns it). The caller's sequence numbers simply continue: a server that
-//! restored its store orders them against its last snapshot, one that forgot the robot
-//! starts a new order. Refusals of the frame itself (INVALID_ARGUMENT, …) are not
-//! retried.
+//! with jitter), reopens its stream on the same client (tonic's channel reconnects,
+//! with the TLS settings of the `ConnectOptions` the client was made with, and the
+//! client sends the same token), and — when the server answers NOT_FOUND because it
+//! forgot the robot or its field (an in-memory restart) — registers the robot again
+//! (and recreates the field where the caller owns it). The caller's sequence numbers
+//! simply continue: a server that restored its store orders them against its last
+//! snapshot, one that forgot the robot starts a new order. Refusals of the frame
+//! itself (INVALID_ARGUMENT, …) are not retried.
 
 use crate::{ClientError, FrameStream, LocusClient, RobotSpec, proto};
 use rand::rngs::SmallRng;

@@ -50,10 +50,11 @@ pub struct Limits {
     pub http2_keepalive_interval_s: f64,
     /// A connection that does not answer a ping within this is closed, s.
     pub http2_keepalive_timeout_s: f64,
-    /// Sustained RPC calls per second from one peer address (past it:
-    /// RESOURCE_EXHAUSTED); messages on an open stream are not counted.
+    /// Sustained RPC calls per second per configured token, or per peer address for
+    /// calls without one (past it: RESOURCE_EXHAUSTED); messages on an open stream
+    /// are not counted.
     pub requests_per_s_per_peer: f64,
-    /// Calls one peer may make at once above the sustained rate.
+    /// Calls one token (or peer) may make at once above the sustained rate.
     pub request_burst_per_peer: u32,
 }
 

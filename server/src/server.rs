@@ -118,7 +118,7 @@ async fn serve(
             limits.requests_per_s_per_peer,
             limits.request_burst_per_peer,
         ),
-        refusals,
+        refusals.clone(),
         tokens.clone(),
     );
     let mut builder = Server::builder();
@@ -134,7 +134,7 @@ async fn serve(
         .trace_fn(|req| tracing::debug_span!("grpc", path = %req.uri().path()))
         .add_service(LocalizationServer::with_interceptor(
             service,
-            Authenticate::new(tokens),
+            Authenticate::new(tokens, refusals),
         ))
         .add_service(health_service)
         .add_service(reflection_v1)

@@ -1,6 +1,7 @@
 //! `locus fuzz` end to end: 10^5 seeded hostile frames against the real server on
 //! 127.0.0.1:0; no broken stream, no non-finite answer, only documented statuses.
 
+use locus_client::ConnectOptions;
 use locus_client::fuzz::{FuzzConfig, run_fuzz};
 use locus_server::config::ServerConfig;
 use locus_tests::TestServer;
@@ -8,11 +9,10 @@ use std::time::Duration;
 
 fn config(server: String, frames: u64) -> FuzzConfig {
     FuzzConfig {
-        server,
+        connection: ConnectOptions::new(&server, Duration::from_secs(5)),
         frames,
         seed: 7,
         streams: 8,
-        connect_timeout: Duration::from_secs(5),
     }
 }
 

@@ -315,3 +315,106 @@ async fn memory_per_item() {
     drop((sockets, streams));
     server.stop().await.unwrap();
 }
+
+/// The outcome of one ListFields: OK, or the refusal's code and message.
+async fn list_outcome(c: &mut locus_client::LocusClient) -> (Code, String) {
+    match c.list_fields().await {
+        Ok(_) => (Code::Ok, String::new()),
+        Err(locus_client::ClientError::Status(s)) => (s.code(), s.message().to_string()),
+        Err(e) => panic!("{e:?}"),
+    }
+}
+
+/// `n` ListFields; their codes in order.
+async fn codes(c: &mut locus_client::LocusClient, n: usize) -> Vec<(Code, String)> {
+    let mut out = Vec::new();
+    for _ in 0..n {
+        out.push(list_outcome(c).await);
+    }
+    out
+}
+
+#[tokio::test]
+async fn the_rate_limit_is_per_token_and_per_peer_for_requests_without_a_known_token() {
+    use locus_server::auth::{AuthConfig, Role, TokenEntry, hash_token};
+    let mut config = ServerConfig::default();
+    // A burst of 5 and a refill so slow (one call per 100 s) that the test never sees
+    // it: every count below is exact.
+    config.limits.requests_per_s_per_peer = 0.01;
+    config.limits.request_burst_per_peer = 5;
+    let observer = |name: &str, token: &str| TokenEntry {
+        name: name.into(),
+        role: Role::Observer,
+        sha256: hash_token(token),
+        field: None,
+        robots: Vec::new(),
+    };
+    config.auth = AuthConfig {
+        allow_unauthenticated: false,
+        tokens: vec![
+            observer("screen-a", "token-a"),
+            observer("screen-b", "token-b"),
+        ],
+    };
+    let server = TestServer::start(config).await;
+    let url = server.url();
+    let connect = |token: Option<&str>| {
+        let options = locus_client::ConnectOptions {
+            token: token.map(str::to_string),
+            ..locus_client::ConnectOptions::new(&url, Duration::from_secs(5))
+        };
+        async move { options.connect().await }
+    };
+    let exhausted_for = |outcome: &(Code, String), whose: &str| {
+        outcome.0 == Code::ResourceExhausted
+            && outcome.1.starts_with("rate limit")
+            && outcome.1.contains(whose)
+    };
+
+    // Token a, first connection: its burst, then RESOURCE_EXHAUSTED naming the token
+    // (its name, never the secret).
+    let mut a1 = connect(Some("token-a")).await.unwrap();
+    let got = codes(&mut a1, 8).await;
+    assert!(got[..5].iter().all(|(c, _)| *c == Code::Ok), "{got:?}");
+    assert!(
+        got[5..]
+            .iter()
+            .all(|o| exhausted_for(o, "token 'screen-a'")),
+        "{got:?}"
+    );
+    assert!(got.iter().all(|(_, m)| !m.contains("token-a")), "{got:?}");
+
+    // Token b from the same address has a budget of its own.
+    let mut b = connect(Some("token-b")).await.unwrap();
+    let got = codes(&mut b, 6).await;
+    assert!(got[..5].iter().all(|(c, _)| *c == Code::Ok), "{got:?}");
+    assert!(exhausted_for(&got[5], "token 'screen-b'"), "{got:?}");
+
+    // Token a on a second connection shares the first one's (spent) budget.
+    let mut a2 = connect(Some("token-a")).await.unwrap();
+    let got = codes(&mut a2, 3).await;
+    assert!(
+        got.iter().all(|o| exhausted_for(o, "token 'screen-a'")),
+        "{got:?}"
+    );
+
+    // Requests without a known token count against the peer address, whose budget the
+    // token requests above did not touch: a made-up token opens no fresh bucket.
+    let mut guesser = connect(Some("guessed")).await.unwrap();
+    let got = codes(&mut guesser, 3).await;
+    assert!(
+        got.iter().all(|(c, _)| *c == Code::Unauthenticated),
+        "{got:?}"
+    );
+    let mut anonymous = connect(None).await.unwrap();
+    let got = codes(&mut anonymous, 4).await;
+    assert!(
+        got[..2].iter().all(|(c, _)| *c == Code::Unauthenticated),
+        "{got:?}"
+    );
+    assert!(
+        got[2..].iter().all(|o| exhausted_for(o, "from 127.0.0.1")),
+        "{got:?}"
+    );
+    server.stop().await.unwrap();
+}

@@ -3,6 +3,7 @@
 //! again within 2 s of the server answering health, and the run cleans up its fields;
 //! a server that never comes back fails the robots for good.
 
+use locus_client::ConnectOptions;
 use locus_client::load::{LoadConfig, LoadReport, run_load};
 use locus_server::config::ServerConfig;
 use locus_tests::{TempDir, TestServer};
@@ -20,14 +21,13 @@ fn unix_us() -> u64 {
 
 fn load_config(url: &str, duration_s: f64, give_up_s: f64) -> LoadConfig {
     LoadConfig {
-        server: url.to_string(),
+        connection: ConnectOptions::new(url, Duration::from_secs(5)),
         fields: 4,
         robots_per_field: 5,
         rate_hz: 20.0,
         duration: Duration::from_secs_f64(duration_s),
         connections: 2,
         field_prefix: "restart-".into(),
-        connect_timeout: Duration::from_secs(5),
         give_up_after: Duration::from_secs_f64(give_up_s),
     }
 }

@@ -5,9 +5,8 @@
 
 use super::read::{FIELD_COLUMNS, field_row, fields_json};
 use super::table::{Align, print};
-use locus_client::{ClientError, LocusClient, normalize_url, proto};
+use locus_client::{ClientError, ConnectOptions, normalize_url, proto};
 use std::collections::BTreeMap;
-use std::time::Duration;
 
 /// Every server `entries` name: each entry a URL; an http:// host that resolves to
 /// several addresses (a Kubernetes headless Service) stands for each of them.
@@ -61,11 +60,16 @@ impl ClusterListing {
     }
 }
 
-/// Asks every server for its fields, all at once.
-pub async fn list(servers: &[String], timeout: Duration) -> ClusterListing {
+/// Asks every server for its fields, all at once; `how` gives the timeout, TLS files
+/// and token of every connection (its URL is replaced by each server's).
+pub async fn list(servers: &[String], how: &ConnectOptions) -> ClusterListing {
     let asks = servers.iter().map(|server| async move {
         let result = async {
-            let mut client = LocusClient::connect(server, timeout).await?;
+            let options = ConnectOptions {
+                url: server.clone(),
+                ..how.clone()
+            };
+            let mut client = options.connect().await?;
             client.list_fields().await
         }
         .await;
@@ -88,9 +92,9 @@ pub async fn list(servers: &[String], timeout: Duration) -> ClusterListing {
 
 /// Prints the listing (a table with a SERVER column, or JSON objects with "server")
 /// and fails when a server did not answer or a field lives on two servers.
-pub async fn fields(entries: &[String], timeout: Duration, json: bool) -> anyhow::Result<()> {
+pub async fn fields(entries: &[String], how: &ConnectOptions, json: bool) -> anyhow::Result<()> {
     let servers = expand(entries).await?;
-    let listing = list(&servers, timeout).await;
+    let listing = list(&servers, how).await;
     if json {
         let mut items = Vec::new();
         for (server, field) in &listing.fields {

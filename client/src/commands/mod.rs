@@ -66,34 +66,22 @@ impl ServerArgs {
         seconds("--connect-timeout", self.connect_timeout)
     }
 
-    pub async fn connect(&self) -> anyhow::Result<LocusClient> {
-        let options = ConnectOptions {
+    /// How to connect: the URL, the timeout, TLS files and the token. Commands that
+    /// open several connections (`sim`, `load`, `fuzz`, `fields --cluster`) make
+    /// every one of them, reconnects included, with these.
+    pub fn options(&self) -> Result<ConnectOptions, UsageError> {
+        Ok(ConnectOptions {
             url: self.server.clone(),
             timeout: self.timeout()?,
             ca: self.ca.clone(),
             client_cert: self.client_cert.clone(),
             client_key: self.client_key.clone(),
-            token: self.token.clone(),
-        };
-        Ok(options.connect().await?)
+            token: self.token.clone().filter(|t| !t.is_empty()),
+        })
     }
 
-    /// The URL, for commands that open their own connections (`sim`, `load`): they
-    /// read the token from LOCUS_TOKEN and verify https:// against the webpki roots
-    /// only, so flags they cannot honour are an error instead of being ignored.
-    pub fn url_only(&self, command: &str) -> Result<String, UsageError> {
-        let from_env = std::env::var(locus_client::connection::TOKEN_ENV).ok();
-        if self.ca.is_some()
-            || self.client_cert.is_some()
-            || self.client_key.is_some()
-            || (self.token.is_some() && self.token != from_env)
-        {
-            return Err(UsageError(format!(
-                "`locus {command}` takes no --ca/--client-cert/--client-key/--token; \
-                 set LOCUS_TOKEN for the token"
-            )));
-        }
-        Ok(self.server.clone())
+    pub async fn connect(&self) -> anyhow::Result<LocusClient> {
+        Ok(self.options()?.connect().await?)
     }
 }
 

@@ -215,8 +215,7 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
         usage((1..=64).contains(&n), "--robots must be in 1..=64")?;
     }
     let opts = SimOptions {
-        server: a.server.url_only("sim")?,
-        connect_timeout: a.server.timeout()?,
+        connection: a.server.options()?,
         field_id: a.field,
         scenario: a.scenario,
         robots: a.robots,

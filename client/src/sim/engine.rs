@@ -9,7 +9,7 @@ use super::world::{SimBall, SimRobot, compose, percepts};
 use crate::frames::{Pose, normalize_angle, pose_from_estimate};
 use crate::noise::{ImageNoise, NoiseModel};
 use crate::reconnect::{Backoff, ReconnectStats, ReconnectingRobot};
-use crate::{ClientError, LocusClient, RobotSpec, proto};
+use crate::{ClientError, ConnectOptions, RobotSpec, proto};
 use indicatif::{ProgressBar, ProgressStyle};
 use locus_field::observation::AiboCamera;
 use rand::rngs::StdRng;
@@ -25,7 +25,8 @@ pub struct Target {
 
 #[derive(Debug, Clone)]
 pub struct EngineOptions {
-    pub server: String,
+    /// Where each robot connects, and how (TLS, token, timeout).
+    pub connection: ConnectOptions,
     pub realtime: bool,
     pub drop_probability: f64,
     pub delay_probability: f64,
@@ -33,8 +34,6 @@ pub struct EngineOptions {
     pub camera: AiboCamera,
     pub progress: bool,
     pub seed: u64,
-    /// How long to wait for each robot's connection.
-    pub connect_timeout: Duration,
 }
 
 /// One Estimate the server returned, against the truth at the frame's capture time.
@@ -79,7 +78,7 @@ pub async fn run_engine(
     // Each robot its own connection, with one stream per method.
     let mut streams: Vec<Vec<ReconnectingRobot>> = Vec::new();
     for r in 0..robots.len() {
-        let c = LocusClient::connect(&opts.server, opts.connect_timeout).await?;
+        let c = opts.connection.connect().await?;
         let mut per = Vec::new();
         for m in 0..targets.len() {
             let spec = specs

@@ -13,7 +13,7 @@ pub mod world;
 use crate::frames::pose_with_sigma;
 use crate::lines::run::{BorderReport, BorderRun, PoseTrack, run_border};
 use crate::noise::NoiseKind;
-use crate::{ClientError, LocusClient, RobotSpec, cleanup, proto};
+use crate::{ClientError, ConnectOptions, LocusClient, RobotSpec, cleanup, proto};
 use engine::{EngineOptions, run_engine};
 use locus_field::observation::AiboCamera;
 use report::{BallReport, MethodReport, MethodSeries, Report, RobotReport, method_report};
@@ -23,7 +23,9 @@ use std::time::Duration;
 /// Everything `locus sim` was asked for.
 #[derive(Debug, Clone)]
 pub struct SimOptions {
-    pub server: String,
+    /// The server and how to reach it (TLS, token, timeout): every connection of the
+    /// run, the robots' reconnects included, is made with it.
+    pub connection: ConnectOptions,
     pub field_id: String,
     pub scenario: Scenario,
     pub robots: Option<usize>,
@@ -34,8 +36,6 @@ pub struct SimOptions {
     pub delay_probability: f64,
     pub seed: u64,
     pub progress: bool,
-    /// How long to wait for each connection.
-    pub connect_timeout: Duration,
     /// The simulator's percept noise, and a factor on all its σ (1: as measured).
     pub noise: NoiseKind,
     pub noise_scale: f64,
@@ -50,10 +50,11 @@ pub struct SimOptions {
 impl SimOptions {
     /// `scenario` against `server` with the `locus sim` defaults: the `default` field,
     /// the scenario's own duration and rate, lockstep, no drops or delays, seed 1,
-    /// Table-1 noise, no progress bar, a 5 s connection timeout.
+    /// Table-1 noise, no progress bar, a 5 s connection timeout, plaintext or TLS
+    /// with the webpki roots by the URL, the token from `LOCUS_TOKEN`.
     pub fn new(server: impl Into<String>, scenario: Scenario) -> Self {
         Self {
-            server: server.into(),
+            connection: ConnectOptions::new(&server.into(), Duration::from_secs(5)),
             field_id: "default".into(),
             scenario,
             robots: None,
@@ -64,7 +65,6 @@ impl SimOptions {
             delay_probability: 0.0,
             seed: 1,
             progress: false,
-            connect_timeout: Duration::from_secs(5),
             noise: NoiseKind::default(),
             noise_scale: 1.0,
             trials: None,
@@ -82,7 +82,7 @@ pub const DEFAULT_TRIALS: usize = 200;
 /// (Ctrl-C, SIGTERM: an error after the cleanup).
 pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
     let tag = o.run_tag.clone().unwrap_or_else(cleanup::run_tag);
-    let mut admin = LocusClient::connect(&o.server, o.connect_timeout).await?;
+    let mut admin = o.connection.connect().await?;
     let result = tokio::select! {
         r = run_tagged(o, &tag) => r,
         () = cleanup::interrupted() => Err(ClientError::Invalid(
@@ -108,13 +108,13 @@ async fn run_tagged(o: &SimOptions, tag: &str) -> Result<Report, ClientError> {
     let (default_duration, default_rate) = o.scenario.defaults();
     let duration_s = o.duration_s.unwrap_or(default_duration);
     let rate_hz = o.rate_hz.unwrap_or(default_rate);
-    let mut client = LocusClient::connect(&o.server, o.connect_timeout).await?;
+    let mut client = o.connection.connect().await?;
     if o.scenario == Scenario::Border {
         return run_border_scenario(&mut client, o, tag, duration_s, rate_hz).await;
     }
     if o.scenario == Scenario::Placements {
         let popts = placements::PlacementsOptions {
-            server: o.server.clone(),
+            connection: o.connection.clone(),
             trials: o.trials.unwrap_or(DEFAULT_TRIALS),
             seed: o.seed,
             noise: o.noise.model(o.noise_scale),
@@ -204,7 +204,7 @@ async fn run_plan(
     let map = field.map.unwrap_or_default();
     let targets: Vec<_> = plan.methods.iter().map(|m| m.target.clone()).collect();
     let eopts = EngineOptions {
-        server: o.server.clone(),
+        connection: o.connection.clone(),
         realtime: o.realtime,
         drop_probability: o.drop_probability,
         delay_probability: o.delay_probability,
@@ -212,7 +212,6 @@ async fn run_plan(
         camera: AiboCamera::default(),
         progress: o.progress,
         seed: o.seed,
-        connect_timeout: o.connect_timeout,
     };
     let (samples, reconnects) =
         run_engine(&map, &plan.robots, &plan.ball, &targets, &specs, &eopts).await?;

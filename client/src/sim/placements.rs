@@ -15,7 +15,7 @@ use super::ml::{MlFrame, MlOptions, MlProblem, MlRobot, MlSolution};
 use super::world::{View, percepts};
 use crate::frames::{Pose, Vec2, normalize_angle, pose_with_sigma};
 use crate::noise::{ImageNoise, NoiseModel};
-use crate::{ClientError, LocusClient, RobotSpec, proto};
+use crate::{ClientError, ConnectOptions, LocusClient, RobotSpec, proto};
 use indicatif::{ProgressBar, ProgressStyle};
 use locus_field::observation::AiboCamera;
 use locus_proto::convert;
@@ -24,7 +24,6 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::Path;
-use std::time::Duration;
 
 /// σ a localized robot is registered with, m and rad.
 pub const LOCALIZED_SIGMA: (f64, f64) = (0.05, 0.05);
@@ -38,7 +37,8 @@ pub const AMBIGUOUS_M: f64 = 0.2;
 /// What `placements` was asked for.
 #[derive(Debug, Clone)]
 pub struct PlacementsOptions {
-    pub server: String,
+    /// The server and how to reach it (TLS, token, timeout).
+    pub connection: ConnectOptions,
     pub trials: usize,
     pub seed: u64,
     /// The simulator's noise, and the ML's.
@@ -451,7 +451,7 @@ pub async fn run_placements(
     o: &PlacementsOptions,
     map_field: &str,
 ) -> Result<PlacementsReport, ClientError> {
-    let connect = || LocusClient::connect(&o.server, Duration::from_secs(5));
+    let connect = || o.connection.connect();
     let mut clients = [connect().await?, connect().await?];
     let map = convert::map_to_proto(&locus_field::presets::four_legged_2005());
     let camera = AiboCamera::default();

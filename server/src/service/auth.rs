@@ -1,50 +1,57 @@
 //! The gRPC side of `crate::auth`: an interceptor that turns the `authorization`
 //! metadata into a `Principal` in the request's extensions (UNAUTHENTICATED when it
-//! cannot), and the scope check the handlers make (PERMISSION_DENIED).
+//! cannot, logged through `Refusals`), and the scope check the handlers make
+//! (PERMISSION_DENIED, logged by the handler like every other refusal).
 
 use crate::auth::{Action, AuthError, Denied, Principal, Tokens};
+use crate::refusals::Refusals;
 use std::sync::Arc;
 use tonic::service::Interceptor;
 use tonic::{Request, Status};
-use tracing::debug;
+
+/// The RPC name an authentication refusal is logged under: an interceptor sees the
+/// request's metadata, not its method.
+const SERVICE: &str = "Localization";
 
 /// Authenticates every request of the service it wraps; health and reflection are
 /// served without it.
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct Authenticate {
     tokens: Arc<Tokens>,
+    refusals: Arc<Refusals>,
 }
 
 impl Authenticate {
-    pub fn new(tokens: Arc<Tokens>) -> Self {
-        Self { tokens }
+    pub fn new(tokens: Arc<Tokens>, refusals: Arc<Refusals>) -> Self {
+        Self { tokens, refusals }
     }
 }
 
 impl Interceptor for Authenticate {
     fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
         let header = match request.metadata().get("authorization").map(|v| v.to_str()) {
-            None => None,
-            Some(Ok(v)) => Some(v),
-            Some(Err(_)) => return Err(unauthenticated(AuthError::Malformed)),
+            None => Ok(None),
+            Some(Ok(v)) => Ok(Some(v)),
+            Some(Err(_)) => Err(AuthError::Malformed),
         };
-        let principal = self
-            .tokens
-            .authenticate_header(header)
-            .map_err(unauthenticated)?;
-        request.extensions_mut().insert(principal);
-        Ok(request)
+        match header.and_then(|h| self.tokens.authenticate_header(h)) {
+            Ok(principal) => {
+                request.extensions_mut().insert(principal);
+                Ok(request)
+            }
+            Err(e) => {
+                let status = Status::unauthenticated(e.to_string());
+                self.refusals
+                    .request_refused(SERVICE, "", "", request.remote_addr(), &status);
+                Err(status)
+            }
+        }
     }
 }
 
-fn unauthenticated(e: AuthError) -> Status {
-    debug!(error = %e, "request refused: not authenticated");
-    Status::unauthenticated(e.to_string())
-}
-
-/// PERMISSION_DENIED for a principal outside its role or scope.
+/// PERMISSION_DENIED for a principal outside its role or scope (the message names
+/// the token, its role and what it may not do; the caller logs the refusal).
 pub fn denied(e: Denied) -> Status {
-    debug!(token = %e.name, role = ?e.role, what = %e.what, "request refused: permission denied");
     Status::permission_denied(e.to_string())
 }
 
