@@ -8,7 +8,7 @@ use locus_field::presets::four_legged_2005;
 use locus_field::sensor_model::SensorModel;
 use locus_server::filters::MotionNoise;
 use locus_server::filters::{BallEstimate, BallMode};
-use locus_server::filters::{BallModel, BallModelParams};
+use locus_server::filters::{BallModel, BallModelParams, FrameRelations};
 use locus_server::filters::{BallPercept, FlagPercept, Frame, GoalPercept, LineSegment};
 use locus_server::filters::{BorderKalman, BorderKalmanParams, BorderUpdate};
 use locus_server::filters::{FrameContext, PoseWithSigma, SelfLocalizer};
@@ -59,6 +59,35 @@ fn ball_model(c: &mut Criterion) {
             black_box(model.update(black_box(&both), t, t));
         })
     });
+    // Five robots' frames of one field (flag + goal relation each, 1–5 ms apart): one
+    // update per frame against one fused pass over all five.
+    let mut group = c.benchmark_group("ball, 5 frames of one field, 1000 particles");
+    let mut one_by_one = BallModel::new(BallModelParams::default(), map.carpet, 1);
+    let mut t = 0u64;
+    group.bench_function("one update per frame", |b| {
+        b.iter(|| {
+            t += 33_333;
+            for k in 0..5 {
+                black_box(one_by_one.update(black_box(&both), t + k * 1_000, t));
+            }
+        })
+    });
+    let mut fused = BallModel::new(BallModelParams::default(), map.carpet, 1);
+    let mut t = 0u64;
+    group.bench_function("one fused pass", |b| {
+        b.iter(|| {
+            t += 33_333;
+            let frames: Vec<FrameRelations<'_>> = (0..5)
+                .map(|k| FrameRelations {
+                    relations: &both,
+                    capture_us: t + k * 1_000,
+                    receive_us: t,
+                })
+                .collect();
+            black_box(fused.update_batch(black_box(&frames)));
+        })
+    });
+    group.finish();
     // Cost of evaluating one relation for every particle (no resampling), as the
     // filter does it: the whole particle set at once.
     let mut group = c.benchmark_group("relation cost per 1000 particles");

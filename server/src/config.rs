@@ -55,6 +55,15 @@ pub struct Limits {
     pub requests_per_s_per_peer: f64,
     /// Calls one peer may make at once above the sustained rate.
     pub request_burst_per_peer: u32,
+    /// Frames of one field waiting to be applied; a frame past it is answered at once
+    /// with RESOURCE_EXHAUSTED (a strict stream ends, a lenient one gets a rejected
+    /// Estimate) instead of waiting behind an ever longer queue.
+    pub frame_queue_per_field: usize,
+    /// Threads that run the filters, apart from the gRPC I/O threads (0: one per core).
+    pub compute_threads: usize,
+    /// Niceness of the compute threads (0–19; Linux), so I/O and health checks win the
+    /// cores when the filters are saturated.
+    pub compute_nice: i32,
 }
 
 impl Default for Limits {
@@ -77,6 +86,9 @@ impl Default for Limits {
             http2_keepalive_timeout_s: 20.0,
             requests_per_s_per_peer: 2000.0,
             request_burst_per_peer: 4000,
+            frame_queue_per_field: 64,
+            compute_threads: 0,
+            compute_nice: 5,
         }
     }
 }
@@ -128,6 +140,12 @@ impl Limits {
         }
         if !(self.requests_per_s_per_peer.is_finite() && self.requests_per_s_per_peer > 0.0) {
             return Err("limits.requests_per_s_per_peer must be > 0".into());
+        }
+        if self.frame_queue_per_field == 0 {
+            return Err("limits.frame_queue_per_field must be > 0".into());
+        }
+        if !(0..=19).contains(&self.compute_nice) {
+            return Err("limits.compute_nice must be in [0, 19]".into());
         }
         Ok(())
     }

@@ -17,6 +17,12 @@ pub(crate) const FRAMES: &str = "locus_frames_total";
 pub(crate) const FRAME_LATENCY: &str = "locus_frame_latency_seconds";
 /// Time of one filter update, by `filter` (`ball`, `mcl`, `border`), s.
 pub(crate) const FILTER_UPDATE: &str = "locus_filter_update_seconds";
+/// Frames waiting in a field's queue for the compute pool, by `field`.
+pub(crate) const FRAME_QUEUE_DEPTH: &str = "locus_frame_queue_depth";
+/// Frames refused at once (RESOURCE_EXHAUSTED) because their field's queue was full, by `field`.
+pub(crate) const FRAMES_SHED: &str = "locus_frames_shed_total";
+/// Compute passes over a field (each applies every frame that waited, with one ball fusion).
+pub(crate) const FUSION_PASSES: &str = "locus_fusion_passes_total";
 /// Open StreamFrames streams.
 pub(crate) const OPEN_STREAMS: &str = "locus_open_streams";
 /// Open world watchers, by `kind` (`grpc`: WatchWorld, `http`: monitor feeds).
@@ -66,6 +72,18 @@ fn describe() {
         metrics::Unit::Seconds,
         "Time of one filter update, by filter (ball, mcl, border)"
     );
+    metrics::describe_gauge!(
+        FRAME_QUEUE_DEPTH,
+        "Frames waiting in a field's queue for the compute pool"
+    );
+    metrics::describe_counter!(
+        FRAMES_SHED,
+        "Frames refused with RESOURCE_EXHAUSTED because their field's queue was full"
+    );
+    metrics::describe_counter!(
+        FUSION_PASSES,
+        "Compute passes over a field (frames per pass = frames / passes)"
+    );
     metrics::describe_gauge!(OPEN_STREAMS, "Open StreamFrames streams");
     metrics::describe_gauge!(
         WATCHERS,
@@ -85,6 +103,21 @@ pub(crate) fn frame(field: &str, code: &'static str, elapsed: Duration) {
 /// One filter update of `filter` (`ball`, `mcl`, `border`).
 pub(crate) fn filter_update(filter: &'static str, elapsed: Duration) {
     metrics::histogram!(FILTER_UPDATE, "filter" => filter).record(elapsed);
+}
+
+/// The frames now waiting in `field`'s queue.
+pub(crate) fn frame_queue_depth(field: &str, depth: usize) {
+    metrics::gauge!(FRAME_QUEUE_DEPTH, "field" => field.to_string()).set(depth as f64);
+}
+
+/// A frame refused because `field`'s queue was full.
+pub(crate) fn frame_shed(field: &str) {
+    metrics::counter!(FRAMES_SHED, "field" => field.to_string()).increment(1);
+}
+
+/// One compute pass over a field's waiting frames.
+pub(crate) fn fusion_pass() {
+    metrics::counter!(FUSION_PASSES).increment(1);
 }
 
 /// A refused request.

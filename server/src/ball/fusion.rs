@@ -4,7 +4,7 @@
 //! belief-merge baseline over every robot's egocentric ball.
 
 use crate::ball::merge::merged_estimate;
-use crate::ball::model::{BallModel, BallModelParams, UpdateOutcome};
+use crate::ball::model::{BallModel, BallModelParams, FrameRelations, UpdateOutcome};
 use crate::ball::relations::{Relation, flag_ball_relation, goal_ball_relation, own_ball_relation};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, pose_sigmas};
 use crate::frame::Frame;
@@ -125,18 +125,24 @@ impl SharedBall {
         &self.estimate
     }
 
-    /// PERCEPT_RELATIONS: one frame's relations into the ball model.
-    pub fn apply_relations(&mut self, relations: &[Relation], frame: &Frame) {
+    /// PERCEPT_RELATIONS: the relations of frames that waited together, fused in one
+    /// pass of the ball model (`BallModel::update_batch`).
+    pub fn apply_relations_batch(&mut self, frames: &[(&[Relation], &Frame)]) {
         let Belief::Relations(model) = &mut self.belief else {
             return;
         };
-        match model.update(relations, frame.capture_time_us, frame.receive_time_us) {
+        let batch: Vec<FrameRelations<'_>> = frames
+            .iter()
+            .map(|(relations, frame)| FrameRelations {
+                relations,
+                capture_us: frame.capture_time_us,
+                receive_us: frame.receive_time_us,
+            })
+            .collect();
+        match model.update_batch(&batch) {
             UpdateOutcome::Applied => self.estimate = model.estimate(),
             UpdateOutcome::TooOld => {
-                debug!(
-                    sequence = frame.sequence,
-                    "ball relations too old, not used"
-                )
+                debug!(frames = frames.len(), "ball relations too old, not used")
             }
             UpdateOutcome::NothingToApply => {}
         }

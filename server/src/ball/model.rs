@@ -153,6 +153,15 @@ impl BallModelParams {
     }
 }
 
+/// One frame's relations, for `BallModel::update_batch`.
+pub struct FrameRelations<'a> {
+    pub relations: &'a [Relation],
+    /// Capture time on the common clock, µs.
+    pub capture_us: u64,
+    /// When the server received the frame, µs.
+    pub receive_us: u64,
+}
+
 /// What one update did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum UpdateOutcome {
@@ -399,9 +408,44 @@ impl BallModel {
         capture_us: u64,
         receive_us: u64,
     ) -> UpdateOutcome {
-        if relations.is_empty() {
+        self.update_batch(&[FrameRelations {
+            relations,
+            capture_us,
+            receive_us,
+        }])
+    }
+
+    /// Applies the relations of frames that waited together in one pass: one
+    /// prediction to the newest capture time, every frame's relations weighed at its
+    /// own capture time (retrodicted like a late frame), one resampling, one summary.
+    /// Frames whose capture times lie further apart than a late frame may be old go
+    /// one after another instead, so the clock rules stay those of single frames.
+    pub fn update_batch(&mut self, frames: &[FrameRelations<'_>]) -> UpdateOutcome {
+        let mut frames: Vec<&FrameRelations<'_>> =
+            frames.iter().filter(|f| !f.relations.is_empty()).collect();
+        if frames.is_empty() {
             return UpdateOutcome::NothingToApply;
         }
+        frames.sort_by_key(|f| f.capture_us);
+        let spread_us =
+            frames.last().map_or(0, |l| l.capture_us) - frames.first().map_or(0, |f| f.capture_us);
+        if frames.len() > 1 && spread_us as f64 * 1e-6 > self.params.max_frame_age_s {
+            let mut outcome = UpdateOutcome::NothingToApply;
+            for f in frames {
+                match self.update_batch(std::slice::from_ref(f)) {
+                    UpdateOutcome::Applied => outcome = UpdateOutcome::Applied,
+                    UpdateOutcome::TooOld if outcome == UpdateOutcome::NothingToApply => {
+                        outcome = UpdateOutcome::TooOld
+                    }
+                    _ => {}
+                }
+            }
+            return outcome;
+        }
+        let capture_us = frames.last().map_or(0, |f| f.capture_us);
+        // Frames not older than the ball clock before this pass: each would have been
+        // the newest one, and fed the track, had it come alone.
+        let before = self.time_us;
         let now = self.time_us.unwrap_or(capture_us);
         let skew = self.params.max_clock_skew_s;
         let age = if capture_us >= now {
@@ -433,25 +477,43 @@ impl BallModel {
 
         let n = self.xs.len();
         let a = self.params.deceleration_mps2;
-        // A late frame weighs the ball positions retrodicted to its capture time.
-        let (px, py) = if age > 0.0 {
-            self.late_xs.clear();
-            self.late_ys.clear();
-            for i in 0..n {
-                let (x, y, _, _) = roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], -age, a);
-                self.late_xs.push(x);
-                self.late_ys.push(y);
-            }
-            (&self.late_xs, &self.late_ys)
-        } else {
-            (&self.xs, &self.ys)
-        };
+        // The ball clock now stands at the newest frame's capture time, or `age` after
+        // it: each frame is as old as its capture time is behind the clock.
+        let time = self.time_us.unwrap_or(capture_us);
+        let frames: Vec<(&FrameRelations<'_>, f64)> = frames
+            .into_iter()
+            .map(|f| (f, time.saturating_sub(f.capture_us) as f64 * 1e-6))
+            .filter(|(_, age)| *age <= self.params.max_frame_age_s)
+            .collect();
         self.log_w.clear();
         self.log_w.resize(n, 0.0);
-        for r in relations {
-            r.subtract_costs(px, py, &mut self.log_w);
+        let mut relation_count = 0;
+        for (frame, age) in &frames {
+            // A late frame weighs the ball positions retrodicted to its capture time.
+            let (px, py) = if *age > 0.0 {
+                self.late_xs.clear();
+                self.late_ys.clear();
+                for i in 0..n {
+                    let (x, y, _, _) =
+                        roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], -age, a);
+                    self.late_xs.push(x);
+                    self.late_ys.push(y);
+                }
+                (&self.late_xs, &self.late_ys)
+            } else {
+                (&self.xs, &self.ys)
+            };
+            for r in frame.relations {
+                r.subtract_costs(px, py, &mut self.log_w);
+            }
+            relation_count += frame.relations.len();
         }
-        let w_avg = reweight(&mut self.ws, &self.log_w, relations.len());
+        let relations: Vec<&Relation> = frames
+            .iter()
+            .flat_map(|(f, _)| f.relations.iter())
+            .collect();
+        let receive_us = frames.iter().map(|(f, _)| f.receive_us).max().unwrap_or(0);
+        let w_avg = reweight(&mut self.ws, &self.log_w, relation_count);
         let p = &self.params;
         self.averages
             .update(w_avg, p.alpha_fast, p.alpha_slow, p.expected_likelihood);
@@ -490,7 +552,7 @@ impl BallModel {
             });
         for _ in 0..n_reset {
             let i = self.rng.random_range(0..n);
-            let r = &relations[self.rng.random_range(0..relations.len())];
+            let r = relations[self.rng.random_range(0..relations.len())];
             if !self.place_on_locus(i, r, track) {
                 self.randomize(i);
             }
@@ -505,7 +567,7 @@ impl BallModel {
             let total = crate::particles::lanes::sum(&self.ws);
             self.ws.iter_mut().for_each(|w| *w /= total);
         }
-        self.relations_applied += relations.len() as u64;
+        self.relations_applied += relation_count as u64;
         self.last_update_us = self.last_update_us.max(receive_us);
         self.current = self.summarize();
         self.current.observed_at_us = self.time_us;
@@ -515,18 +577,22 @@ impl BallModel {
         let settled = self.current.modes.first().is_some_and(|m| {
             m.weight >= TRACK_START_WEIGHT && m.covariance.trace() <= TRACK_START_VARIANCE
         });
-        if age == 0.0
-            && (settled || self.track.started())
-            && let Some(t) = self.time_us
-        {
-            self.track.update(
-                relations,
-                t,
-                self.current.position,
-                2.0 * self.params.mode_radius_m,
-                a,
-                self.params.track_accel_sigma,
-            );
+        let fresh: Vec<&FrameRelations<'_>> = frames
+            .iter()
+            .filter(|(f, age)| *age == 0.0 || before.is_none_or(|b| f.capture_us >= b))
+            .map(|(f, _)| *f)
+            .collect();
+        if age == 0.0 && !fresh.is_empty() && (settled || self.track.started()) {
+            for f in fresh {
+                self.track.update(
+                    f.relations,
+                    f.capture_us.min(time),
+                    self.current.position,
+                    2.0 * self.params.mode_radius_m,
+                    a,
+                    self.params.track_accel_sigma,
+                );
+            }
             // A rolling ball: the track refines the dominant mode (whose mean also
             // counts the still particles the ball leaves behind), and a dominant mode
             // that flickers to a rival cluster for a frame does not move the reported

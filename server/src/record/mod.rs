@@ -88,6 +88,11 @@ impl Recorder {
         }
     }
 
+    /// Whether events are recorded (so callers can skip copying what would be dropped).
+    pub fn is_on(&self) -> bool {
+        self.inner.is_some()
+    }
+
     /// Events dropped so far.
     pub fn dropped(&self) -> u64 {
         self.inner

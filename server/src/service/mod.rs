@@ -15,8 +15,9 @@ use crate::localizer::RobotSetup;
 use crate::metrics::{self, OpenGauge};
 use crate::record::{Event, Recorder};
 use crate::refusals::Refusals;
-use crate::session::WorldSnapshot;
+use crate::session::queue::FrameJob;
 use crate::session::registry::{FieldHandle, MapSource, Registry};
+use crate::session::{FrameOutcome, WorldSnapshot};
 use convert::*;
 use locus_field::ids::clip;
 use locus_proto::convert::map_to_proto;
@@ -27,7 +28,7 @@ use status::{code_name, missing, to_status};
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
-use tokio::sync::{Semaphore, mpsc};
+use tokio::sync::{Semaphore, mpsc, oneshot};
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_util::sync::CancellationToken;
@@ -148,14 +149,15 @@ fn lookup_field(registry: &Registry, field_id: &str) -> Result<Arc<FieldHandle>,
 }
 
 /// Validates and applies one frame on an already looked-up field, counted in the
-/// frame metrics.
-fn apply_frame(
-    handle: &FieldHandle,
+/// frame metrics. The frame is applied by the compute pool, not on this I/O thread;
+/// a full field queue answers RESOURCE_EXHAUSTED at once.
+async fn apply_frame(
+    handle: &Arc<FieldHandle>,
     frame: &pb::Frame,
     recorder: &Recorder,
 ) -> Result<pb::Estimate, Status> {
     let started = Instant::now();
-    let result = estimate_frame(handle, frame, recorder);
+    let result = estimate_frame(handle, frame, recorder).await;
     metrics::frame(&handle.id, code_name(&result), started.elapsed());
     result
 }
@@ -167,40 +169,57 @@ fn refused_frame(field: &str, status: Status) -> Status {
     status
 }
 
-/// An applied frame is recorded while the session is locked, so recordings keep the
-/// order of applying.
-fn estimate_frame(
-    handle: &FieldHandle,
+/// An applied frame is recorded on the compute thread while the session is locked,
+/// so recordings keep the order of applying.
+async fn estimate_frame(
+    handle: &Arc<FieldHandle>,
     frame: &pb::Frame,
     recorder: &Recorder,
 ) -> Result<pb::Estimate, Status> {
     let input = frame_from_proto(frame).map_err(to_status)?;
-    handle
-        .with_session(|s| {
-            let outcome = s.apply_frame(&frame.robot_id, &input, now_us())?;
-            let estimate = pb::Estimate {
-                field_id: handle.id.clone(),
-                robot_id: frame.robot_id.clone(),
-                sequence: outcome.sequence,
-                pose: Some(pose_estimate(&outcome.pose)),
-                ball: Some(ball_estimate(&outcome.ball)),
-                teammates: outcome
-                    .teammates
-                    .iter()
-                    .map(|(id, pose)| pb::Teammate {
-                        robot_id: id.clone(),
-                        pose: Some(pose_estimate(pose)),
-                    })
-                    .collect(),
-                rejected: None,
-            };
+    let (tx, rx) = oneshot::channel();
+    let field_id = handle.id.clone();
+    let robot_id = frame.robot_id.clone();
+    let recorded = recorder.is_on().then(|| (recorder.clone(), frame.clone()));
+    let done = move |outcome: Result<FrameOutcome, LocusError>| {
+        let estimate = outcome.map(|outcome| pb::Estimate {
+            field_id,
+            robot_id,
+            sequence: outcome.sequence,
+            pose: Some(pose_estimate(&outcome.pose)),
+            ball: Some(ball_estimate(&outcome.ball)),
+            teammates: outcome
+                .teammates
+                .iter()
+                .map(|(id, pose)| pb::Teammate {
+                    robot_id: id.clone(),
+                    pose: Some(pose_estimate(pose)),
+                })
+                .collect(),
+            rejected: None,
+        });
+        if let (Ok(estimate), Some((recorder, frame))) = (&estimate, recorded) {
             recorder.record(|| Event::Frame {
-                frame: Box::new(frame.clone()),
+                frame: Box::new(frame),
                 estimate: Box::new(estimate.clone()),
             });
-            Ok(estimate)
+        }
+        // The caller may have gone (client cancelled): nothing to answer then.
+        let _ = tx.send(estimate);
+    };
+    handle
+        .submit(FrameJob {
+            robot_id: frame.robot_id.clone(),
+            input,
+            receive_time_us: now_us(),
+            done: Box::new(done),
         })
-        .map_err(to_status)
+        .map_err(to_status)?;
+    match rx.await {
+        Ok(estimate) => estimate.map_err(to_status),
+        // Dropped unanswered: the server is stopping.
+        Err(_) => Err(Status::unavailable("server is shutting down")),
+    }
 }
 
 /// Metadata with which a StreamFrames client asks for refused frames to be answered
@@ -505,17 +524,19 @@ impl Localization for LocalizationService {
             auth::authorize(&request, Action::DriveRobot, &f.field_id, Some(&f.robot_id))?;
             RoutingKey::from_metadata(request.metadata())?.check(&request.get_ref().field_id)?;
             let frame = request.into_inner();
-            let _span = tracing::debug_span!(
+            let span = tracing::debug_span!(
                 "push_frame",
                 field_id = %frame.field_id,
                 robot_id = %frame.robot_id,
                 sequence = frame.sequence
-            )
-            .entered();
+            );
             let handle = self
                 .field(&frame.field_id)
                 .map_err(|s| refused_frame("", s))?;
-            apply_frame(&handle, &frame, &self.recorder).map(Response::new)
+            apply_frame(&handle, &frame, &self.recorder)
+                .instrument(span)
+                .await
+                .map(Response::new)
         }
         .await;
         result.map_err(|s| self.refused("PushFrame", &field, &robot, peer, s))
@@ -588,16 +609,12 @@ impl Localization for LocalizationService {
                     let allowed = caller
                         .may(Action::DriveRobot, &frame.field_id, Some(&frame.robot_id))
                         .map_err(auth::denied);
-                    let result = allowed.and_then(|()| match &bound {
+                    // The field this frame goes to, once the checks passed.
+                    let target = allowed.and_then(|()| match &bound {
                         None => route
                             .check(&frame.field_id)
                             .and_then(|()| lookup_field(&registry, &frame.field_id))
-                            .map_err(|s| refused_frame("", s))
-                            .and_then(|handle| {
-                                let estimate = apply_frame(&handle, &frame, &recorder)?;
-                                bound = Some((handle, frame.robot_id.clone()));
-                                Ok(estimate)
-                            }),
+                            .map_err(|s| refused_frame("", s)),
                         Some((handle, robot_id)) => {
                             let refused = |e| Err(refused_frame(&handle.id, to_status(e)));
                             if frame.field_id != handle.id {
@@ -618,10 +635,21 @@ impl Localization for LocalizationService {
                                     ),
                                 ))
                             } else {
-                                apply_frame(handle, &frame, &recorder)
+                                Ok(handle.clone())
                             }
                         }
                     });
+                    let result = match target {
+                        Ok(handle) => {
+                            let result = apply_frame(&handle, &frame, &recorder).await;
+                            // The first applied frame binds the stream.
+                            if result.is_ok() && bound.is_none() {
+                                bound = Some((handle, frame.robot_id.clone()));
+                            }
+                            result
+                        }
+                        Err(status) => Err(status),
+                    };
                     if let Err(status) = &result {
                         refusals.request_refused(
                             "StreamFrames",

@@ -4,17 +4,22 @@
 //!
 //! `apply_frame` is the story of one frame: validate it against the robot's order and
 //! the map, move and correct the robot's localizer, fuse the ball, answer.
+//! `apply_frames` tells it for frames that waited together: each robot's localizer
+//! takes its own frames, and the ball fuses them all in one pass.
 
+pub(crate) mod compute;
+pub(crate) mod queue;
 pub(crate) mod registry;
 pub(crate) mod robot;
 pub(crate) mod settings;
 
 use crate::ball::fusion::{BallFusionMode, OwnBall, SharedBall, frame_relations};
 use crate::ball::merge::field_points;
+use crate::ball::relations::Relation;
 use crate::error::LocusError;
 use crate::estimate::{BallEstimate, PoseEstimate};
-use crate::frame::FrameInput;
 use crate::frame::validation::{Continuity, FrameOrder, validate_frame};
+use crate::frame::{Frame, FrameInput};
 use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, RobotSetup, make_localizer};
 use locus_field::geometry::Vec2;
 use locus_field::ids::check_id;
@@ -41,6 +46,15 @@ pub(crate) struct WorldSnapshot {
     pub robots: Vec<RobotSnapshot>,
     pub ball: BallEstimate,
     pub ball_particles: Vec<(Vec2, f64)>,
+}
+
+/// A frame its robot's localizer has taken, waiting for the ball fusion.
+struct Localized {
+    frame: Frame,
+    /// The robot's pose right after this frame.
+    pose: PoseEstimate,
+    /// What the frame says about the ball (PERCEPT_RELATIONS fields).
+    relations: Vec<Relation>,
 }
 
 pub(crate) struct FieldSession {
@@ -192,13 +206,50 @@ impl FieldSession {
             .ok_or_else(|| robot_not_found(robot_id))
     }
 
-    /// Validates and applies one frame. A rejected frame changes nothing.
+    /// Validates and applies one frame. A rejected frame changes nothing. (The server
+    /// applies frames through `apply_frames`; tests tell single frames.)
+    #[cfg(test)]
     pub fn apply_frame(
         &mut self,
         robot_id: &str,
         input: &FrameInput,
         receive_time_us: u64,
     ) -> Result<FrameOutcome, LocusError> {
+        let mut outcomes = self.apply_frames(&[(robot_id, input, receive_time_us)]);
+        outcomes
+            .pop()
+            .unwrap_or_else(|| Err(robot_not_found(robot_id)))
+    }
+
+    /// Validates and applies the frames `(robot_id, frame, receive_time_us)` that waited
+    /// together, in order; one outcome per frame. Each robot's localizer takes its own
+    /// frames one by one; the shared ball then fuses every accepted frame in one pass,
+    /// and each frame is answered with the ball after that pass. A rejected frame
+    /// changes nothing.
+    pub fn apply_frames(
+        &mut self,
+        frames: &[(&str, &FrameInput, u64)],
+    ) -> Vec<Result<FrameOutcome, LocusError>> {
+        let localized: Vec<Result<Localized, LocusError>> = frames
+            .iter()
+            .map(|(robot_id, input, receive)| self.localize(robot_id, input, *receive))
+            .collect();
+        self.fuse_ball(localized.iter().filter_map(|l| l.as_ref().ok()));
+        localized
+            .into_iter()
+            .zip(frames)
+            .map(|(l, (robot_id, _, _))| l.map(|l| self.answer(robot_id, l)))
+            .collect()
+    }
+
+    /// Steps 1 and 2 of a frame: checked against the robot's order and the map, then
+    /// the robot's localizer moves by the odometry and takes the percepts.
+    fn localize(
+        &mut self,
+        robot_id: &str,
+        input: &FrameInput,
+        receive_time_us: u64,
+    ) -> Result<Localized, LocusError> {
         check_robot_id(robot_id)?;
         let map = &self.map;
         let robot = self
@@ -245,16 +296,41 @@ impl FieldSession {
             recovering: robot.localizer.recovering(),
             leaned_on_ball: robot.localizer.leans_on_modeled_ball(),
         };
+        let relations = match self.ball.mode() {
+            BallFusionMode::PerceptRelations => {
+                frame_relations(map, sm, &self.settings.ball_model, &frame, &pose, own_ball)
+            }
+            BallFusionMode::BeliefMerge => Vec::new(),
+        };
+        Ok(Localized {
+            frame,
+            pose,
+            relations,
+        })
+    }
 
-        // 3. The shared ball takes what the frame says about it.
+    /// Step 3: the shared ball takes what the frames say about it, in one pass.
+    fn fuse_ball<'a>(&mut self, frames: impl Iterator<Item = &'a Localized>) {
         let started = Instant::now();
         match self.ball.mode() {
             BallFusionMode::PerceptRelations => {
-                let relations =
-                    frame_relations(map, sm, &self.settings.ball_model, &frame, &pose, own_ball);
-                self.ball.apply_relations(&relations, &frame);
+                let batch: Vec<(&[Relation], &Frame)> =
+                    frames.map(|l| (l.relations.as_slice(), &l.frame)).collect();
+                if batch.is_empty() {
+                    return;
+                }
+                self.ball.apply_relations_batch(&batch);
             }
-            BallFusionMode::BeliefMerge if frame.ball.is_some() => {
+            BallFusionMode::BeliefMerge => {
+                // The merge reads every robot's current ball, so once after the last
+                // frame that saw the ball is the same as once per such frame.
+                let Some(receive_time_us) = frames
+                    .filter(|l| l.frame.ball.is_some())
+                    .map(|l| l.frame.receive_time_us)
+                    .last()
+                else {
+                    return;
+                };
                 let samples = self.settings.ball_model.particles;
                 let per_robot: Vec<Vec<(Vec2, f64)>> = self
                     .robots
@@ -262,13 +338,15 @@ impl FieldSession {
                     .filter(|r| r.ego_ball.seen)
                     .map(|r| field_points(&r.ego_ball, &r.localizer.sample_particles(samples)))
                     .collect();
-                self.ball.apply_merged(&per_robot, frame.receive_time_us);
+                self.ball.apply_merged(&per_robot, receive_time_us);
             }
-            BallFusionMode::BeliefMerge => {}
         }
         crate::metrics::filter_update("ball", started.elapsed());
+    }
 
-        // 4. The answer: the robot's pose, the shared ball and its teammates.
+    /// Step 4: the answer to a frame, with the robot's pose after it, the shared ball
+    /// and its teammates.
+    fn answer(&self, robot_id: &str, localized: Localized) -> FrameOutcome {
         let team = self.robots.get(robot_id).map_or("", |r| r.team.as_str());
         let teammates = self
             .robots
@@ -276,12 +354,12 @@ impl FieldSession {
             .filter(|(id, r)| id.as_str() != robot_id && !team.is_empty() && r.team == team)
             .map(|(id, r)| (id.clone(), r.localizer.estimate()))
             .collect();
-        Ok(FrameOutcome {
-            sequence: frame.sequence,
-            pose,
+        FrameOutcome {
+            sequence: localized.frame.sequence,
+            pose: localized.pose,
             ball: self.ball.estimate().clone(),
             teammates,
-        })
+        }
     }
 
     /// All robots (in id order) and the ball, with up to `particles` particles each.

@@ -3,11 +3,15 @@
 //! The map of fields sits behind a read-write lock that is held only to look a field
 //! up, add or remove it; each field's session has its own mutex, held for one update.
 //! So different fields update in parallel and no global lock spans a filter update.
+//! Frames do not take the session lock on the request path: they go through the
+//! field's bounded queue to the compute pool (`compute`), which applies them.
 
 use crate::ball::fusion::BallFusionMode;
 use crate::config::ServerConfig;
 use crate::error::LocusError;
 use crate::session::FieldSession;
+use crate::session::compute::{ComputePool, ComputeThreads};
+use crate::session::queue::{FrameJob, FrameQueue, Pushed, queue_full};
 use crate::session::settings::SessionSettings;
 use locus_field::ids::check_id;
 use locus_field::map::FieldMap;
@@ -34,6 +38,10 @@ pub struct FieldHandle {
     pub map: Arc<FieldMap>,
     pub fusion: BallFusionMode,
     session: Mutex<FieldSession>,
+    /// Frames waiting for the compute pool, at most `queue_capacity`.
+    queue: Mutex<FrameQueue>,
+    queue_capacity: usize,
+    pool: Arc<ComputePool>,
     deleted: AtomicBool,
     /// Cancelled on deletion, so idle streams and watchers of the field end at once
     /// (and drop their hold on its memory) instead of at their next message.
@@ -51,6 +59,59 @@ impl FieldHandle {
             return Err(self.deleted_error());
         }
         f(&mut session)
+    }
+
+    /// Queues a frame for the compute pool; its outcome goes to `job.done` later.
+    /// RESOURCE_EXHAUSTED at once when the field's queue is full, NOT_FOUND once the
+    /// field was deleted (in both cases `job.done` is dropped uncalled).
+    pub fn submit(self: &Arc<Self>, job: FrameJob) -> Result<(), LocusError> {
+        if self.is_deleted() {
+            return Err(self.deleted_error());
+        }
+        let (pushed, depth) = {
+            let mut queue = self.queue.lock();
+            let pushed = queue.push(job, self.queue_capacity);
+            (pushed, queue.len())
+        };
+        match pushed {
+            Err(_) => {
+                crate::metrics::frame_shed(&self.id);
+                Err(queue_full(&self.id, self.queue_capacity))
+            }
+            Ok(pushed) => {
+                crate::metrics::frame_queue_depth(&self.id, depth);
+                if matches!(pushed, Pushed::Schedule) {
+                    self.pool.schedule(self.clone());
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// One pass of the compute pool over this field: applies every queued frame (one
+    /// ball fusion for all) and answers each. True when frames arrived meanwhile.
+    pub(crate) fn run_queued(&self) -> bool {
+        let jobs = self.queue.lock().take_all();
+        crate::metrics::frame_queue_depth(&self.id, 0);
+        if !jobs.is_empty() {
+            let mut session = self.session.lock();
+            if self.is_deleted() {
+                for job in jobs {
+                    (job.done)(Err(self.deleted_error()));
+                }
+            } else {
+                let frames: Vec<_> = jobs
+                    .iter()
+                    .map(|j| (j.robot_id.as_str(), &j.input, j.receive_time_us))
+                    .collect();
+                let outcomes = session.apply_frames(&frames);
+                crate::metrics::fusion_pass();
+                for (job, outcome) in jobs.into_iter().zip(outcomes) {
+                    (job.done)(outcome);
+                }
+            }
+        }
+        self.queue.lock().finish_pass()
     }
 
     /// The error every request on this field gets once it was deleted.
@@ -77,6 +138,9 @@ pub struct Registry {
     config: Arc<ServerConfig>,
     /// Robots on all fields together (`limits.max_robots`).
     robots: Arc<AtomicUsize>,
+    /// Where the fields' frames are applied; its threads stop with the registry.
+    pool: Arc<ComputePool>,
+    _threads: ComputeThreads,
 }
 
 /// A robot counted against `limits.max_robots` while a registration runs: released on
@@ -103,10 +167,14 @@ impl Drop for RobotSlot {
 impl Registry {
     /// An empty registry; `with_config_fields` also creates the configured fields.
     pub fn new(config: Arc<ServerConfig>) -> Self {
+        let limits = &config.limits;
+        let (pool, threads) = ComputePool::start(limits.compute_threads, limits.compute_nice);
         Self {
             fields: RwLock::new(BTreeMap::new()),
             config,
             robots: Arc::new(AtomicUsize::new(0)),
+            pool,
+            _threads: threads,
         }
     }
 
@@ -185,6 +253,9 @@ impl Registry {
             map: map.clone(),
             fusion,
             session: Mutex::new(FieldSession::new(map, fusion, settings)),
+            queue: Mutex::new(FrameQueue::default()),
+            queue_capacity: limits.frame_queue_per_field,
+            pool: self.pool.clone(),
             deleted: AtomicBool::new(false),
             on_delete: CancellationToken::new(),
         });
@@ -242,6 +313,112 @@ impl Registry {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::frame::FrameInput;
+    use crate::localizer::{LocalizerKind, RobotSetup};
+    use crate::session::FrameOutcome;
+    use std::sync::mpsc;
+
+    /// A job for robot `r` with `sequence` whose outcome goes to `tx`.
+    fn job(
+        robot: &str,
+        sequence: u64,
+        tx: &mpsc::Sender<(u64, Result<FrameOutcome, LocusError>)>,
+    ) -> FrameJob {
+        let tx = tx.clone();
+        FrameJob {
+            robot_id: robot.into(),
+            input: FrameInput {
+                sequence,
+                capture_time_us: sequence * 33_333,
+                ..Default::default()
+            },
+            receive_time_us: 0,
+            done: Box::new(move |outcome| {
+                let _ = tx.send((sequence, outcome));
+            }),
+        }
+    }
+
+    #[test]
+    fn a_full_queue_sheds_at_once_and_every_accepted_frame_is_answered_in_order() {
+        let capacity = 4;
+        let mut config = ServerConfig::default();
+        config.limits.frame_queue_per_field = capacity;
+        config.limits.compute_threads = 1;
+        let reg = Registry::new(Arc::new(config));
+        let f = reg
+            .create_field(
+                "f",
+                MapSource::Preset("four-legged-2005".into()),
+                BallFusionMode::default(),
+            )
+            .unwrap();
+        f.with_session(|s| {
+            s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, None))
+                .map(|_| ())
+        })
+        .unwrap();
+        let (tx, rx) = mpsc::channel();
+        // While the session is held the compute thread cannot finish a pass, so only
+        // one pass's frames (at most a full queue) leave the queue: it is full again
+        // after at most twice its capacity.
+        let (accepted, shed) = {
+            let _held = f.session.lock();
+            let mut accepted = Vec::new();
+            let mut shed = None;
+            for sequence in 1..=(2 * capacity as u64 + 1) {
+                match f.submit(job("a", sequence, &tx)) {
+                    Ok(()) => accepted.push(sequence),
+                    Err(e) => {
+                        shed = Some(e);
+                        break;
+                    }
+                }
+            }
+            (accepted, shed)
+        };
+        let shed = shed.expect("a full queue refuses the frame");
+        assert!(
+            matches!(&shed, LocusError::ResourceExhausted(m) if m.contains("limits.frame_queue_per_field")),
+            "{shed:?}"
+        );
+        assert!(
+            (capacity..=2 * capacity).contains(&accepted.len()),
+            "{accepted:?}"
+        );
+        // Every accepted frame is answered, in order, with its own sequence.
+        let answers: Vec<_> = accepted.iter().map(|_| rx.recv().unwrap()).collect();
+        for ((sequence, outcome), expected) in answers.iter().zip(&accepted) {
+            assert_eq!(sequence, expected);
+            assert_eq!(outcome.as_ref().unwrap().sequence, *expected);
+        }
+        // The queue takes frames again.
+        f.submit(job("a", 100, &tx)).unwrap();
+        assert_eq!(rx.recv().unwrap().1.unwrap().sequence, 100);
+    }
+
+    #[test]
+    fn frames_queued_when_their_field_is_deleted_are_answered_not_found() {
+        let reg = Registry::new(Arc::new(ServerConfig::default()));
+        let f = reg
+            .create_field(
+                "f",
+                MapSource::Preset("four-legged-2005".into()),
+                BallFusionMode::default(),
+            )
+            .unwrap();
+        let (tx, rx) = mpsc::channel();
+        {
+            let _held = f.session.lock();
+            f.submit(job("a", 1, &tx)).unwrap();
+            f.deleted.store(true, Ordering::Release);
+        }
+        assert!(matches!(rx.recv().unwrap().1, Err(LocusError::NotFound(_))));
+        assert!(matches!(
+            f.submit(job("a", 2, &tx)),
+            Err(LocusError::NotFound(_))
+        ));
+    }
 
     #[test]
     fn create_get_list_delete() {
