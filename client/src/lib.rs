@@ -11,6 +11,7 @@ pub mod fuzz;
 pub mod lines;
 pub mod load;
 pub mod noise;
+pub mod proc_stat;
 pub mod reconnect;
 pub mod replay;
 pub mod sim;
@@ -191,6 +192,11 @@ impl LocusClient {
             inner: LocalizationClient::with_interceptor(channel.clone(), token),
             channel,
         }
+    }
+
+    /// The connection (e.g. for the standard health service).
+    pub fn channel(&self) -> Channel {
+        self.channel.clone()
     }
 
     /// The generated client, for calls this wrapper does not cover.

@@ -33,6 +33,11 @@ pub struct LoadConfig {
     pub connect_timeout: Duration,
     /// A robot whose server stays away longer than this fails for good.
     pub give_up_after: Duration,
+    /// The server's process id, for its CPU time per frame; None: the process
+    /// listening on the server's loopback port, when this user may see it.
+    pub server_pid: Option<u32>,
+    /// How long the bare Health/Check ceiling is measured before the load (zero: not).
+    pub ceiling_duration: Duration,
 }
 
 /// What was measured.
@@ -58,6 +63,16 @@ pub struct LoadReport {
     pub last_recovered_unix_us: Option<u64>,
     /// Robots that failed for good (refused, or their server stayed away).
     pub robots_failed: usize,
+    /// Bare `grpc.health.v1.Health/Check` calls per second at the same concurrency
+    /// (one caller per robot, same connections), measured just before the load: the
+    /// most this server and client can answer here. 0 when not measured.
+    pub ceiling_per_s: f64,
+    /// Delivered frames per second as a share of `ceiling_per_s` (0 when not measured).
+    pub share_of_ceiling: f64,
+    /// Server CPU time (user + system, from /proc/<pid>/stat) per delivered frame, µs;
+    /// None when the server process is not known.
+    pub server_cpu_us_per_frame: Option<f64>,
+    pub server_pid: Option<u32>,
 }
 
 /// Accepts only loopback hosts (127.0.0.0/8, ::1, localhost).
@@ -168,6 +183,95 @@ async fn robot_loop(
     }
 }
 
+/// Bare `Health/Check` calls per second with `callers` concurrent callers spread over
+/// `clients`' connections, for `duration`: the ceiling a run's frames/s is shared of.
+async fn health_ceiling(
+    clients: &[LocusClient],
+    callers: usize,
+    duration: Duration,
+) -> anyhow::Result<f64> {
+    use tonic_health::pb::HealthCheckRequest;
+    use tonic_health::pb::health_client::HealthClient;
+    let start = Instant::now();
+    let deadline = start + duration;
+    let mut tasks = JoinSet::new();
+    for i in 0..callers {
+        let mut health = HealthClient::new(clients[i % clients.len()].channel());
+        tasks.spawn(async move {
+            let mut calls = 0u64;
+            while Instant::now() < deadline {
+                if health.check(HealthCheckRequest::default()).await.is_err() {
+                    break;
+                }
+                calls += 1;
+            }
+            calls
+        });
+    }
+    let mut calls = 0;
+    while let Some(n) = tasks.join_next().await {
+        calls += n.context("health caller panicked")?;
+    }
+    Ok(calls as f64 / start.elapsed().as_secs_f64())
+}
+
+/// `--max`: the highest per-robot rate whose run holds p99 ≤ `p99_limit` with every
+/// offered frame delivered (≥ 95 %) and no robot failed. Doubles the rate from
+/// `cfg.rate_hz` until a run misses, then bisects `steps` times; returns every run
+/// (rate, report) in order and the best rate held, if any.
+pub async fn run_max(
+    cfg: &LoadConfig,
+    p99_limit: Duration,
+    steps: usize,
+) -> anyhow::Result<(Vec<(f64, LoadReport)>, Option<f64>)> {
+    let mut runs = Vec::new();
+    let robots = (cfg.fields * cfg.robots_per_field).max(1) as f64;
+    let held = |rate: f64, r: &LoadReport| {
+        r.robots_failed == 0
+            && r.latency_p99_us <= p99_limit.as_micros() as u64
+            && r.frames_per_s >= 0.95 * rate * robots
+    };
+    let (mut good, mut bad): (Option<f64>, Option<f64>) = (None, None);
+    let mut rate = cfg.rate_hz;
+    for _ in 0..12 {
+        let r = run_load(&LoadConfig {
+            rate_hz: rate,
+            ..cfg.clone()
+        })
+        .await?;
+        let ok = held(rate, &r);
+        runs.push((rate, r));
+        if ok {
+            good = Some(rate);
+            rate *= 2.0;
+        } else {
+            bad = Some(rate);
+            break;
+        }
+        if rate > 10_000.0 {
+            break;
+        }
+    }
+    if let (Some(mut lo), Some(mut hi)) = (good, bad) {
+        for _ in 0..steps {
+            let mid = 0.5 * (lo + hi);
+            let r = run_load(&LoadConfig {
+                rate_hz: mid,
+                ..cfg.clone()
+            })
+            .await?;
+            if held(mid, &r) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+            runs.push((mid, r));
+        }
+        good = Some(lo);
+    }
+    Ok((runs, good))
+}
+
 /// Runs the load and deletes its fields afterwards, also when it fails or is
 /// interrupted (Ctrl-C, SIGTERM: an error after the cleanup).
 pub async fn run_load(cfg: &LoadConfig) -> anyhow::Result<LoadReport> {
@@ -217,6 +321,17 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         fields.push((id, field.map.unwrap_or_default()));
     }
 
+    let robots = cfg.fields * cfg.robots_per_field;
+    let ceiling_per_s = if cfg.ceiling_duration.is_zero() {
+        0.0
+    } else {
+        health_ceiling(&clients, robots.max(1), cfg.ceiling_duration).await?
+    };
+    let server_pid = cfg
+        .server_pid
+        .or_else(|| crate::proc_stat::listening_pid(&cfg.server));
+    let cpu_before = server_pid.and_then(crate::proc_stat::cpu_time);
+
     let backoff = Backoff {
         give_up_after: cfg.give_up_after,
         ..Backoff::default()
@@ -264,12 +379,26 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     }
     let elapsed = start.elapsed().as_secs_f64();
     let frames = total.len();
+    let cpu_after = server_pid.and_then(crate::proc_stat::cpu_time);
+    let server_cpu_us_per_frame = match (cpu_before, cpu_after) {
+        (Some(a), Some(b)) if frames > 0 => Some((b - a).as_secs_f64() * 1e6 / frames as f64),
+        _ => None,
+    };
+    let frames_per_s = frames as f64 / elapsed;
     Ok(LoadReport {
+        ceiling_per_s,
+        share_of_ceiling: if ceiling_per_s > 0.0 {
+            frames_per_s / ceiling_per_s
+        } else {
+            0.0
+        },
+        server_cpu_us_per_frame,
+        server_pid,
         robots: n,
         frames,
         errors,
         elapsed_s: elapsed,
-        frames_per_s: frames as f64 / elapsed,
+        frames_per_s,
         latency_p50_us: total.value_at_quantile(0.50),
         latency_p90_us: total.value_at_quantile(0.90),
         latency_p99_us: total.value_at_quantile(0.99),

@@ -207,6 +207,19 @@ enum Command {
         /// Print the report as one JSON object.
         #[arg(long)]
         json: bool,
+        /// The server's process id, for its CPU time per frame (default: the process
+        /// listening on the server's loopback port, if visible).
+        #[arg(long, value_name = "PID")]
+        server_pid: Option<u32>,
+        /// Find the highest rate (frames/s per robot, doubling from --rate, then
+        /// bisecting) that holds p99 ≤ 10 ms with every frame delivered; each trial
+        /// runs --duration seconds.
+        #[arg(long)]
+        max: bool,
+        /// Seconds of bare Health/Check calls before the load, at the same concurrency,
+        /// whose rate is the ceiling the frames/s are reported against (0: skip).
+        #[arg(long, value_name = "SECONDS", default_value_t = 2.0)]
+        ceiling_seconds: f64,
         #[command(flatten)]
         server: ServerArgs,
     },
@@ -400,6 +413,9 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             field_prefix,
             give_up_after,
             json,
+            server_pid,
+            max,
+            ceiling_seconds,
             server,
         } => {
             locus_client::load::check_loopback(&server.server)
@@ -414,11 +430,57 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 field_prefix,
                 connect_timeout: server.timeout()?,
                 give_up_after: seconds("--give-up-after", give_up_after)?,
+                server_pid,
+                ceiling_duration: if ceiling_seconds == 0.0 {
+                    std::time::Duration::ZERO
+                } else {
+                    seconds("--ceiling-seconds", ceiling_seconds)?
+                },
             };
+            if max {
+                let (runs, best) =
+                    locus_client::load::run_max(&cfg, std::time::Duration::from_millis(10), 3)
+                        .await?;
+                for (rate, r) in &runs {
+                    if json {
+                        println!("{}", serde_json::json!({ "rate_hz": rate, "report": r }));
+                    } else {
+                        println!(
+                            "rate {rate:.1} Hz × {} robots: {:.0} frames/s ({:.2}× ceiling {:.0}/s), \
+                             p50 {} µs, p99 {} µs, {} failed",
+                            r.robots,
+                            r.frames_per_s,
+                            r.share_of_ceiling,
+                            r.ceiling_per_s,
+                            r.latency_p50_us,
+                            r.latency_p99_us,
+                            r.robots_failed
+                        );
+                    }
+                }
+                match best {
+                    Some(rate) => {
+                        println!("highest rate held at p99 ≤ 10 ms: {rate:.1} Hz per robot")
+                    }
+                    None => anyhow::bail!("not even --rate {:.1} Hz held p99 ≤ 10 ms", cfg.rate_hz),
+                }
+                return Ok(());
+            }
             let r = run_load(&cfg).await?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
+                println!(
+                    "ceiling: bare Health/Check {:.0} calls/s at the same concurrency; frames/s = {:.2}× of it",
+                    r.ceiling_per_s, r.share_of_ceiling
+                );
+                match r.server_cpu_us_per_frame {
+                    Some(cpu) => println!(
+                        "server CPU {cpu:.1} µs per frame (pid {})",
+                        r.server_pid.unwrap_or_default()
+                    ),
+                    None => println!("server CPU per frame: unknown (pass --server-pid)"),
+                }
                 println!(
                     "{} robots, {} frames in {:.1} s: {:.0} frames/s, {} errors",
                     r.robots, r.frames, r.elapsed_s, r.frames_per_s, r.errors

@@ -29,6 +29,9 @@ fn load_config(url: &str, duration_s: f64, give_up_s: f64) -> LoadConfig {
         field_prefix: "restart-".into(),
         connect_timeout: Duration::from_secs(5),
         give_up_after: Duration::from_secs_f64(give_up_s),
+        server_pid: None,
+        // The restart timing of these tests starts with the load itself.
+        ceiling_duration: Duration::ZERO,
     }
 }
 
