@@ -36,17 +36,18 @@ pub(crate) enum Pushed {
 }
 
 impl FrameQueue {
-    /// Queues `job` unless `capacity` frames already wait: then the job comes back.
-    pub fn push(&mut self, job: FrameJob, capacity: usize) -> Result<Pushed, FrameJob> {
+    /// Queues `job` unless `capacity` frames already wait: then None (the job is
+    /// dropped, its completion uncalled).
+    pub fn push(&mut self, job: FrameJob, capacity: usize) -> Option<Pushed> {
         if self.jobs.len() >= capacity {
-            return Err(job);
+            return None;
         }
         self.jobs.push_back(job);
         if self.scheduled {
-            Ok(Pushed::Queued)
+            Some(Pushed::Queued)
         } else {
             self.scheduled = true;
-            Ok(Pushed::Schedule)
+            Some(Pushed::Schedule)
         }
     }
 

@@ -74,11 +74,11 @@ impl FieldHandle {
             (pushed, queue.len())
         };
         match pushed {
-            Err(_) => {
+            None => {
                 crate::metrics::frame_shed(&self.id);
                 Err(queue_full(&self.id, self.queue_capacity))
             }
-            Ok(pushed) => {
+            Some(pushed) => {
                 crate::metrics::frame_queue_depth(&self.id, depth);
                 if matches!(pushed, Pushed::Schedule) {
                     self.pool.schedule(self.clone());
