@@ -83,6 +83,11 @@ pub struct ModeResult {
     pub nees: Option<f64>,
     /// dominant_error_m / the ML's error.
     pub ratio_to_ml: Option<f64>,
+    /// σ along the major and the minor axis of the dominant mode's covariance, m.
+    #[serde(default)]
+    pub sigma_major_m: Option<f64>,
+    #[serde(default)]
+    pub sigma_minor_m: Option<f64>,
 }
 
 /// One trial.
@@ -123,6 +128,8 @@ pub struct GroupStats {
     pub ratio_median: Option<f64>,
     pub ratio_p90: Option<f64>,
     pub nees_mean: Option<f64>,
+    #[serde(default)]
+    pub nees_median: Option<f64>,
     /// Share of trials with NEES ≤ 11.8 (χ²₂ at 3σ).
     pub nees_within_3sigma: Option<f64>,
 }
@@ -312,6 +319,14 @@ fn mode_result(ball: Option<&proto::BallEstimate>, truth: (f64, f64)) -> ModeRes
         let det = c.xx * c.yy - c.xy * c.xy;
         (det > 0.0).then(|| (c.yy * dx * dx - 2.0 * c.xy * dx * dy + c.xx * dy * dy) / det)
     });
+    // Eigenvalues of the symmetric 2×2 covariance.
+    let axes = cov.map(|c| {
+        let (mean, half) = (
+            0.5 * (c.xx + c.yy),
+            (0.25 * (c.xx - c.yy).powi(2) + c.xy * c.xy).sqrt(),
+        );
+        ((mean + half).max(0.0).sqrt(), (mean - half).max(0.0).sqrt())
+    });
     ModeResult {
         available: true,
         dominant_error_m: Some(dominant),
@@ -320,6 +335,8 @@ fn mode_result(ball: Option<&proto::BallEstimate>, truth: (f64, f64)) -> ModeRes
         entropy_bits: Some(b.entropy_bits),
         nees,
         ratio_to_ml: None,
+        sigma_major_m: axes.map(|a| a.0),
+        sigma_minor_m: axes.map(|a| a.1),
     }
 }
 
@@ -581,6 +598,7 @@ fn group(rows: &[&TrialRow], mode: impl Fn(&TrialRow) -> &ModeResult) -> GroupSt
         ratio_median: quantile(&ratio, 0.5),
         ratio_p90: quantile(&ratio, 0.9),
         nees_mean: (!nees.is_empty()).then(|| nees.iter().sum::<f64>() / nees.len() as f64),
+        nees_median: quantile(&nees, 0.5),
         nees_within_3sigma: share(&nees, |x| x <= NEES_3_SIGMA),
     }
 }
@@ -671,14 +689,15 @@ pub fn write_placements_csv(r: &PlacementsReport, dir: &Path) -> std::io::Result
     writeln!(
         f,
         "trial,robots,localized,ambiguous,ml_solutions,ball_x,ball_y,ml_error_m,ml_nearest_error_m,\
-         method,dominant_error_m,best_error_m,modes,dominant_weight,entropy_bits,nees,ratio_to_ml,landmarks"
+         method,dominant_error_m,best_error_m,modes,dominant_weight,entropy_bits,nees,ratio_to_ml,\
+         sigma_major_m,sigma_minor_m,landmarks"
     )?;
     let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.5}"));
     for t in &r.rows {
         for (name, x) in [("relations", &t.relations), ("merge", &t.merge)] {
             writeln!(
                 f,
-                "{},{},{},{},{},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{}",
+                "{},{},{},{},{},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 t.trial,
                 t.robots,
                 t.localized,
@@ -696,6 +715,8 @@ pub fn write_placements_csv(r: &PlacementsReport, dir: &Path) -> std::io::Result
                 o(x.entropy_bits),
                 o(x.nees),
                 o(x.ratio_to_ml),
+                o(x.sigma_major_m),
+                o(x.sigma_minor_m),
                 t.landmarks.join(" "),
             )?;
         }

@@ -4,6 +4,7 @@
 //! frame into relations and picks the method the field was created with.
 
 pub(crate) mod fusion;
+pub(crate) mod laplace;
 pub(crate) mod locus_metric;
 pub(crate) mod merge;
 pub mod model;

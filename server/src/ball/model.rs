@@ -7,6 +7,7 @@
 //! ball position retrodicted to their capture time), and sensor resetting from the
 //! relations' loci driven by the short/long-term average likelihood.
 
+use crate::ball::laplace::ModeInformation;
 use crate::ball::relations::{Locus, Relation};
 use crate::ball::track::BallTrack;
 use crate::estimate::BallEstimate;
@@ -190,6 +191,8 @@ pub struct BallModel {
     /// Kalman track of the dominant mode: the reported velocity and the velocity
     /// proposal of new particles.
     track: BallTrack,
+    /// The dominant mode's information from the relations: its reported covariance.
+    information: ModeInformation,
 }
 
 /// The track reports its velocity after this many fixes.
@@ -228,6 +231,7 @@ impl BallModel {
             relations_applied: 0,
             current: BallEstimate::unavailable(),
             track: BallTrack::default(),
+            information: ModeInformation::default(),
         };
         for i in 0..n {
             m.randomize(i);
@@ -258,6 +262,7 @@ impl BallModel {
         self.last_update_us = estimate.last_update_us;
         self.averages.restart();
         self.track = BallTrack::default();
+        self.information.reset();
         self.current = estimate.clone();
     }
 
@@ -342,6 +347,7 @@ impl BallModel {
             self.params.position_noise * sq,
             self.params.velocity_noise * sq,
         );
+        self.information.predict(sp * sp);
         for i in 0..self.xs.len() {
             let (x, y, vx, vy) = roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], dt, a);
             let (n1, n2) = (self.gauss(), self.gauss());
@@ -379,6 +385,7 @@ impl BallModel {
         }
         self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
         let (rm, rv) = (self.params.roughening_m, self.params.roughening_mps);
+        self.information.predict(rm * rm);
         for i in 0..n {
             let (n1, n2) = (self.gauss(), self.gauss());
             self.xs[i] += rm * n1;
@@ -509,6 +516,7 @@ impl BallModel {
         self.last_update_us = self.last_update_us.max(receive_us);
         self.current = self.summarize();
         self.current.observed_at_us = self.time_us;
+        self.laplace_covariance(relations);
         // Late frames would need the track retrodicted; they only reweight particles.
         // The track starts once the particles agree on one place (before that the
         // mode wanders and its early fixes would bias the fitted velocity).
@@ -557,6 +565,23 @@ impl BallModel {
             }
         }
         UpdateOutcome::Applied
+    }
+
+    /// Adds this frame's relations to the dominant mode's information and reports the
+    /// covariance it implies (see `laplace`) in place of the particles' spread, which
+    /// resampling shrinks to the roughening. Until the relations pin the mode in every
+    /// direction the particles' spread stays.
+    fn laplace_covariance(&mut self, relations: &[Relation]) {
+        let Some(top) = self.current.modes.first_mut() else {
+            self.information.reset();
+            return;
+        };
+        self.information
+            .update(relations, top.position, self.params.mode_radius_m);
+        if let Some(c) = self.information.covariance() {
+            top.covariance = c;
+            self.current.covariance = c;
+        }
     }
 
     /// Weighted mean velocity of the particles within a mode radius of `p`; None when
