@@ -10,6 +10,11 @@
 //! loci meeting at a shallow angle leave the mode long along them), and widens by the
 //! random walk and roughening between frames, as the particle set does, so old frames
 //! are forgotten at the filter's own rate.
+//!
+//! Scaled by the relations' own verdict (the Birge ratio of weighted least squares):
+//! the mean z² of the relations at the mode, when above 1, says the data disagree
+//! there more than their σ allow (a relation the mode leaves as an outlier, σ too
+//! small for the real noise), and the covariance grows by that factor.
 
 use crate::ball::relations::Relation;
 use crate::particles::likelihood::OUTLIER_Z2;
@@ -24,12 +29,20 @@ const STEP_M: f64 = 0.01;
 /// ball in every direction (σ ≤ 3 m along its weakest axis).
 const MIN_INFORMATION: f64 = 1.0 / 9.0;
 
+/// Per relation, the weight left of the earlier relations' z² in the Birge ratio
+/// (≈ the last 100 relations count).
+const RESIDUAL_MEMORY: f64 = 0.99;
+
 /// Information about the ball at one place, the dominant mode's.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct ModeInformation {
     /// The mode it was accumulated at; None before the first relation.
     anchor: Option<Vec2>,
     info: Matrix2<f64>,
+    /// Decayed sum of the relations' z² at the mode (each capped at the outlier
+    /// level) and their decayed count.
+    z2_sum: f64,
+    count: f64,
 }
 
 impl ModeInformation {
@@ -60,7 +73,23 @@ impl ModeInformation {
         self.anchor = Some(at);
         for r in relations {
             self.info += curvature(r, at);
+            let z2 = r.z2(at);
+            let z2 = if z2.is_finite() {
+                z2.min(OUTLIER_Z2)
+            } else {
+                OUTLIER_Z2
+            };
+            self.z2_sum = RESIDUAL_MEMORY * self.z2_sum + z2;
+            self.count = RESIDUAL_MEMORY * self.count + 1.0;
         }
+    }
+
+    /// Mean z² of the recent relations at the mode, at least 1.
+    pub(crate) fn birge_ratio(&self) -> f64 {
+        if self.count <= 0.0 {
+            return 1.0;
+        }
+        (self.z2_sum / self.count).max(1.0)
     }
 
     /// The covariance at the mode, once the relations pin it in every direction.
@@ -70,7 +99,7 @@ impl ModeInformation {
         if !(e.min() >= MIN_INFORMATION) || !e.max().is_finite() {
             return None;
         }
-        self.info.try_inverse()
+        self.info.try_inverse().map(|c| c * self.birge_ratio())
     }
 }
 
@@ -158,6 +187,16 @@ mod tests {
         }
         let w = walked.covariance().expect("pinned");
         assert!(w[(0, 0)] > 2.0 * c[(0, 0)], "{w} vs {c}");
+        // Relations that disagree at the mode widen it by their mean z².
+        let mut off = ModeInformation::default();
+        for _ in 0..30 {
+            off.update(&rs, Vec2::new(0.2, 0.0), 0.3);
+        }
+        let o = off.covariance().expect("pinned");
+        assert!(
+            off.birge_ratio() > 2.0 && o[(0, 0)] > 2.0 * c[(0, 0)],
+            "{o}"
+        );
         // A mode far away starts afresh: one circle alone pins nothing.
         walked.update(&rs[..1], Vec2::new(1.0, 1.0), 0.3);
         assert!(walked.covariance().is_none());

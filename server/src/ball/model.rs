@@ -516,13 +516,15 @@ impl BallModel {
         self.last_update_us = self.last_update_us.max(receive_us);
         self.current = self.summarize();
         self.current.observed_at_us = self.time_us;
+        // The track starts on the particles' own agreement (their spread), as before
+        // the reported covariance came from the relations' information.
+        let settled = self.current.modes.first().is_some_and(|m| {
+            m.weight >= TRACK_START_WEIGHT && m.covariance.trace() <= TRACK_START_VARIANCE
+        });
         self.laplace_covariance(relations);
         // Late frames would need the track retrodicted; they only reweight particles.
         // The track starts once the particles agree on one place (before that the
         // mode wanders and its early fixes would bias the fitted velocity).
-        let settled = self.current.modes.first().is_some_and(|m| {
-            m.weight >= TRACK_START_WEIGHT && m.covariance.trace() <= TRACK_START_VARIANCE
-        });
         if age == 0.0
             && (settled || self.track.started())
             && let Some(t) = self.time_us
@@ -568,9 +570,10 @@ impl BallModel {
     }
 
     /// Adds this frame's relations to the dominant mode's information and reports the
-    /// covariance it implies (see `laplace`) in place of the particles' spread, which
-    /// resampling shrinks to the roughening. Until the relations pin the mode in every
-    /// direction the particles' spread stays.
+    /// covariance it implies (see `laplace`) plus the particles' spread (which alone
+    /// resampling shrinks to the roughening; it still counts when the mode's particles
+    /// spread over nearby hypotheses). Until the relations pin the mode in every
+    /// direction the particles' spread stays alone.
     fn laplace_covariance(&mut self, relations: &[Relation]) {
         let Some(top) = self.current.modes.first_mut() else {
             self.information.reset();
@@ -579,8 +582,8 @@ impl BallModel {
         self.information
             .update(relations, top.position, self.params.mode_radius_m);
         if let Some(c) = self.information.covariance() {
-            top.covariance = c;
-            self.current.covariance = c;
+            top.covariance += c;
+            self.current.covariance = top.covariance;
         }
     }
 
