@@ -96,7 +96,7 @@ impl ModeInformation {
     pub(crate) fn covariance(&self) -> Option<Matrix2<f64>> {
         self.anchor?;
         let e = self.info.symmetric_eigenvalues();
-        if !(e.min() >= MIN_INFORMATION) || !e.max().is_finite() {
+        if e.min().is_nan() || e.min() < MIN_INFORMATION || !e.max().is_finite() {
             return None;
         }
         self.info.try_inverse().map(|c| c * self.birge_ratio())
@@ -110,7 +110,7 @@ impl ModeInformation {
 fn curvature(r: &Relation, p: Vec2) -> Matrix2<f64> {
     let f = |dx: f64, dy: f64| 0.5 * r.z2(p + Vec2::new(dx, dy));
     let f0 = f(0.0, 0.0);
-    if !(2.0 * f0 < OUTLIER_Z2) {
+    if f0.is_nan() || 2.0 * f0 >= OUTLIER_Z2 {
         return Matrix2::zeros();
     }
     let h = STEP_M;
