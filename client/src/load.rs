@@ -9,7 +9,7 @@
 use crate::cleanup::{delete_fields_with_prefix, interrupted, run_tag};
 use crate::frames::{Pose, ball_percept, flag_percept, odometry_between};
 use crate::reconnect::{Backoff, FieldRecipe, ReconnectStats, ReconnectingRobot};
-use crate::{ConnectOptions, RobotSpec, proto};
+use crate::{ConnectOptions, LocusClient, RobotSpec, proto};
 use anyhow::{Context, bail};
 use hdrhistogram::Histogram;
 use std::net::IpAddr;
@@ -328,7 +328,7 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     };
     let server_pid = cfg
         .server_pid
-        .or_else(|| crate::proc_stat::listening_pid(&cfg.server));
+        .or_else(|| crate::proc_stat::listening_pid(&cfg.connection.url));
     let cpu_before = server_pid.and_then(crate::proc_stat::cpu_time);
 
     let backoff = Backoff {

@@ -87,8 +87,8 @@ async fn every_robot_streams_again_within_2_s_of_a_server_restart() {
     );
     assert_eq!(r.reregistrations, 0, "the store kept every robot");
     assert!(back_s <= 2.0, "last robot back {back_s:.3} s after health");
-    // Frames flowed after the restart too: 6 s at 20 Hz, about 1 s down.
-    assert!(r.frames as f64 > r.robots as f64 * 20.0 * 4.0, "{r:?}");
+    // Frames flowed after the restart too: 6 s at 20 Hz, about 1 s down, 2 s before it.
+    assert!(r.frames as f64 > r.robots as f64 * 20.0 * 3.0, "{r:?}");
     let mut c = server.client().await;
     let left: Vec<String> = c
         .list_fields()
