@@ -51,9 +51,10 @@ impl FrameQueue {
         }
     }
 
-    /// Every waiting frame, oldest first.
-    pub fn take_all(&mut self) -> Vec<FrameJob> {
-        self.jobs.drain(..).collect()
+    /// The oldest `most` waiting frames, oldest first.
+    pub fn take(&mut self, most: usize) -> Vec<FrameJob> {
+        let n = most.min(self.jobs.len());
+        self.jobs.drain(..n).collect()
     }
 
     /// After a pass: true when frames arrived meanwhile (the field goes back on the

@@ -41,6 +41,9 @@ pub struct FieldHandle {
     /// Frames waiting for the compute pool, at most `queue_capacity`.
     queue: Mutex<FrameQueue>,
     queue_capacity: usize,
+    /// Most frames fused in one pass: 1 while recording, so that a replay (which
+    /// applies a recording's frames one at a time) reproduces every estimate.
+    frames_per_pass: usize,
     pool: Arc<ComputePool>,
     deleted: AtomicBool,
     /// Cancelled on deletion, so idle streams and watchers of the field end at once
@@ -91,8 +94,12 @@ impl FieldHandle {
     /// One pass of the compute pool over this field: applies every queued frame (one
     /// ball fusion for all) and answers each. True when frames arrived meanwhile.
     pub(crate) fn run_queued(&self) -> bool {
-        let jobs = self.queue.lock().take_all();
-        crate::metrics::frame_queue_depth(&self.id, 0);
+        let (jobs, left) = {
+            let mut queue = self.queue.lock();
+            let jobs = queue.take(self.frames_per_pass);
+            (jobs, queue.len())
+        };
+        crate::metrics::frame_queue_depth(&self.id, left);
         if !jobs.is_empty() {
             let mut session = self.session.lock();
             if self.is_deleted() {
@@ -255,6 +262,11 @@ impl Registry {
             session: Mutex::new(FieldSession::new(map, fusion, settings)),
             queue: Mutex::new(FrameQueue::default()),
             queue_capacity: limits.frame_queue_per_field,
+            frames_per_pass: if self.config.record.dir.is_empty() {
+                usize::MAX
+            } else {
+                1
+            },
             pool: self.pool.clone(),
             deleted: AtomicBool::new(false),
             on_delete: CancellationToken::new(),
