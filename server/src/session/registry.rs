@@ -351,12 +351,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_full_queue_sheds_at_once_and_every_accepted_frame_is_answered_in_order() {
-        let capacity = 4;
-        let mut config = ServerConfig::default();
-        config.limits.frame_queue_per_field = capacity;
-        config.limits.compute_threads = 1;
+    /// A registry under `config` with one field "f" on the default preset (the
+    /// registry is returned too: it owns the compute threads).
+    fn field_f(config: ServerConfig) -> (Registry, Arc<FieldHandle>) {
         let reg = Registry::new(Arc::new(config));
         let f = reg
             .create_field(
@@ -365,6 +362,16 @@ mod tests {
                 BallFusionMode::default(),
             )
             .unwrap();
+        (reg, f)
+    }
+
+    #[test]
+    fn a_full_queue_sheds_at_once_and_every_accepted_frame_is_answered_in_order() {
+        let capacity = 4;
+        let mut config = ServerConfig::default();
+        config.limits.frame_queue_per_field = capacity;
+        config.limits.compute_threads = 1;
+        let (_reg, f) = field_f(config);
         f.with_session(|s| {
             s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, None))
                 .map(|_| ())
@@ -411,14 +418,7 @@ mod tests {
 
     #[test]
     fn frames_queued_when_their_field_is_deleted_are_answered_not_found() {
-        let reg = Registry::new(Arc::new(ServerConfig::default()));
-        let f = reg
-            .create_field(
-                "f",
-                MapSource::Preset("four-legged-2005".into()),
-                BallFusionMode::default(),
-            )
-            .unwrap();
+        let (_reg, f) = field_f(ServerConfig::default());
         let (tx, rx) = mpsc::channel();
         {
             let _held = f.session.lock();
