@@ -144,7 +144,13 @@ mod tests {
             .with_max_level(tracing::Level::DEBUG)
             .with_writer(move || writer.clone())
             .finish();
-        tracing::subscriber::with_default(subscriber, f);
+        tracing::subscriber::with_default(subscriber, || {
+            // Another test thread may hit a callsite first, under no subscriber, and
+            // tracing can cache that callsite as never enabled (a known race of
+            // scoped dispatchers); recompute the interest with ours in place.
+            tracing::callsite::rebuild_interest_cache();
+            f()
+        });
         out.lines()
     }
 
