@@ -30,4 +30,4 @@ if ((${#need_pip[@]})); then
   python3 -m pip install --quiet "${need_pip[@]}"
 fi
 
-cargo test --workspace "$@"
+cargo test --workspace --no-fail-fast "$@"
