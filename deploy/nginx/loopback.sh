@@ -3,7 +3,36 @@
 # deploy/nginx/locus.conf as it is in a scratch prefix with a run's own instances and
 # listen addresses in its included files, and stopping what a run started.
 
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+# A free loopback port for a listener started later. Below the kernel's ephemeral range
+# (32768 and up on Linux), so no outgoing connection (the run's own clients, other
+# tests) can take it between this check and the listener's bind, and never one the
+# run handed out before (listed in $work/ports.used).
+free_port() {
+  python3 - "${work:?loopback_setup first}/ports.used" <<'PY'
+import random, socket, sys
+path = sys.argv[1]
+try:
+    used = set(open(path).read().split())
+except FileNotFoundError:
+    used = set()
+for _ in range(1000):
+    port = random.randrange(20000, 32000)
+    if str(port) in used:
+        continue
+    s = socket.socket()
+    try:
+        s.bind(("127.0.0.1", port))
+    except OSError:
+        continue
+    finally:
+        s.close()
+    open(path, "a").write(f"{port}\n")
+    print(port)
+    break
+else:
+    sys.exit("no free loopback port in 20000-31999")
+PY
+}
 
 # nginx_prefix DIR GRPC_LISTEN MONITOR_LISTEN "GRPC_HOST:PORT..." "HTTP_HOST:PORT..."
 # Writes DIR/locus.conf and its includes (the instances in the same order in both
