@@ -73,7 +73,14 @@ fn a_listen_address_that_does_not_resolve_is_an_error() {
 #[test]
 fn a_non_loopback_address_without_tokens_refuses_to_start() {
     let out = Command::new(env!("CARGO_BIN_EXE_locus-server"))
-        .args(["--listen", "0.0.0.0:0"])
+        .args([
+            "--listen",
+            "0.0.0.0:0",
+            "--data-dir",
+            "none",
+            "--http",
+            "none",
+        ])
         .env("NO_COLOR", "1")
         .env_remove("RUST_LOG")
         .output()
@@ -84,11 +91,13 @@ fn a_non_loopback_address_without_tokens_refuses_to_start() {
     assert!(err.contains("--allow-unauthenticated"), "{err}");
 }
 
-/// Starts the server with `args` and returns its log lines up to the first that
-/// contains `marker` (or all it wrote within 10 s, or until it exited), then stops it.
+/// Starts the server with `args` (in memory, no HTTP side: nothing written into the
+/// source tree, no fixed port) and returns its log lines up to the first that contains
+/// `marker` (or all it wrote within 10 s, or until it exited), then stops it.
 fn log_until(args: &[&str], marker: &str) -> String {
     let mut child = Command::new(env!("CARGO_BIN_EXE_locus-server"))
         .args(args)
+        .args(["--data-dir", "none", "--http", "none"])
         .env("NO_COLOR", "1")
         .env_remove("RUST_LOG")
         .stdout(Stdio::null())
@@ -180,6 +189,8 @@ fn http_flag_serves_the_probes_and_a_bad_address_is_an_error() {
             "127.0.0.1:0",
             "--http",
             "127.0.0.1:0",
+            "--data-dir",
+            "none",
             "--color",
             "never",
         ])
@@ -217,6 +228,8 @@ fn http_flag_serves_the_probes_and_a_bad_address_is_an_error() {
             "127.0.0.1:0",
             "--http",
             "no-such-host.invalid:8080",
+            "--data-dir",
+            "none",
         ])
         .env("NO_COLOR", "1")
         .output()
