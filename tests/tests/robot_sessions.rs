@@ -129,6 +129,12 @@ async fn reboots_and_clock_resets_are_accepted_and_no_frame_locks_a_robot_out() 
         .unwrap();
     let e = c.push_frame(frame("r1", 502, 1_000, 8)).await.unwrap();
     assert_eq!(e.sequence, 502);
+    // A frame with a new boot id may carry any sequence, 2⁶⁴ − 1 included; the robot's
+    // own frames after it (no boot id, its own count) are not locked out.
+    let e = c.push_frame(frame("r1", u64::MAX, 2_000, 9)).await.unwrap();
+    assert_eq!(e.sequence, u64::MAX);
+    let e = c.push_frame(frame("r1", 503, 35_333, 0)).await.unwrap();
+    assert_eq!(e.sequence, 503);
 
     // ResetRobot restarts the ordering: a smaller sequence and time are accepted.
     c.reset_robot(FIELD, "r1", None).await.unwrap();

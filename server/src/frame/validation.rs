@@ -120,7 +120,9 @@ pub const CLOCK_RESET_US: u64 = 60_000_000;
 pub(crate) enum Continuity {
     /// The robot's first frame, or the next one in order.
     InOrder,
-    /// A new boot id, or sequence 1 again after later ones: ordering restarts here.
+    /// A new boot id, sequence 1 again after later ones, or a sequence more than
+    /// `MAX_SEQUENCE_STEP` behind the last (a counter that restarted, or a last frame
+    /// whose sequence was far off): ordering restarts here.
     Reboot,
     /// The capture time jumped back by more than `CLOCK_RESET_US`.
     ClockReset,
@@ -135,7 +137,11 @@ impl FrameOrder {
             return Ok(Continuity::InOrder);
         };
         let new_boot = input.boot_id != 0 && input.boot_id != self.last_boot_id;
-        if new_boot || (input.sequence == 1 && last_seq > 1) {
+        // Far behind is a restarted counter, as far back in time is a reset clock: a
+        // reference far ahead (one frame with sequence 2⁶⁴ − 1, after a reboot or as a
+        // robot's first frame) must not refuse the robot's own frames until it reboots.
+        let restarted = last_seq.saturating_sub(input.sequence) > MAX_SEQUENCE_STEP;
+        if new_boot || (input.sequence == 1 && last_seq > 1) || restarted {
             return Ok(Continuity::Reboot);
         }
         let invalid = |field: &str, reason: String| FrameError::Invalid {
@@ -487,6 +493,24 @@ mod tests {
         assert_eq!(check(1, 5, 43), Ok(Continuity::Reboot));
         assert_eq!(check(3, 5, 43), Ok(Continuity::Reboot));
         assert_eq!(check(1, 5, 0), Ok(Continuity::Reboot));
+        // A reference far ahead (a reboot frame or a first frame may carry any
+        // sequence) does not lock out the robot's own, lower sequence numbers.
+        let far = FrameOrder {
+            last_sequence: Some(u64::MAX),
+            ..order
+        };
+        let mut own = frame();
+        (own.sequence, own.capture_time_us, own.boot_id) = (8, 100_000_000, 0);
+        assert_eq!(
+            validate_frame(&own, far, &map, 16, 0).map(|(_, c)| c),
+            Ok(Continuity::Reboot)
+        );
+        // Within the step, behind is still stale.
+        let near = FrameOrder {
+            last_sequence: Some(1_000_007),
+            ..order
+        };
+        assert!(validate_frame(&own, near, &map, 16, 0).is_err());
         // Before the first frame (or after a reset) anything in range goes.
         let f = frame();
         assert!(validate_frame(&f, FrameOrder::default(), &map, 16, 0).is_ok());
