@@ -2,12 +2,13 @@
 //! timeout per connection, and an accept loop that never spins.
 //!
 //! A connection over `limits.max_connections` is accepted and closed at once (the
-//! peer reads end-of-file), so clients fail fast instead of timing out. An accept
-//! error such as EMFILE (out of file descriptors) backs off exponentially instead of
-//! retrying in a tight loop. A connection whose peer sends nothing within
-//! `handshake_timeout_s` of connecting, or nothing for `idle_timeout_s` afterwards, is
-//! closed; live HTTP/2 clients answer the server's keepalive pings, so they are never
-//! idle.
+//! peer reads end-of-file), so clients fail fast instead of timing out; it counts in
+//! `locus_rejected_requests_total` as `connection_limit`. An accept error such as
+//! EMFILE (out of file descriptors) backs off exponentially instead of retrying in a
+//! tight loop, and counts as `accept_failed`. A connection whose peer sends nothing
+//! within `handshake_timeout_s` of connecting, or nothing for `idle_timeout_s`
+//! afterwards, is closed; live HTTP/2 clients answer the server's keepalive pings,
+//! so they are never idle.
 
 use crate::config::Limits;
 use crate::refusals::Refusals;
@@ -147,6 +148,7 @@ pub(crate) fn incoming(
                 Err(e) if is_resource_error(&e) => {
                     let pause = next_backoff(backoff);
                     backoff = Some(pause);
+                    crate::metrics::rejected("accept_failed");
                     refusals.connection_refused(None, &format!("accept failed: {e}"));
                     tokio::time::sleep(pause).await;
                     continue;
@@ -158,6 +160,7 @@ pub(crate) fn incoming(
                 }
             };
             let Ok(slot) = slots.clone().try_acquire_owned() else {
+                crate::metrics::rejected("connection_limit");
                 refusals
                     .connection_refused(Some(peer), &format!("{max} connections open, the limit"));
                 drop(stream);

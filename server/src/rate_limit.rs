@@ -1,7 +1,9 @@
 //! A per-token / per-peer request-rate limit: a token bucket per key, refilled at
 //! `limits.requests_per_s_per_peer` up to `limits.request_burst_per_peer`. A request
 //! (one RPC call; messages on an open stream are not counted) past it is answered
-//! RESOURCE_EXHAUSTED without reaching the service.
+//! RESOURCE_EXHAUSTED without reaching the service, and counted in
+//! `locus_rejected_requests_total` as `rate_limited` (apart from the service's own
+//! `resource_exhausted`, so an operator tells a noisy client from a full server).
 //!
 //! A request whose `authorization: Bearer …` names a configured token counts against
 //! that token (by its name from the config: the plain token is neither kept nor
@@ -181,6 +183,7 @@ where
                 self.layer.limiter.rate_per_s,
                 key.describe()
             ));
+            crate::metrics::rejected("rate_limited");
             self.layer
                 .refusals
                 .request_refused(req.uri().path(), "", "", peer, &status);

@@ -344,3 +344,81 @@ pub mod http {
         out
     }
 }
+
+/// `/metrics` read back: the Prometheus text format parsed into samples, for the
+/// tests that check what the server counted against what they sent.
+pub mod prometheus {
+    use std::collections::BTreeMap;
+    use std::net::SocketAddr;
+
+    /// One sample of the Prometheus text format: name, labels, value.
+    #[derive(Debug)]
+    pub struct Sample {
+        pub name: String,
+        pub labels: BTreeMap<String, String>,
+        pub value: f64,
+    }
+
+    /// Parses the Prometheus text exposition format (comments skipped).
+    pub fn parse(text: &str) -> Vec<Sample> {
+        let mut out = Vec::new();
+        for line in text.lines() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let (series, value) = line.rsplit_once(' ').expect("sample line has a value");
+            let value: f64 = value
+                .parse()
+                .unwrap_or_else(|_| panic!("value in {line:?}"));
+            let (name, labels) = match series.split_once('{') {
+                None => (series.to_string(), BTreeMap::new()),
+                Some((name, rest)) => {
+                    let body = rest.strip_suffix('}').expect("labels end with }");
+                    let mut labels = BTreeMap::new();
+                    for pair in body.split(',').filter(|p| !p.is_empty()) {
+                        let (k, v) = pair.split_once('=').expect("label k=v");
+                        labels.insert(k.to_string(), v.trim_matches('"').to_string());
+                    }
+                    (name.to_string(), labels)
+                }
+            };
+            out.push(Sample {
+                name,
+                labels,
+                value,
+            });
+        }
+        out
+    }
+
+    /// The value of the series `name` with exactly these labels; None when absent.
+    pub fn value(samples: &[Sample], name: &str, labels: &[(&str, &str)]) -> Option<f64> {
+        let want: BTreeMap<String, String> = labels
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        samples
+            .iter()
+            .find(|s| s.name == name && s.labels == want)
+            .map(|s| s.value)
+    }
+
+    /// The sum of every series `name` (all label sets).
+    pub fn total(samples: &[Sample], name: &str) -> f64 {
+        samples
+            .iter()
+            .filter(|s| s.name == name)
+            .map(|s| s.value)
+            .sum()
+    }
+
+    /// `GET /metrics` on the HTTP side at `addr`, parsed.
+    pub async fn scrape(addr: SocketAddr) -> Vec<Sample> {
+        let (code, body) = crate::http::get(addr, "/metrics")
+            .await
+            .expect("GET /metrics");
+        assert_eq!(code, 200, "{body}");
+        parse(&body)
+    }
+}

@@ -10,79 +10,11 @@ use locus_client::proto;
 use locus_server::config::ServerConfig;
 use locus_tests::TestServer;
 use locus_tests::http::get;
+use locus_tests::prometheus::{Sample, scrape, total, value};
 use locus_tests::step_frame as frame;
-use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-
-/// One sample of the Prometheus text format: name, labels, value.
-#[derive(Debug)]
-struct Sample {
-    name: String,
-    labels: BTreeMap<String, String>,
-    value: f64,
-}
-
-/// Parses the Prometheus text exposition format (comments skipped).
-fn parse_prometheus(text: &str) -> Vec<Sample> {
-    let mut out = Vec::new();
-    for line in text.lines() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let (series, value) = line.rsplit_once(' ').expect("sample line has a value");
-        let value: f64 = value
-            .parse()
-            .unwrap_or_else(|_| panic!("value in {line:?}"));
-        let (name, labels) = match series.split_once('{') {
-            None => (series.to_string(), BTreeMap::new()),
-            Some((name, rest)) => {
-                let body = rest.strip_suffix('}').expect("labels end with }");
-                let mut labels = BTreeMap::new();
-                for pair in body.split(',').filter(|p| !p.is_empty()) {
-                    let (k, v) = pair.split_once('=').expect("label k=v");
-                    labels.insert(k.to_string(), v.trim_matches('"').to_string());
-                }
-                (name.to_string(), labels)
-            }
-        };
-        out.push(Sample {
-            name,
-            labels,
-            value,
-        });
-    }
-    out
-}
-
-/// The value of the series `name` with exactly these labels; None when absent.
-fn value(samples: &[Sample], name: &str, labels: &[(&str, &str)]) -> Option<f64> {
-    let want: BTreeMap<String, String> = labels
-        .iter()
-        .map(|(k, v)| (k.to_string(), v.to_string()))
-        .collect();
-    samples
-        .iter()
-        .find(|s| s.name == name && s.labels == want)
-        .map(|s| s.value)
-}
-
-/// The sum of every series `name` (all label sets).
-fn total(samples: &[Sample], name: &str) -> f64 {
-    samples
-        .iter()
-        .filter(|s| s.name == name)
-        .map(|s| s.value)
-        .sum()
-}
-
-async fn scrape(addr: SocketAddr) -> Vec<Sample> {
-    let (code, body) = get(addr, "/metrics").await.expect("GET /metrics");
-    assert_eq!(code, 200, "{body}");
-    parse_prometheus(&body)
-}
 
 /// Scrapes until `ok` holds for the samples (gauges drop when a stream's task ends,
 /// just after the client let go); at most 5 s.

@@ -1,7 +1,9 @@
 //! The gRPC side of `crate::auth`: an interceptor that turns the `authorization`
 //! metadata into a `Principal` in the request's extensions (UNAUTHENTICATED when it
 //! cannot, logged through `Refusals`), and the scope check the handlers make
-//! (PERMISSION_DENIED, logged by the handler like every other refusal).
+//! (PERMISSION_DENIED, logged by the handler like every other refusal). Both count
+//! in `locus_rejected_requests_total` here, the one place each refusal is made (the
+//! handlers' `to_status` never sees them).
 
 use crate::auth::{Action, AuthError, Denied, Principal, Tokens};
 use crate::refusals::Refusals;
@@ -41,6 +43,7 @@ impl Interceptor for Authenticate {
             }
             Err(e) => {
                 let status = Status::unauthenticated(e.to_string());
+                crate::metrics::rejected("unauthenticated");
                 self.refusals
                     .request_refused(SERVICE, "", "", request.remote_addr(), &status);
                 Err(status)
@@ -50,8 +53,11 @@ impl Interceptor for Authenticate {
 }
 
 /// PERMISSION_DENIED for a principal outside its role or scope (the message names
-/// the token, its role and what it may not do; the caller logs the refusal).
+/// the token, its role and what it may not do; the caller logs the refusal), counted
+/// once as `permission_denied` (a denied frame on a stream too, whether it ends the
+/// stream or is answered).
 pub fn denied(e: Denied) -> Status {
+    crate::metrics::rejected("permission_denied");
     Status::permission_denied(e.to_string())
 }
 
