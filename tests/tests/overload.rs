@@ -7,26 +7,34 @@
 //! The queue is made tiny (one frame) with one compute thread, and many robots send
 //! at once; rounds repeat until frames were shed (bounded), since how many wait
 //! together depends on scheduling.
+//!
+//! Each test overloads a field of its own (the metrics recorder is process-wide and
+//! labels by field), then scrapes `/metrics`: `locus_frames_shed_total` equals the
+//! RESOURCE_EXHAUSTED answers its clients got, and `locus_frame_queue_depth` is there
+//! and never above the queue's capacity.
 
 use futures::future::join_all;
 use locus_client::proto;
 use locus_client::proto::localization_client::LocalizationClient;
 use locus_client::{LocusClient, RobotSpec};
 use locus_server::config::ServerConfig;
+use locus_tests::prometheus::{scrape, value};
 use locus_tests::{TestServer, step_frame};
 use tokio::sync::mpsc;
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::Code;
 
-const FIELD: &str = "default";
 const ROBOTS: usize = 32;
 /// Most rounds (of one frame per robot) before a test gives up on seeing a shed frame.
 const MAX_ROUNDS: u64 = 60;
 
+/// `limits.frame_queue_per_field` of the overloaded servers.
+const QUEUE: usize = 1;
+
 fn tiny_queue() -> ServerConfig {
     let mut config = ServerConfig::default();
-    config.limits.frame_queue_per_field = 1;
+    config.limits.frame_queue_per_field = QUEUE;
     config.limits.compute_threads = 1;
     config.limits.requests_per_s_per_peer = 1e6;
     config.limits.request_burst_per_peer = 1_000_000;
@@ -37,10 +45,18 @@ fn robot_id(i: usize) -> String {
     format!("r{i}")
 }
 
-async fn register_all(c: &mut LocusClient) {
+/// Creates `field` and registers the robots on it.
+async fn register_all(c: &mut LocusClient, field: &str) {
+    c.create_field(
+        field,
+        "four-legged-2005",
+        proto::BallFusionMode::PerceptRelations,
+    )
+    .await
+    .expect("create the field");
     for i in 0..ROBOTS {
         c.register_robot(&RobotSpec {
-            field_id: FIELD.into(),
+            field_id: field.into(),
             robot_id: robot_id(i),
             team: String::new(),
             localizer: proto::LocalizerKind::Mcl,
@@ -52,6 +68,35 @@ async fn register_all(c: &mut LocusClient) {
     }
 }
 
+/// Checks the field's overload metrics against the frames its clients saw shed, and
+/// applied (`None`: not counted by the test).
+async fn check_metrics(server: &TestServer, field: &str, shed: usize, applied: Option<usize>) {
+    let m = scrape(server.http_addr.expect("http side")).await;
+    assert_eq!(
+        value(&m, "locus_frames_shed_total", &[("field", field)]),
+        Some(shed as f64),
+        "one shed count per RESOURCE_EXHAUSTED answer"
+    );
+    let frames = |code: &str| {
+        value(
+            &m,
+            "locus_frames_total",
+            &[("code", code), ("field", field)],
+        )
+    };
+    assert_eq!(frames("resource_exhausted"), Some(shed as f64));
+    if let Some(applied) = applied {
+        assert_eq!(frames("ok"), Some(applied as f64));
+    }
+    let depth = value(&m, "locus_frame_queue_depth", &[("field", field)])
+        .expect("the queue depth gauge of an overloaded field");
+    println!("{field}: {shed} shed, queue depth now {depth}");
+    assert!(
+        (0.0..=QUEUE as f64).contains(&depth),
+        "queue depth {depth} within the capacity {QUEUE}"
+    );
+}
+
 /// True when `message` is the full-queue refusal (it names the limit).
 fn names_the_queue_limit(message: &str) -> bool {
     message.contains("limits.frame_queue_per_field")
@@ -59,9 +104,10 @@ fn names_the_queue_limit(message: &str) -> bool {
 
 #[tokio::test]
 async fn push_frames_past_a_full_queue_are_refused_at_once_with_resource_exhausted() {
-    let server = TestServer::start(tiny_queue()).await;
+    const FIELD: &str = "overload-push";
+    let server = TestServer::start_with_http(tiny_queue()).await;
     let mut c = server.client().await;
-    register_all(&mut c).await;
+    register_all(&mut c, FIELD).await;
     let mut clients = Vec::new();
     for _ in 0..4 {
         clients.push(server.client().await);
@@ -98,6 +144,7 @@ async fn push_frames_past_a_full_queue_are_refused_at_once_with_resource_exhaust
     }
     assert!(shed > 0, "no frame was shed in {MAX_ROUNDS} rounds");
     assert!(applied > 0, "no frame was applied");
+    check_metrics(&server, FIELD, shed, Some(applied)).await;
     // A shed frame changed nothing: the robot's next sequence is still free.
     let e = c
         .push_frame(step_frame(FIELD, &robot_id(0), MAX_ROUNDS + 1))
@@ -135,9 +182,10 @@ async fn open_stream(
 
 #[tokio::test]
 async fn lenient_streams_answer_shed_frames_with_a_rejection_and_go_on_in_order() {
-    let server = TestServer::start(tiny_queue()).await;
+    const FIELD: &str = "overload-lenient";
+    let server = TestServer::start_with_http(tiny_queue()).await;
     let mut c = server.client().await;
-    register_all(&mut c).await;
+    register_all(&mut c, FIELD).await;
     let mut streams = Vec::new();
     for _ in 0..ROBOTS {
         streams.push(open_stream(&server, Some("answer")).await);
@@ -188,14 +236,16 @@ async fn lenient_streams_answer_shed_frames_with_a_rejection_and_go_on_in_order(
     let applied: usize = results.iter().map(|r| r.0).sum();
     assert!(shed > 0, "no frame was shed: {results:?}");
     assert!(applied > 0, "no frame was applied: {results:?}");
+    check_metrics(&server, FIELD, shed, Some(applied)).await;
     server.stop().await.unwrap();
 }
 
 #[tokio::test]
 async fn strict_streams_end_with_resource_exhausted_when_their_frame_is_shed() {
-    let server = TestServer::start(tiny_queue()).await;
+    const FIELD: &str = "overload-strict";
+    let server = TestServer::start_with_http(tiny_queue()).await;
     let mut c = server.client().await;
-    register_all(&mut c).await;
+    register_all(&mut c, FIELD).await;
     let mut streams = Vec::new();
     for _ in 0..ROBOTS {
         streams.push(open_stream(&server, None).await);
@@ -239,5 +289,7 @@ async fn strict_streams_end_with_resource_exhausted_when_their_frame_is_shed() {
             status.message()
         );
     }
+    // Every stream that ended had exactly one frame shed; the others none.
+    check_metrics(&server, FIELD, ends.len(), None).await;
     server.stop().await.unwrap();
 }
