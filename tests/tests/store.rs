@@ -78,6 +78,28 @@ fn xy(p: &proto::PoseEstimate) -> (f64, f64, f64) {
     (q.x, q.y, q.theta)
 }
 
+/// The part of `wall` within 0.5 m of the foot of the perpendicular from `robot`, as
+/// the robot sees it (robot coordinates).
+fn wall_seen_from(wall: &proto::Wall, robot: &Pose) -> proto::LineSegment {
+    let (a, b) = (wall.start.unwrap(), wall.end.unwrap());
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    let len = dx.hypot(dy);
+    let (ux, uy) = (dx / len, dy / len);
+    let t = (robot.x - a.x) * ux + (robot.y - a.y) * uy;
+    let to_robot = |s: f64| {
+        let (wx, wy) = (a.x + s * ux - robot.x, a.y + s * uy - robot.y);
+        let (c, sn) = (robot.theta.cos(), robot.theta.sin());
+        proto::Vec2 {
+            x: c * wx + sn * wy,
+            y: -sn * wx + c * wy,
+        }
+    };
+    proto::LineSegment {
+        start: Some(to_robot(t - 0.5)),
+        end: Some(to_robot(t + 0.5)),
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() {
     let dir = TempDir::new("store-restart");
@@ -111,14 +133,39 @@ async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() 
     c.register_robot(&spec("pitch", "walker", "blue", proto::LocalizerKind::Mcl))
         .await
         .unwrap();
-    c.register_robot(&spec(
-        "walled",
-        "kf",
-        "red",
-        proto::LocalizerKind::BorderKalman,
-    ))
-    .await
-    .unwrap();
+    let mut kf_spec = spec("walled", "kf", "red", proto::LocalizerKind::BorderKalman);
+    let kf_pose = Pose {
+        x: 0.5,
+        y: 0.3,
+        theta: 0.4,
+    };
+    kf_spec.initial_pose = Some(locus_client::frames::pose_with_sigma(&kf_pose, 0.2, 0.2));
+    c.register_robot(&kf_spec).await.unwrap();
+    // Seeing one wall narrows the Kalman belief across it and in heading only; then
+    // walking 0.6 m turns the heading's σ into position σ: a covariance with
+    // correlations, which the store must keep.
+    let walled_map = c.get_field("walled").await.unwrap().map.unwrap();
+    for k in 1..=4 {
+        let walks = k == 4;
+        c.push_frame(proto::Frame {
+            field_id: "walled".into(),
+            robot_id: "kf".into(),
+            sequence: k,
+            capture_time_us: k * FRAME_US,
+            odometry: Some(proto::Odometry {
+                dx: if walks { 0.6 } else { 0.0 },
+                ..Default::default()
+            }),
+            border_lines: if walks {
+                vec![]
+            } else {
+                vec![wall_seen_from(&walled_map.walls[0], &kf_pose)]
+            },
+            ..Default::default()
+        })
+        .await
+        .unwrap();
+    }
 
     // A robot standing with every flag and the ball in view models the ball.
     let eye = Viewer {
@@ -218,6 +265,32 @@ async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() 
         (kx1 - kx0).hypot(ky1 - ky0) < 1e-9,
         "the Kalman mean is the saved one"
     );
+    // Its covariance is the saved one, correlations and all, grown on the diagonal
+    // only (by at most the configured growth over the few seconds this test is down).
+    let cov = |e: &proto::RobotState| e.pose.unwrap().covariance.unwrap();
+    let (c0, c1) = (cov(&kf_before), cov(kf));
+    assert!(
+        [c0.xy, c0.xt, c0.yt].iter().any(|v| v.abs() > 1e-5),
+        "the wall and the walk correlate the belief: {c0:?}"
+    );
+    for (a, b, name) in [
+        (c0.xy, c1.xy, "xy"),
+        (c0.xt, c1.xt, "xt"),
+        (c0.yt, c1.yt, "yt"),
+    ] {
+        assert!((a - b).abs() < 1e-12, "{name}: {a} saved, {b} restored");
+    }
+    let max_growth = (0.1f64 * 30.0).powi(2);
+    for (a, b, name) in [
+        (c0.xx, c1.xx, "xx"),
+        (c0.yy, c1.yy, "yy"),
+        (c0.tt, c1.tt, "tt"),
+    ] {
+        assert!(
+            b > a && b < a + max_growth,
+            "{name}: {a} saved, {b} restored"
+        );
+    }
 
     // The frame order was restored: the last sequence again is stale, the next one is
     // accepted; and the robot walks on near the truth at once (a global restart would

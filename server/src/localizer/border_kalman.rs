@@ -7,7 +7,7 @@
 //! with the paper's fixed distance-dependent gains kl, kh.
 
 use super::motion::{MotionNoise, gaussian_belief, gaussian_estimate, predict_gaussian};
-use super::{FrameContext, PoseWithSigma, SelfLocalizer};
+use super::{FrameContext, PoseBelief, SelfLocalizer};
 use crate::estimate::PoseEstimate;
 use crate::frame::{Frame, GoalSighting, LineSegment};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
@@ -229,7 +229,7 @@ impl BorderKalman {
         params: BorderKalmanParams,
         update: BorderUpdate,
         noise: MotionNoise,
-        initial: Option<PoseWithSigma>,
+        initial: Option<PoseBelief>,
     ) -> Self {
         let lines = wall_lines(map);
         let goal_lines = map
@@ -523,7 +523,7 @@ impl SelfLocalizer for BorderKalman {
         gaussian_estimate(self.belief.as_ref(), &self.carpet)
     }
 
-    fn reset(&mut self, pose: Option<PoseWithSigma>) {
+    fn reset(&mut self, pose: Option<PoseBelief>) {
         self.gated_in_a_row = 0;
         self.belief = pose.as_ref().map(gaussian_belief);
     }
@@ -567,12 +567,8 @@ mod tests {
         );
     }
 
-    fn start(pose: Pose2, sigma_xy: f64, sigma_theta: f64) -> Option<PoseWithSigma> {
-        Some(PoseWithSigma {
-            pose,
-            sigma_xy,
-            sigma_theta,
-        })
+    fn start(pose: Pose2, sigma_xy: f64, sigma_theta: f64) -> Option<PoseBelief> {
+        PoseBelief::from_sigmas("t", pose, sigma_xy, sigma_theta).ok()
     }
 
     #[test]

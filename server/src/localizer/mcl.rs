@@ -5,7 +5,7 @@
 //! short- and long-term average likelihood (w_fast / w_slow) recovers a kidnapped robot.
 
 use super::motion::MotionNoise;
-use super::{FrameContext, PoseWithSigma, SelfLocalizer};
+use super::{FrameContext, PoseBelief, SelfLocalizer};
 use crate::ball::relations::{heading_from_post, inscribed_arc_point};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::frame::Frame;
@@ -287,7 +287,7 @@ impl Mcl {
         noise: MotionNoise,
         carpet: Rect,
         seed: u64,
-        initial: Option<PoseWithSigma>,
+        initial: Option<PoseBelief>,
     ) -> Self {
         let n = params.particles;
         let mut m = Self {
@@ -779,17 +779,29 @@ impl SelfLocalizer for Mcl {
         self.estimate
     }
 
-    fn reset(&mut self, pose: Option<PoseWithSigma>) {
+    fn reset(&mut self, pose: Option<PoseBelief>) {
         let n = self.xs.len();
+        // A belief that is not positive definite (validated ones are) samples its
+        // diagonal.
+        let factor = pose.map(|p| {
+            p.cholesky_factor().unwrap_or_else(|| {
+                Matrix3::from_diagonal(&p.covariance.diagonal().map(|v| v.max(0.0).sqrt()))
+            })
+        });
         for i in 0..n {
-            match pose {
-                Some(p) => {
-                    self.xs[i] = p.pose.x + p.sigma_xy * gauss(&mut self.rng);
-                    self.ys[i] = p.pose.y + p.sigma_xy * gauss(&mut self.rng);
-                    let t = p.pose.theta + p.sigma_theta * gauss(&mut self.rng);
-                    self.set_theta(i, t);
+            match (pose, factor) {
+                (Some(p), Some(l)) => {
+                    let z = Vector3::new(
+                        gauss(&mut self.rng),
+                        gauss(&mut self.rng),
+                        gauss(&mut self.rng),
+                    );
+                    let d = l * z;
+                    self.xs[i] = p.pose.x + d.x;
+                    self.ys[i] = p.pose.y + d.y;
+                    self.set_theta(i, p.pose.theta + d.z);
                 }
-                None => self.randomize(i),
+                _ => self.randomize(i),
             }
             self.ws[i] = 1.0 / n as f64;
         }

@@ -4,11 +4,14 @@ pub mod border_kalman;
 pub mod mcl;
 pub mod motion;
 
+use crate::error::LocusError;
 use crate::estimate::{BallEstimate, PoseEstimate};
 use crate::frame::Frame;
 use locus_field::geometry::Pose2;
 use locus_field::map::FieldMap;
 use locus_field::sensor_model::SensorModel;
+use nalgebra::{Matrix3, Vector3};
+use std::f64::consts::PI;
 
 /// Which self-localization method a robot uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,12 +34,50 @@ impl LocalizerKind {
     }
 }
 
-/// A pose with its standard deviations, to start or reset a localizer.
+/// A Gaussian pose belief (x, y, θ), to start or reset a localizer: a registration's
+/// σ, or a restored robot's full covariance (whose correlations a σ pair would lose).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PoseWithSigma {
+pub struct PoseBelief {
     pub pose: Pose2,
-    pub sigma_xy: f64,
-    pub sigma_theta: f64,
+    /// Covariance of x, y, θ: m², m·rad, rad².
+    pub covariance: Matrix3<f64>,
+}
+
+/// The largest σ a start pose may have, m and rad.
+const MAX_SIGMA_XY: f64 = 100.0;
+const MAX_SIGMA_THETA: f64 = 2.0 * PI;
+
+impl PoseBelief {
+    /// `pose` with σ_xy on x and y and σ_θ on the heading, uncorrelated. `field` names
+    /// the request field in the error when a σ is not a positive finite number in range.
+    pub fn from_sigmas(
+        field: &str,
+        pose: Pose2,
+        sigma_xy: f64,
+        sigma_theta: f64,
+    ) -> Result<Self, LocusError> {
+        for (name, v, hi) in [
+            ("sigma_xy", sigma_xy, MAX_SIGMA_XY),
+            ("sigma_theta", sigma_theta, MAX_SIGMA_THETA),
+        ] {
+            if !v.is_finite() || v <= 0.0 || v > hi {
+                return Err(LocusError::invalid(
+                    format!("{field}.{name}"),
+                    format!("{v} is not in (0, {hi}]: it must be a positive number"),
+                ));
+            }
+        }
+        let (v, t) = (sigma_xy * sigma_xy, sigma_theta * sigma_theta);
+        Ok(Self {
+            pose,
+            covariance: Matrix3::from_diagonal(&Vector3::new(v, v, t)),
+        })
+    }
+
+    /// The lower Cholesky factor of the covariance: a draw is μ + L z.
+    pub fn cholesky_factor(&self) -> Option<Matrix3<f64>> {
+        nalgebra::Cholesky::new(self.covariance).map(|c| c.l())
+    }
 }
 
 /// What a localizer may use besides the frame itself.
@@ -54,7 +95,7 @@ pub trait SelfLocalizer: Send {
     /// The current belief in summary form.
     fn estimate(&self) -> PoseEstimate;
     /// Sets a pose, or (with `None`) goes back to global uncertainty.
-    fn reset(&mut self, pose: Option<PoseWithSigma>);
+    fn reset(&mut self, pose: Option<PoseBelief>);
     /// Whether the filter is recovering from being lost (it reset recently): its pose
     /// may be confidently wrong, so it must not feed the shared ball model.
     fn recovering(&self) -> bool {
@@ -83,14 +124,14 @@ pub(crate) struct LocalizerSettings {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotSetup {
     pub kind: LocalizerKind,
-    pub initial: Option<PoseWithSigma>,
+    pub initial: Option<PoseBelief>,
     /// MCL never uses the modeled ball (for with/without comparisons).
     pub ignore_modeled_ball: bool,
 }
 
 #[cfg(test)]
 impl RobotSetup {
-    pub fn new(kind: LocalizerKind, initial: Option<PoseWithSigma>) -> Self {
+    pub fn new(kind: LocalizerKind, initial: Option<PoseBelief>) -> Self {
         Self {
             kind,
             initial,

@@ -1,7 +1,7 @@
 //! Dead reckoning: the odometry motion model with its noise, shared by the localizers,
 //! and the Gaussian pose belief the border-line filter pushes through it.
 
-use super::PoseWithSigma;
+use super::PoseBelief;
 use crate::estimate::{PoseEstimate, Quality};
 use crate::particles::entropy::{pose_gaussian_entropy_bits, uniform_pose_entropy_bits};
 use locus_field::geometry::{Odometry, Pose2, Rect};
@@ -95,12 +95,8 @@ pub fn predict_gaussian(
 }
 
 /// The Gaussian belief a given pose with its σ starts.
-pub fn gaussian_belief(p: &PoseWithSigma) -> (Pose2, Matrix3<f64>) {
-    let v = p.sigma_xy * p.sigma_xy;
-    (
-        p.pose,
-        Matrix3::from_diagonal(&Vector3::new(v, v, p.sigma_theta * p.sigma_theta)),
-    )
+pub fn gaussian_belief(p: &PoseBelief) -> (Pose2, Matrix3<f64>) {
+    (p.pose, p.covariance)
 }
 
 /// The estimate of a Gaussian belief, or of "anywhere on the carpet" without one.
@@ -137,11 +133,8 @@ mod tests {
     #[test]
     fn odometry_moves_the_pose_and_grows_the_covariance() {
         let map = four_legged_2005();
-        let start = PoseWithSigma {
-            pose: Pose2::new(0.0, 0.0, PI / 2.0),
-            sigma_xy: 0.05,
-            sigma_theta: 0.05,
-        };
+        let start = PoseBelief::from_sigmas("t", Pose2::new(0.0, 0.0, PI / 2.0), 0.05, 0.05)
+            .expect("valid sigmas");
         let (mut pose, mut cov) = gaussian_belief(&start);
         let before = gaussian_estimate(Some(&(pose, cov)), &map.carpet);
         let odometry = Odometry {

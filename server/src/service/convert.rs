@@ -8,7 +8,7 @@ use crate::estimate::{BallEstimate, PoseEstimate, Quality};
 use crate::frame::{
     BallPercept, FlagPerceptInput, FrameInput, GoalPerceptInput, GoalSightingInput, LineSegment,
 };
-use crate::localizer::{LocalizerKind, PoseWithSigma};
+use crate::localizer::{LocalizerKind, PoseBelief};
 use crate::session::WorldSnapshot;
 use crate::session::robot::RobotSnapshot;
 use locus_field::geometry::Odometry;
@@ -64,13 +64,14 @@ pub fn localizer_to_proto(k: LocalizerKind) -> i32 {
 pub fn pose_with_sigma_from_proto(
     p: pb::PoseWithSigma,
     field: &str,
-) -> Result<PoseWithSigma, LocusError> {
+) -> Result<PoseBelief, LocusError> {
     let pose = p.pose.ok_or_else(|| missing(&format!("{field}.pose")))?;
-    Ok(PoseWithSigma {
-        pose: convert::pose2_from_proto(&pose),
-        sigma_xy: p.sigma_xy,
-        sigma_theta: p.sigma_theta,
-    })
+    PoseBelief::from_sigmas(
+        field,
+        convert::pose2_from_proto(&pose),
+        p.sigma_xy,
+        p.sigma_theta,
+    )
 }
 
 pub fn frame_from_proto(f: &pb::Frame) -> Result<FrameInput, LocusError> {

@@ -20,7 +20,7 @@ use crate::error::LocusError;
 use crate::estimate::{BallEstimate, PoseEstimate};
 use crate::frame::validation::{Continuity, FrameOrder, validate_frame};
 use crate::frame::{Frame, FrameInput};
-use crate::localizer::{FrameContext, LocalizerKind, PoseWithSigma, RobotSetup, make_localizer};
+use crate::localizer::{FrameContext, LocalizerKind, PoseBelief, RobotSetup, make_localizer};
 use locus_field::geometry::Vec2;
 use locus_field::ids::check_id;
 use locus_field::map::FieldMap;
@@ -185,7 +185,7 @@ impl FieldSession {
     pub fn reset(
         &mut self,
         robot_id: &str,
-        pose: Option<PoseWithSigma>,
+        pose: Option<PoseBelief>,
     ) -> Result<RobotSnapshot, LocusError> {
         check_robot_id(robot_id)?;
         if let Some(p) = &pose {
@@ -398,12 +398,8 @@ mod tests {
         )
     }
 
-    fn start() -> Option<PoseWithSigma> {
-        Some(PoseWithSigma {
-            pose: Pose2::new(0.0, 0.0, 0.0),
-            sigma_xy: 0.05,
-            sigma_theta: 0.05,
-        })
+    fn start() -> Option<PoseBelief> {
+        PoseBelief::from_sigmas("t", Pose2::new(0.0, 0.0, 0.0), 0.05, 0.05).ok()
     }
 
     #[test]
@@ -499,7 +495,7 @@ mod tests {
             Err(LocusError::NotFound(_))
         ));
         let mut p = start().unwrap();
-        p.sigma_xy = f64::NAN;
+        p.covariance[(0, 0)] = f64::NAN;
         assert!(matches!(
             s.reset("a", Some(p)),
             Err(LocusError::InvalidArgument { ref field, .. }) if field == "pose.sigma_xy"

@@ -6,7 +6,7 @@ use crate::error::LocusError;
 use crate::estimate::PoseEstimate;
 use crate::frame::LineSegment;
 use crate::frame::validation::FrameOrder;
-use crate::localizer::{LocalizerKind, PoseWithSigma, RobotSetup, SelfLocalizer};
+use crate::localizer::{LocalizerKind, PoseBelief, RobotSetup, SelfLocalizer};
 use locus_field::geometry::Pose2;
 use locus_field::map::FieldMap;
 use std::f64::consts::PI;
@@ -113,20 +113,15 @@ impl RobotSession {
     }
 }
 
-/// Checks a start or reset pose: finite, near the carpet, positive σ.
-pub(crate) fn validate_pose(
-    field: &str,
-    p: &PoseWithSigma,
-    map: &FieldMap,
-) -> Result<(), LocusError> {
+/// Checks a start or reset pose: finite, near the carpet, a positive definite
+/// covariance (its σ were checked where the request was read).
+pub(crate) fn validate_pose(field: &str, p: &PoseBelief, map: &FieldMap) -> Result<(), LocusError> {
     let margin = 1.0;
     let c = &map.carpet;
     for (name, v, lo, hi) in [
         ("pose.x", p.pose.x, c.x_min - margin, c.x_max + margin),
         ("pose.y", p.pose.y, c.y_min - margin, c.y_max + margin),
         ("pose.theta", p.pose.theta, -PI, PI),
-        ("sigma_xy", p.sigma_xy, 0.0, 100.0),
-        ("sigma_theta", p.sigma_theta, 0.0, 2.0 * PI),
     ] {
         if !v.is_finite() {
             return Err(LocusError::invalid(
@@ -141,10 +136,10 @@ pub(crate) fn validate_pose(
             ));
         }
     }
-    if p.sigma_xy <= 0.0 || p.sigma_theta <= 0.0 {
+    if p.covariance.iter().any(|v| !v.is_finite()) || p.cholesky_factor().is_none() {
         return Err(LocusError::invalid(
             format!("{field}.sigma_xy"),
-            "sigma_xy and sigma_theta must be greater than 0",
+            "the pose's covariance must be finite and positive definite (sigma_xy and sigma_theta greater than 0)",
         ));
     }
     Ok(())
