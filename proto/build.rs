@@ -1,5 +1,7 @@
 //! Compiles `locus/v1/locus.proto` with protox (pure Rust), so no system protoc is needed,
-//! and writes the encoded descriptor set for gRPC server reflection.
+//! and writes the encoded descriptor set for gRPC server reflection; likewise the
+//! Foxglove schemas recordings use (`foxglove/scene.proto`), whose descriptor set
+//! (with the Google well-known types it imports) is embedded in each MCAP schema.
 
 use prost::Message;
 use std::path::PathBuf;
@@ -18,6 +20,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .build_server(true)
         // The HTTP monitor's feed sends the same World messages as JSON.
         .type_attribute(".", "#[derive(serde::Serialize)]")
+        .compile_fds(descriptors)?;
+
+    let foxglove = "foxglove/scene.proto";
+    println!("cargo:rerun-if-changed={foxglove}");
+    let descriptors = protox::compile([foxglove], ["."])?;
+    std::fs::write(
+        out_dir.join("foxglove_descriptor.bin"),
+        descriptors.encode_to_vec(),
+    )?;
+    tonic_prost_build::configure()
+        .build_client(false)
+        .build_server(false)
         .compile_fds(descriptors)?;
     Ok(())
 }

@@ -9,10 +9,16 @@ Prints {"profile", "metadata": {name: {k: v}}, "channels": {topic: {"schema",
 "schema_encoding", "message_encoding", "count"}}, "statistics_counts": {topic: n},
 "frames": {topic: [sequence, ...]}, "estimates": {topic: [[sequence, x, y, theta], ...]} (pose numbers as the integers of
 their IEEE-754 bits, so they compare exactly),
-"fields": [field_id, ...], "registered": [[field_id, robot_id], ...], "worlds": {topic: n}}
+"fields": [field_id, ...], "registered": [[field_id, robot_id], ...], "worlds": {topic: n},
+"world_states": {topic: [[log_time, [[robot_id, x, y, theta], ...], [x, y] or null], ...]},
+"scenes": {topic: [[log_time, [deletion type, ...], [[entity_id, frame_id, x, y, theta], ...]], ...]}
+(an entity's place is its first arrow's, else its first sphere's),
+"poses": {topic: [[frame_id, x, y, theta], ...]}}; x and y as bits, theta (from the
+quaternion of a Foxglove pose) as a number.
 """
 
 import json
+import math
 import struct
 import sys
 
@@ -25,6 +31,15 @@ def bits(x: float) -> int:
     return struct.unpack("<Q", struct.pack("<d", x))[0]
 
 
+def heading(q) -> float:
+    """The rotation about z of a quaternion that turns only about z."""
+    return 2.0 * math.atan2(q.z, q.w)
+
+
+def place(pose) -> list:
+    return [bits(pose.position.x), bits(pose.position.y), heading(pose.orientation)]
+
+
 def main(path: str) -> None:
     out = {
         "channels": {},
@@ -33,6 +48,9 @@ def main(path: str) -> None:
         "fields": [],
         "registered": [],
         "worlds": {},
+        "world_states": {},
+        "scenes": {},
+        "poses": {},
     }
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -43,7 +61,7 @@ def main(path: str) -> None:
         out["statistics_counts"] = {
             topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()
         }
-        for schema, channel, _message, decoded in reader.iter_decoded_messages(
+        for schema, channel, message, decoded in reader.iter_decoded_messages(
             log_time_order=False
         ):
             entry = out["channels"].setdefault(
@@ -69,6 +87,28 @@ def main(path: str) -> None:
                 out["registered"].append([decoded.field_id, decoded.robot_id])
             elif schema.name == "locus.v1.World":
                 out["worlds"][channel.topic] = out["worlds"].get(channel.topic, 0) + 1
+                robots = [
+                    [r.robot_id, bits(r.pose.pose.x), bits(r.pose.pose.y), r.pose.pose.theta]
+                    for r in decoded.robots
+                    if r.HasField("pose")
+                ]
+                b = decoded.ball
+                ball = [bits(b.position.x), bits(b.position.y)] if b.available else None
+                out["world_states"].setdefault(channel.topic, []).append(
+                    [message.log_time, robots, ball]
+                )
+            elif schema.name == "foxglove.SceneUpdate":
+                entities = []
+                for e in decoded.entities:
+                    shape = e.arrows[0] if e.arrows else e.spheres[0]
+                    entities.append([e.id, e.frame_id] + place(shape.pose))
+                out["scenes"].setdefault(channel.topic, []).append(
+                    [message.log_time, [d.type for d in decoded.deletions], entities]
+                )
+            elif schema.name == "foxglove.PoseInFrame":
+                out["poses"].setdefault(channel.topic, []).append(
+                    [decoded.frame_id] + place(decoded.pose)
+                )
     json.dump(out, sys.stdout)
 
 

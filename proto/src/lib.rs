@@ -13,6 +13,18 @@ pub mod v1 {
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/locus_descriptor.bin"));
 
+/// The Foxglove schemas recordings write (`proto/foxglove/scene.proto`), so Foxglove
+/// draws the robots and the ball in 3D.
+pub mod foxglove {
+    #![allow(clippy::all, missing_docs)]
+    tonic::include_proto!("foxglove");
+}
+
+/// Encoded `FileDescriptorSet` of `foxglove` (and the well-known types it imports),
+/// the schema data of the recordings' Foxglove channels.
+pub const FOXGLOVE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/foxglove_descriptor.bin"));
+
 pub mod convert;
 
 /// The gRPC name of a status code, as in the .proto docs and grpcurl (`NOT_FOUND`).

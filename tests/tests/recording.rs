@@ -2,7 +2,9 @@
 //! three walking robots (concurrent streams, a ResetRobot in the middle) recorded with
 //! `[record]`, the file read by the Python `mcap` package (tests/read_recording.py,
 //! decoding with the embedded schemas) and checked against what was sent and
-//! answered; then replayed into fresh servers, where the same seed reproduces every
+//! answered, and its Foxglove channels (a `foxglove.SceneUpdate` per World snapshot,
+//! a `foxglove.PoseInFrame` per estimate) against the locus messages beside them;
+//! then replayed into fresh servers, where the same seed reproduces every
 //! estimate exactly — under the recorded field id and under a new one — and another
 //! seed does not.
 
@@ -182,6 +184,78 @@ fn python_summary(file: &Path) -> Value {
     serde_json::from_slice(&out.stdout).expect("JSON from read_recording.py")
 }
 
+/// An f64 from the bits read_recording.py sends.
+fn from_bits(v: &Value) -> f64 {
+    f64::from_bits(v.as_u64().expect("bits"))
+}
+
+/// The Foxglove channels draw what the locus messages beside them hold: each scene
+/// (one per World snapshot, at its time) replaces everything with the snapshot's
+/// posed robots (an arrow at each pose, heading included) and its ball; each robot's
+/// poses are its estimates, one for one, in the field's frame.
+fn check_foxglove(s: &Value, runs: &[RobotRun]) {
+    const ALL: u64 = 1;
+    for f in ["default", FIELD] {
+        let worlds = s["world_states"][format!("/locus/{f}/world")]
+            .as_array()
+            .expect("world snapshots");
+        let scenes = s["scenes"][format!("/locus/{f}/scene")]
+            .as_array()
+            .expect("scenes");
+        assert_eq!(scenes.len(), worlds.len(), "one scene per World of {f}");
+        let mut drawn_balls = 0;
+        for (scene, world) in scenes.iter().zip(worlds) {
+            assert_eq!(scene[0], world[0], "{f}: the scene has its World's time");
+            assert_eq!(scene[1], serde_json::json!([ALL]), "{f}: replaces all");
+            let mut want: Vec<(String, f64, f64, f64)> = world[1]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|r| {
+                    (
+                        format!("robot/{}", r[0].as_str().unwrap()),
+                        from_bits(&r[1]),
+                        from_bits(&r[2]),
+                        r[3].as_f64().unwrap(),
+                    )
+                })
+                .collect();
+            if let Some(b) = world[2].as_array() {
+                want.push(("ball".into(), from_bits(&b[0]), from_bits(&b[1]), 0.0));
+                drawn_balls += 1;
+            }
+            let got = scene[2].as_array().unwrap();
+            assert_eq!(got.len(), want.len(), "{f}: {got:?} vs {want:?}");
+            for (g, (id, x, y, theta)) in got.iter().zip(&want) {
+                assert_eq!(g[0].as_str(), Some(id.as_str()), "{f}");
+                assert_eq!(g[1].as_str(), Some(f), "{f}: in the field's frame");
+                assert_eq!((from_bits(&g[2]), from_bits(&g[3])), (*x, *y), "{f} {id}");
+                let dtheta = normalize_angle(g[4].as_f64().unwrap() - theta);
+                assert!(dtheta.abs() < 1e-9, "{f} {id}: heading off by {dtheta}");
+            }
+        }
+        if f == FIELD {
+            assert!(drawn_balls > 0, "the ball of {f} was drawn");
+        }
+    }
+    for run in runs {
+        let topic = format!("/locus/{FIELD}/{}/pose", run.robot_id);
+        let poses = s["poses"][&topic].as_array().expect("poses of the robot");
+        assert_eq!(poses.len(), run.estimates.len(), "{topic}");
+        for (got, sent) in poses.iter().zip(&run.estimates) {
+            let p = sent.pose.unwrap().pose.unwrap();
+            assert_eq!(got[0].as_str(), Some(FIELD), "{topic}");
+            assert_eq!(
+                (from_bits(&got[1]), from_bits(&got[2])),
+                (p.x, p.y),
+                "{topic}"
+            );
+            let dtheta = normalize_angle(got[3].as_f64().unwrap() - p.theta);
+            assert!(dtheta.abs() < 1e-9, "{topic}: heading off by {dtheta}");
+        }
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recording_holds_every_frame_and_estimate_with_schemas_python_mcap_reads() {
     let dir = temp_dir("record");
@@ -208,12 +282,14 @@ async fn recording_holds_every_frame_and_estimate_with_schemas_python_mcap_reads
     for f in ["default", FIELD] {
         expected.insert(format!("/locus/{f}/field"), "locus.v1.CreateFieldRequest");
         expected.insert(format!("/locus/{f}/world"), "locus.v1.World");
+        expected.insert(format!("/locus/{f}/scene"), "foxglove.SceneUpdate");
     }
     for r in ROBOTS {
         let at = format!("/locus/{FIELD}/{r}");
         expected.insert(format!("{at}/register"), "locus.v1.RegisterRobotRequest");
         expected.insert(format!("{at}/frame"), "locus.v1.Frame");
         expected.insert(format!("{at}/estimate"), "locus.v1.Estimate");
+        expected.insert(format!("{at}/pose"), "foxglove.PoseInFrame");
     }
     expected.insert(
         format!("/locus/{FIELD}/r3/reset"),
@@ -248,6 +324,7 @@ async fn recording_holds_every_frame_and_estimate_with_schemas_python_mcap_reads
     fields.sort();
     assert_eq!(fields, ["default", FIELD]);
     assert_eq!(s["registered"].as_array().unwrap().len(), ROBOTS.len());
+    check_foxglove(&s, &runs);
 
     // Every frame sent, in order, and every estimate answered, number for number.
     for run in &runs {

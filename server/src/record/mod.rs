@@ -2,7 +2,9 @@
 //! field creations and deletions, robot registrations, resets and removals, and World
 //! snapshots at a configured rate — as `locus.v1` protobuf messages with the
 //! descriptor set embedded as their schema, so Foxglove and the `mcap` tools read the
-//! files and `locus replay` pushes the frames again.
+//! files and `locus replay` pushes the frames again. Beside them, the same snapshots
+//! and estimates as Foxglove's scene and pose messages (`foxglove`), so Foxglove's 3D
+//! panel draws the robots and the ball.
 //!
 //! The request path only hands an event to a bounded queue (`Recorder::record`, never
 //! blocking); a writer thread (`writer`) owns the files. Events that find the queue
@@ -10,6 +12,7 @@
 //! field's session is locked, so each field's events are in the order the server
 //! applied them — which is what makes a replay reproduce the estimates exactly.
 
+pub(crate) mod foxglove;
 pub(crate) mod topics;
 mod world;
 pub(crate) mod writer;

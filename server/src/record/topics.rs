@@ -9,7 +9,8 @@ pub(crate) const ROOT: &str = "/locus";
 
 /// The topic of one event: `/locus/<field>/{field,delete,world}` for field events,
 /// `/locus/<field>/<robot>/{register,reset,unregister,frame}` for robot events (the
-/// estimate of a frame goes to `…/<robot>/estimate`).
+/// estimate of a frame goes to `…/<robot>/estimate`, and as a Foxglove pose to
+/// `…/<robot>/pose`; a World snapshot as a Foxglove scene to `/locus/<field>/scene`).
 pub(crate) fn topic(event: &Event) -> String {
     match event {
         Event::Field(r) => format!("{ROOT}/{}/field", r.field_id),
@@ -28,6 +29,16 @@ pub(crate) fn frame_topic(field_id: &str, robot_id: &str) -> String {
 
 pub(crate) fn estimate_topic(field_id: &str, robot_id: &str) -> String {
     format!("{ROOT}/{field_id}/{robot_id}/estimate")
+}
+
+/// The Foxglove scene of a field's World snapshots.
+pub(crate) fn scene_topic(field_id: &str) -> String {
+    format!("{ROOT}/{field_id}/scene")
+}
+
+/// The Foxglove pose of a robot's estimates.
+pub(crate) fn pose_topic(field_id: &str, robot_id: &str) -> String {
+    format!("{ROOT}/{field_id}/{robot_id}/pose")
 }
 
 /// The full protobuf name of the message an event is written as.

@@ -3,7 +3,8 @@
 //! `locus.server`) and the fields and robots known at that moment, so each file can
 //! be opened and replayed on its own.
 
-use super::topics::{ESTIMATE_SCHEMA, estimate_topic, schema_name, topic};
+use super::foxglove::{POSE_SCHEMA, SCENE_SCHEMA, pose_in_frame, scene};
+use super::topics::{ESTIMATE_SCHEMA, estimate_topic, pose_topic, scene_topic, schema_name, topic};
 use super::{Event, Stamped};
 use crate::config::RecordConfig;
 use mcap::records::{MessageHeader, Metadata};
@@ -112,9 +113,9 @@ impl OpenFile {
         let schema_id = match self.schemas.get(schema) {
             Some(&id) => id,
             None => {
-                let id =
-                    self.writer
-                        .add_schema(schema, "protobuf", locus_proto::FILE_DESCRIPTOR_SET)?;
+                let id = self
+                    .writer
+                    .add_schema(schema, "protobuf", schema_data(schema))?;
                 self.schemas.insert(schema, id);
                 id
             }
@@ -149,7 +150,8 @@ impl OpenFile {
         Ok(())
     }
 
-    /// Writes one event: a frame as its Frame message followed by its Estimate.
+    /// Writes one event: a frame as its Frame message followed by its Estimate and
+    /// the estimate's Foxglove pose; a World snapshot followed by its Foxglove scene.
     fn event(&mut self, e: &Stamped) -> mcap::McapResult<()> {
         let data = match &e.event {
             Event::Field(m) => m.encode_to_vec(),
@@ -168,6 +170,22 @@ impl OpenFile {
                 e.time_us,
                 &estimate.encode_to_vec(),
             )?;
+            if let Some(p) = pose_in_frame(estimate, e.time_us) {
+                self.message(
+                    pose_topic(&frame.field_id, &frame.robot_id),
+                    POSE_SCHEMA,
+                    e.time_us,
+                    &p.encode_to_vec(),
+                )?;
+            }
+        }
+        if let Event::World(w) = &e.event {
+            self.message(
+                scene_topic(&w.field_id),
+                SCENE_SCHEMA,
+                e.time_us,
+                &scene(w, e.time_us).encode_to_vec(),
+            )?;
         }
         Ok(())
     }
@@ -177,6 +195,16 @@ impl OpenFile {
             Ok(_) => info!(path = %self.path.display(), "recording file closed"),
             Err(e) => warn!(path = %self.path.display(), error = %e, "recording file not finished"),
         }
+    }
+}
+
+/// The descriptor set a schema's messages decode with: the Foxglove schemas' for
+/// `foxglove.*`, `locus.v1`'s for the rest.
+fn schema_data(schema: &str) -> &'static [u8] {
+    if schema.starts_with("foxglove.") {
+        locus_proto::FOXGLOVE_DESCRIPTOR_SET
+    } else {
+        locus_proto::FILE_DESCRIPTOR_SET
     }
 }
 
