@@ -3,7 +3,7 @@
 # client, starts a server on a free loopback port, runs each scenario with a fixed seed
 # and --plot (and a fixed run tag: the server seeds its filters from the field ids),
 # copies the PNGs into docs/ and stops the server; then the browser test's screenshot
-# of the live monitor becomes docs/monitor.png.
+# of the live monitor becomes docs/monitor.png (the test prints the update rate it measured).
 # Usage: bash scripts/figures.sh [SEED]   (default seed 1, the one the README names)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,5 +34,5 @@ for s in "${scenarios[@]}"; do
   cp "$work/plots/$s.png" "docs/$s.png"
 done
 echo "== wrote ${scenarios[*]/%/.png} into docs/"
-LOCUS_SCREENSHOT="$PWD/docs/monitor.png" cargo test -q -p locus-tests --test monitor
+LOCUS_SCREENSHOT="$PWD/docs/monitor.png" cargo test -q -p locus-tests --test monitor -- --nocapture
 echo "== wrote docs/monitor.png"
