@@ -85,19 +85,21 @@ fn token(name: &str, secret: &str, role: Role, field: Option<&str>, robots: &[&s
 
 /// A server with an observer token and a robot token for `r1` on `default`.
 fn auth_config() -> ServerConfig {
-    let mut c = ServerConfig::default();
-    c.auth = AuthConfig {
-        allow_unauthenticated: false,
-        tokens: vec![
-            token("screen", "observer-secret", Role::Observer, None, &[]),
-            token(
-                "robot-1",
-                "robot-secret",
-                Role::Robot,
-                Some("default"),
-                &["r1"],
-            ),
-        ],
+    let c = ServerConfig {
+        auth: AuthConfig {
+            allow_unauthenticated: false,
+            tokens: vec![
+                token("screen", "observer-secret", Role::Observer, None, &[]),
+                token(
+                    "robot-1",
+                    "robot-secret",
+                    Role::Robot,
+                    Some("default"),
+                    &["r1"],
+                ),
+            ],
+        },
+        ..ServerConfig::default()
     };
     c.validate().expect("valid config");
     c
