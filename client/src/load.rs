@@ -57,6 +57,9 @@ pub struct LoadReport {
     /// Outages the robots rode out (summed over robots), and re-registrations.
     pub reconnects: u64,
     pub reregistrations: u64,
+    /// Frames the overloaded server refused with a retry pushback and that were sent
+    /// again (their latency includes the wait).
+    pub pushbacks: u64,
     /// The longest outage of any robot, s.
     pub max_downtime_s: f64,
     /// When the last robot came back after its last outage, µs since the Unix epoch.
@@ -369,12 +372,7 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         total.add(&o.latencies).context("merging histograms")?;
         errors += o.errors;
         failed += usize::from(o.failed);
-        stats.reconnects += o.stats.reconnects;
-        stats.reregistrations += o.stats.reregistrations;
-        stats.max_downtime_s = stats.max_downtime_s.max(o.stats.max_downtime_s);
-        stats.last_recovered_unix_us = stats
-            .last_recovered_unix_us
-            .max(o.stats.last_recovered_unix_us);
+        stats.add(&o.stats);
     }
     let elapsed = start.elapsed().as_secs_f64();
     let frames = total.len();
@@ -405,6 +403,7 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         field_prefix: prefix.to_string(),
         reconnects: stats.reconnects,
         reregistrations: stats.reregistrations,
+        pushbacks: stats.pushbacks,
         max_downtime_s: stats.max_downtime_s,
         last_recovered_unix_us: stats.last_recovered_unix_us,
         robots_failed: failed,

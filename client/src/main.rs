@@ -489,8 +489,9 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     r.latency_p50_us, r.latency_p90_us, r.latency_p99_us, r.latency_max_us
                 );
                 println!(
-                    "reconnects {} (re-registered {}), longest downtime {:.2} s, {} robots failed",
-                    r.reconnects, r.reregistrations, r.max_downtime_s, r.robots_failed
+                    "reconnects {} (re-registered {}), longest downtime {:.2} s, {} frames sent again \
+                     after an overload pushback, {} robots failed",
+                    r.reconnects, r.reregistrations, r.max_downtime_s, r.pushbacks, r.robots_failed
                 );
             }
             if r.robots_failed > 0 {

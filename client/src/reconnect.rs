@@ -7,8 +7,11 @@
 //! forgot the robot or its field (an in-memory restart) — registers the robot again
 //! (and recreates the field where the caller owns it). The caller's sequence numbers
 //! simply continue: a server that restored its store orders them against its last
-//! snapshot, one that forgot the robot starts a new order. Refusals of the frame
-//! itself (INVALID_ARGUMENT, …) are not retried.
+//! snapshot, one that forgot the robot starts a new order. A RESOURCE_EXHAUSTED that
+//! carries gRPC's retry pushback (`grpc-retry-pushback-ms`: a full frame queue, every
+//! stream slot taken, a rate limit) is sent again after the pushback, like an outage;
+//! refusals of the frame itself (INVALID_ARGUMENT, …) and limits without a pushback
+//! are not retried.
 
 use crate::{ClientError, FrameStream, LocusClient, RobotSpec, proto};
 use rand::rngs::SmallRng;
@@ -59,6 +62,8 @@ pub struct ReconnectStats {
     pub reconnects: u64,
     /// Times the robot had to be registered again.
     pub reregistrations: u64,
+    /// Frames an overloaded server refused with a retry pushback, sent again.
+    pub pushbacks: u64,
     /// The longest outage, s, and all outages together.
     pub max_downtime_s: f64,
     pub total_downtime_s: f64,
@@ -71,6 +76,7 @@ impl ReconnectStats {
     pub fn add(&mut self, other: &ReconnectStats) {
         self.reconnects += other.reconnects;
         self.reregistrations += other.reregistrations;
+        self.pushbacks += other.pushbacks;
         self.total_downtime_s += other.total_downtime_s;
         self.max_downtime_s = self.max_downtime_s.max(other.max_downtime_s);
         self.last_recovered_unix_us = self
@@ -85,19 +91,37 @@ enum Failure {
     Connection,
     /// The server does not know the robot or its field: register again.
     Unknown,
+    /// The server is too busy for now and asks to retry after this long.
+    Busy(Duration),
     /// The server refused the frame or the request: not retried.
     Refused,
+}
+
+/// The wait gRPC's retry pushback asks for, if the status carries one.
+fn retry_pushback(s: &tonic::Status) -> Option<Duration> {
+    let ms: u64 = s
+        .metadata()
+        .get("grpc-retry-pushback-ms")?
+        .to_str()
+        .ok()?
+        .trim()
+        .parse()
+        .ok()?;
+    Some(Duration::from_millis(ms))
 }
 
 fn classify(e: &ClientError) -> Failure {
     match e {
         ClientError::Status(s) => match s.code() {
             tonic::Code::NotFound => Failure::Unknown,
+            tonic::Code::ResourceExhausted => match retry_pushback(s) {
+                Some(after) => Failure::Busy(after),
+                None => Failure::Refused,
+            },
             tonic::Code::InvalidArgument
             | tonic::Code::FailedPrecondition
             | tonic::Code::PermissionDenied
             | tonic::Code::Unauthenticated
-            | tonic::Code::ResourceExhausted
             | tonic::Code::AlreadyExists
             | tonic::Code::OutOfRange
             | tonic::Code::Unimplemented => Failure::Refused,
@@ -184,12 +208,16 @@ impl ReconnectingRobot {
 
     /// Sends `frame` and waits for its estimate, riding out outages: `Ok(None)` when
     /// the server had applied the frame before the connection broke. Fails when the
-    /// server refuses the frame, or when an outage lasts longer than `give_up_after`.
+    /// server refuses the frame, or when an outage (or overload) lasts longer than
+    /// `give_up_after`.
     pub async fn exchange(
         &mut self,
         frame: proto::Frame,
     ) -> Result<Option<proto::Estimate>, ClientError> {
+        // Since when the connection has been lost (a reconnect when it ends), and since
+        // when the frame has been failing at all (the give-up clock).
         let mut outage: Option<Instant> = None;
+        let mut failing: Option<Instant> = None;
         let mut attempt = 0u32;
         loop {
             let err = match self.try_exchange(&frame).await {
@@ -204,22 +232,31 @@ impl ReconnectingRobot {
                 self.recovered(outage);
                 return Ok(None);
             }
+            let mut wait = self.backoff.delay(attempt, &mut self.rng);
             match classify(&err) {
                 Failure::Refused => return Err(err),
+                Failure::Busy(after) => {
+                    self.stats.pushbacks += 1;
+                    wait = after.mul_f64(self.rng.random_range(1.0..1.5));
+                }
                 Failure::Unknown => match self.ensure_registered().await {
                     Ok(()) => continue,
                     Err(e) if matches!(classify(&e), Failure::Refused | Failure::Unknown) => {
                         return Err(e);
                     }
-                    Err(_) => {}
+                    Err(_) => {
+                        outage.get_or_insert_with(Instant::now);
+                    }
                 },
-                Failure::Connection => {}
+                Failure::Connection => {
+                    outage.get_or_insert_with(Instant::now);
+                }
             }
-            let since = *outage.get_or_insert_with(Instant::now);
+            let since = *failing.get_or_insert_with(Instant::now);
             if since.elapsed() > self.backoff.give_up_after {
                 return Err(err);
             }
-            tokio::time::sleep(self.backoff.delay(attempt, &mut self.rng)).await;
+            tokio::time::sleep(wait).await;
             attempt += 1;
         }
     }
@@ -283,6 +320,18 @@ mod tests {
         assert!(matches!(
             classify(&ClientError::StreamClosed),
             Failure::Connection
+        ));
+        // A full queue asks to come back later; a limit without a pushback is final.
+        let mut busy = tonic::Status::resource_exhausted("queue full");
+        busy.metadata_mut()
+            .insert("grpc-retry-pushback-ms", "20".parse().unwrap());
+        assert!(matches!(
+            classify(&ClientError::Status(busy)),
+            Failure::Busy(d) if d == Duration::from_millis(20)
+        ));
+        assert!(matches!(
+            classify(&s(tonic::Code::ResourceExhausted)),
+            Failure::Refused
         ));
         let stale = ClientError::Status(tonic::Status::invalid_argument(
             "sequence: 5 is not after the robot's last sequence 5",

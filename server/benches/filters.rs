@@ -11,7 +11,7 @@ use locus_server::filters::{BallEstimate, BallMode};
 use locus_server::filters::{BallModel, BallModelParams, FrameRelations};
 use locus_server::filters::{BallPercept, FlagPercept, Frame, GoalPercept, LineSegment};
 use locus_server::filters::{BorderKalman, BorderKalmanParams, BorderUpdate};
-use locus_server::filters::{FrameContext, PoseWithSigma, SelfLocalizer};
+use locus_server::filters::{FrameContext, PoseBelief, SelfLocalizer};
 use locus_server::filters::{Mcl, MclParams};
 use locus_server::filters::{Relation, flag_ball_relation, goal_ball_relation};
 use nalgebra::Matrix2;
@@ -150,11 +150,7 @@ fn mcl(c: &mut Criterion) {
         sensor_model: &sm,
         ball: &ball,
     };
-    let start = PoseWithSigma {
-        pose: truth,
-        sigma_xy: 0.1,
-        sigma_theta: 0.1,
-    };
+    let start = PoseBelief::from_sigmas("start", truth, 0.1, 0.1).expect("valid sigmas");
     let mut mcl = Mcl::new(
         MclParams::default(),
         MotionNoise::default(),
@@ -203,21 +199,15 @@ fn border_kalman(c: &mut Criterion) {
             BorderKalmanParams::default(),
             update,
             MotionNoise::default(),
-            Some(PoseWithSigma {
-                pose: truth,
-                sigma_xy: 0.05,
-                sigma_theta: 0.05,
-            }),
+            Some(PoseBelief::from_sigmas("start", truth, 0.05, 0.05).expect("valid sigmas")),
         );
         c.bench_function(&format!("border update ({name}), two lines"), |b| {
             b.iter(|| {
                 f.apply(black_box(&frame), &ctx);
                 // Undo the motion so the filter stays where the lines are.
-                f.reset(Some(PoseWithSigma {
-                    pose: truth,
-                    sigma_xy: 0.05,
-                    sigma_theta: 0.05,
-                }));
+                f.reset(Some(
+                    PoseBelief::from_sigmas("start", truth, 0.05, 0.05).expect("valid sigmas"),
+                ));
             })
         });
     }

@@ -16,6 +16,10 @@ pub enum LocusError {
     AlreadyExists(String),
     #[error("{0}")]
     ResourceExhausted(String),
+    /// Too busy for now (a full frame queue, every frame-stream slot taken): unlike a
+    /// limit that waiting does not lift, the client is told to retry after a pushback.
+    #[error("{0}")]
+    Overloaded(String),
     /// The request is well-formed but the field cannot serve it (e.g. a border-line
     /// localizer on a field without walls).
     #[error("{0}")]
@@ -39,7 +43,7 @@ impl LocusError {
             LocusError::Frame(_) => "invalid_frame",
             LocusError::NotFound(_) => "not_found",
             LocusError::AlreadyExists(_) => "already_exists",
-            LocusError::ResourceExhausted(_) => "resource_exhausted",
+            LocusError::ResourceExhausted(_) | LocusError::Overloaded(_) => "resource_exhausted",
             LocusError::FailedPrecondition(_) => "failed_precondition",
         }
     }

@@ -56,5 +56,5 @@ pub mod filters {
     pub use crate::localizer::border_kalman::{BorderKalman, BorderKalmanParams, BorderUpdate};
     pub use crate::localizer::mcl::{Mcl, MclParams};
     pub use crate::localizer::motion::MotionNoise;
-    pub use crate::localizer::{FrameContext, PoseWithSigma, SelfLocalizer};
+    pub use crate::localizer::{FrameContext, PoseBelief, SelfLocalizer};
 }

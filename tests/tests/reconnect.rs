@@ -1,12 +1,15 @@
 //! Clients come back by themselves: `locus load` (its library function) keeps running
 //! across a server restart on the same port and data directory, every robot streams
 //! again within 2 s of the server answering health, and the run cleans up its fields;
-//! a server that never comes back fails the robots for good.
+//! a server that never comes back fails the robots for good; an overloaded one is
+//! ridden out by its retry pushback.
 
-use locus_client::ConnectOptions;
+use futures::future::join_all;
 use locus_client::load::{LoadConfig, LoadReport, run_load};
+use locus_client::reconnect::{Backoff, ReconnectingRobot};
+use locus_client::{ConnectOptions, RobotSpec, proto};
 use locus_server::config::ServerConfig;
-use locus_tests::{TempDir, TestServer};
+use locus_tests::{TempDir, TestServer, step_frame};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
@@ -131,4 +134,107 @@ async fn a_server_that_never_comes_back_fails_the_robots_for_good() {
     server.stop().await.unwrap();
     let r = load.await.unwrap().expect("a report");
     assert_eq!(r.robots_failed, r.robots, "{r:?}");
+}
+
+/// A full frame queue is an overload, not a refusal: the server answers
+/// RESOURCE_EXHAUSTED with gRPC's retry pushback, and reconnecting robots send the
+/// frame again after it, so every frame is applied, in order, and no robot fails.
+/// A limit that waiting does not lift (the field's robot count) carries no pushback.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn robots_ride_out_a_full_frame_queue_by_its_retry_pushback() {
+    const ROBOTS: usize = 24;
+    const MAX_ROUNDS: u64 = 60;
+    let mut config = ServerConfig::default();
+    config.limits.frame_queue_per_field = 1;
+    config.limits.compute_threads = 1;
+    config.limits.requests_per_s_per_peer = 1e6;
+    config.limits.request_burst_per_peer = 1_000_000;
+    config.limits.max_robots_per_field = ROBOTS;
+    let server = TestServer::start(config).await;
+    let mut c = server.client().await;
+    c.create_field(
+        "busy",
+        "four-legged-2005",
+        proto::BallFusionMode::PerceptRelations,
+    )
+    .await
+    .unwrap();
+    let mut robots = Vec::new();
+    for i in 0..ROBOTS {
+        let spec = RobotSpec {
+            field_id: "busy".into(),
+            robot_id: format!("r{i}"),
+            team: String::new(),
+            localizer: proto::LocalizerKind::Mcl,
+            initial_pose: None,
+            ignore_modeled_ball: false,
+        };
+        c.register_robot(&spec).await.unwrap();
+        let client = server.client().await;
+        robots.push(ReconnectingRobot::new(
+            client,
+            spec,
+            None,
+            Backoff::default(),
+        ));
+    }
+    let mut pushbacks = 0;
+    let mut rounds = 0;
+    for round in 1..=MAX_ROUNDS {
+        rounds = round;
+        let sends = robots.iter_mut().enumerate().map(|(i, robot)| async move {
+            let r = robot
+                .exchange(step_frame("busy", &format!("r{i}"), round))
+                .await;
+            (i, r)
+        });
+        for (i, result) in join_all(sends).await {
+            let estimate = result
+                .unwrap_or_else(|e| panic!("robot {i}, round {round}: {e}"))
+                .expect("an estimate (nothing was applied before a lost connection)");
+            assert_eq!(estimate.sequence, round, "robot {i}: its own frame");
+        }
+        pushbacks = robots.iter().map(|r| r.stats.pushbacks).sum::<u64>();
+        if pushbacks > 0 {
+            break;
+        }
+    }
+    println!("{pushbacks} frames sent again after a pushback in {rounds} rounds");
+    assert!(
+        pushbacks > 0,
+        "the queue never filled in {MAX_ROUNDS} rounds"
+    );
+    for (i, r) in robots.iter().enumerate() {
+        assert_eq!(r.stats.reconnects, 0, "robot {i}: an overload is no outage");
+    }
+    let world = c.get_world("busy", 0).await.unwrap();
+    for r in &world.robots {
+        assert_eq!(
+            r.last_sequence, rounds,
+            "{}: every frame applied",
+            r.robot_id
+        );
+    }
+    // The field's robot limit is final: no pushback, the robot fails at once.
+    let limit = c
+        .register_robot(&RobotSpec {
+            field_id: "busy".into(),
+            robot_id: "one-too-many".into(),
+            team: String::new(),
+            localizer: proto::LocalizerKind::Mcl,
+            initial_pose: None,
+            ignore_modeled_ball: false,
+        })
+        .await;
+    match limit {
+        Err(locus_client::ClientError::Status(s)) => {
+            assert_eq!(s.code(), tonic::Code::ResourceExhausted, "{s:?}");
+            assert!(
+                s.metadata().get("grpc-retry-pushback-ms").is_none(),
+                "{s:?}"
+            );
+        }
+        other => panic!("the field's robot limit: {other:?}"),
+    }
+    server.stop().await.unwrap();
 }

@@ -248,10 +248,13 @@ pub fn print_table(r: &Report) {
         "scenario {} (seed {}): {:.1} s, {} frames",
         r.scenario, r.seed, r.duration_s, r.frames
     );
-    if r.reconnects.reconnects > 0 {
+    if r.reconnects.reconnects > 0 || r.reconnects.pushbacks > 0 {
         println!(
-            "reconnects {} (re-registered {}), longest downtime {:.2} s",
-            r.reconnects.reconnects, r.reconnects.reregistrations, r.reconnects.max_downtime_s
+            "reconnects {} (re-registered {}), longest downtime {:.2} s, {} frames sent again after an overload pushback",
+            r.reconnects.reconnects,
+            r.reconnects.reregistrations,
+            r.reconnects.max_downtime_s,
+            r.reconnects.pushbacks
         );
     }
     let header = [

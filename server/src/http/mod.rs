@@ -104,7 +104,9 @@ impl IntoResponse for HttpError {
             LocusError::InvalidArgument { .. } | LocusError::Frame(_) => StatusCode::BAD_REQUEST,
             LocusError::NotFound(_) => StatusCode::NOT_FOUND,
             LocusError::AlreadyExists(_) => StatusCode::CONFLICT,
-            LocusError::ResourceExhausted(_) => StatusCode::TOO_MANY_REQUESTS,
+            LocusError::ResourceExhausted(_) | LocusError::Overloaded(_) => {
+                StatusCode::TOO_MANY_REQUESTS
+            }
             LocusError::FailedPrecondition(_) => StatusCode::CONFLICT,
         };
         (code, format!("{}\n", self.0)).into_response()

@@ -560,7 +560,7 @@ impl Localization for LocalizationService {
                 .clone()
                 .try_acquire_owned()
                 .map_err(|_| {
-                    to_status(LocusError::ResourceExhausted(format!(
+                    to_status(LocusError::Overloaded(format!(
                         "server already has {} frame streams open, the limit",
                         self.registry.config().limits.max_frame_streams
                     )))

@@ -27,8 +27,25 @@ pub fn to_status(e: LocusError) -> Status {
         LocusError::NotFound(_) => Status::not_found(message),
         LocusError::AlreadyExists(_) => Status::already_exists(message),
         LocusError::ResourceExhausted(_) => Status::resource_exhausted(message),
+        LocusError::Overloaded(_) => {
+            with_retry_pushback(Status::resource_exhausted(message), OVERLOAD_PUSHBACK)
+        }
         LocusError::FailedPrecondition(_) => Status::failed_precondition(message),
     }
+}
+
+/// How long a client should wait before it sends again what an overloaded server
+/// refused: a few fusion passes, in which a full queue drains.
+pub const OVERLOAD_PUSHBACK: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// `status` with gRPC's retry pushback (`grpc-retry-pushback-ms`, the gRPC retry
+/// design A6): the refusal is temporary, and retrying after `after` is welcome. Clients
+/// without it treat a RESOURCE_EXHAUSTED as final.
+pub fn with_retry_pushback(mut status: Status, after: std::time::Duration) -> Status {
+    if let Ok(v) = after.as_millis().to_string().parse() {
+        status.metadata_mut().insert("grpc-retry-pushback-ms", v);
+    }
+    status
 }
 
 /// A required message field was absent.

@@ -71,7 +71,7 @@ impl FrameQueue {
 
 /// The refusal of a frame that found its field's queue full.
 pub(crate) fn queue_full(field_id: &str, capacity: usize) -> LocusError {
-    LocusError::ResourceExhausted(format!(
+    LocusError::Overloaded(format!(
         "field '{field_id}' already has {capacity} frames waiting to be applied, the limit \
          (limits.frame_queue_per_field): the server is overloaded, send less often"
     ))

@@ -398,7 +398,7 @@ mod tests {
         };
         let shed = shed.expect("a full queue refuses the frame");
         assert!(
-            matches!(&shed, LocusError::ResourceExhausted(m) if m.contains("limits.frame_queue_per_field")),
+            matches!(&shed, LocusError::Overloaded(m) if m.contains("limits.frame_queue_per_field")),
             "{shed:?}"
         );
         assert!(
