@@ -426,6 +426,66 @@ async fn a_sigterm_load_leaves_no_fields_behind() {
     );
 }
 
+/// SIGTERM in the middle of `locus sim free`, which joins the existing `default` field:
+/// the run unregisters its robots there (and only its own) and exits non-zero.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sigterm_free_sim_leaves_no_robots_behind() {
+    let s = server().await;
+    let mut c = LocusClient::connect(&url(&s), Duration::from_secs(5))
+        .await
+        .unwrap();
+    // Somebody else's robot on the same field stays.
+    c.register_robot(&RobotSpec {
+        field_id: "default".into(),
+        robot_id: "sim-1".into(),
+        team: String::new(),
+        localizer: proto::LocalizerKind::Mcl,
+        initial_pose: None,
+        ignore_modeled_ball: false,
+    })
+    .await
+    .unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_locus"))
+        .args(["sim", "free", "--server", &url(&s), "--robots", "3"])
+        .args(["--duration", "600", "--realtime"])
+        .env_remove("RUST_LOG")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start locus sim");
+    let robots =
+        |w: proto::World| -> Vec<String> { w.robots.into_iter().map(|r| r.robot_id).collect() };
+    let mut seen = Vec::new();
+    for _ in 0..400 {
+        seen = robots(c.get_world("default", 0).await.unwrap());
+        if seen.len() == 4 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+    assert_eq!(seen.len(), 4, "the run registered its robots: {seen:?}");
+    assert!(
+        seen.iter()
+            .filter(|id| *id != "sim-1")
+            .all(|id| id.starts_with("sim-") && id.len() > 6),
+        "the run's robots carry its tag: {seen:?}"
+    );
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let pid = child.id().to_string();
+    let term = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    assert!(term.success());
+    let out = tokio::task::spawn_blocking(move || child.wait_with_output().unwrap())
+        .await
+        .unwrap();
+    assert!(!out.status.success(), "an interrupted sim exits non-zero");
+    assert!(stderr(&out).contains("interrupted"), "{}", stderr(&out));
+    assert_eq!(
+        robots(c.get_world("default", 0).await.unwrap()),
+        ["sim-1"],
+        "the run's robots were unregistered, the other one kept"
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fields_cluster_lists_every_server_and_flags_a_field_on_two() {
     let (a, b) = (server().await, server().await);

@@ -108,8 +108,26 @@ async fn match_and_free_runs_report_every_robot() {
     o.robots = Some(3);
     o.drop_probability = 0.1;
     o.delay_probability = 0.1;
-    let r = run(&o).await.unwrap();
-    assert_eq!(ids(&r), ["sim-1", "sim-2", "sim-3"]);
+    // Two runs at once on the one field: each has robots of its own (ids with the
+    // run's tag), neither touches the other's.
+    let (r, other) = tokio::join!(run(&o), run(&o));
+    let (r, other) = (r.unwrap(), other.unwrap());
+    let numbered = |r: &Report| -> Vec<String> {
+        ids(r)
+            .iter()
+            .map(|id| id.rsplit('-').next().unwrap_or("").to_string())
+            .collect()
+    };
+    assert_eq!(numbered(&r), ["1", "2", "3"]);
+    assert_eq!(numbered(&other), ["1", "2", "3"]);
+    let prefix = |r: &Report| ids(r)[0].trim_end_matches('1').to_string();
+    assert_ne!(
+        prefix(&r),
+        prefix(&other),
+        "{:?} {:?}",
+        ids(&r),
+        ids(&other)
+    );
     // About 10 % of 3 × 90 frames are dropped.
     assert!(r.frames > 200 && r.frames < 260, "{} frames", r.frames);
     assert_cleaned_up(&server).await;

@@ -101,6 +101,20 @@ pub async fn run(o: &SimOptions) -> Result<Report, ClientError> {
             let _ = admin.delete_field(&f.field_id).await;
         }
     }
+    // `free` joins an existing field: its robots are what the run leaves there.
+    if o.scenario == Scenario::Free
+        && !tag.is_empty()
+        && let Ok(world) = admin.get_world(&o.field_id, 0).await
+    {
+        let prefix = scenarios::free_robot_prefix(&tag);
+        for r in world
+            .robots
+            .iter()
+            .filter(|r| r.robot_id.starts_with(&prefix))
+        {
+            let _ = admin.unregister_robot(&o.field_id, &r.robot_id).await;
+        }
+    }
     result
 }
 

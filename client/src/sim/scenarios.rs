@@ -71,6 +71,16 @@ pub struct Registration {
     pub expected_to_converge: bool,
 }
 
+/// The start of the ids of a `free` run's robots: they join a field others use, so
+/// the run's tag (when it has one) keeps two runs' robots apart and lets an
+/// interrupted run find its own.
+pub fn free_robot_prefix(run_tag: &str) -> String {
+    match run_tag {
+        "" => "sim-".into(),
+        tag => format!("sim-{tag}-"),
+    }
+}
+
 /// One compared method: a field (created by the scenario unless `existing`), and how
 /// each robot is registered there.
 #[derive(Debug, Clone)]
@@ -356,6 +366,12 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
                 .unwrap_or(if scenario == Scenario::Match { 5 } else { 4 })
                 .max(1);
             let inner = (area.0 + 0.4, area.1 - 0.4, area.2 + 0.4, area.3 - 0.4);
+            // On the shared field of `free` the run's robots carry its tag.
+            let id_prefix = if scenario == Scenario::Free {
+                free_robot_prefix(&o.run_tag)
+            } else {
+                "sim-".to_string()
+            };
             let robots: Vec<SimRobot> = (0..n)
                 .map(|i| {
                     let start = pose(
@@ -365,7 +381,7 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
                     );
                     let route = random_route(inner, &mut rng);
                     SimRobot {
-                        id: format!("sim-{}", i + 1),
+                        id: format!("{id_prefix}{}", i + 1),
                         steps: walking(&route, start, o, Vec::new(), &mut rng),
                         rate_hz: o.rate_hz,
                         offset_s: i as f64 * 0.003,
