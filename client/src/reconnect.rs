@@ -56,7 +56,7 @@ pub struct FieldRecipe {
 }
 
 /// What the reconnects cost, for reports.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ReconnectStats {
     /// Outages survived (each may take several attempts).
     pub reconnects: u64,

@@ -6,7 +6,8 @@ use locus_client::sim::report::{Report, write_csv};
 use locus_client::sim::scenarios::Scenario;
 use locus_client::sim::{SimOptions, run};
 use locus_server::config::ServerConfig;
-use locus_tests::TestServer;
+use locus_tests::{TempDir, TestServer};
+use std::time::Duration;
 
 fn options(server: &TestServer, scenario: Scenario, duration_s: f64) -> SimOptions {
     SimOptions {
@@ -258,5 +259,44 @@ async fn two_concurrent_runs_of_one_scenario_both_succeed() {
     let (a, b) = (a.expect("first run"), b.expect("second run"));
     assert_eq!(a.frames, 2 * 60 * 2);
     assert_eq!(b.frames, a.frames);
+    assert_cleaned_up(&server).await;
+}
+
+/// A server restart in the middle of a real-time run: every robot's stream comes back
+/// by itself (the store kept the field and robots), the run completes, and the report
+/// counts the reconnects and the downtime.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_real_time_run_rides_out_a_server_restart() {
+    let dir = TempDir::new("sim-restart");
+    let mut config = ServerConfig::default();
+    config.store.data_dir = dir.path().display().to_string();
+    let server = TestServer::start(config.clone()).await;
+    let addr = server.addr;
+    let mut o = options(&server, Scenario::Match, 4.0);
+    o.realtime = true;
+    let run = tokio::spawn(async move { run(&o).await });
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    server.stop().await.unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let server = TestServer::start_at(addr, config).await;
+    let r = run
+        .await
+        .unwrap()
+        .expect("the run completes across the restart");
+    println!(
+        "{} reconnects, longest downtime {:.2} s",
+        r.reconnects.reconnects, r.reconnects.max_downtime_s
+    );
+    assert_eq!(r.main.robots.len(), 5);
+    assert!(
+        r.reconnects.reconnects >= 5,
+        "every robot reconnected: {:?}",
+        r.reconnects
+    );
+    assert!(
+        r.reconnects.max_downtime_s >= 0.4,
+        "the server was away 0.5 s: {:?}",
+        r.reconnects
+    );
     assert_cleaned_up(&server).await;
 }

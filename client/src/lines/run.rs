@@ -8,6 +8,7 @@ use super::render::RayTable;
 use super::{Camera, ExtractParams, Extractor, Scene};
 use crate::frames::{Pose, normalize_angle, pose_from_estimate, pose_with_sigma};
 use crate::noise::NoiseModel;
+use crate::reconnect::{Backoff, FieldRecipe, ReconnectStats, ReconnectingRobot};
 use crate::{ClientError, LocusClient, RobotSpec, proto};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -26,6 +27,9 @@ pub struct BorderRun {
     /// Errors at most these count as localized (recovery after a crash).
     pub recovered_m: f64,
     pub recovered_rad: f64,
+    /// How to recreate the field if the server forgets it (an in-memory restart);
+    /// None: the field is somebody else's.
+    pub recipe: Option<FieldRecipe>,
 }
 
 impl BorderRun {
@@ -54,6 +58,7 @@ impl BorderRun {
             seed,
             recovered_m: 0.10,
             recovered_rad: 3f64.to_radians(),
+            recipe: None,
         }
     }
 }
@@ -81,10 +86,12 @@ pub struct BorderReport {
     /// Frames with at least one border line, of all frames.
     pub frames_with_lines: usize,
     pub frames: usize,
+    /// What riding out server restarts cost the two robots.
+    pub reconnects: ReconnectStats,
 }
 
 /// Runs `run` on an existing walled field: registers one robot per method, streams
-/// every frame to both, unregisters them.
+/// every frame to both (the streams reconnect by themselves), unregisters them.
 pub async fn run_border(
     client: &mut LocusClient,
     run: &BorderRun,
@@ -113,17 +120,21 @@ pub async fn run_border(
     ];
     let mut streams = Vec::new();
     for (id, kind) in methods {
-        client
-            .register_robot(&RobotSpec {
-                field_id: run.field_id.clone(),
-                robot_id: id.into(),
-                team: "blue".into(),
-                localizer: kind,
-                initial_pose: Some(pose_with_sigma(&start, 0.05, 0.05)),
-                ignore_modeled_ball: false,
-            })
-            .await?;
-        streams.push(client.open_frame_stream_for(&run.field_id).await?);
+        let spec = RobotSpec {
+            field_id: run.field_id.clone(),
+            robot_id: id.into(),
+            team: "blue".into(),
+            localizer: kind,
+            initial_pose: Some(pose_with_sigma(&start, 0.05, 0.05)),
+            ignore_modeled_ball: false,
+        };
+        client.register_robot(&spec).await?;
+        streams.push(ReconnectingRobot::new(
+            client.clone(),
+            spec,
+            run.recipe.clone(),
+            Backoff::default(),
+        ));
     }
     let camera = Camera::default();
     let scene = Scene::from_map(&map);
@@ -150,7 +161,10 @@ pub async fn run_border(
                 goal_sighting: goal.clone(),
                 ..Default::default()
             };
-            let e = streams[m].exchange(frame).await?;
+            // None: applied before a lost connection, its estimate lost with it.
+            let Some(e) = streams[m].exchange(frame).await? else {
+                continue;
+            };
             let (est, entropy) = pose_from_estimate(&e);
             entropies[m] = entropy;
             tracks[m].push((
@@ -161,8 +175,10 @@ pub async fn run_border(
             ));
         }
     }
+    let mut reconnects = ReconnectStats::default();
     for s in &mut streams {
         s.finish();
+        reconnects.add(&s.stats);
     }
     for (id, _) in methods {
         client.unregister_robot(&run.field_id, id).await?;
@@ -175,6 +191,7 @@ pub async fn run_border(
         fixed_gain: summarize(tracks.next().unwrap_or_default(), entropies[1]),
         frames_with_lines: with_lines,
         frames: steps.len(),
+        reconnects,
     })
 }
 

@@ -13,6 +13,7 @@ pub mod world;
 use crate::frames::pose_with_sigma;
 use crate::lines::run::{BorderReport, BorderRun, PoseTrack, run_border};
 use crate::noise::NoiseKind;
+use crate::reconnect::FieldRecipe;
 use crate::{ClientError, ConnectOptions, LocusClient, RobotSpec, cleanup, proto};
 use engine::{EngineOptions, run_engine};
 use locus_field::observation::AiboCamera;
@@ -144,6 +145,7 @@ async fn run_tagged(o: &SimOptions, tag: &str) -> Result<Report, ClientError> {
             seed: o.seed,
             duration_s,
             frames: p.frames,
+            reconnects: p.reconnects,
             placements: Some(p),
             ..Report::default()
         });
@@ -307,6 +309,10 @@ async fn run_border_scenario(
         )
         .await?;
     let mut run = BorderRun::standard(&field_id, o.seed);
+    run.recipe = Some(FieldRecipe {
+        preset: locus_field::presets::MIDDLE_SIZE_2001.into(),
+        fusion: proto::BallFusionMode::PerceptRelations,
+    });
     run.duration_s = duration_s;
     run.rate_hz = rate_hz;
     let result = run_border(client, &run).await;
@@ -334,6 +340,6 @@ async fn run_border_scenario(
             .map(|c| (c.at_s, "crash".to_string()))
             .collect(),
         placements: None,
-        reconnects: Default::default(),
+        reconnects: r.reconnects,
     })
 }

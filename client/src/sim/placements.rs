@@ -15,6 +15,7 @@ use super::ml::{MlFrame, MlOptions, MlProblem, MlRobot, MlSolution};
 use super::world::{View, percepts};
 use crate::frames::{Pose, Vec2, normalize_angle, pose_with_sigma};
 use crate::noise::{ImageNoise, NoiseModel};
+use crate::reconnect::{Backoff, FieldRecipe, ReconnectStats, ReconnectingRobot};
 use crate::{ClientError, ConnectOptions, LocusClient, RobotSpec, proto};
 use indicatif::{ProgressBar, ProgressStyle};
 use locus_field::observation::AiboCamera;
@@ -154,6 +155,9 @@ pub struct PlacementsReport {
     pub frames: usize,
     pub methods: Vec<MethodSummary>,
     pub rows: Vec<TrialRow>,
+    /// What riding out server restarts cost the trials' robots.
+    #[serde(default)]
+    pub reconnects: ReconnectStats,
 }
 
 fn carpet(map: &proto::FieldMap) -> (f64, f64, f64, f64) {
@@ -340,20 +344,23 @@ fn mode_result(ball: Option<&proto::BallEstimate>, truth: (f64, f64)) -> ModeRes
     }
 }
 
-/// Sends one trial's frames to both fields and reads their balls; returns the ML
-/// inputs as well.
+/// Sends one trial's frames to both fields (`fusions[i]` the mode of `fields[i]`) and
+/// reads their balls; returns the ML inputs and what reconnecting cost as well.
 async fn run_trial(
     clients: &mut [LocusClient; 2],
     fields: &[String; 2],
+    fusions: [proto::BallFusionMode; 2],
     map: &proto::FieldMap,
     p: &Placement,
     o: &PlacementsOptions,
     rng: &mut StdRng,
-) -> Result<(Vec<MlRobot>, [ModeResult; 2]), ClientError> {
+) -> Result<(Vec<MlRobot>, [ModeResult; 2], ReconnectStats), ClientError> {
     let camera = AiboCamera::default();
-    for (c, f) in clients.iter_mut().zip(fields) {
+    // streams[i][r]: robot r on fields[i], riding out server restarts.
+    let mut streams: [Vec<ReconnectingRobot>; 2] = [Vec::new(), Vec::new()];
+    for (i, (c, f)) in clients.iter_mut().zip(fields).enumerate() {
         for (r, robot) in p.robots.iter().enumerate() {
-            c.register_robot(&RobotSpec {
+            let spec = RobotSpec {
                 field_id: f.clone(),
                 robot_id: format!("r{}", r + 1),
                 team: "blue".into(),
@@ -362,8 +369,18 @@ async fn run_trial(
                     .localized
                     .then(|| pose_with_sigma(&robot.pose, LOCALIZED_SIGMA.0, LOCALIZED_SIGMA.1)),
                 ignore_modeled_ball: false,
-            })
-            .await?;
+            };
+            c.register_robot(&spec).await?;
+            let recipe = FieldRecipe {
+                preset: locus_field::presets::FOUR_LEGGED_2005.into(),
+                fusion: fusions[i],
+            };
+            streams[i].push(ReconnectingRobot::new(
+                c.clone(),
+                spec,
+                Some(recipe),
+                Backoff::default(),
+            ));
         }
     }
     let views: Vec<View> = p
@@ -427,7 +444,7 @@ async fn run_trial(
                 ..Default::default()
             };
             ml[r].frames.push(MlFrame { ball, flags, goals });
-            let (a, b) = clients.split_at_mut(1);
+            let (a, b) = streams.split_at_mut(1);
             let (fa, fb) = (
                 proto::Frame {
                     field_id: fields[0].clone(),
@@ -438,17 +455,22 @@ async fn run_trial(
                     ..frame
                 },
             );
-            let (ra, rb) = tokio::join!(a[0].push_frame(fa), b[0].push_frame(fb));
+            let (ra, rb) = tokio::join!(a[0][r].exchange(fa), b[0][r].exchange(fb));
             ra?;
             rb?;
         }
+    }
+    let mut reconnects = ReconnectStats::default();
+    for s in streams.iter_mut().flatten() {
+        s.finish();
+        reconnects.add(&s.stats);
     }
     let mut out = [ModeResult::default(), ModeResult::default()];
     for (i, (c, f)) in clients.iter_mut().zip(fields).enumerate() {
         let w = c.get_world(f, 0).await?;
         out[i] = mode_result(w.ball.as_ref(), p.ball);
     }
-    Ok((ml, out))
+    Ok((ml, out, reconnects))
 }
 
 fn ml_errors(s: &[MlSolution], truth: (f64, f64)) -> (Option<f64>, Option<f64>, bool) {
@@ -485,26 +507,29 @@ pub async fn run_placements(
     };
     let mut rows = Vec::new();
     let mut frames = 0;
+    let mut reconnects = ReconnectStats::default();
     for i in 0..o.trials {
         let p = placement(&map, &camera, i, &mut rng);
         let fields = [
             format!("{map_field}-{}-{i}", o.seed),
             format!("{map_field}-{}-{i}-merge", o.seed),
         ];
-        for (c, (f, mode)) in clients.iter_mut().zip(fields.iter().zip([
+        let fusions = [
             proto::BallFusionMode::PerceptRelations,
             proto::BallFusionMode::BeliefMerge,
-        ])) {
+        ];
+        for (c, (f, mode)) in clients.iter_mut().zip(fields.iter().zip(fusions)) {
             // A field left over from an interrupted run with the same seed.
             let _ = c.delete_field(f).await;
             c.create_field(f, locus_field::presets::FOUR_LEGGED_2005, mode)
                 .await?;
         }
-        let result = run_trial(&mut clients, &fields, &map, &p, o, &mut rng).await;
+        let result = run_trial(&mut clients, &fields, fusions, &map, &p, o, &mut rng).await;
         for (c, f) in clients.iter_mut().zip(&fields) {
             let _ = c.delete_field(f).await;
         }
-        let (ml_robots, [mut relations, mut merge]) = result?;
+        let (ml_robots, [mut relations, mut merge], trial_reconnects) = result?;
+        reconnects.add(&trial_reconnects);
         frames += ml_robots.iter().map(|r| r.frames.len()).sum::<usize>() * 2;
         let (map2, noise) = (map.clone(), o.noise);
         let solutions = tokio::task::spawn_blocking(move || {
@@ -548,6 +573,7 @@ pub async fn run_placements(
         frames,
         methods,
         rows,
+        reconnects,
     })
 }
 
