@@ -178,11 +178,18 @@ where
         if let Some(key) = RateKey::of(&self.layer.tokens, authorization, peer)
             && !self.layer.limiter.admit(key.clone(), Instant::now())
         {
-            let status = Status::resource_exhausted(format!(
-                "rate limit: more than {} requests per second {}",
-                self.layer.limiter.rate_per_s,
-                key.describe()
-            ));
+            // The next token is one period away: the caller may retry after it.
+            let refill = std::time::Duration::from_secs_f64(
+                (1.0 / self.layer.limiter.rate_per_s).clamp(0.001, 60.0),
+            );
+            let status = crate::service::status::with_retry_pushback(
+                Status::resource_exhausted(format!(
+                    "rate limit: more than {} requests per second {}",
+                    self.layer.limiter.rate_per_s,
+                    key.describe()
+                )),
+                refill,
+            );
             crate::metrics::rejected("rate_limited");
             self.layer
                 .refusals

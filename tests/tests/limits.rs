@@ -144,6 +144,9 @@ async fn the_per_peer_rate_limit_answers_resource_exhausted() {
             Err(locus_client::ClientError::Status(s)) => {
                 if s.code() == Code::ResourceExhausted {
                     assert!(s.message().starts_with("rate limit"), "{s:?}");
+                    // The next token comes 1/5 s later: retry after that.
+                    let pushback = s.metadata().get("grpc-retry-pushback-ms");
+                    assert_eq!(pushback.and_then(|v| v.to_str().ok()), Some("200"), "{s:?}");
                 }
                 s.code()
             }
