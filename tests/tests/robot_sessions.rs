@@ -135,6 +135,32 @@ async fn reboots_and_clock_resets_are_accepted_and_no_frame_locks_a_robot_out() 
     assert_eq!(e.sequence, u64::MAX);
     let e = c.push_frame(frame("r1", 503, 35_333, 0)).await.unwrap();
     assert_eq!(e.sequence, 503);
+    // One frame ahead within the allowed step (a bad sequence from a client that sends
+    // no boot id) becomes the reference; the robot's own next frames are refused as
+    // stale, but three in a row, in order among themselves, overtake it.
+    let e = c
+        .push_frame(frame("r1", 503 + 500_000, 68_666, 0))
+        .await
+        .unwrap();
+    assert_eq!(e.sequence, 503 + 500_000);
+    for k in 1..=2u64 {
+        let e = c
+            .push_frame(frame("r1", 503 + k, 68_666 + k * 33_333, 0))
+            .await
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sequence"), "{e}");
+    }
+    let e = c
+        .push_frame(frame("r1", 506, 68_666 + 3 * 33_333, 0))
+        .await
+        .unwrap();
+    assert_eq!(e.sequence, 506, "the robot's own count is back");
+    let e = c
+        .push_frame(frame("r1", 507, 68_666 + 4 * 33_333, 0))
+        .await
+        .unwrap();
+    assert_eq!(e.sequence, 507);
 
     // ResetRobot restarts the ordering: a smaller sequence and time are accepted.
     c.reset_robot(FIELD, "r1", None).await.unwrap();

@@ -32,6 +32,9 @@ pub enum FrameError {
     },
     #[error("{field}: {reason}")]
     Invalid { field: String, reason: String },
+    /// The frame comes before the robot's last accepted one (sequence or capture time).
+    #[error("{field}: {reason}")]
+    OutOfOrder { field: String, reason: String },
     #[error("frame: {count} percepts, more than the limit of {limit}")]
     TooManyPercepts { count: usize, limit: usize },
 }
@@ -44,7 +47,8 @@ impl FrameError {
             FrameError::NotFinite { field, .. }
             | FrameError::OutOfRange { field, .. }
             | FrameError::UnknownId { field, .. }
-            | FrameError::Invalid { field, .. } => field,
+            | FrameError::Invalid { field, .. }
+            | FrameError::OutOfOrder { field, .. } => field,
             FrameError::TooManyPercepts { .. } => "frame",
         }
     }
@@ -106,7 +110,25 @@ pub(crate) struct FrameOrder {
     pub last_sequence: Option<u64>,
     pub last_capture_time_us: Option<u64>,
     pub last_boot_id: u64,
+    /// The frames refused in a row as out of order since the last accepted one.
+    pub stale: StaleRun,
 }
+
+/// Frames refused in a row as out of order (behind the last accepted one), and the
+/// last of them. Not stored: a restart forgets it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(crate) struct StaleRun {
+    pub count: u32,
+    pub sequence: u64,
+    pub capture_time_us: u64,
+}
+
+/// Out-of-order frames in a row, each after the one before it, after which ordering
+/// restarts at the last of them: frames that are in order among themselves but all
+/// behind the last accepted one mean that one was far ahead of the robot's own (a
+/// sequence or clock value within the allowed step, but wrong), and a single frame
+/// must not lock the robot out.
+pub const STALE_RUN_TO_RESTART: u32 = 3;
 
 /// Largest step of the sequence from one frame to the next.
 pub const MAX_SEQUENCE_STEP: u64 = 1_000_000;
@@ -126,6 +148,9 @@ pub(crate) enum Continuity {
     Reboot,
     /// The capture time jumped back by more than `CLOCK_RESET_US`.
     ClockReset,
+    /// The `STALE_RUN_TO_RESTART`-th frame in a row behind the last accepted one, each
+    /// after the one before: that last one was far ahead, ordering restarts here.
+    Overtaken,
 }
 
 impl FrameOrder {
@@ -148,8 +173,18 @@ impl FrameOrder {
             field: field.into(),
             reason,
         };
+        let t = input.capture_time_us;
+        let behind =
+            input.sequence <= last_seq || (t < last_time && last_time - t <= CLOCK_RESET_US);
+        if behind && self.ends_a_stale_run(input) {
+            return Ok(Continuity::Overtaken);
+        }
+        let out_of_order = |field: &str, reason: String| FrameError::OutOfOrder {
+            field: field.into(),
+            reason,
+        };
         if input.sequence <= last_seq {
-            return Err(invalid(
+            return Err(out_of_order(
                 "sequence",
                 format!(
                     "{} is not after the robot's last sequence {last_seq}",
@@ -166,12 +201,11 @@ impl FrameOrder {
                 ),
             ));
         }
-        let t = input.capture_time_us;
         if t < last_time {
             if last_time - t > CLOCK_RESET_US {
                 return Ok(Continuity::ClockReset);
             }
-            return Err(invalid(
+            return Err(out_of_order(
                 "capture_time_us",
                 format!("{t} is before the robot's previous frame ({last_time})"),
             ));
@@ -186,6 +220,37 @@ impl FrameOrder {
             ));
         }
         Ok(Continuity::InOrder)
+    }
+
+    /// Whether `input` would be the `STALE_RUN_TO_RESTART`-th out-of-order frame in a
+    /// row, each after the one before it.
+    fn ends_a_stale_run(&self, input: &FrameInput) -> bool {
+        let run = self.stale;
+        run.count + 1 >= STALE_RUN_TO_RESTART
+            && input.sequence > run.sequence
+            && input.capture_time_us >= run.capture_time_us
+    }
+
+    /// Notes a frame refused as out of order: it continues the run of such frames if
+    /// it comes after the run's last, or starts a new run.
+    pub fn refused_as_stale(&mut self, input: &FrameInput) {
+        let run = self.stale;
+        let continues = run.count > 0
+            && input.sequence > run.sequence
+            && input.capture_time_us >= run.capture_time_us;
+        self.stale = StaleRun {
+            count: if continues { run.count + 1 } else { 1 },
+            sequence: input.sequence,
+            capture_time_us: input.capture_time_us,
+        };
+    }
+}
+
+impl FrameError {
+    /// Whether the frame was refused for coming before the robot's last accepted one
+    /// (its sequence or capture time), as opposed to a bad value of its own.
+    pub fn is_out_of_order(&self) -> bool {
+        matches!(self, FrameError::OutOfOrder { .. })
     }
 }
 
@@ -459,6 +524,7 @@ mod tests {
             last_sequence: Some(7),
             last_capture_time_us: Some(100_000_000),
             last_boot_id: 42,
+            stale: StaleRun::default(),
         };
         let check = |sequence: u64, capture_time_us: u64, boot_id: u64| {
             let mut f = frame();
@@ -514,5 +580,52 @@ mod tests {
         // Before the first frame (or after a reset) anything in range goes.
         let f = frame();
         assert!(validate_frame(&f, FrameOrder::default(), &map, 16, 0).is_ok());
+    }
+
+    #[test]
+    fn a_run_of_stale_frames_in_order_among_themselves_overtakes_a_reference_ahead() {
+        let map = four_legged_2005();
+        // The last accepted frame was 500,000 ahead of the robot's own count.
+        let mut order = FrameOrder {
+            last_sequence: Some(500_008),
+            last_capture_time_us: Some(100_000_000),
+            last_boot_id: 0,
+            stale: StaleRun::default(),
+        };
+        let own = |sequence: u64| {
+            let mut f = frame();
+            (f.sequence, f.capture_time_us, f.boot_id) =
+                (sequence, 100_000_000 + sequence * 33_333, 0);
+            f
+        };
+        for k in 1..STALE_RUN_TO_RESTART as u64 {
+            let e = validate_frame(&own(8 + k), order, &map, 16, 0).unwrap_err();
+            assert!(e.is_out_of_order(), "{e}");
+            order.refused_as_stale(&own(8 + k));
+        }
+        let third = own(8 + STALE_RUN_TO_RESTART as u64);
+        assert_eq!(
+            validate_frame(&third, order, &map, 16, 0).map(|(_, c)| c),
+            Ok(Continuity::Overtaken)
+        );
+        // Stale frames that are not in order among themselves (a replay of one old
+        // frame) never overtake.
+        let mut replay = FrameOrder {
+            stale: StaleRun::default(),
+            ..order
+        };
+        for _ in 0..10 {
+            assert!(validate_frame(&own(9), replay, &map, 16, 0).is_err());
+            replay.refused_as_stale(&own(9));
+        }
+        assert_eq!(replay.stale.count, 1);
+        // A bad value of the frame's own is no stale frame.
+        let mut bad = own(9);
+        bad.odometry.dx = f64::NAN;
+        assert!(
+            !validate_frame(&bad, FrameOrder::default(), &map, 16, 0)
+                .unwrap_err()
+                .is_out_of_order()
+        );
     }
 }

@@ -257,13 +257,21 @@ impl FieldSession {
             .get_mut(robot_id)
             .ok_or_else(|| robot_not_found(robot_id))?;
         // 1. The frame is checked against the robot's order and the map.
-        let (frame, continuity) = validate_frame(
+        let (frame, continuity) = match validate_frame(
             input,
             robot.order,
             map,
             self.settings.max_percepts_per_frame,
             receive_time_us,
-        )?;
+        ) {
+            Ok(v) => v,
+            Err(e) => {
+                if e.is_out_of_order() {
+                    robot.order.refused_as_stale(input);
+                }
+                return Err(e.into());
+            }
+        };
         if continuity != Continuity::InOrder {
             debug!(
                 robot_id,

@@ -80,6 +80,7 @@ impl RobotSession {
             } else {
                 self.order.last_boot_id
             },
+            stale: Default::default(),
         };
     }
 

@@ -128,6 +128,7 @@ impl RobotRecord {
                 last_sequence: self.order_sequence,
                 last_capture_time_us: self.order_capture_time_us,
                 last_boot_id: self.order_boot_id,
+                stale: Default::default(),
             },
         }
     }
