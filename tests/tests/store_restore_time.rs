@@ -1,6 +1,6 @@
 //! Measurement, not a check (ignored by default): how long a server takes from start
-//! to answering ListFields with 1, 100 and 1,000 stored fields, each with two MCL
-//! robots that walked a few frames and a modeled ball. Run it on a release build:
+//! to answering ListFields with 1, 100 and 1,000 stored fields, each with two
+//! registered MCL robots (no frames). Run it on a release build:
 //!
 //! `cargo test --release -p locus-tests --test store_restore_time -- --ignored --nocapture`
 
