@@ -14,7 +14,7 @@ cargo build -q -p locus-server -p locus-client
 bin=target/debug
 work="$(mktemp -d)"
 log="$work/server.log"
-"$bin/locus-server" --listen 127.0.0.1:0 --color never >"$log" 2>&1 &
+"$bin/locus-server" --listen 127.0.0.1:0 --http none --data-dir none --color never >"$log" 2>&1 &
 server=$!
 trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; rm -rf "$work"' EXIT
 

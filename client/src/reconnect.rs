@@ -200,10 +200,12 @@ impl ReconnectingRobot {
                 .map(|_| ());
             exists(r)?;
         }
+        // Counted only when the server really had forgotten the robot.
         let r = self.client.register_robot(&self.spec).await.map(|_| ());
-        exists(r)?;
-        self.stats.reregistrations += 1;
-        Ok(())
+        if r.is_ok() {
+            self.stats.reregistrations += 1;
+        }
+        exists(r)
     }
 
     /// Sends `frame` and waits for its estimate, riding out outages: `Ok(None)` when

@@ -23,7 +23,8 @@ fn free_port() -> u16 {
 
 fn start(addr: &str, config: &std::path::Path, data: &std::path::Path) -> Child {
     Command::new(env!("CARGO_BIN_EXE_locus-server"))
-        .args(["--listen", addr, "--config"])
+        // No HTTP side: it would take the fixed default port 8080.
+        .args(["--listen", addr, "--http", "none", "--config"])
         .arg(config)
         .arg("--data-dir")
         .arg(data)
