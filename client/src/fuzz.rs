@@ -230,7 +230,7 @@ async fn fuzz_robot(
     let mut request = tonic::Request::new(ReceiverStream::new(rx));
     request
         .metadata_mut()
-        .insert("locus-invalid-frames", "answer".parse()?);
+        .insert(locus_proto::INVALID_FRAMES_HEADER, "answer".parse()?);
     let mut estimates = client.raw().stream_frames(request).await?.into_inner();
     let (mut seq, mut time) = (0, 1_000_000);
     for _ in 0..frames {

@@ -361,6 +361,22 @@ impl LocusClient {
         self.open_stream(routed(field_id, ())).await
     }
 
+    /// Opens a frame stream for `field_id` on which a frame the server refuses is
+    /// answered with an Estimate whose `rejected` says why, and the stream goes on
+    /// (`locus_proto::INVALID_FRAMES_HEADER: answer`); on the other streams it ends the
+    /// stream with the frame's status.
+    pub async fn open_lenient_frame_stream_for(
+        &mut self,
+        field_id: &str,
+    ) -> Result<FrameStream, ClientError> {
+        let mut head = routed(field_id, ());
+        head.metadata_mut().insert(
+            locus_proto::INVALID_FRAMES_HEADER,
+            tonic::metadata::MetadataValue::from_static("answer"),
+        );
+        self.open_stream(head).await
+    }
+
     /// Opens StreamFrames with the metadata of `head`.
     async fn open_stream(&mut self, head: tonic::Request<()>) -> Result<FrameStream, ClientError> {
         let (tx, rx) = mpsc::channel(FRAME_BUFFER);

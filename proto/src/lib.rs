@@ -56,3 +56,8 @@ pub fn code_name(code: tonic::Code) -> &'static str {
 /// `hash $http_x_locus_field consistent;`). Optional; when present, the server checks
 /// that it agrees with the field the request names.
 pub const ROUTING_HEADER: &str = "x-locus-field";
+
+/// StreamFrames metadata that chooses what an invalid frame does: `end` (the default)
+/// ends the stream with the frame's error status, `answer` answers it with an Estimate
+/// whose `rejected` says why, and the stream goes on.
+pub const INVALID_FRAMES_HEADER: &str = "locus-invalid-frames";

@@ -234,6 +234,43 @@ async fn a_stream_opened_to_answer_invalid_frames_goes_on_after_one() {
     server.stop().await.unwrap();
 }
 
+/// The typed client's lenient stream does the same: one bad frame is answered with why,
+/// and the stream goes on.
+#[tokio::test]
+async fn the_client_library_opens_a_stream_that_survives_a_bad_frame() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let mut c = server.client().await;
+    register(&mut c, "r4").await;
+    let mut s = c.open_lenient_frame_stream_for(FIELD).await.unwrap();
+    assert!(
+        s.exchange(frame("r4", 1, 33_333, 0))
+            .await
+            .unwrap()
+            .rejected
+            .is_none()
+    );
+    let mut bad = frame("r4", 2, 66_666, 0);
+    bad.odometry = Some(proto::Odometry {
+        dx: f64::INFINITY,
+        ..Default::default()
+    });
+    let refused = s.exchange(bad).await.unwrap();
+    let why = refused.rejected.expect("answered with why");
+    assert_eq!(why.code, Code::InvalidArgument as i32);
+    assert!(why.message.contains("odometry.dx"), "{}", why.message);
+    let next = s.exchange(frame("r4", 2, 66_666, 0)).await.unwrap();
+    assert!(next.rejected.is_none());
+    assert_eq!(next.sequence, 2);
+    // The strict stream of the same library ends at a bad frame instead.
+    let mut strict = c.open_frame_stream_for(FIELD).await.unwrap();
+    let e = strict
+        .exchange(frame("r4", 2, 99_999, 0))
+        .await
+        .unwrap_err();
+    assert!(e.to_string().contains("sequence"), "{e}");
+    server.stop().await.unwrap();
+}
+
 #[tokio::test]
 async fn strict_streams_end_with_the_error_and_oversize_frames_never_end_with_ok() {
     let server = TestServer::start(ServerConfig::default()).await;

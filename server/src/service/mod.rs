@@ -222,9 +222,7 @@ async fn estimate_frame(
     }
 }
 
-/// Metadata with which a StreamFrames client asks for refused frames to be answered
-/// with a `rejected` Estimate instead of ending the stream.
-pub const INVALID_FRAMES_HEADER: &str = "locus-invalid-frames";
+pub use locus_proto::INVALID_FRAMES_HEADER;
 
 /// What a frame stream does with a frame the server refuses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
