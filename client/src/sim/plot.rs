@@ -252,3 +252,67 @@ pub fn write_plots(r: &Report, dir: &Path) -> Result<(), String> {
     img.save(dir.join(format!("{}.png", r.scenario)))
         .map_err(|e| e.to_string())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::report::MethodSeries;
+
+    /// A run with a ball, two robots (one of them lost far off for a moment) and a
+    /// kick at 1 s.
+    fn report() -> Report {
+        let t = |k: usize| k as f64 * 0.1;
+        Report {
+            scenario: "plot-test".into(),
+            series: vec![MethodSeries {
+                method: "relations".into(),
+                ball: (0..30).map(|k| (t(k), 0.1, 3.0)).collect(),
+                robots: vec![
+                    (
+                        "walker".into(),
+                        (0..30).map(|k| (t(k), 0.05, 0.01, 2.0)).collect(),
+                    ),
+                    (
+                        "lost".into(),
+                        (0..30)
+                            .map(|k| (t(k), if k == 10 { 50.0 } else { 0.2 }, 0.1, 4.0))
+                            .collect(),
+                    ),
+                ],
+            }],
+            events: vec![(1.0, "kick".into())],
+            ..Report::default()
+        }
+    }
+
+    #[test]
+    fn the_figure_has_a_ball_row_a_robots_row_legends_and_marked_events() {
+        let r = report();
+        let dir = std::env::temp_dir().join(format!("locus-plot-test-{}", std::process::id()));
+        write_plots(&r, &dir).unwrap();
+        let svg = std::fs::read_to_string(dir.join("plot-test.svg")).unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+        for caption in [
+            "plot-test: ball error",
+            "plot-test: ball entropy",
+            "plot-test: robots error",
+            "plot-test: robots entropy",
+        ] {
+            assert!(svg.contains(caption), "{caption}");
+        }
+        // Each robot is named in the legends of both robot panels.
+        for id in ["walker", "lost"] {
+            assert_eq!(svg.matches(&format!(">\n{id}\n<")).count(), 2, "{id}");
+        }
+        // The kick is labelled in all four panels.
+        assert_eq!(svg.matches(">\nkick\n<").count(), 4);
+        assert_eq!(plot_size(&r), (WIDTH, 2 * ROW_HEIGHT));
+    }
+
+    #[test]
+    fn an_outlier_does_not_set_the_error_axis() {
+        let rows = rows(&report());
+        let top = y_top(&rows[1].error);
+        assert!(top > 0.2 && top < 1.0, "axis top {top} m, the outlier 50 m");
+    }
+}
