@@ -85,6 +85,9 @@ impl ReconnectStats {
     }
 }
 
+/// The shortest wait between two attempts (a pushback of 0 must not spin).
+const MIN_WAIT: Duration = Duration::from_millis(1);
+
 /// How a failed exchange goes on.
 enum Failure {
     /// The connection or stream is gone: reconnect.
@@ -101,7 +104,7 @@ enum Failure {
 fn retry_pushback(s: &tonic::Status) -> Option<Duration> {
     let ms: u64 = s
         .metadata()
-        .get("grpc-retry-pushback-ms")?
+        .get(locus_proto::RETRY_PUSHBACK_HEADER)?
         .to_str()
         .ok()?
         .trim()
@@ -221,6 +224,9 @@ impl ReconnectingRobot {
         let mut outage: Option<Instant> = None;
         let mut failing: Option<Instant> = None;
         let mut attempt = 0u32;
+        // Registering again is tried at once the first time; a NOT_FOUND after that
+        // (the frame names another robot than the spec, say) waits like an outage.
+        let mut registered_again = false;
         loop {
             let err = match self.try_exchange(&frame).await {
                 Ok(e) => {
@@ -235,30 +241,39 @@ impl ReconnectingRobot {
                 return Ok(None);
             }
             let mut wait = self.backoff.delay(attempt, &mut self.rng);
-            match classify(&err) {
+            let mut failure = classify(&err);
+            if matches!(failure, Failure::Unknown) {
+                match self.ensure_registered().await {
+                    Ok(()) if !registered_again => {
+                        registered_again = true;
+                        continue;
+                    }
+                    Ok(()) => {}
+                    // Refused, or the field is gone and not ours to recreate: final.
+                    Err(e) if matches!(classify(&e), Failure::Refused | Failure::Unknown) => {
+                        return Err(e);
+                    }
+                    Err(e) => failure = classify(&e),
+                }
+            }
+            match failure {
                 Failure::Refused => return Err(err),
                 Failure::Busy(after) => {
                     self.stats.pushbacks += 1;
                     wait = after.mul_f64(self.rng.random_range(1.0..1.5));
                 }
-                Failure::Unknown => match self.ensure_registered().await {
-                    Ok(()) => continue,
-                    Err(e) if matches!(classify(&e), Failure::Refused | Failure::Unknown) => {
-                        return Err(e);
-                    }
-                    Err(_) => {
-                        outage.get_or_insert_with(Instant::now);
-                    }
-                },
+                Failure::Unknown => {}
                 Failure::Connection => {
                     outage.get_or_insert_with(Instant::now);
                 }
             }
             let since = *failing.get_or_insert_with(Instant::now);
-            if since.elapsed() > self.backoff.give_up_after {
+            let left = self.backoff.give_up_after.saturating_sub(since.elapsed());
+            if left.is_zero() {
                 return Err(err);
             }
-            tokio::time::sleep(wait).await;
+            // Never past the give-up time, and never a busy loop.
+            tokio::time::sleep(wait.clamp(MIN_WAIT, left.max(MIN_WAIT))).await;
             attempt += 1;
         }
     }
@@ -326,7 +341,7 @@ mod tests {
         // A full queue asks to come back later; a limit without a pushback is final.
         let mut busy = tonic::Status::resource_exhausted("queue full");
         busy.metadata_mut()
-            .insert("grpc-retry-pushback-ms", "20".parse().unwrap());
+            .insert(locus_proto::RETRY_PUSHBACK_HEADER, "20".parse().unwrap());
         assert!(matches!(
             classify(&ClientError::Status(busy)),
             Failure::Busy(d) if d == Duration::from_millis(20)

@@ -57,6 +57,10 @@ pub fn code_name(code: tonic::Code) -> &'static str {
 /// that it agrees with the field the request names.
 pub const ROUTING_HEADER: &str = "x-locus-field";
 
+/// gRPC's retry pushback (the gRPC retry design A6): on a RESOURCE_EXHAUSTED that
+/// waiting lifts, how many milliseconds to wait before sending again.
+pub const RETRY_PUSHBACK_HEADER: &str = "grpc-retry-pushback-ms";
+
 /// StreamFrames metadata that chooses what an invalid frame does: `end` (the default)
 /// ends the stream with the frame's error status, `answer` answers it with an Estimate
 /// whose `rejected` says why, and the stream goes on.

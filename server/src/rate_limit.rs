@@ -178,9 +178,10 @@ where
         if let Some(key) = RateKey::of(&self.layer.tokens, authorization, peer)
             && !self.layer.limiter.admit(key.clone(), Instant::now())
         {
-            // The next token is one period away: the caller may retry after it.
+            // The next token is one period away: the caller may retry after it (at
+            // most an hour, so that a tiny rate still gives a representable wait).
             let refill = std::time::Duration::from_secs_f64(
-                (1.0 / self.layer.limiter.rate_per_s).clamp(0.001, 60.0),
+                (1.0 / self.layer.limiter.rate_per_s).clamp(0.001, 3600.0),
             );
             let status = crate::service::status::with_retry_pushback(
                 Status::resource_exhausted(format!(

@@ -217,6 +217,10 @@ async fn lenient_streams_answer_shed_frames_with_a_rejection_and_go_on_in_order(
                     Some(why) => {
                         assert_eq!(why.code, Code::ResourceExhausted as i32, "{}", why.message);
                         assert!(names_the_queue_limit(&why.message), "{}", why.message);
+                        assert_eq!(
+                            why.retry_pushback_ms, 20,
+                            "a lenient stream says when to retry"
+                        );
                         shed += 1;
                     }
                 }

@@ -262,7 +262,8 @@ async fn two_concurrent_runs_of_one_scenario_both_succeed() {
     assert_cleaned_up(&server).await;
 }
 
-/// A server restart in the middle of a real-time run: every robot's stream comes back
+/// A server restart in the middle of a real-time run (4 s long, restarted once every
+/// robot has sent a few frames): every robot's stream comes back
 /// by itself (the store kept the field and robots), the run completes, and the report
 /// counts the reconnects and the downtime.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -275,7 +276,22 @@ async fn a_real_time_run_rides_out_a_server_restart() {
     let mut o = options(&server, Scenario::Match, 4.0);
     o.realtime = true;
     let run = tokio::spawn(async move { run(&o).await });
-    tokio::time::sleep(Duration::from_millis(1500)).await;
+    // Stop the server once every robot streams (setup is not what this test is about).
+    let mut c = server.client().await;
+    let mut streaming = false;
+    for _ in 0..400 {
+        let fields = c.list_fields().await.unwrap();
+        if let Some(f) = fields.iter().find(|f| f.field_id.starts_with("sim-match")) {
+            let w = c.get_world(&f.field_id, 0).await.unwrap();
+            if w.robots.len() == 5 && w.robots.iter().all(|r| r.frames >= 5) {
+                streaming = true;
+                break;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+    assert!(streaming, "the match's robots never streamed");
+    drop(c);
     server.stop().await.unwrap();
     tokio::time::sleep(Duration::from_millis(500)).await;
     let server = TestServer::start_at(addr, config).await;

@@ -221,6 +221,7 @@ async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() 
     let ball_before = before.ball.clone().unwrap();
     assert!(ball_before.available);
     let kf_before = c.get_world("walled", 0).await.unwrap().robots[0].clone();
+    let stopping = std::time::Instant::now();
     server.stop().await.unwrap();
 
     let server = TestServer::start(config(&dir)).await;
@@ -280,7 +281,13 @@ async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() 
     ] {
         assert!((a - b).abs() < 1e-12, "{name}: {a} saved, {b} restored");
     }
-    let max_growth = (0.1f64 * 30.0).powi(2);
+    // At most the configured growth over the time between the snapshot (taken while
+    // stopping) and now.
+    let store = locus_server::config::StoreConfig::default();
+    let rate = store
+        .pose_sigma_growth_m_per_s
+        .max(store.heading_sigma_growth_rad_per_s);
+    let max_growth = (rate * stopping.elapsed().as_secs_f64()).powi(2) + 1e-5;
     for (a, b, name) in [
         (c0.xx, c1.xx, "xx"),
         (c0.yy, c1.yy, "yy"),

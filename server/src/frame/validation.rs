@@ -123,11 +123,25 @@ pub(crate) struct StaleRun {
     pub capture_time_us: u64,
 }
 
+impl StaleRun {
+    /// Whether `input` comes after the run's last frame as the next frame of a robot
+    /// may: later in sequence and time, within the steps any frame is held to (so the
+    /// frame that ends a run cannot jump further than an in-order one could).
+    fn continued_by(&self, input: &FrameInput) -> bool {
+        input.sequence > self.sequence
+            && input.sequence - self.sequence <= MAX_SEQUENCE_STEP
+            && input.capture_time_us >= self.capture_time_us
+            && input.capture_time_us - self.capture_time_us <= MAX_CAPTURE_STEP_US
+    }
+}
+
 /// Out-of-order frames in a row, each after the one before it, after which ordering
 /// restarts at the last of them: frames that are in order among themselves but all
 /// behind the last accepted one mean that one was far ahead of the robot's own (a
 /// sequence or clock value within the allowed step, but wrong), and a single frame
-/// must not lock the robot out.
+/// must not lock the robot out. The price: three or more old frames sent again in
+/// order (a replayed outbox, a second stream of the same robot still draining) rewind
+/// the ordering, and their odometry is applied again.
 pub const STALE_RUN_TO_RESTART: u32 = 3;
 
 /// Largest step of the sequence from one frame to the next.
@@ -225,19 +239,14 @@ impl FrameOrder {
     /// Whether `input` would be the `STALE_RUN_TO_RESTART`-th out-of-order frame in a
     /// row, each after the one before it.
     fn ends_a_stale_run(&self, input: &FrameInput) -> bool {
-        let run = self.stale;
-        run.count + 1 >= STALE_RUN_TO_RESTART
-            && input.sequence > run.sequence
-            && input.capture_time_us >= run.capture_time_us
+        self.stale.count + 1 >= STALE_RUN_TO_RESTART && self.stale.continued_by(input)
     }
 
     /// Notes a frame refused as out of order: it continues the run of such frames if
     /// it comes after the run's last, or starts a new run.
     pub fn refused_as_stale(&mut self, input: &FrameInput) {
         let run = self.stale;
-        let continues = run.count > 0
-            && input.sequence > run.sequence
-            && input.capture_time_us >= run.capture_time_us;
+        let continues = run.count > 0 && run.continued_by(input);
         self.stale = StaleRun {
             count: if continues { run.count + 1 } else { 1 },
             sequence: input.sequence,
@@ -264,7 +273,9 @@ pub(crate) fn validate_frame(
     max_percepts: usize,
     receive_time_us: u64,
 ) -> Result<(Frame, Continuity), FrameError> {
-    let continuity = order.continuity(input)?;
+    // The frame's own values are checked first, so that only a frame that is fine but
+    // for its order counts as out of order (see `StaleRun`).
+    let continuity = order.continuity(input);
     let count = input.flags.len()
         + input.goals.len()
         + input.border_lines.len()
@@ -413,7 +424,7 @@ pub(crate) fn validate_frame(
         border_lines: input.border_lines.clone(),
         goal_sighting,
     };
-    Ok((frame, continuity))
+    Ok((frame, continuity?))
 }
 
 #[cfg(test)]
@@ -619,13 +630,20 @@ mod tests {
             replay.refused_as_stale(&own(9));
         }
         assert_eq!(replay.stale.count, 1);
-        // A bad value of the frame's own is no stale frame.
+        // A stale frame with a bad value of its own is refused for that value, and does
+        // not count toward a run.
         let mut bad = own(9);
         bad.odometry.dx = f64::NAN;
-        assert!(
-            !validate_frame(&bad, FrameOrder::default(), &map, 16, 0)
-                .unwrap_err()
-                .is_out_of_order()
-        );
+        let fresh = FrameOrder {
+            stale: StaleRun::default(),
+            ..order
+        };
+        let e = validate_frame(&bad, fresh, &map, 16, 0).unwrap_err();
+        assert!(!e.is_out_of_order(), "{e}");
+        assert_eq!(e.field(), "odometry.dx");
+        // The frame that ends a run is held to the steps of an in-order frame.
+        let mut leap = own(8 + STALE_RUN_TO_RESTART as u64);
+        leap.capture_time_us += MAX_CAPTURE_STEP_US + 1;
+        assert!(validate_frame(&leap, order, &map, 16, 0).is_err());
     }
 }

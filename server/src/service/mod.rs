@@ -255,6 +255,12 @@ fn rejection(frame: &pb::Frame, status: &Status) -> pb::Estimate {
         rejected: Some(pb::FrameRejection {
             code: status.code() as i32,
             message: status.message().to_string(),
+            retry_pushback_ms: status
+                .metadata()
+                .get(locus_proto::RETRY_PUSHBACK_HEADER)
+                .and_then(|v| v.to_str().ok())
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0),
         }),
         ..Default::default()
     }

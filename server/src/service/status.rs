@@ -43,7 +43,9 @@ pub const OVERLOAD_PUSHBACK: std::time::Duration = std::time::Duration::from_mil
 /// without it treat a RESOURCE_EXHAUSTED as final.
 pub fn with_retry_pushback(mut status: Status, after: std::time::Duration) -> Status {
     if let Ok(v) = after.as_millis().to_string().parse() {
-        status.metadata_mut().insert("grpc-retry-pushback-ms", v);
+        status
+            .metadata_mut()
+            .insert(locus_proto::RETRY_PUSHBACK_HEADER, v);
     }
     status
 }

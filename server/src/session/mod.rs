@@ -268,6 +268,9 @@ impl FieldSession {
             Err(e) => {
                 if e.is_out_of_order() {
                     robot.order.refused_as_stale(input);
+                } else {
+                    // Not "in a row" any more.
+                    robot.order.stale = Default::default();
                 }
                 return Err(e.into());
             }
