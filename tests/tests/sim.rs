@@ -70,26 +70,47 @@ async fn experiments_a_and_b_compare_relations_with_belief_merge() {
     assert_cleaned_up(&server).await;
 }
 
+/// Over five runs (the server seeds its filters from the field ids, so each run tag is
+/// another seed): r1 ends nearer the truth with the modeled ball in most runs, and its
+/// belief is sharper by more than a bit at the median. One run alone varies (the
+/// "without" entropy measured 2.9–5.1 bits), so no single run is asserted.
 #[tokio::test]
 async fn experiment_c_with_the_modeled_ball_localizes_r1_better() {
     let server = TestServer::start(ServerConfig::default()).await;
-    let r = run(&options(&server, Scenario::ExperimentC, 3.0))
-        .await
-        .unwrap();
-    let base = r.baseline.as_ref().unwrap();
-    let (with, without) = (&r.main.robots[0], &base.robots[0]);
-    assert!(with.expected_to_converge && !without.expected_to_converge);
-    let (with_bits, without_bits) = (
-        with.final_entropy_bits.unwrap(),
-        without.final_entropy_bits.unwrap(),
+    let (mut nearer, mut with_bits, mut without_bits) = (0, Vec::new(), Vec::new());
+    for tag in ["c1", "c2", "c3", "c4", "c5"] {
+        let mut o = options(&server, Scenario::ExperimentC, 3.0);
+        o.run_tag = Some(tag.into());
+        let r = run(&o).await.unwrap();
+        let base = r.baseline.as_ref().unwrap();
+        let (with, without) = (&r.main.robots[0], &base.robots[0]);
+        assert_eq!(with.id, "r1");
+        assert!(with.expected_to_converge && !without.expected_to_converge);
+        let (w, wo) = (
+            with.final_entropy_bits.unwrap(),
+            without.final_entropy_bits.unwrap(),
+        );
+        println!(
+            "C ({tag}): r1 {:.3} m / {w:.2} bits with, {:.3} m / {wo:.2} bits without",
+            with.final_error_m, without.final_error_m
+        );
+        nearer += usize::from(with.final_error_m < without.final_error_m);
+        with_bits.push(w);
+        without_bits.push(wo);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (w, wo) = (median(&mut with_bits), median(&mut without_bits));
+    assert!(
+        nearer >= 4,
+        "nearer with the modeled ball in {nearer} of 5 runs"
     );
-    println!(
-        "C: r1 {:.3} m / {:.2} bits with, {:.3} m / {:.2} bits without",
-        with.final_error_m, with_bits, without.final_error_m, without_bits
+    assert!(
+        w + 1.0 < wo,
+        "median entropy {w:.2} bits with, {wo:.2} without"
     );
-    assert_eq!(with.id, "r1");
-    assert!(with.final_error_m < without.final_error_m);
-    assert!(with_bits + 1.0 < without_bits);
     assert_cleaned_up(&server).await;
 }
 
