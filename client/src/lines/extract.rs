@@ -395,20 +395,18 @@ impl Extractor {
     /// border, with the bearing of its middle.
     fn goal(&self, img: &ClassImage) -> Option<GoalSeen> {
         let p = &self.params;
-        let mut best: Option<(Class, Vec<(usize, f64)>)> = None;
-        for class in [Class::Blue, Class::Yellow] {
-            let mut cols = Vec::new();
-            for v in (0..img.height).step_by(p.column_step.max(1)) {
-                let line = img.scan_line(v);
-                let (n, sum) = line
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, c)| **c == class)
-                    .fold((0usize, 0usize), |(n, s), (u, _)| (n + 1, s + u));
-                if n >= p.goal_min_pixels {
+        // Both goal colours in one branch-free pass per column: scanning each colour
+        // separately read every column twice and was most of an extraction's time.
+        let mut found: [Vec<(usize, f64)>; 2] = [Vec::new(), Vec::new()];
+        for v in (0..img.height).step_by(p.column_step.max(1)) {
+            for (cols, (n, sum)) in found.iter_mut().zip(goal_pixels(img.scan_line(v))) {
+                if n as usize >= p.goal_min_pixels {
                     cols.push((v, sum as f64 / n as f64 + 0.5));
                 }
             }
+        }
+        let mut best: Option<(Class, Vec<(usize, f64)>)> = None;
+        for (class, cols) in [Class::Blue, Class::Yellow].into_iter().zip(found) {
             if cols.len() >= p.goal_min_columns
                 && best.as_ref().is_none_or(|b| cols.len() > b.1.len())
             {
@@ -428,6 +426,20 @@ impl Extractor {
             bearing: 0.5 * (b1 + b2),
         })
     }
+}
+
+/// Count and sum of the positions of the blue and of the yellow pixels in one scan
+/// line, in that order.
+fn goal_pixels(line: &[Class]) -> [(u32, u32); 2] {
+    let (mut nb, mut sb, mut ny, mut sy) = (0u32, 0u32, 0u32, 0u32);
+    for (u, &c) in (0u32..).zip(line) {
+        let (b, y) = (u32::from(c == Class::Blue), u32::from(c == Class::Yellow));
+        nb += b;
+        sb += b * u;
+        ny += y;
+        sy += y * u;
+    }
+    [(nb, sb), (ny, sy)]
 }
 
 fn gap(a: (f64, f64), b: (f64, f64)) -> f64 {

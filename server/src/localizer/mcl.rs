@@ -261,6 +261,9 @@ pub struct Mcl {
     ball_usable: bool,
     /// The dominant cluster's particles (scratch of `summarize`).
     members: Vec<usize>,
+    /// Noise draws and turns of the motion update and the roughening (scratch).
+    draws: Vec<f64>,
+    turns: Vec<f64>,
 }
 
 /// The warm-started cluster must hold this share of the weight to be taken.
@@ -317,6 +320,8 @@ impl Mcl {
             started_localized: false,
             ball_usable: false,
             members: Vec::with_capacity(n),
+            draws: Vec::with_capacity(3 * n),
+            turns: Vec::with_capacity(n),
         };
         m.reset(initial);
         m
@@ -330,25 +335,45 @@ impl Mcl {
         self.set_theta(i, t);
     }
 
-    /// Turns particle `i` by `dt`: for the small turns of one frame its cosine and sine
-    /// are rotated with the Taylor series of the turn (error below 1e-10 for
-    /// |dt| < 0.2 rad) instead of recomputed, which was a tenth of an update.
-    #[inline]
-    fn turn(&mut self, i: usize, dt: f64) {
-        if dt.abs() >= SMALL_TURN_RAD {
-            self.set_theta(i, self.ts[i] + dt);
-            return;
+    /// Turns every particle `i` by `dts[i]`: for the small turns of one frame its
+    /// cosine and sine are rotated with the Taylor series of the turn (error below
+    /// 1e-10 for |dt| < 0.2 rad) instead of recomputed, which was a tenth of an update.
+    /// One branch-free loop over all particles (it vectorizes), then the rare large
+    /// turns recomputed.
+    fn turn_all(&mut self, dts: &[f64]) {
+        let lanes = self
+            .ts
+            .iter_mut()
+            .zip(self.cs.iter_mut().zip(self.ss.iter_mut()))
+            .zip(dts);
+        for ((t, (c, s)), &dt) in lanes {
+            let d2 = dt * dt;
+            let cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0));
+            let sd = dt * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)));
+            let (c2, s2) = (*c * cd - *s * sd, *s * cd + *c * sd);
+            // One Newton step back onto the unit circle keeps rounding from piling up.
+            let k = 1.5 - 0.5 * (c2 * c2 + s2 * s2);
+            // θ is in (−π, π] and the turn small: one wrap at most.
+            let wrapped = wrap_once(*t + dt);
+            let small = dt.abs() < SMALL_TURN_RAD;
+            *c = if small { c2 * k } else { *c };
+            *s = if small { s2 * k } else { *s };
+            *t = if small { wrapped } else { *t };
         }
-        let d2 = dt * dt;
-        let cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0));
-        let sd = dt * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)));
-        let (c, s) = (self.cs[i], self.ss[i]);
-        let (c2, s2) = (c * cd - s * sd, s * cd + c * sd);
-        // One Newton step back onto the unit circle keeps rounding from piling up.
-        let k = 1.5 - 0.5 * (c2 * c2 + s2 * s2);
-        (self.cs[i], self.ss[i]) = (c2 * k, s2 * k);
-        // θ is in (−π, π] and the turn small: one wrap at most.
-        self.ts[i] = wrap_once(self.ts[i] + dt);
+        for (i, &dt) in dts.iter().enumerate() {
+            if dt.abs() >= SMALL_TURN_RAD {
+                self.set_theta(i, self.ts[i] + dt);
+            }
+        }
+    }
+
+    /// `3·n` standard normal draws into `self.draws`, in the order a loop over the
+    /// particles drawing three each would take them, so the pose updates can run in
+    /// loops that vectorize.
+    fn draw_three_per_particle(&mut self) {
+        let n = self.xs.len();
+        self.draws.clear();
+        self.draws.extend((0..3 * n).map(|_| gauss(&mut self.rng)));
     }
 
     /// Sets particle `i`'s heading (wrapped) with its cosine and sine.
@@ -362,15 +387,24 @@ impl Mcl {
     fn motion(&mut self, frame: &Frame) {
         let odo = frame.odometry;
         let (st, sr) = self.noise.sigmas(&odo);
-        for i in 0..self.xs.len() {
-            let dx = odo.dx + st * gauss(&mut self.rng);
-            let dy = odo.dy + st * gauss(&mut self.rng);
-            let dt = odo.dtheta + sr * gauss(&mut self.rng);
-            let (s, c) = (self.ss[i], self.cs[i]);
-            self.xs[i] = (self.xs[i] + c * dx - s * dy).clamp(self.carpet.x_min, self.carpet.x_max);
-            self.ys[i] = (self.ys[i] + s * dx + c * dy).clamp(self.carpet.y_min, self.carpet.y_max);
-            self.turn(i, dt);
+        self.draw_three_per_particle();
+        let mut turns = std::mem::take(&mut self.turns);
+        turns.clear();
+        let c = self.carpet;
+        let poses = self
+            .xs
+            .iter_mut()
+            .zip(self.ys.iter_mut())
+            .zip(self.cs.iter().zip(&self.ss))
+            .zip(self.draws.chunks_exact(3));
+        for (((x, y), (&cos, &sin)), g) in poses {
+            let (dx, dy) = (odo.dx + st * g[0], odo.dy + st * g[1]);
+            *x = (*x + cos * dx - sin * dy).clamp(c.x_min, c.x_max);
+            *y = (*y + sin * dx + cos * dy).clamp(c.y_min, c.y_max);
+            turns.push(odo.dtheta + sr * g[2]);
         }
+        self.turn_all(&turns);
+        self.turns = turns;
     }
 
     /// The frame's percepts as observations.
@@ -608,12 +642,21 @@ impl Mcl {
             gather(v, &self.picks, &mut self.scratch);
         }
         let (rm, rr) = (self.params.roughening_m, self.params.roughening_rad);
-        for i in 0..n {
-            self.xs[i] += rm * gauss(&mut self.rng);
-            self.ys[i] += rm * gauss(&mut self.rng);
-            let dt = rr * gauss(&mut self.rng);
-            self.turn(i, dt);
+        self.draw_three_per_particle();
+        let mut turns = std::mem::take(&mut self.turns);
+        turns.clear();
+        let jitter = self
+            .xs
+            .iter_mut()
+            .zip(self.ys.iter_mut())
+            .zip(self.draws.chunks_exact(3));
+        for ((x, y), g) in jitter {
+            *x += rm * g[0];
+            *y += rm * g[1];
+            turns.push(rr * g[2]);
         }
+        self.turn_all(&turns);
+        self.turns = turns;
         self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
     }
 
@@ -839,16 +882,26 @@ mod tests {
             1,
             None,
         );
-        let t0 = m.ts[0];
-        let mut total = t0;
+        // Particle 0 only turns a little each time (the rotated cosine and sine),
+        // particle 1 often by more (recomputed), the others not at all.
+        let n = m.ts.len();
+        let before = m.ts.clone();
+        let mut total = [m.ts[0], m.ts[1]];
         for k in 0..10_000 {
-            let dt = 0.19 * ((k as f64) * 0.37).sin();
-            m.turn(0, dt);
-            total += dt;
+            let small = 0.19 * ((k as f64) * 0.37).sin();
+            let large = 0.6 * ((k as f64) * 0.11).cos();
+            let mut dts = vec![0.0; n];
+            (dts[0], dts[1]) = (small, large);
+            m.turn_all(&dts);
+            total[0] += small;
+            total[1] += large;
         }
-        let t = normalize_angle(total);
-        assert!((m.ts[0] - t).abs() < 1e-9);
-        assert!((m.cs[0] - t.cos()).abs() < 1e-9 && (m.ss[0] - t.sin()).abs() < 1e-9);
+        for (i, total) in total.into_iter().enumerate() {
+            let t = normalize_angle(total);
+            assert!((m.ts[i] - t).abs() < 1e-9, "particle {i}");
+            assert!((m.cs[i] - t.cos()).abs() < 1e-9 && (m.ss[i] - t.sin()).abs() < 1e-9);
+        }
+        assert_eq!(m.ts[2..], before[2..]);
     }
     use crate::frame::{FlagPercept, GoalPercept};
     use locus_field::geometry::Odometry;
