@@ -76,6 +76,12 @@ pub struct LoadReport {
     /// None when the server process is not known.
     pub server_cpu_us_per_frame: Option<f64>,
     pub server_pid: Option<u32>,
+    /// Server resident memory before the run created its fields and at the end of the
+    /// load (fields still there), KiB; None when the server process is not known.
+    pub server_rss_before_kib: Option<u64>,
+    pub server_rss_after_kib: Option<u64>,
+    /// (after − before) / robots, KiB: what one robot with its share of a field costs.
+    pub server_rss_per_robot_kib: Option<f64>,
 }
 
 /// Accepts only loopback hosts (127.0.0.0/8, ::1, localhost).
@@ -219,9 +225,11 @@ async fn health_ceiling(
 }
 
 /// `--max`: the highest per-robot rate whose run holds p99 ≤ `p99_limit` with every
-/// offered frame delivered (≥ 95 %) and no robot failed. Doubles the rate from
-/// `cfg.rate_hz` until a run misses, then bisects `steps` times; returns every run
-/// (rate, report) in order and the best rate held, if any.
+/// offered frame delivered (≥ 95 %). Doubles the rate from `cfg.rate_hz` until a run
+/// misses, then bisects `steps` times; returns every run (rate, report) in order and
+/// the best rate held, if any. A run whose robots failed for good (the server went
+/// away or refused them) ends the search with an error: that is a failed run, not a
+/// rate that was too high.
 pub async fn run_max(
     cfg: &LoadConfig,
     p99_limit: Duration,
@@ -230,18 +238,28 @@ pub async fn run_max(
     let mut runs = Vec::new();
     let robots = (cfg.fields * cfg.robots_per_field).max(1) as f64;
     let held = |rate: f64, r: &LoadReport| {
-        r.robots_failed == 0
-            && r.latency_p99_us <= p99_limit.as_micros() as u64
-            && r.frames_per_s >= 0.95 * rate * robots
+        r.latency_p99_us <= p99_limit.as_micros() as u64 && r.frames_per_s >= 0.95 * rate * robots
     };
-    let (mut good, mut bad): (Option<f64>, Option<f64>) = (None, None);
-    let mut rate = cfg.rate_hz;
-    for _ in 0..12 {
+    let run_at = |rate: f64| async move {
         let r = run_load(&LoadConfig {
             rate_hz: rate,
             ..cfg.clone()
         })
         .await?;
+        if r.robots_failed > 0 {
+            bail!(
+                "{} of {} robots failed for good in the run at {rate:.1} Hz per robot \
+                 (their server stayed away or refused them)",
+                r.robots_failed,
+                r.robots
+            );
+        }
+        Ok(r)
+    };
+    let (mut good, mut bad): (Option<f64>, Option<f64>) = (None, None);
+    let mut rate = cfg.rate_hz;
+    for _ in 0..12 {
+        let r = run_at(rate).await?;
         let ok = held(rate, &r);
         runs.push((rate, r));
         if ok {
@@ -258,11 +276,7 @@ pub async fn run_max(
     if let (Some(mut lo), Some(mut hi)) = (good, bad) {
         for _ in 0..steps {
             let mid = 0.5 * (lo + hi);
-            let r = run_load(&LoadConfig {
-                rate_hz: mid,
-                ..cfg.clone()
-            })
-            .await?;
+            let r = run_at(mid).await?;
             if held(mid, &r) {
                 lo = mid;
             } else {
@@ -298,6 +312,10 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         clients.push(cfg.connection.connect().await?);
     }
     let mut admin = clients[0].clone();
+    let server_pid = cfg
+        .server_pid
+        .or_else(|| crate::proc_stat::listening_pid(&cfg.connection.url));
+    let rss_before = server_pid.and_then(crate::proc_stat::rss_kib);
     let recipe = FieldRecipe {
         preset: locus_field::presets::FOUR_LEGGED_2005.into(),
         fusion: proto::BallFusionMode::PerceptRelations,
@@ -329,9 +347,6 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     } else {
         health_ceiling(&clients, robots.max(1), cfg.ceiling_duration).await?
     };
-    let server_pid = cfg
-        .server_pid
-        .or_else(|| crate::proc_stat::listening_pid(&cfg.connection.url));
     let cpu_before = server_pid.and_then(crate::proc_stat::cpu_time);
 
     let backoff = Backoff {
@@ -377,6 +392,7 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     let elapsed = start.elapsed().as_secs_f64();
     let frames = total.len();
     let cpu_after = server_pid.and_then(crate::proc_stat::cpu_time);
+    let rss_after = server_pid.and_then(crate::proc_stat::rss_kib);
     let server_cpu_us_per_frame = match (cpu_before, cpu_after) {
         (Some(a), Some(b)) if frames > 0 => Some((b - a).as_secs_f64() * 1e6 / frames as f64),
         _ => None,
@@ -391,6 +407,12 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         },
         server_cpu_us_per_frame,
         server_pid,
+        server_rss_before_kib: rss_before,
+        server_rss_after_kib: rss_after,
+        server_rss_per_robot_kib: match (rss_before, rss_after) {
+            (Some(a), Some(b)) if n > 0 => Some((b as f64 - a as f64) / n as f64),
+            _ => None,
+        },
         robots: n,
         frames,
         errors,

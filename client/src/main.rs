@@ -480,6 +480,15 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     ),
                     None => println!("server CPU per frame: unknown (pass --server-pid)"),
                 }
+                if let (Some(a), Some(b), Some(per)) = (
+                    r.server_rss_before_kib,
+                    r.server_rss_after_kib,
+                    r.server_rss_per_robot_kib,
+                ) {
+                    println!(
+                        "server RSS {a} KiB before the run, {b} KiB under load: {per:.1} KiB per robot"
+                    );
+                }
                 println!(
                     "{} robots, {} frames in {:.1} s: {:.0} frames/s, {} errors",
                     r.robots, r.frames, r.elapsed_s, r.frames_per_s, r.errors

@@ -19,6 +19,13 @@ pub fn cpu_time(pid: u32) -> Option<Duration> {
     Some(Duration::from_secs_f64((utime + stime) / USER_HZ))
 }
 
+/// Resident memory of process `pid` now, KiB (`VmRSS` of `/proc/<pid>/status`).
+pub fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
 /// The process listening on the TCP port of `url` (a loopback address): the socket
 /// in `/proc/net/tcp{,6}`, then the process holding it among `/proc/*/fd`.
 pub fn listening_pid(url: &str) -> Option<u32> {
@@ -74,6 +81,12 @@ mod tests {
     #[test]
     fn this_process_has_a_cpu_time_and_its_listener_is_found() {
         assert!(cpu_time(std::process::id()).is_some());
+        // This test's own heap: a 64 MiB buffer it has written is resident.
+        let before = rss_kib(std::process::id()).unwrap();
+        let buffer = vec![1u8; 64 << 20];
+        let after = rss_kib(std::process::id()).unwrap();
+        assert!(after >= before + 60 * 1024, "{before} → {after} KiB");
+        drop(buffer);
         let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         let port = listener.local_addr().unwrap().port();
         assert_eq!(

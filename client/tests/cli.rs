@@ -426,6 +426,48 @@ async fn a_sigterm_load_leaves_no_fields_behind() {
     );
 }
 
+/// `locus load --max` whose run loses its server for good: the search stops there
+/// with an error naming the run and the failed robots, not "not even --rate held"
+/// as if the rate had only been too high (nor, for a later run, a best rate).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn load_max_fails_on_a_run_whose_robots_failed_for_good() {
+    let first = server().await;
+    let child = Command::new(env!("CARGO_BIN_EXE_locus"))
+        .args(["load", "--max", "--server", &url(&first)])
+        .args(["--fields", "1", "--robots-per-field", "2", "--rate", "5"])
+        .args(["--duration", "3", "--give-up-after", "0.3"])
+        .args(["--ceiling-seconds", "0"])
+        .env_remove("RUST_LOG")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start locus load --max");
+    let mut c = LocusClient::connect(&url(&first), Duration::from_secs(5))
+        .await
+        .unwrap();
+    let mut started = false;
+    for _ in 0..400 {
+        let fields = c.list_fields().await.unwrap();
+        if fields.iter().any(|f| f.field_id.starts_with("load-")) {
+            started = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert!(started, "the first run created its field");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    drop(first);
+    let out = tokio::task::spawn_blocking(move || child.wait_with_output().unwrap())
+        .await
+        .unwrap();
+    assert!(!out.status.success(), "{}", stdout(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains("2 of 2 robots failed for good in the run at 5.0 Hz"),
+        "{err}"
+    );
+}
+
 /// SIGTERM in the middle of `locus sim free`, which joins the existing `default` field:
 /// the run unregisters its robots there (and only its own) and exits non-zero.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
