@@ -1,6 +1,6 @@
 //! Filter update costs: the ball model with 1000 particles and one flag + one goal
-//! relation, the cost per particle per relation of each kind, and MCL with 300
-//! particles, four landmark observations and the modeled ball.
+//! relation, the cost per particle per relation of each kind, and MCL (300 particles,
+//! and KLD-sampled) with four landmark observations and the modeled ball.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use locus_field::geometry::{Odometry, Pose2, Vec2};
@@ -151,18 +151,29 @@ fn mcl(c: &mut Criterion) {
         ball: &ball,
     };
     let start = PoseBelief::from_sigmas("start", truth, 0.1, 0.1).expect("valid sigmas");
-    let mut mcl = Mcl::new(
-        MclParams::default(),
-        MotionNoise::default(),
-        map.carpet,
-        1,
-        Some(start),
-    );
-    // Two flags, two goal posts (plus the inscribed angle) and the ball.
-    c.bench_function(
-        "mcl update, 300 particles, 4 landmark observations + ball",
-        |b| b.iter(|| mcl.apply(black_box(&frame), &ctx)),
-    );
+    // Two flags, two goal posts (plus the inscribed angle) and the ball: with
+    // KLD-sampling (the default) and with the particle count fixed at 300.
+    for (name, params) in [
+        ("300 particles", MclParams::default()),
+        (
+            "KLD-sampled (eps 0.15, 100-300 particles)",
+            MclParams {
+                kld_epsilon: 0.15,
+                ..MclParams::default()
+            },
+        ),
+    ] {
+        let mut mcl = Mcl::new(params, MotionNoise::default(), map.carpet, 1, Some(start));
+        for _ in 0..100 {
+            mcl.apply(&frame, &ctx);
+        }
+        let particles = mcl.sample_particles(usize::MAX).len();
+        eprintln!("mcl {name}: {particles} particles after 100 frames");
+        c.bench_function(
+            &format!("mcl update, {name}, 4 landmark observations + ball"),
+            |b| b.iter(|| mcl.apply(black_box(&frame), &ctx)),
+        );
+    }
 }
 
 /// One border-line update: odometry, two wall lines, EKF and the fixed-gain rule.

@@ -372,7 +372,7 @@ impl BallModel {
         }
     }
 
-    #[inline(always)]
+    #[inline]
     fn clamp(&mut self, i: usize) {
         let c = &self.carpet;
         if self.xs[i] < c.x_min || self.xs[i] > c.x_max {

@@ -11,6 +11,7 @@ use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::frame::Frame;
 use crate::particles::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
 use crate::particles::gauss;
+use crate::particles::kld::{kld_sample_count, occupied_pose_cells};
 use crate::particles::likelihood::robust_cost_z2;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
@@ -30,7 +31,18 @@ use std::f64::consts::PI;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MclParams {
+    /// Most particles per robot (a lost or reset filter has this many).
     pub particles: usize,
+    /// KLD-sampling (Fox 2003): at each resampling the filter keeps as many particles
+    /// as the pose cells (0.1 m × 0.1 m × 10°, the entropy's) its belief occupies
+    /// need for a histogram within `kld_epsilon` (Kullback-Leibler) of the posterior
+    /// with confidence `kld_z` (a standard-normal quantile), between `min_particles`
+    /// and `particles`. Off by default (`kld_epsilon = 0`: always `particles`): at
+    /// ε = 0.15 a localized robot runs with ~100 particles at half the cost per frame,
+    /// but the walking robot's RMSE grows from 0.040 to 0.062 m (README).
+    pub kld_epsilon: f64,
+    pub kld_z: f64,
+    pub min_particles: usize,
     /// Resample when the effective sample size falls below this share of the particles.
     pub resample_below_ess: f64,
     /// EMA rates of the short- and long-term average likelihood.
@@ -64,6 +76,9 @@ impl Default for MclParams {
     fn default() -> Self {
         Self {
             particles: 300,
+            kld_epsilon: 0.0,
+            kld_z: 2.326,
+            min_particles: 100,
             resample_below_ess: 0.5,
             alpha_fast: 0.2,
             alpha_slow: 0.01,
@@ -84,6 +99,9 @@ impl Default for MclParams {
 impl MclParams {
     pub fn validate(&self) -> Result<(), String> {
         check_particles("mcl", self.particles)?;
+        if self.min_particles == 0 || self.min_particles > self.particles {
+            return Err("mcl.min_particles must be in [1, mcl.particles]".into());
+        }
         check_unit_interval(
             "mcl",
             &[
@@ -99,6 +117,8 @@ impl MclParams {
         check_non_negative(
             "mcl",
             &[
+                ("kld_epsilon", self.kld_epsilon),
+                ("kld_z", self.kld_z),
                 ("roughening_m", self.roughening_m),
                 ("roughening_rad", self.roughening_rad),
                 ("ball_max_sigma_m", self.ball_max_sigma_m),
@@ -629,9 +649,15 @@ impl Mcl {
         ))
     }
 
+    /// Systematic resampling to as many particles as KLD-sampling asks for, then
+    /// roughening.
     fn resample(&mut self) {
-        let n = self.xs.len();
-        systematic(&self.ws, n, &mut self.rng, &mut self.picks);
+        let most = self.params.particles;
+        systematic(&self.ws, most, &mut self.rng, &mut self.picks);
+        let n = self.kld_count();
+        if n < self.picks.len() {
+            systematic(&self.ws, n, &mut self.rng, &mut self.picks);
+        }
         for v in [
             &mut self.xs,
             &mut self.ys,
@@ -657,7 +683,26 @@ impl Mcl {
         }
         self.turn_all(&turns);
         self.turns = turns;
-        self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
+        self.ws.clear();
+        self.ws.resize(n, 1.0 / n as f64);
+    }
+
+    /// The particles KLD-sampling asks for, from the pose cells the resampled set
+    /// `self.picks` (drawn at the largest count) occupies.
+    fn kld_count(&self) -> usize {
+        let p = &self.params;
+        if p.kld_epsilon <= 0.0 {
+            return p.particles;
+        }
+        let cells = occupied_pose_cells(
+            &self.xs,
+            &self.ys,
+            &self.ts,
+            &self.picks,
+            POSE_CELL_XY,
+            POSE_CELL_THETA,
+        );
+        kld_sample_count(cells, p.kld_epsilon, p.kld_z).clamp(p.min_particles, p.particles)
     }
 
     fn summarize(&mut self) {
@@ -784,6 +829,8 @@ impl SelfLocalizer for Mcl {
             if effective_sample_size(&self.ws) < self.params.resample_below_ess * n as f64 {
                 self.resample();
             }
+            // Resampling may have changed the count (KLD-sampling).
+            let n = self.xs.len();
             let reset = self
                 .averages
                 .reset_fraction(self.params.reset_ratio, self.params.max_reset_fraction);
@@ -823,7 +870,18 @@ impl SelfLocalizer for Mcl {
     }
 
     fn reset(&mut self, pose: Option<PoseBelief>) {
-        let n = self.xs.len();
+        // A reset filter starts with all its particles; resampling adapts the count.
+        let n = self.params.particles;
+        for v in [
+            &mut self.xs,
+            &mut self.ys,
+            &mut self.ts,
+            &mut self.cs,
+            &mut self.ss,
+            &mut self.ws,
+        ] {
+            v.resize(n, 0.0);
+        }
         // A belief that is not positive definite (validated ones are) samples its
         // diagonal.
         let factor = pose.map(|p| {
@@ -977,6 +1035,57 @@ mod tests {
             e.pose
         );
         assert_ne!(e.quality, Quality::Unknown);
+    }
+
+    /// KLD-sampling: a lost filter keeps every particle while its belief is spread,
+    /// shrinks toward `min_particles` once it has converged (and still localizes),
+    /// and has all of them again after a reset; off (the default) it never changes.
+    #[test]
+    fn kld_sampling_adapts_the_particle_count_to_the_belief() {
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let ball = BallEstimate::unavailable();
+        let ctx = FrameContext {
+            map: &map,
+            sensor_model: &sm,
+            ball: &ball,
+        };
+        let truth = Pose2::new(0.4, -0.6, 0.3);
+        let kld = MclParams {
+            kld_epsilon: 0.15,
+            ..MclParams::default()
+        };
+        let count = |m: &Mcl| m.sample_particles(usize::MAX).len();
+        for (params, adapts) in [(kld, true), (MclParams::default(), false)] {
+            let mut mcl = Mcl::new(params, MotionNoise::default(), map.carpet, 3, None);
+            assert_eq!(count(&mcl), params.particles);
+            let mut counts = Vec::new();
+            for k in 0..60 {
+                mcl.apply(&exact_frame(&map, &truth, k, Odometry::default()), &ctx);
+                counts.push(count(&mcl));
+            }
+            let e = mcl.estimate();
+            assert!((e.pose.position() - truth.position()).norm() < 0.1, "{e:?}");
+            let last = *counts.last().unwrap();
+            if adapts {
+                assert!(
+                    last < params.particles / 2 && last >= params.min_particles,
+                    "{counts:?}"
+                );
+            } else {
+                assert!(counts.iter().all(|&c| c == params.particles));
+            }
+            mcl.reset(None);
+            assert_eq!(count(&mcl), params.particles);
+        }
+        assert!(
+            MclParams {
+                min_particles: 301,
+                ..MclParams::default()
+            }
+            .validate()
+            .is_err()
+        );
     }
 
     #[test]

@@ -3,6 +3,7 @@
 //! SIMD lane helpers the fast kernels are built from.
 
 pub(crate) mod entropy;
+pub(crate) mod kld;
 pub(crate) mod lanes;
 pub(crate) mod likelihood;
 pub(crate) mod resampling;

@@ -218,6 +218,38 @@ impl CellBins {
     }
 }
 
+/// Pose cells: the (x, y) cells of `CellBins` times heading cells of `cell_theta`
+/// (headings in (−π, π]), numbered densely over the occupied (x, y) cells.
+pub struct PoseCells {
+    bins: CellBins,
+    per: usize,
+    cell_theta: f64,
+}
+
+impl PoseCells {
+    pub fn new(xs: &[f64], ys: &[f64], cell_xy: f64, cell_theta: f64) -> Self {
+        Self {
+            bins: CellBins::new(xs, ys, cell_xy),
+            per: ((std::f64::consts::TAU / cell_theta).ceil() as usize).max(1),
+            cell_theta,
+        }
+    }
+
+    /// Number of cell indices (`cell_of` is below it).
+    pub fn len(&self) -> usize {
+        self.bins.len() * self.per
+    }
+
+    /// The cell of pose `i` of the set, whose heading is `theta`.
+    pub fn cell_of(&self, i: usize, theta: f64) -> usize {
+        // The quotient is not negative (headings in (−π, π]): truncation is ⌊·⌋
+        // without a libm call.
+        let tb = (((theta + std::f64::consts::PI) / self.cell_theta).max(0.0) as usize)
+            .min(self.per - 1);
+        self.bins.bin_of(i) * self.per + tb
+    }
+}
+
 /// Histogram entropy (bits) of poses on cells of `cell_xy` × `cell_xy` × `cell_theta`
 /// (headings in (−π, π]).
 pub fn pose_entropy_bits(
@@ -228,12 +260,10 @@ pub fn pose_entropy_bits(
     cell_xy: f64,
     cell_theta: f64,
 ) -> f64 {
-    let bins = CellBins::new(xs, ys, cell_xy);
-    let per = ((std::f64::consts::TAU / cell_theta).ceil() as usize).max(1);
-    let mut hist = vec![0.0; bins.len() * per];
+    let cells = PoseCells::new(xs, ys, cell_xy, cell_theta);
+    let mut hist = vec![0.0; cells.len()];
     for (i, (&t, &w)) in ts.iter().zip(ws).enumerate() {
-        let tb = (((t + std::f64::consts::PI) / cell_theta).floor().max(0.0) as usize).min(per - 1);
-        hist[bins.bin_of(i) * per + tb] += w;
+        hist[cells.cell_of(i, t)] += w;
     }
     histogram_entropy_bits(hist)
 }
