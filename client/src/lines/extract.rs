@@ -198,40 +198,36 @@ impl Extractor {
 
     /// The pixel edge of the wall's foot in one scan line: the first pixel of green
     /// below white, with the masks above and below agreeing; None when the field's
-    /// green takes over first.
+    /// green takes over first (the mask above a pixel holds `stop_green` green).
+    ///
+    /// In two loops that each predict well: first where the green takes over (one
+    /// running count), then the first candidate edge before it, whose masks are
+    /// counted only there; one loop sliding three counts past every noisy pixel was
+    /// most of an extraction's time.
     fn transition(&self, line: &[Class]) -> Option<usize> {
         let p = &self.params;
         let m = p.mask;
         if line.len() < 2 * m {
             return None;
         }
+        let last = line.len() - m;
         let count = |range: &[Class], c: Class| range.iter().filter(|&&x| x == c).count();
-        let (mut white, mut green) = (count(&line[..m], Class::White), 0);
-        let mut below_green = count(&line[m..2 * m], Class::Green);
-        green += count(&line[..m], Class::Green);
-        for u in m..=line.len() - m {
+        let mut green = count(&line[..m], Class::Green);
+        let mut end = last + 1;
+        for u in m..=last {
             if green >= p.stop_green {
-                return None;
+                end = u;
+                break;
             }
-            if line[u] == Class::Green
-                && line[u - 1] == Class::White
-                && white >= p.min_white
-                && below_green >= p.min_green
-            {
-                return Some(u);
-            }
-            // Slide both masks one pixel down.
-            let (leaving, entering) = (line[u - m], line[u]);
-            white = white + usize::from(entering == Class::White)
-                - usize::from(leaving == Class::White);
-            green = green + usize::from(entering == Class::Green)
-                - usize::from(leaving == Class::Green);
-            if u + m < line.len() {
-                below_green = below_green + usize::from(line[u + m] == Class::Green)
-                    - usize::from(entering == Class::Green);
-            }
+            green = green + usize::from(line[u] == Class::Green)
+                - usize::from(line[u - m] == Class::Green);
         }
-        None
+        (m.max(1)..end).find(|&u| {
+            line[u] == Class::Green
+                && line[u - 1] == Class::White
+                && count(&line[u - m..u], Class::White) >= p.min_white
+                && count(&line[u..u + m], Class::Green) >= p.min_green
+        })
     }
 
     /// Border points of the image (robot frame), in column order.
@@ -470,4 +466,87 @@ fn fitted(members: &[(f64, f64)], tol: impl Fn(f64) -> f64) -> Option<Segment> {
         b,
         points: fit.n as usize,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    /// The rule straight from its definition, every pixel on its own: the first `u`
+    /// (from `mask` on, while a mask fits below) where the mask above does not yet
+    /// hold `stop_green` green, that is green below white, with at least `min_white`
+    /// white in the mask above and `min_green` green in the mask below.
+    fn transition_by_definition(p: &ExtractParams, line: &[Class]) -> Option<usize> {
+        let m = p.mask;
+        if line.len() < 2 * m {
+            return None;
+        }
+        let count = |r: &[Class], c: Class| r.iter().filter(|&&x| x == c).count();
+        for u in m..=line.len() - m {
+            let above = &line[u - m..u];
+            if count(above, Class::Green) >= p.stop_green {
+                return None;
+            }
+            if line[u] == Class::Green
+                && line[u - 1] == Class::White
+                && count(above, Class::White) >= p.min_white
+                && count(&line[u..u + m], Class::Green) >= p.min_green
+            {
+                return Some(u);
+            }
+        }
+        None
+    }
+
+    /// Columns like the camera's (room, wall with writing, carpet, in that order, with
+    /// noisy pixels) and wholly random ones, of several lengths.
+    #[test]
+    fn the_scan_finds_what_the_definition_finds() {
+        let extractor = Extractor::new(Camera::default(), ExtractParams::default());
+        let mut rng = StdRng::seed_from_u64(5);
+        let classes = [
+            Class::Other,
+            Class::Green,
+            Class::White,
+            Class::Blue,
+            Class::Yellow,
+            Class::Black,
+        ];
+        let (mut found, mut cases) = (0, 0);
+        for len in [0, 5, 11, 12, 13, 40, 320] {
+            for _ in 0..400 {
+                let wall = rng.random_range(0..=len);
+                let foot = rng.random_range(wall..=len);
+                let noise = rng.random_range(0.0..0.3);
+                let line: Vec<Class> = (0..len)
+                    .map(|u| {
+                        if rng.random_bool(noise) {
+                            classes[rng.random_range(0..classes.len())]
+                        } else if u < wall {
+                            Class::Other
+                        } else if u < foot {
+                            if rng.random_bool(0.1) {
+                                Class::Black
+                            } else {
+                                Class::White
+                            }
+                        } else {
+                            Class::Green
+                        }
+                    })
+                    .collect();
+                let expected = transition_by_definition(&extractor.params, &line);
+                assert_eq!(extractor.transition(&line), expected, "{line:?}");
+                found += usize::from(expected.is_some());
+                cases += 1;
+            }
+        }
+        // Both outcomes are exercised.
+        assert!(
+            found > cases / 10 && found < cases * 9 / 10,
+            "{found} of {cases}"
+        );
+    }
 }
