@@ -281,9 +281,6 @@ pub struct Mcl {
     ball_usable: bool,
     /// The dominant cluster's particles (scratch of `summarize`).
     members: Vec<usize>,
-    /// Noise draws and turns of the motion update and the roughening (scratch).
-    draws: Vec<f64>,
-    turns: Vec<f64>,
 }
 
 /// The warm-started cluster must hold this share of the weight to be taken.
@@ -296,8 +293,11 @@ const RECOVERY_UPDATES: u32 = 30;
 /// A reset of at least this share of the largest one starts the recovery window.
 const RECOVERY_RESET_SHARE: f64 = 0.5;
 
-/// Turns below this use the rotated cosine and sine (`Mcl::turn`), rad.
+/// Turns below this use the rotated cosine and sine (`Mcl::turn_range`), rad.
 const SMALL_TURN_RAD: f64 = 0.2;
+
+/// Particles per chunk of `Mcl::move_with_noise` (their draws live on the stack).
+const NOISE_CHUNK: usize = 64;
 
 /// Candidate reset poses per seen landmark (about 0.1 m apart on a 2 m circle).
 const RESET_CANDIDATES: usize = 128;
@@ -340,8 +340,6 @@ impl Mcl {
             started_localized: false,
             ball_usable: false,
             members: Vec::with_capacity(n),
-            draws: Vec::with_capacity(3 * n),
-            turns: Vec::with_capacity(n),
         };
         m.reset(initial);
         m
@@ -355,16 +353,16 @@ impl Mcl {
         self.set_theta(i, t);
     }
 
-    /// Turns every particle `i` by `dts[i]`: for the small turns of one frame its
-    /// cosine and sine are rotated with the Taylor series of the turn (error below
-    /// 1e-10 for |dt| < 0.2 rad) instead of recomputed, which was a tenth of an update.
-    /// One branch-free loop over all particles (it vectorizes), then the rare large
-    /// turns recomputed.
-    fn turn_all(&mut self, dts: &[f64]) {
-        let lanes = self
-            .ts
+    /// Turns particles `start..start + dts.len()` by `dts`: for the small turns of one
+    /// frame their cosine and sine are rotated with the Taylor series of the turn
+    /// (error below 1e-10 for |dt| < 0.2 rad) instead of recomputed, which was a tenth
+    /// of an update. One branch-free loop (it vectorizes), then the rare large turns
+    /// recomputed.
+    fn turn_range(&mut self, start: usize, dts: &[f64]) {
+        let end = start + dts.len();
+        let lanes = self.ts[start..end]
             .iter_mut()
-            .zip(self.cs.iter_mut().zip(self.ss.iter_mut()))
+            .zip(self.cs[start..end].iter_mut().zip(&mut self.ss[start..end]))
             .zip(dts);
         for ((t, (c, s)), &dt) in lanes {
             let d2 = dt * dt;
@@ -380,20 +378,33 @@ impl Mcl {
             *s = if small { s2 * k } else { *s };
             *t = if small { wrapped } else { *t };
         }
-        for (i, &dt) in dts.iter().enumerate() {
+        for (i, &dt) in (start..end).zip(dts) {
             if dt.abs() >= SMALL_TURN_RAD {
                 self.set_theta(i, self.ts[i] + dt);
             }
         }
     }
 
-    /// `3·n` standard normal draws into `self.draws`, in the order a loop over the
-    /// particles drawing three each would take them, so the pose updates can run in
-    /// loops that vectorize.
-    fn draw_three_per_particle(&mut self) {
+    /// Moves every particle by `step(self, i, draws)` (its new x, y and its turn), with
+    /// three standard normal draws per particle taken in particle order, as a
+    /// per-particle loop would take them. A chunk's draws and turns live on the stack,
+    /// and each chunk is turned in one loop.
+    fn move_with_noise(&mut self, step: impl Fn(&Self, usize, &[f64]) -> (f64, f64, f64)) {
         let n = self.xs.len();
-        self.draws.clear();
-        self.draws.extend((0..3 * n).map(|_| gauss(&mut self.rng)));
+        let mut draws = [0.0; 3 * NOISE_CHUNK];
+        let mut turns = [0.0; NOISE_CHUNK];
+        for start in (0..n).step_by(NOISE_CHUNK) {
+            let len = NOISE_CHUNK.min(n - start);
+            for d in &mut draws[..3 * len] {
+                *d = gauss(&mut self.rng);
+            }
+            for (k, g) in draws[..3 * len].chunks_exact(3).enumerate() {
+                let i = start + k;
+                let (x, y, turn) = step(self, i, g);
+                (self.xs[i], self.ys[i], turns[k]) = (x, y, turn);
+            }
+            self.turn_range(start, &turns[..len]);
+        }
     }
 
     /// Sets particle `i`'s heading (wrapped) with its cosine and sine.
@@ -407,24 +418,16 @@ impl Mcl {
     fn motion(&mut self, frame: &Frame) {
         let odo = frame.odometry;
         let (st, sr) = self.noise.sigmas(&odo);
-        self.draw_three_per_particle();
-        let mut turns = std::mem::take(&mut self.turns);
-        turns.clear();
         let c = self.carpet;
-        let poses = self
-            .xs
-            .iter_mut()
-            .zip(self.ys.iter_mut())
-            .zip(self.cs.iter().zip(&self.ss))
-            .zip(self.draws.chunks_exact(3));
-        for (((x, y), (&cos, &sin)), g) in poses {
+        self.move_with_noise(|m, i, g| {
             let (dx, dy) = (odo.dx + st * g[0], odo.dy + st * g[1]);
-            *x = (*x + cos * dx - sin * dy).clamp(c.x_min, c.x_max);
-            *y = (*y + sin * dx + cos * dy).clamp(c.y_min, c.y_max);
-            turns.push(odo.dtheta + sr * g[2]);
-        }
-        self.turn_all(&turns);
-        self.turns = turns;
+            let (cos, sin) = (m.cs[i], m.ss[i]);
+            (
+                (m.xs[i] + cos * dx - sin * dy).clamp(c.x_min, c.x_max),
+                (m.ys[i] + sin * dx + cos * dy).clamp(c.y_min, c.y_max),
+                odo.dtheta + sr * g[2],
+            )
+        });
     }
 
     /// The frame's percepts as observations.
@@ -668,21 +671,7 @@ impl Mcl {
             gather(v, &self.picks, &mut self.scratch);
         }
         let (rm, rr) = (self.params.roughening_m, self.params.roughening_rad);
-        self.draw_three_per_particle();
-        let mut turns = std::mem::take(&mut self.turns);
-        turns.clear();
-        let jitter = self
-            .xs
-            .iter_mut()
-            .zip(self.ys.iter_mut())
-            .zip(self.draws.chunks_exact(3));
-        for ((x, y), g) in jitter {
-            *x += rm * g[0];
-            *y += rm * g[1];
-            turns.push(rr * g[2]);
-        }
-        self.turn_all(&turns);
-        self.turns = turns;
+        self.move_with_noise(|m, i, g| (m.xs[i] + rm * g[0], m.ys[i] + rm * g[1], rr * g[2]));
         self.ws.clear();
         self.ws.resize(n, 1.0 / n as f64);
     }
@@ -950,7 +939,7 @@ mod tests {
             let large = 0.6 * ((k as f64) * 0.11).cos();
             let mut dts = vec![0.0; n];
             (dts[0], dts[1]) = (small, large);
-            m.turn_all(&dts);
+            m.turn_range(0, &dts);
             total[0] += small;
             total[1] += large;
         }
