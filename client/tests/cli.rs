@@ -445,21 +445,29 @@ async fn load_max_fails_on_a_run_whose_robots_failed_for_good() {
     let mut c = LocusClient::connect(&url(&first), Duration::from_secs(5))
         .await
         .unwrap();
+    // The first run's field with both its robots registered: the run is streaming.
     let mut started = false;
-    for _ in 0..400 {
+    for _ in 0..1000 {
         let fields = c.list_fields().await.unwrap();
-        if fields.iter().any(|f| f.field_id.starts_with("load-")) {
-            started = true;
-            break;
+        if let Some(f) = fields.iter().find(|f| f.field_id.starts_with("load-")) {
+            let world = c.get_world(&f.field_id, 0).await.unwrap();
+            if world.robots.len() == 2 {
+                started = true;
+                break;
+            }
         }
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    assert!(started, "the first run created its field");
+    assert!(started, "the first run registered its robots");
     tokio::time::sleep(Duration::from_millis(300)).await;
     drop(first);
-    let out = tokio::task::spawn_blocking(move || child.wait_with_output().unwrap())
-        .await
-        .unwrap();
+    let out = tokio::time::timeout(
+        Duration::from_secs(60),
+        tokio::task::spawn_blocking(move || child.wait_with_output().unwrap()),
+    )
+    .await
+    .expect("locus load --max ends by itself")
+    .unwrap();
     assert!(!out.status.success(), "{}", stdout(&out));
     let err = stderr(&out);
     assert!(

@@ -152,7 +152,7 @@ fn mcl(c: &mut Criterion) {
     };
     let start = PoseBelief::from_sigmas("start", truth, 0.1, 0.1).expect("valid sigmas");
     // Two flags, two goal posts (plus the inscribed angle) and the ball: with
-    // KLD-sampling (the default) and with the particle count fixed at 300.
+    // the particle count fixed at 300 (the default) and with KLD-sampling.
     for (name, params) in [
         ("300 particles", MclParams::default()),
         (

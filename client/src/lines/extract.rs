@@ -207,7 +207,8 @@ impl Extractor {
     fn transition(&self, line: &[Class]) -> Option<usize> {
         let p = &self.params;
         let m = p.mask;
-        if line.len() < 2 * m {
+        // A mask of no pixels sees no wall.
+        if m == 0 || line.len() < 2 * m {
             return None;
         }
         let last = line.len() - m;
@@ -396,7 +397,7 @@ impl Extractor {
         let mut found: [Vec<(usize, f64)>; 2] = [Vec::new(), Vec::new()];
         for v in (0..img.height).step_by(p.column_step.max(1)) {
             for (cols, (n, sum)) in found.iter_mut().zip(goal_pixels(img.scan_line(v))) {
-                if n as usize >= p.goal_min_pixels {
+                if n >= p.goal_min_pixels {
                     cols.push((v, sum as f64 / n as f64 + 0.5));
                 }
             }
@@ -426,10 +427,13 @@ impl Extractor {
 
 /// Count and sum of the positions of the blue and of the yellow pixels in one scan
 /// line, in that order.
-fn goal_pixels(line: &[Class]) -> [(u32, u32); 2] {
-    let (mut nb, mut sb, mut ny, mut sy) = (0u32, 0u32, 0u32, 0u32);
-    for (u, &c) in (0u32..).zip(line) {
-        let (b, y) = (u32::from(c == Class::Blue), u32::from(c == Class::Yellow));
+fn goal_pixels(line: &[Class]) -> [(usize, usize); 2] {
+    let (mut nb, mut sb, mut ny, mut sy) = (0, 0, 0, 0);
+    for (u, &c) in line.iter().enumerate() {
+        let (b, y) = (
+            usize::from(c == Class::Blue),
+            usize::from(c == Class::Yellow),
+        );
         nb += b;
         sb += b * u;
         ny += y;
@@ -480,7 +484,7 @@ mod tests {
     /// white in the mask above and `min_green` green in the mask below.
     fn transition_by_definition(p: &ExtractParams, line: &[Class]) -> Option<usize> {
         let m = p.mask;
-        if line.len() < 2 * m {
+        if m == 0 || line.len() < 2 * m {
             return None;
         }
         let count = |r: &[Class], c: Class| r.iter().filter(|&&x| x == c).count();

@@ -99,8 +99,12 @@ impl Default for MclParams {
 impl MclParams {
     pub fn validate(&self) -> Result<(), String> {
         check_particles("mcl", self.particles)?;
-        if self.min_particles == 0 || self.min_particles > self.particles {
-            return Err("mcl.min_particles must be in [1, mcl.particles]".into());
+        if self.kld_epsilon > 0.0
+            && (self.min_particles == 0 || self.min_particles > self.particles)
+        {
+            return Err(
+                "mcl.min_particles must be in [1, mcl.particles] with KLD-sampling on".into(),
+            );
         }
         check_unit_interval(
             "mcl",
@@ -691,7 +695,8 @@ impl Mcl {
             POSE_CELL_XY,
             POSE_CELL_THETA,
         );
-        kld_sample_count(cells, p.kld_epsilon, p.kld_z).clamp(p.min_particles, p.particles)
+        let least = p.min_particles.clamp(1, p.particles);
+        kld_sample_count(cells, p.kld_epsilon, p.kld_z).clamp(least, p.particles)
     }
 
     fn summarize(&mut self) {
@@ -1067,10 +1072,16 @@ mod tests {
             mcl.reset(None);
             assert_eq!(count(&mcl), params.particles);
         }
+        // More than `particles` at least is a mistake only with KLD-sampling on.
+        let few = MclParams {
+            particles: 50,
+            ..MclParams::default()
+        };
+        assert!(few.validate().is_ok());
         assert!(
             MclParams {
-                min_particles: 301,
-                ..MclParams::default()
+                kld_epsilon: 0.15,
+                ..few
             }
             .validate()
             .is_err()
