@@ -426,20 +426,28 @@ impl Extractor {
 }
 
 /// Count and sum of the positions of the blue and of the yellow pixels in one scan
-/// line, in that order.
+/// line, in that order. Summed in u32 lanes (they vectorize; u64 ones took the
+/// extraction from 48 to 80 µs) over blocks short enough not to overflow, each
+/// block's positions counted from its start.
 fn goal_pixels(line: &[Class]) -> [(usize, usize); 2] {
-    let (mut nb, mut sb, mut ny, mut sy) = (0, 0, 0, 0);
-    for (u, &c) in line.iter().enumerate() {
-        let (b, y) = (
-            usize::from(c == Class::Blue),
-            usize::from(c == Class::Yellow),
-        );
-        nb += b;
-        sb += b * u;
-        ny += y;
-        sy += y * u;
+    const BLOCK: usize = 4096;
+    let mut out = [(0usize, 0usize); 2];
+    for (k, block) in line.chunks(BLOCK).enumerate() {
+        let (mut nb, mut sb, mut ny, mut sy) = (0u32, 0u32, 0u32, 0u32);
+        for (u, &c) in (0u32..).zip(block) {
+            let (b, y) = (u32::from(c == Class::Blue), u32::from(c == Class::Yellow));
+            nb += b;
+            sb += b * u;
+            ny += y;
+            sy += y * u;
+        }
+        let start = k * BLOCK;
+        for (total, (n, sum)) in out.iter_mut().zip([(nb, sb), (ny, sy)]) {
+            total.0 += n as usize;
+            total.1 += sum as usize + n as usize * start;
+        }
     }
-    [(nb, sb), (ny, sy)]
+    out
 }
 
 fn gap(a: (f64, f64), b: (f64, f64)) -> f64 {
@@ -502,6 +510,32 @@ mod tests {
             }
         }
         None
+    }
+
+    /// Counts and position sums of both goal colours, also over lines longer than a
+    /// summing block.
+    #[test]
+    fn goal_pixels_count_and_sum_positions_of_each_colour() {
+        let mut rng = StdRng::seed_from_u64(9);
+        for len in [0, 1, 320, 4096, 4097, 10_000] {
+            let line: Vec<Class> = (0..len)
+                .map(|_| match rng.random_range(0..4) {
+                    0 => Class::Blue,
+                    1 => Class::Yellow,
+                    2 => Class::White,
+                    _ => Class::Green,
+                })
+                .collect();
+            let naive = |class: Class| {
+                let at: Vec<usize> = (0..len).filter(|&u| line[u] == class).collect();
+                (at.len(), at.iter().sum::<usize>())
+            };
+            assert_eq!(
+                goal_pixels(&line),
+                [naive(Class::Blue), naive(Class::Yellow)],
+                "{len}"
+            );
+        }
     }
 
     /// Columns like the camera's (room, wall with writing, carpet, in that order, with
