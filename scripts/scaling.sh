@@ -13,7 +13,7 @@ duration="${1:-10}"
 rows=("2 5 5" "2 5 30" "20 5 5" "20 5 30" "100 5 5" "100 5 30" "200 5 5" "200 5 30" "1000 5 5")
 
 cargo build -q --release -p locus-server -p locus-client
-bin=target/release
+bin="${CARGO_TARGET_DIR:-target}/release"
 work="$(mktemp -d)"
 server=""
 stop_server() {

@@ -224,44 +224,58 @@ async fn health_ceiling(
     Ok(calls as f64 / start.elapsed().as_secs_f64())
 }
 
+/// What `run_max` found.
+#[derive(Debug, Clone)]
+pub struct MaxSearch {
+    /// Every run, (rate per robot, report), in order.
+    pub runs: Vec<(f64, LoadReport)>,
+    /// The highest rate held, if any.
+    pub best: Option<f64>,
+    /// The rate of the run whose robots failed for good, which ended the search.
+    pub failed_at: Option<f64>,
+}
+
 /// `--max`: the highest per-robot rate whose run holds p99 ≤ `p99_limit` with every
 /// offered frame delivered (≥ 95 %). Doubles the rate from `cfg.rate_hz` until a run
-/// misses, then bisects `steps` times; returns every run (rate, report) in order and
-/// the best rate held, if any. A run whose robots failed for good (the server went
-/// away or refused them) ends the search with an error: that is a failed run, not a
-/// rate that was too high.
+/// misses, then bisects `steps` times. A run whose robots failed for good (the server
+/// went away or refused them) ends the search (`failed_at`): that is a failed run,
+/// not a rate that was too high.
 pub async fn run_max(
     cfg: &LoadConfig,
     p99_limit: Duration,
     steps: usize,
-) -> anyhow::Result<(Vec<(f64, LoadReport)>, Option<f64>)> {
-    let mut runs = Vec::new();
+) -> anyhow::Result<MaxSearch> {
     let robots = (cfg.fields * cfg.robots_per_field).max(1) as f64;
     let held = |rate: f64, r: &LoadReport| {
         r.latency_p99_us <= p99_limit.as_micros() as u64 && r.frames_per_s >= 0.95 * rate * robots
     };
-    let run_at = |rate: f64| async move {
+    let mut search = MaxSearch {
+        runs: Vec::new(),
+        best: None,
+        failed_at: None,
+    };
+    // Runs at `rate`; whether it held, or None when its robots failed for good.
+    let run_at = async |search: &mut MaxSearch, rate: f64| -> anyhow::Result<Option<bool>> {
         let r = run_load(&LoadConfig {
             rate_hz: rate,
             ..cfg.clone()
         })
         .await?;
-        if r.robots_failed > 0 {
-            bail!(
-                "{} of {} robots failed for good in the run at {rate:.1} Hz per robot \
-                 (their server stayed away or refused them)",
-                r.robots_failed,
-                r.robots
-            );
+        let failed = r.robots_failed > 0;
+        let ok = held(rate, &r);
+        search.runs.push((rate, r));
+        if failed {
+            search.failed_at = Some(rate);
+            return Ok(None);
         }
-        Ok(r)
+        Ok(Some(ok))
     };
     let (mut good, mut bad): (Option<f64>, Option<f64>) = (None, None);
     let mut rate = cfg.rate_hz;
     for _ in 0..12 {
-        let r = run_at(rate).await?;
-        let ok = held(rate, &r);
-        runs.push((rate, r));
+        let Some(ok) = run_at(&mut search, rate).await? else {
+            return Ok(search);
+        };
         if ok {
             good = Some(rate);
             rate *= 2.0;
@@ -276,17 +290,19 @@ pub async fn run_max(
     if let (Some(mut lo), Some(mut hi)) = (good, bad) {
         for _ in 0..steps {
             let mid = 0.5 * (lo + hi);
-            let r = run_at(mid).await?;
-            if held(mid, &r) {
+            let Some(ok) = run_at(&mut search, mid).await? else {
+                return Ok(search);
+            };
+            if ok {
                 lo = mid;
             } else {
                 hi = mid;
             }
-            runs.push((mid, r));
         }
         good = Some(lo);
     }
-    Ok((runs, good))
+    search.best = good;
+    Ok(search)
 }
 
 /// Runs the load and deletes its fields afterwards, also when it fails or is

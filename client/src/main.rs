@@ -437,10 +437,10 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 },
             };
             if max {
-                let (runs, best) =
+                let search =
                     locus_client::load::run_max(&cfg, std::time::Duration::from_millis(10), 3)
                         .await?;
-                for (rate, r) in &runs {
+                for (rate, r) in &search.runs {
                     if json {
                         println!("{}", serde_json::json!({ "rate_hz": rate, "report": r }));
                     } else {
@@ -457,7 +457,18 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                         );
                     }
                 }
-                match best {
+                if let Some((rate, r)) = search
+                    .failed_at
+                    .and_then(|at| search.runs.iter().find(|(rate, _)| *rate == at))
+                {
+                    anyhow::bail!(
+                        "{} of {} robots failed for good in the run at {rate:.1} Hz per robot \
+                         (their server stayed away or refused them)",
+                        r.robots_failed,
+                        r.robots
+                    );
+                }
+                match search.best {
                     Some(rate) => {
                         println!("highest rate held at p99 ≤ 10 ms: {rate:.1} Hz per robot")
                     }

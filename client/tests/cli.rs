@@ -474,6 +474,12 @@ async fn load_max_fails_on_a_run_whose_robots_failed_for_good() {
         err.contains("2 of 2 robots failed for good in the run at 5.0 Hz"),
         "{err}"
     );
+    // The run is still reported.
+    assert!(
+        stdout(&out).contains("rate 5.0 Hz × 2 robots"),
+        "{}",
+        stdout(&out)
+    );
 }
 
 /// SIGTERM in the middle of `locus sim free`, which joins the existing `default` field:
