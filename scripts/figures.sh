@@ -7,25 +7,16 @@
 # Usage: bash scripts/figures.sh [SEED]   (default seed 1, the one the README names)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=lib/server.sh
+source scripts/lib/server.sh
 seed="${1:-1}"
 scenarios=(experiment-a experiment-b experiment-c match kidnap border)
 
 cargo build -q -p locus-server -p locus-client
 bin=target/debug
 work="$(mktemp -d)"
-log="$work/server.log"
-"$bin/locus-server" --listen 127.0.0.1:0 --http none --data-dir none --color never >"$log" 2>&1 &
-server=$!
 trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; rm -rf "$work"' EXIT
-
-# The server logs the port it bound.
-addr=""
-for _ in $(seq 1 100); do
-  addr="$(sed -n 's/.*locus-server listening addr=\([0-9.:]*\).*/\1/p' "$log" | head -n 1)"
-  [[ -n "$addr" ]] && break
-  sleep 0.1
-done
-[[ -n "$addr" ]] || { echo "server did not start:"; cat "$log"; exit 1; }
+start_server "$bin" "$work/server.log"
 echo "== server on $addr"
 
 for s in "${scenarios[@]}"; do

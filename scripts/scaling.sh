@@ -8,6 +8,8 @@
 # Usage: bash scripts/scaling.sh [DURATION]
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=lib/server.sh
+source scripts/lib/server.sh
 duration="${1:-10}"
 # fields robots-per-field rate
 rows=("2 5 5" "2 5 30" "20 5 5" "20 5 30" "100 5 5" "100 5 30" "200 5 5" "200 5 30" "1000 5 5")
@@ -39,17 +41,7 @@ echo "| robots | Hz each | offered frames/s | delivered frames/s | × ceiling (H
 echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 for row in "${rows[@]}"; do
   read -r fields per rate <<<"$row"
-  log="$work/server.log"
-  "$bin/locus-server" --listen 127.0.0.1:0 --http none --data-dir none --color never \
-    --config "$work/scale.toml" >"$log" 2>&1 &
-  server=$!
-  addr=""
-  for _ in $(seq 1 100); do
-    addr="$(sed -n 's/.*locus-server listening addr=\([0-9.:]*\).*/\1/p' "$log" | head -n 1)"
-    [[ -n "$addr" ]] && break
-    sleep 0.1
-  done
-  [[ -n "$addr" ]] || { echo "server did not start:"; cat "$log"; exit 1; }
+  start_server "$bin" "$work/server.log" --config "$work/scale.toml"
   robots=$((fields * per))
   # At most 256 streams per connection (the server's default limit).
   connections=$(((robots + 127) / 128))

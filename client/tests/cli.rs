@@ -44,6 +44,18 @@ async fn locus(args: &[&str]) -> Output {
     .unwrap()
 }
 
+/// Starts `locus ARGS` in the background (stderr captured, stdout as given), for the
+/// tests that act on it while it runs.
+fn spawn_locus(args: &[&str], stdout: std::process::Stdio) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_locus"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .stdout(stdout)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start locus")
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -376,8 +388,8 @@ async fn completions_are_printed_for_each_shell() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_sigterm_load_leaves_no_fields_behind() {
     let s = server().await;
-    let child = Command::new(env!("CARGO_BIN_EXE_locus"))
-        .args([
+    let child = spawn_locus(
+        &[
             "load",
             "--server",
             &url(&s),
@@ -385,13 +397,11 @@ async fn a_sigterm_load_leaves_no_fields_behind() {
             "3",
             "--robots-per-field",
             "2",
-        ])
-        .args(["--duration", "60"])
-        .env_remove("RUST_LOG")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("start locus load");
+            "--duration",
+            "60",
+        ],
+        std::process::Stdio::null(),
+    );
     let mut c = LocusClient::connect(&url(&s), Duration::from_secs(5))
         .await
         .unwrap();
@@ -432,16 +442,27 @@ async fn a_sigterm_load_leaves_no_fields_behind() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn load_max_fails_on_a_run_whose_robots_failed_for_good() {
     let first = server().await;
-    let child = Command::new(env!("CARGO_BIN_EXE_locus"))
-        .args(["load", "--max", "--server", &url(&first)])
-        .args(["--fields", "1", "--robots-per-field", "2", "--rate", "5"])
-        .args(["--duration", "3", "--give-up-after", "0.3"])
-        .args(["--ceiling-seconds", "0"])
-        .env_remove("RUST_LOG")
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("start locus load --max");
+    let child = spawn_locus(
+        &[
+            "load",
+            "--max",
+            "--server",
+            &url(&first),
+            "--fields",
+            "1",
+            "--robots-per-field",
+            "2",
+            "--rate",
+            "5",
+            "--duration",
+            "3",
+            "--give-up-after",
+            "0.3",
+            "--ceiling-seconds",
+            "0",
+        ],
+        std::process::Stdio::piped(),
+    );
     let mut c = LocusClient::connect(&url(&first), Duration::from_secs(5))
         .await
         .unwrap();
@@ -501,14 +522,20 @@ async fn a_sigterm_free_sim_leaves_no_robots_behind() {
     })
     .await
     .unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_locus"))
-        .args(["sim", "free", "--server", &url(&s), "--robots", "3"])
-        .args(["--duration", "600", "--realtime"])
-        .env_remove("RUST_LOG")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("start locus sim");
+    let child = spawn_locus(
+        &[
+            "sim",
+            "free",
+            "--server",
+            &url(&s),
+            "--robots",
+            "3",
+            "--duration",
+            "600",
+            "--realtime",
+        ],
+        std::process::Stdio::null(),
+    );
     let robots =
         |w: proto::World| -> Vec<String> { w.robots.into_iter().map(|r| r.robot_id).collect() };
     let mut seen = Vec::new();

@@ -544,14 +544,7 @@ mod tests {
     fn the_scan_finds_what_the_definition_finds() {
         let extractor = Extractor::new(Camera::default(), ExtractParams::default());
         let mut rng = StdRng::seed_from_u64(5);
-        let classes = [
-            Class::Other,
-            Class::Green,
-            Class::White,
-            Class::Blue,
-            Class::Yellow,
-            Class::Black,
-        ];
+        let classes = Class::ALL;
         let (mut found, mut cases) = (0, 0);
         for len in [0, 5, 11, 12, 13, 40, 320] {
             for _ in 0..400 {

@@ -21,7 +21,8 @@ pub enum Class {
 }
 
 impl Class {
-    const ALL: [Class; 6] = [
+    /// Every class, once.
+    pub(crate) const ALL: [Class; 6] = [
         Class::Other,
         Class::Green,
         Class::White,
