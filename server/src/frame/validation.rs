@@ -242,9 +242,20 @@ impl FrameOrder {
         self.stale.count + 1 >= STALE_RUN_TO_RESTART && self.stale.continued_by(input)
     }
 
+    /// Notes a refused frame: one refused as out of order continues the run of such
+    /// frames (or starts one); one refused for its own values ends any run, as the
+    /// frames are no longer out of order in a row.
+    pub fn note_refusal(&mut self, input: &FrameInput, error: &FrameError) {
+        if error.is_out_of_order() {
+            self.refused_as_stale(input);
+        } else {
+            self.stale = StaleRun::default();
+        }
+    }
+
     /// Notes a frame refused as out of order: it continues the run of such frames if
     /// it comes after the run's last, or starts a new run.
-    pub fn refused_as_stale(&mut self, input: &FrameInput) {
+    fn refused_as_stale(&mut self, input: &FrameInput) {
         let run = self.stale;
         let continues = run.count > 0 && run.continued_by(input);
         self.stale = StaleRun {

@@ -266,12 +266,7 @@ impl FieldSession {
         ) {
             Ok(v) => v,
             Err(e) => {
-                if e.is_out_of_order() {
-                    robot.order.refused_as_stale(input);
-                } else {
-                    // Not "in a row" any more.
-                    robot.order.stale = Default::default();
-                }
+                robot.order.note_refusal(input, &e);
                 return Err(e.into());
             }
         };
