@@ -8,14 +8,14 @@
 //! z² differs from f64 by about 1e-3 where it matters (z² ≤ 16), far below the
 //! likelihood's own uncertainty.
 
-use crate::particles::likelihood::robust_cost_z2;
+use crate::particles::likelihood::OUTLIER_Z2;
 use locus_field::geometry::Vec2;
 use num_traits::{AsPrimitive, Float};
 
 /// f64 lanes of the single-point search (one AVX-512 register).
 const F64_LANES: usize = 8;
 /// f32 lanes of the particle-set search (both powers of two).
-const F32_LANES: usize = 16;
+const F32_LANES: usize = 8;
 /// Offset that moves invalid and padding vertices out of every search, m.
 const FAR_M: f64 = 1e6;
 /// Search results above this come only from far-away vertices: no valid vertex.
@@ -54,6 +54,112 @@ struct VertexMetrics<T> {
     kc: Vec<T>,
     ss: Vec<T>,
     half_inv_ss: Vec<T>,
+    /// Per chunk of lanes, where its vertices and segments can score below the
+    /// likelihood's cap (`ChunkReach`), so the particle search skips the others.
+    reach: Vec<ChunkReach<T>>,
+}
+
+/// A box, in a frame turned to the mean view ray of a chunk of vertices, that holds
+/// every point whose z² to one of the chunk's vertices or segments is below
+/// `OUTLIER_Z2`: that region is each segment swept by its start vertex's ellipse
+/// (√OUTLIER_Z2·σ along and across the vertex's ray), and its extent along a
+/// direction is the ellipse's support there. The rays of neighbouring vertices turn
+/// slowly, so the box is long along them and narrow across (σ across is a few mm).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct ChunkReach<T> {
+    /// The frame's unit direction (the chunk's mean ray).
+    ux: T,
+    uy: T,
+    /// Bounds along (a) and across (c) the direction; empty (lo > hi) if no vertex
+    /// of the chunk is valid.
+    a_lo: T,
+    a_hi: T,
+    c_lo: T,
+    c_hi: T,
+}
+
+impl ChunkReach<f64> {
+    fn new(
+        line: &Polyline,
+        origin: Vec2,
+        chunk: std::ops::Range<usize>,
+        along: f64,
+        across: f64,
+    ) -> Self {
+        let n = line.xs.len();
+        let valid = |i: usize| i < n && line.valid[i];
+        let (mut ux, mut uy) = (0.0, 0.0);
+        for i in chunk.clone().filter(|&i| valid(i)) {
+            (ux, uy) = (ux + line.ux[i], uy + line.uy[i]);
+        }
+        let norm = ux.hypot(uy);
+        (ux, uy) = if norm > 1e-9 {
+            (ux / norm, uy / norm)
+        } else {
+            (1.0, 0.0)
+        };
+        let frame = |x: f64, y: f64| {
+            let (x, y) = (x - origin.x, y - origin.y);
+            (x * ux + y * uy, x * uy - y * ux)
+        };
+        let reach_z = OUTLIER_Z2.sqrt();
+        // Margin for the f32 evaluation, m.
+        let margin = 1e-3;
+        let mut r = Self {
+            ux,
+            uy,
+            a_lo: f64::INFINITY,
+            a_hi: f64::NEG_INFINITY,
+            c_lo: f64::INFINITY,
+            c_hi: f64::NEG_INFINITY,
+        };
+        for i in chunk.filter(|&i| valid(i)) {
+            // The vertex's ray in the frame: cos and sin of its turn from the mean.
+            let (cos, sin) = (
+                line.ux[i] * ux + line.uy[i] * uy,
+                line.ux[i] * uy - line.uy[i] * ux,
+            );
+            let grow_a = reach_z * (along * cos).hypot(across * sin) * (1.0 + 1e-3) + margin;
+            let grow_c = reach_z * (along * sin).hypot(across * cos) * (1.0 + 1e-3) + margin;
+            let ends = if valid(i + 1) { i..i + 2 } else { i..i + 1 };
+            for j in ends {
+                let (a, c) = frame(line.xs[j], line.ys[j]);
+                r.a_lo = r.a_lo.min(a - grow_a);
+                r.a_hi = r.a_hi.max(a + grow_a);
+                r.c_lo = r.c_lo.min(c - grow_c);
+                r.c_hi = r.c_hi.max(c + grow_c);
+            }
+        }
+        r
+    }
+
+    fn as_<T: Copy + 'static>(&self) -> ChunkReach<T>
+    where
+        f64: AsPrimitive<T>,
+    {
+        ChunkReach {
+            ux: self.ux.as_(),
+            uy: self.uy.as_(),
+            a_lo: self.a_lo.as_(),
+            a_hi: self.a_hi.as_(),
+            c_lo: self.c_lo.as_(),
+            c_hi: self.c_hi.as_(),
+        }
+    }
+}
+
+impl ChunkReach<f32> {
+    /// Whether any of the points (relative to the metric's origin) lies in the box.
+    #[inline(always)]
+    fn holds_any<const P: usize>(&self, px: &[f32; P], py: &[f32; P]) -> bool {
+        let mut any = false;
+        for j in 0..P {
+            let a = px[j] * self.ux + py[j] * self.uy;
+            let c = px[j] * self.uy - py[j] * self.ux;
+            any |= (a >= self.a_lo) & (a <= self.a_hi) & (c >= self.c_lo) & (c <= self.c_hi);
+        }
+        any
+    }
 }
 
 impl<T> VertexMetrics<T>
@@ -78,6 +184,7 @@ where
             kc: Vec::new(),
             ss: Vec::new(),
             half_inv_ss: Vec::new(),
+            reach: Vec::new(),
         };
         for i in 0..n {
             let (ax, ay) = (line.ux[i] / along, line.uy[i] / along);
@@ -96,6 +203,10 @@ where
         // Padding to whole chunks: far-away vertices that never win.
         while !m.x.len().is_multiple_of(lanes) {
             m.push([FAR_M, FAR_M, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
+        }
+        for start in (0..m.x.len()).step_by(lanes) {
+            m.reach
+                .push(ChunkReach::new(line, origin, start..start + lanes, along, across).as_());
         }
         m
     }
@@ -258,9 +369,16 @@ fn single_point_z2(metric: &VertexMetrics<f64>, p: Vec2) -> f64 {
     metric.min_z2::<F64_LANES, false>(p)
 }
 
+/// Particles per block of the particle-set search: four AVX2 vectors (fewer leave
+/// the compiler to 128-bit lanes; more search chunks a block needs only in part).
+const PARTICLE_LANES: usize = 32;
+
 /// `Polyline::subtract_costs`, compiled for AVX-512, AVX2 or the baseline, whichever
 /// the CPU has; with FMA its multiply-adds are fused (z² then differs from the
-/// baseline's in the last bits).
+/// baseline's in the last bits). Particles go in blocks of `PARTICLE_LANES`, one per
+/// lane; a chunk of vertices is searched only for blocks with a particle in its
+/// `reach`, which leaves every cost below the cap as it is (a converged ball near one
+/// piece of the curve skips most of it).
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512vl+avx2+fma",
     "x86_64+avx2+fma",
@@ -271,14 +389,44 @@ fn subtract_costs(metric: &VertexMetrics<f32>, xs: &[f64], ys: &[f64], log_w: &m
         all(target_arch = "x86_64", target_feature = "fma"),
         target_arch = "aarch64"
     ));
-    for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
-        let p = Vec2::new(x, y);
-        let z2 = if fused {
-            metric.min_z2::<F32_LANES, true>(p)
-        } else {
-            metric.min_z2::<F32_LANES, false>(p)
-        };
-        *lw -= robust_cost_z2(z2);
+    const P: usize = PARTICLE_LANES;
+    // a·b + c.
+    let madd = |a: f32, b: f32, c: f32| if fused { a.mul_add(b, c) } else { a * b + c };
+    let cap = OUTLIER_Z2 as f32;
+    for ((lw, bx), by) in log_w.chunks_mut(P).zip(xs.chunks(P)).zip(ys.chunks(P)) {
+        // Padding lanes sit far away: they find nothing and are not stored.
+        let (mut px, mut py) = ([FAR_M as f32; P], [FAR_M as f32; P]);
+        for (j, (&x, &y)) in bx.iter().zip(by).enumerate() {
+            px[j] = (x - metric.origin.x) as f32;
+            py[j] = (y - metric.origin.y) as f32;
+        }
+        let mut best = [cap; P];
+        for (c, reach) in metric.reach.iter().enumerate() {
+            if !reach.holds_any(&px, &py) {
+                continue;
+            }
+            for k in c * F32_LANES..(c + 1) * F32_LANES {
+                let (x, y, ax, ay) = (metric.x[k], metric.y[k], metric.ax[k], metric.ay[k]);
+                let (cx, cy, ka, kc) = (metric.cx[k], metric.cy[k], metric.ka[k], metric.kc[k]);
+                let (ss, half_inv_ss) = (metric.ss[k], metric.half_inv_ss[k]);
+                let mut v = [0.0f32; P];
+                for j in 0..P {
+                    let (ex, ey) = (px[j] - x, py[j] - y);
+                    // Normalized errors along and across the ray.
+                    let (za, zc) = (madd(ex, ax, ey * ay), madd(ex, cx, -(ey * cy)));
+                    // |z − t·s|² = z·z − t·(2 z·s) + t²·(s·s), t clamped to the segment.
+                    let es2 = madd(za, ka, zc * kc);
+                    let t = (es2 * half_inv_ss).max(0.0).min(1.0);
+                    v[j] = madd(za, za, madd(zc, zc, t * madd(t, ss, -es2)));
+                }
+                for j in 0..P {
+                    best[j] = best[j].min(v[j]);
+                }
+            }
+        }
+        for (w, &z2) in lw.iter_mut().zip(&best) {
+            *w -= 0.5 * f64::from(z2);
+        }
     }
 }
 
@@ -299,6 +447,7 @@ mod tests {
     use super::*;
     use crate::ball::relations::{Locus, goal_ball_relation};
     use crate::frame::{BallPercept, GoalPercept};
+    use crate::particles::likelihood::robust_cost_z2;
     use locus_field::geometry::Pose2;
     use locus_field::presets::four_legged_2005;
     use locus_field::sensor_model::SensorModel;
