@@ -416,7 +416,7 @@ fn subtract_costs(metric: &VertexMetrics<f32>, xs: &[f64], ys: &[f64], log_w: &m
                     let (za, zc) = (madd(ex, ax, ey * ay), madd(ex, cx, -(ey * cy)));
                     // |z − t·s|² = z·z − t·(2 z·s) + t²·(s·s), t clamped to the segment.
                     let es2 = madd(za, ka, zc * kc);
-                    let t = (es2 * half_inv_ss).max(0.0).min(1.0);
+                    let t = (es2 * half_inv_ss).clamp(0.0, 1.0);
                     v[j] = madd(za, za, madd(zc, zc, t * madd(t, ss, -es2)));
                 }
                 for j in 0..P {
