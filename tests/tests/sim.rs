@@ -125,6 +125,15 @@ async fn match_and_free_runs_report_every_robot() {
         assert!(rb.pose_rmse_m < 0.3, "{}: {:.3} m", rb.id, rb.pose_rmse_m);
     }
     assert!(r.main.ball.final_error_m.is_some(), "someone saw the ball");
+    // The ball-tracking report: five scanning robots see the ball most of the time;
+    // every answered frame with a ball estimate is counted once, seen or not; the
+    // localized robots' own estimates (their pose and percept) are near the truth.
+    let t = r.ball_tracking.as_ref().expect("a ball-tracking report");
+    assert!(t.seen_share > 0.3 && t.seen_share <= 1.0, "{t:?}");
+    assert!(t.seen.frames > 0 && t.seen.frames + t.unseen.frames <= r.frames, "{t:?}");
+    assert_eq!(t.best_single_robot.frames, t.seen.frames, "{t:?}");
+    let single = t.best_single_robot.median_m.expect("a median");
+    assert!(single < 0.3, "best single robot's median {single:.3} m");
     // Free: robots on the existing default field, with dropped and delayed frames.
     let mut o = options(&server, Scenario::Free, 3.0);
     o.robots = Some(3);

@@ -54,6 +54,11 @@ pub struct Sample {
     /// nearest one, m (None without modes).
     pub ball_modes: Option<usize>,
     pub ball_nearest_mode_error_m: Option<f64>,
+    /// Whether this frame had a ball percept.
+    pub ball_seen: bool,
+    /// With a ball percept: the error of the robot's own ball estimate (its
+    /// estimated pose and that percept) against the truth, m.
+    pub own_ball_error_m: Option<f64>,
 }
 
 struct Outgoing {
@@ -231,6 +236,15 @@ fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sam
             .filter_map(|m| m.position.as_ref().map(error))
             .min_by(f64::total_cmp)
     });
+    // The robot's own estimate: its pose as the server estimated it, and its percept.
+    let own_ball_error_m = o.frame.ball.as_ref().map(|b| {
+        let heading = p.theta + b.bearing;
+        let own = (
+            p.x + b.distance * heading.cos(),
+            p.y + b.distance * heading.sin(),
+        );
+        (own.0 - o.ball.0).hypot(own.1 - o.ball.1)
+    });
     Sample {
         time_s: o.time_s,
         method,
@@ -243,5 +257,7 @@ fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sam
         ball_speed_mps,
         ball_modes,
         ball_nearest_mode_error_m,
+        ball_seen: o.frame.ball.is_some(),
+        own_ball_error_m,
     }
 }

@@ -1,6 +1,7 @@
 //! The simulated multi-robot client (`locus sim`): a real gRPC client that drives the
 //! server as a team of robots would and measures how well it localizes them.
 
+pub mod ball_tracking;
 pub mod calibrate;
 pub mod engine;
 pub mod ml;
@@ -146,6 +147,7 @@ async fn run_tagged(o: &SimOptions, tag: &str) -> Result<Report, ClientError> {
             duration_s,
             frames: p.frames,
             reconnects: p.reconnects,
+            ball_tracking: None,
             placements: Some(p),
             ..Report::default()
         });
@@ -259,6 +261,7 @@ async fn run_plan(
         main: reports.next().unwrap_or_default(),
         baseline: reports.next(),
         series,
+        ball_tracking: ball_tracking::ball_tracking(&samples, 0, &plan.ball.kick_times()),
         events: plan.events(),
         placements: None,
         reconnects,
@@ -341,5 +344,6 @@ async fn run_border_scenario(
             .collect(),
         placements: None,
         reconnects: r.reconnects,
+        ball_tracking: None,
     })
 }

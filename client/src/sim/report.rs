@@ -17,6 +17,7 @@
 //! 0.15 m (robots) or 0.10 m (ball) to the end, counted from the scenario's last
 //! disturbance (a kidnapping or crash); RMSE is over the frames after convergence.
 
+use super::ball_tracking::{BallTracking, tracking_lines};
 use super::engine::Sample;
 use super::placements::{PlacementsReport, print_placements, write_placements_csv};
 use serde::Serialize;
@@ -83,6 +84,9 @@ pub struct Report {
     pub placements: Option<PlacementsReport>,
     /// What riding out server outages cost the robots' streams.
     pub reconnects: crate::reconnect::ReconnectStats,
+    /// How the method under test's ball followed the ball in play (None without a
+    /// ball estimate).
+    pub ball_tracking: Option<BallTracking>,
 }
 
 /// Error and entropy over time of one method.
@@ -287,6 +291,11 @@ pub fn print_table(r: &Report) {
             }
         }
         println!("{}", line.trim_end());
+    }
+    if let Some(t) = &r.ball_tracking {
+        for line in tracking_lines(t) {
+            println!("{line}");
+        }
     }
 }
 
