@@ -72,6 +72,8 @@ pub struct LoadReport {
     pub ceiling_per_s: f64,
     /// Delivered frames per second as a share of `ceiling_per_s` (0 when not measured).
     pub share_of_ceiling: f64,
+    /// Health/Check calls of the ceiling measurement that failed (0 for a valid ceiling).
+    pub ceiling_failures: u64,
     /// Server CPU time (user + system, from /proc/<pid>/stat) per delivered frame, µs;
     /// None when the server process is not known.
     pub server_cpu_us_per_frame: Option<f64>,
@@ -82,6 +84,59 @@ pub struct LoadReport {
     pub server_rss_after_kib: Option<u64>,
     /// (after − before) / robots, KiB: what one robot with its share of a field costs.
     pub server_rss_per_robot_kib: Option<f64>,
+    /// A health prober's view during the load: one `Health/Check` every
+    /// `HEALTH_PROBE_PERIOD` on a connection of its own (as an orchestrator's probe
+    /// would have), its latency percentiles in µs and the checks that failed.
+    pub health_checks: u64,
+    pub health_failures: u64,
+    pub health_p50_us: u64,
+    pub health_p99_us: u64,
+    pub health_max_us: u64,
+}
+
+/// How often the health prober checks during a load run.
+pub const HEALTH_PROBE_PERIOD: Duration = Duration::from_millis(20);
+
+/// What the health prober saw.
+struct HealthProbe {
+    latencies: Histogram<u64>,
+    failures: u64,
+}
+
+/// One `Health/Check` every `HEALTH_PROBE_PERIOD` on `client` until `deadline`: how
+/// responsive the server's I/O stays while its filters are busy.
+async fn probe_health(client: LocusClient, deadline: Instant) -> HealthProbe {
+    use tonic_health::pb::HealthCheckRequest;
+    use tonic_health::pb::health_client::HealthClient;
+    let mut health = HealthClient::new(client.channel());
+    let mut probe = HealthProbe {
+        latencies: new_histogram(),
+        failures: 0,
+    };
+    let mut tick = tokio::time::interval(HEALTH_PROBE_PERIOD);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    while Instant::now() < deadline {
+        tick.tick().await;
+        let sent = Instant::now();
+        match tokio::time::timeout(
+            Duration::from_secs(5),
+            health.check(HealthCheckRequest::default()),
+        )
+        .await
+        {
+            Ok(Ok(_)) => {
+                let us = sent.elapsed().as_micros() as u64;
+                // Values beyond the histogram's range count at its top.
+                probe.latencies.saturating_record(us.max(1));
+            }
+            Ok(Err(status)) => {
+                probe.failures += 1;
+                tracing::debug!(code = ?status.code(), "health check failed: {}", status.message());
+            }
+            Err(_) => probe.failures += 1,
+        }
+    }
+    probe
 }
 
 /// Accepts only loopback hosts (127.0.0.0/8, ::1, localhost).
@@ -193,12 +248,14 @@ async fn robot_loop(
 }
 
 /// Bare `Health/Check` calls per second with `callers` concurrent callers spread over
-/// `clients`' connections, for `duration`: the ceiling a run's frames/s is shared of.
+/// `clients`' connections, for the whole of `duration`: the ceiling a run's frames/s is
+/// a share of; and how many calls failed (a refused call is not counted as an answer,
+/// and the callers go on, so a limit cannot shorten the window and inflate the rate).
 async fn health_ceiling(
     clients: &[LocusClient],
     callers: usize,
     duration: Duration,
-) -> anyhow::Result<f64> {
+) -> anyhow::Result<(f64, u64)> {
     use tonic_health::pb::HealthCheckRequest;
     use tonic_health::pb::health_client::HealthClient;
     let start = Instant::now();
@@ -207,21 +264,26 @@ async fn health_ceiling(
     for i in 0..callers {
         let mut health = HealthClient::new(clients[i % clients.len()].channel());
         tasks.spawn(async move {
-            let mut calls = 0u64;
+            let (mut calls, mut failures) = (0u64, 0u64);
             while Instant::now() < deadline {
-                if health.check(HealthCheckRequest::default()).await.is_err() {
-                    break;
+                if health.check(HealthCheckRequest::default()).await.is_ok() {
+                    calls += 1;
+                } else {
+                    failures += 1;
+                    // A refusing or broken connection: do not spin.
+                    tokio::time::sleep(Duration::from_millis(1)).await;
                 }
-                calls += 1;
             }
-            calls
+            (calls, failures)
         });
     }
-    let mut calls = 0;
+    let (mut calls, mut failures) = (0, 0);
     while let Some(n) = tasks.join_next().await {
-        calls += n.context("health caller panicked")?;
+        let (c, f) = n.context("health caller panicked")?;
+        calls += c;
+        failures += f;
     }
-    Ok(calls as f64 / start.elapsed().as_secs_f64())
+    Ok((calls as f64 / start.elapsed().as_secs_f64(), failures))
 }
 
 /// What `run_max` found.
@@ -358,8 +420,8 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     }
 
     let robots = cfg.fields * cfg.robots_per_field;
-    let ceiling_per_s = if cfg.ceiling_duration.is_zero() {
-        0.0
+    let (ceiling_per_s, ceiling_failures) = if cfg.ceiling_duration.is_zero() {
+        (0.0, 0)
     } else {
         health_ceiling(&clients, robots.max(1), cfg.ceiling_duration).await?
     };
@@ -395,6 +457,7 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
             n += 1;
         }
     }
+    let prober = tokio::spawn(probe_health(cfg.connection.connect().await?, deadline));
     let mut total = new_histogram();
     let (mut errors, mut failed) = (0, 0);
     let mut stats = ReconnectStats::default();
@@ -406,6 +469,7 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         stats.add(&o.stats);
     }
     let elapsed = start.elapsed().as_secs_f64();
+    let health = prober.await.context("health prober panicked")?;
     let frames = total.len();
     let cpu_after = server_pid.and_then(crate::proc_stat::cpu_time);
     let rss_after = server_pid.and_then(crate::proc_stat::rss_kib);
@@ -416,6 +480,7 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     let frames_per_s = frames as f64 / elapsed;
     Ok(LoadReport {
         ceiling_per_s,
+        ceiling_failures,
         share_of_ceiling: if ceiling_per_s > 0.0 {
             frames_per_s / ceiling_per_s
         } else {
@@ -445,6 +510,11 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         max_downtime_s: stats.max_downtime_s,
         last_recovered_unix_us: stats.last_recovered_unix_us,
         robots_failed: failed,
+        health_checks: health.latencies.len(),
+        health_failures: health.failures,
+        health_p50_us: health.latencies.value_at_quantile(0.50),
+        health_p99_us: health.latencies.value_at_quantile(0.99),
+        health_max_us: health.latencies.max(),
     })
 }
 

@@ -484,6 +484,12 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     "ceiling: bare Health/Check {:.0} calls/s at the same concurrency; frames/s = {:.2}× of it",
                     r.ceiling_per_s, r.share_of_ceiling
                 );
+                if r.ceiling_failures > 0 {
+                    println!(
+                        "warning: {} Health/Check calls of the ceiling failed: the ceiling is not the server's",
+                        r.ceiling_failures
+                    );
+                }
                 match r.server_cpu_us_per_frame {
                     Some(cpu) => println!(
                         "server CPU {cpu:.1} µs per frame (pid {})",
@@ -507,6 +513,15 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 println!(
                     "latency p50 {} µs, p90 {} µs, p99 {} µs, max {} µs",
                     r.latency_p50_us, r.latency_p90_us, r.latency_p99_us, r.latency_max_us
+                );
+                println!(
+                    "health prober (own connection, every {} ms): {} checks, p50 {} µs, p99 {} µs, max {} µs, {} failed",
+                    locus_client::load::HEALTH_PROBE_PERIOD.as_millis(),
+                    r.health_checks,
+                    r.health_p50_us,
+                    r.health_p99_us,
+                    r.health_max_us,
+                    r.health_failures
                 );
                 println!(
                     "reconnects {} (re-registered {}), longest downtime {:.2} s, {} frames sent again \

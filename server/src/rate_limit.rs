@@ -12,6 +12,11 @@
 //! several addresses. Every other request (no tokens configured, no token, or one the
 //! server does not know) counts against the peer's IP address, so made-up tokens
 //! cannot open fresh buckets.
+//!
+//! Health checks (`grpc.health.v1.Health`) are not counted: an orchestrator's probe or
+//! a proxy's check shares the address of the clients it fronts, and a refused probe
+//! would take a busy but healthy server out of service. They are cheap, and the
+//! connection cap still bounds them.
 
 use crate::auth::Tokens;
 use crate::refusals::Refusals;
@@ -56,6 +61,9 @@ impl RateKey {
         }
     }
 }
+
+/// The path prefix of the health service's calls, which the limit leaves alone.
+const HEALTH_PATH: &str = "/grpc.health.v1.Health/";
 
 /// Buckets kept before full (idle) ones are dropped, so memory stays bounded.
 const MAX_BUCKETS: usize = 4096;
@@ -170,6 +178,9 @@ where
     }
 
     fn call(&mut self, req: http::Request<B>) -> Self::Future {
+        if req.uri().path().starts_with(HEALTH_PATH) {
+            return Box::pin(self.inner.call(req));
+        }
         let peer = peer_of(&req);
         let authorization = req
             .headers()

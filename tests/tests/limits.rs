@@ -11,6 +11,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tonic::Code;
 use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 
 fn robot(field: &str, id: &str) -> RobotSpec {
@@ -163,6 +164,16 @@ async fn the_per_peer_rate_limit_answers_resource_exhausted() {
         (10..=13).contains(&ok),
         "burst of 10 and a little refill: {ok}"
     );
+    // Health checks are not counted: with the bucket empty (the last calls were
+    // refused) every one of them answers; counted, all but a refill's worth would not.
+    let mut health = HealthClient::new(c.channel());
+    for _ in 0..50 {
+        let r = health
+            .check(HealthCheckRequest::default())
+            .await
+            .expect("health is not rate limited");
+        assert_eq!(r.into_inner().status, ServingStatus::Serving as i32);
+    }
     // After a pause the bucket has refilled.
     tokio::time::sleep(Duration::from_millis(600)).await;
     c.list_fields().await.expect("refilled after a pause");

@@ -130,7 +130,10 @@ async fn match_and_free_runs_report_every_robot() {
     // localized robots' own estimates (their pose and percept) are near the truth.
     let t = r.ball_tracking.as_ref().expect("a ball-tracking report");
     assert!(t.seen_share > 0.3 && t.seen_share <= 1.0, "{t:?}");
-    assert!(t.seen.frames > 0 && t.seen.frames + t.unseen.frames <= r.frames, "{t:?}");
+    assert!(
+        t.seen.frames > 0 && t.seen.frames + t.unseen.frames <= r.frames,
+        "{t:?}"
+    );
     assert_eq!(t.best_single_robot.frames, t.seen.frames, "{t:?}");
     let single = t.best_single_robot.median_m.expect("a median");
     assert!(single < 0.3, "best single robot's median {single:.3} m");

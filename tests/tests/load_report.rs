@@ -1,0 +1,49 @@
+//! `locus load`'s measurements of the server around the frames: the bare Health/Check
+//! ceiling over its whole window and a health prober during the load. Health is not
+//! rate limited, so with a per-peer limit far below the calls made both see every
+//! check answered; the prober checks at its period for the whole run.
+
+use locus_client::ConnectOptions;
+use locus_client::load::{HEALTH_PROBE_PERIOD, LoadConfig, run_load};
+use locus_server::config::ServerConfig;
+use locus_tests::TestServer;
+use std::time::Duration;
+
+#[tokio::test]
+async fn the_ceiling_and_the_health_prober_see_every_check_answered_under_a_rate_limit() {
+    let mut config = ServerConfig::default();
+    // The run's own calls (field, robots, streams, cleanup) fit the burst; thousands
+    // of health checks would not, were they counted.
+    config.limits.requests_per_s_per_peer = 5.0;
+    config.limits.request_burst_per_peer = 30;
+    let server = TestServer::start(config).await;
+    let duration = Duration::from_secs(2);
+    let cfg = LoadConfig {
+        connection: ConnectOptions::new(&server.url(), Duration::from_secs(5)),
+        fields: 1,
+        robots_per_field: 2,
+        rate_hz: 20.0,
+        duration,
+        connections: 1,
+        field_prefix: "probe-".into(),
+        give_up_after: Duration::from_secs(5),
+        server_pid: None,
+        ceiling_duration: Duration::from_millis(500),
+    };
+    let r = run_load(&cfg).await.expect("the run");
+    assert_eq!(r.robots_failed, 0, "{r:?}");
+    assert!(r.frames > 0, "{r:?}");
+    // Two callers for 0.5 s answer far more than the limit's 5/s + burst would allow.
+    assert_eq!(r.ceiling_failures, 0, "{r:?}");
+    assert!(r.ceiling_per_s > 100.0, "{r:?}");
+    assert_eq!(r.health_failures, 0, "{r:?}");
+    let expected = duration.as_secs_f64() / HEALTH_PROBE_PERIOD.as_secs_f64();
+    assert!(
+        r.health_checks as f64 >= 0.5 * expected && r.health_checks as f64 <= expected + 2.0,
+        "{} checks, {expected} expected: {r:?}",
+        r.health_checks
+    );
+    assert!(r.health_p50_us > 0 && r.health_p50_us <= r.health_p99_us);
+    assert!(r.health_p99_us <= r.health_max_us);
+    server.stop().await.unwrap();
+}
