@@ -3,7 +3,8 @@
 # each row (so every row's RSS starts from an idle server), robots of 5 per field at
 # 5 and 30 frames/s each. Prints one Markdown row per run: delivered frames/s, its
 # share of the bare Health/Check ceiling measured in the same run, latency p50/p99,
-# server CPU time per frame and resident memory (idle, under load, per robot).
+# server CPU time per frame, resident memory (idle, under load, per robot) and the
+# p99 of a health prober's Health/Check (every 20 ms on its own connection) meanwhile.
 # Loopback only; each run lasts DURATION seconds (default 10) and stops by itself.
 # Usage: bash scripts/scaling.sh [DURATION]
 set -euo pipefail
@@ -37,8 +38,8 @@ requests_per_s_per_peer = 1000000.0
 request_burst_per_peer = 1000000
 TOML
 
-echo "| robots | Hz each | offered frames/s | delivered frames/s | × ceiling (Health/Check/s) | p50 ms | p99 ms | server CPU µs/frame | server RSS idle → loaded MiB | KiB/robot | failed |"
-echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+echo "| robots | Hz each | offered frames/s | delivered frames/s | × ceiling (Health/Check/s) | p50 ms | p99 ms | server CPU µs/frame | server RSS idle → loaded MiB | KiB/robot | Health/Check p99 ms under load | failed |"
+echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 for row in "${rows[@]}"; do
   read -r fields per rate <<<"$row"
   start_server "$bin" "$work/server.log" --config "$work/scale.toml"
@@ -68,7 +69,8 @@ print(
     f"| {r['latency_p50_us'] / 1000:.1f} | {r['latency_p99_us'] / 1000:.1f} "
     f"| {'?' if cpu is None else f'{cpu:.0f}'} "
     f"| {mib('server_rss_before_kib')} → {mib('server_rss_after_kib')} "
-    f"| {'?' if per is None else f'{per:.0f}'} | {r['robots_failed']} |"
+    f"| {'?' if per is None else f'{per:.0f}'} "
+    f"| {r['health_p99_us'] / 1000:.1f} | {r['robots_failed']} |"
 )
 PY
 done
