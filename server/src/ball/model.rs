@@ -11,6 +11,7 @@ use crate::ball::laplace::ModeInformation;
 use crate::ball::relations::{Locus, Relation};
 use crate::ball::track::BallTrack;
 use crate::estimate::BallEstimate;
+use crate::particles::gauss;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
 };
@@ -217,6 +218,16 @@ const TRACK_RIVAL_SHARE: f64 = 0.5;
 /// no less than this share of its speed.
 const TRACK_AGREEMENT: f64 = 0.5;
 
+/// Positions `p` outside [`lo`, `hi`] go to the bound they crossed, and their
+/// velocities `v` turn back at half speed.
+fn bounce_into(p: &mut [f64], v: &mut [f64], lo: f64, hi: f64) {
+    for (x, vx) in p.iter_mut().zip(v.iter_mut()) {
+        let inside = x.clamp(lo, hi);
+        *vx *= if inside == *x { 1.0 } else { -0.5 };
+        *x = inside;
+    }
+}
+
 impl BallModel {
     pub fn new(params: BallModelParams, carpet: Rect, seed: u64) -> Self {
         let n = params.particles;
@@ -357,32 +368,33 @@ impl BallModel {
             self.params.velocity_noise * sq,
         );
         self.information.predict(sp * sp);
-        for i in 0..self.xs.len() {
-            let (x, y, vx, vy) = roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], dt, a);
-            let (n1, n2) = (self.gauss(), self.gauss());
-            self.xs[i] = x + sp * n1;
-            self.ys[i] = y + sp * n2;
+        // The generator in a local (its state stays in registers; the same draws in
+        // the same order).
+        let mut rng = self.rng.clone();
+        let (xs, ys, vxs, vys) = (&mut self.xs, &mut self.ys, &mut self.vxs, &mut self.vys);
+        for i in 0..xs.len() {
+            let (x, y, vx, vy) = roll(xs[i], ys[i], vxs[i], vys[i], dt, a);
+            let (n1, n2) = (gauss(&mut rng), gauss(&mut rng));
+            xs[i] = x + sp * n1;
+            ys[i] = y + sp * n2;
             // A still ball stays still; a rolling one wanders in velocity.
             if vx != 0.0 || vy != 0.0 {
-                let (n3, n4) = (self.gauss(), self.gauss());
-                self.vxs[i] = vx + sv * n3;
-                self.vys[i] = vy + sv * n4;
+                let (n3, n4) = (gauss(&mut rng), gauss(&mut rng));
+                vxs[i] = vx + sv * n3;
+                vys[i] = vy + sv * n4;
             }
-            self.clamp(i);
         }
+        self.rng = rng;
+        self.keep_on_carpet();
     }
 
-    #[inline]
-    fn clamp(&mut self, i: usize) {
-        let c = &self.carpet;
-        if self.xs[i] < c.x_min || self.xs[i] > c.x_max {
-            self.xs[i] = self.xs[i].clamp(c.x_min, c.x_max);
-            self.vxs[i] *= -0.5;
-        }
-        if self.ys[i] < c.y_min || self.ys[i] > c.y_max {
-            self.ys[i] = self.ys[i].clamp(c.y_min, c.y_max);
-            self.vys[i] *= -0.5;
-        }
+    /// Puts particles that left the carpet back on its edge, bouncing their velocity
+    /// across it at half speed. One pass without branches over every particle (a
+    /// particle on the carpet keeps its position and velocity bit for bit).
+    fn keep_on_carpet(&mut self) {
+        let c = self.carpet;
+        bounce_into(&mut self.xs, &mut self.vxs, c.x_min, c.x_max);
+        bounce_into(&mut self.ys, &mut self.vys, c.y_min, c.y_max);
     }
 
     /// Systematic resampling, then roughening so copies spread out.
@@ -395,17 +407,20 @@ impl BallModel {
         self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
         let (rm, rv) = (self.params.roughening_m, self.params.roughening_mps);
         self.information.predict(rm * rm);
+        let mut rng = self.rng.clone();
+        let (xs, ys, vxs, vys) = (&mut self.xs, &mut self.ys, &mut self.vxs, &mut self.vys);
         for i in 0..n {
-            let (n1, n2) = (self.gauss(), self.gauss());
-            self.xs[i] += rm * n1;
-            self.ys[i] += rm * n2;
-            if self.vxs[i] != 0.0 || self.vys[i] != 0.0 {
-                let (n3, n4) = (self.gauss(), self.gauss());
-                self.vxs[i] += rv * n3;
-                self.vys[i] += rv * n4;
+            let (n1, n2) = (gauss(&mut rng), gauss(&mut rng));
+            xs[i] += rm * n1;
+            ys[i] += rm * n2;
+            if vxs[i] != 0.0 || vys[i] != 0.0 {
+                let (n3, n4) = (gauss(&mut rng), gauss(&mut rng));
+                vxs[i] += rv * n3;
+                vys[i] += rv * n4;
             }
-            self.clamp(i);
         }
+        self.rng = rng;
+        self.keep_on_carpet();
     }
 
     /// Applies the relations of one frame captured at `capture_us` (common clock).
