@@ -38,7 +38,13 @@ pub struct LoadConfig {
     pub server_pid: Option<u32>,
     /// How long the bare Health/Check ceiling is measured before the load (zero: not).
     pub ceiling_duration: Duration,
+    /// Beacon percepts in every frame (the visible beacons, repeated as needed): 2 as
+    /// a robot sees them; up to the server's percept limit for a heavy client.
+    pub percepts_per_frame: usize,
 }
+
+/// Beacon percepts per frame of a run unless told otherwise.
+pub const DEFAULT_PERCEPTS_PER_FRAME: usize = 2;
 
 /// What was measured.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -64,8 +70,10 @@ pub struct LoadReport {
     pub max_downtime_s: f64,
     /// When the last robot came back after its last outage, µs since the Unix epoch.
     pub last_recovered_unix_us: Option<u64>,
-    /// Robots that failed for good (refused, or their server stayed away).
+    /// Robots that failed for good (refused, or their server stayed away), and the
+    /// first one's robot and error.
     pub robots_failed: usize,
+    pub first_failure: Option<String>,
     /// Bare `grpc.health.v1.Health/Check` calls per second at the same concurrency
     /// (one caller per robot, same connections), measured just before the load: the
     /// most this server and client can answer here. 0 when not measured.
@@ -156,14 +164,16 @@ fn new_histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 60_000_000, 3).expect("static histogram bounds are valid")
 }
 
-/// A robot walking a circle of radius 1 m around the centre, seeing the ball and the
-/// first two beacons with exact percepts.
+/// A robot walking a circle of radius 1 m around the centre, seeing the ball and
+/// `percepts` beacon percepts: the beacons it can see in map order, from the first
+/// again when there are more percepts than beacons (exact percepts).
 fn frame_at(
     field_id: &str,
     robot_id: &str,
     sequence: u64,
     phase: f64,
     map: &proto::FieldMap,
+    percepts: usize,
 ) -> (proto::Frame, Pose) {
     let t = phase + sequence as f64 * 0.01;
     let pose = Pose {
@@ -177,6 +187,11 @@ fn frame_at(
         y: prev_t.sin(),
         theta: crate::frames::normalize_angle(prev_t + std::f64::consts::FRAC_PI_2),
     };
+    let seen: Vec<proto::FlagPercept> = map
+        .landmarks
+        .iter()
+        .filter_map(|l| flag_percept(&pose, l))
+        .collect();
     let frame = proto::Frame {
         field_id: field_id.to_string(),
         robot_id: robot_id.to_string(),
@@ -184,12 +199,7 @@ fn frame_at(
         capture_time_us: sequence * 33_333,
         odometry: Some(odometry_between(&prev, &pose)),
         ball: Some(ball_percept(&pose, 0.3, 0.2)),
-        flags: map
-            .landmarks
-            .iter()
-            .take(2)
-            .filter_map(|l| flag_percept(&pose, l))
-            .collect(),
+        flags: seen.iter().cycle().take(percepts).cloned().collect(),
         ..Default::default()
     };
     (frame, pose)
@@ -199,22 +209,29 @@ fn frame_at(
 struct RobotOutcome {
     latencies: Histogram<u64>,
     errors: u64,
-    failed: bool,
+    /// Why the robot failed for good, if it did.
+    failure: Option<String>,
     stats: ReconnectStats,
+}
+
+/// What a robot's frames show: its field's map and how many beacon percepts.
+struct FrameSource {
+    map: proto::FieldMap,
+    percepts: usize,
 }
 
 async fn robot_loop(
     mut robot: ReconnectingRobot,
     field_id: String,
     robot_id: String,
-    map: proto::FieldMap,
+    source: FrameSource,
     period: Duration,
     deadline: Instant,
     phase: f64,
 ) -> RobotOutcome {
     let mut hist = new_histogram();
     let mut errors = 0;
-    let mut failed = false;
+    let mut failure = None;
     let mut ticks = tokio::time::interval(period);
     ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut sequence = 0;
@@ -224,16 +241,23 @@ async fn robot_loop(
             break;
         }
         sequence += 1;
-        let (frame, _) = frame_at(&field_id, &robot_id, sequence, phase, &map);
+        let (frame, _) = frame_at(
+            &field_id,
+            &robot_id,
+            sequence,
+            phase,
+            &source.map,
+            source.percepts,
+        );
         let sent = Instant::now();
         match robot.exchange(frame).await {
             Ok(Some(_)) => {
                 let _ = hist.record(sent.elapsed().as_micros().max(1) as u64);
             }
             Ok(None) => {}
-            Err(_) => {
+            Err(e) => {
                 errors += 1;
-                failed = true;
+                failure = Some(format!("{field_id}/{robot_id}: {e}"));
                 break;
             }
         }
@@ -242,7 +266,7 @@ async fn robot_loop(
     RobotOutcome {
         latencies: hist,
         errors,
-        failed,
+        failure,
         stats: robot.stats,
     }
 }
@@ -449,7 +473,10 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
                 robot,
                 id.clone(),
                 format!("r{r}"),
-                map.clone(),
+                FrameSource {
+                    map: map.clone(),
+                    percepts: cfg.percepts_per_frame,
+                },
                 period,
                 deadline,
                 phase,
@@ -460,12 +487,14 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     let prober = tokio::spawn(probe_health(cfg.connection.connect().await?, deadline));
     let mut total = new_histogram();
     let (mut errors, mut failed) = (0, 0);
+    let mut first_failure = None;
     let mut stats = ReconnectStats::default();
     while let Some(joined) = tasks.join_next().await {
         let o = joined.context("robot task panicked")?;
         total.add(&o.latencies).context("merging histograms")?;
         errors += o.errors;
-        failed += usize::from(o.failed);
+        failed += usize::from(o.failure.is_some());
+        first_failure = first_failure.or(o.failure);
         stats.add(&o.stats);
     }
     let elapsed = start.elapsed().as_secs_f64();
@@ -510,6 +539,7 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         max_downtime_s: stats.max_downtime_s,
         last_recovered_unix_us: stats.last_recovered_unix_us,
         robots_failed: failed,
+        first_failure,
         health_checks: health.latencies.len(),
         health_failures: health.failures,
         health_p50_us: health.latencies.value_at_quantile(0.50),
@@ -521,6 +551,25 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn frames_carry_the_asked_number_of_beacon_percepts() {
+        let map = locus_proto::convert::map_to_proto(&locus_field::presets::four_legged_2005());
+        let beacons = map.landmarks.len();
+        assert!(beacons >= 2);
+        for n in [1, 2, beacons, 63] {
+            let (frame, pose) = frame_at("f", "r", 7, 0.3, &map, n);
+            assert_eq!(frame.flags.len(), n);
+            // The beacons in map order, from the first again after the last; each
+            // percept is the one `flag_percept` makes of that beacon.
+            for (k, flag) in frame.flags.iter().enumerate() {
+                let landmark = &map.landmarks[k % beacons];
+                assert_eq!(flag.landmark_id, landmark.id);
+                assert_eq!(Some(flag), flag_percept(&pose, landmark).as_ref());
+            }
+            assert!(frame.ball.is_some());
+        }
+    }
 
     #[test]
     fn only_loopback_targets_are_accepted() {

@@ -220,6 +220,10 @@ enum Command {
         /// whose rate is the ceiling the frames/s are reported against (0: skip).
         #[arg(long, value_name = "SECONDS", default_value_t = 2.0)]
         ceiling_seconds: f64,
+        /// Beacon percepts in every frame, 1 to 63 (with the ball 64, the server's
+        /// default limit): a heavy client, to measure what it costs the others.
+        #[arg(long, value_name = "N", default_value_t = locus_client::load::DEFAULT_PERCEPTS_PER_FRAME)]
+        percepts_per_frame: usize,
         #[command(flatten)]
         server: ServerArgs,
     },
@@ -416,10 +420,14 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             server_pid,
             max,
             ceiling_seconds,
+            percepts_per_frame,
             server,
         } => {
             locus_client::load::check_loopback(&server.server)
                 .map_err(|e| UsageError(format!("--server: {e:#}")))?;
+            if !(1..=63).contains(&percepts_per_frame) {
+                return Err(UsageError("--percepts-per-frame must be in [1, 63]".into()).into());
+            }
             let cfg = LoadConfig {
                 connection: server.options()?,
                 fields,
@@ -435,6 +443,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 } else {
                     seconds("--ceiling-seconds", ceiling_seconds)?
                 },
+                percepts_per_frame,
             };
             if max {
                 let search =
@@ -531,9 +540,10 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
             if r.robots_failed > 0 {
                 anyhow::bail!(
-                    "{} of {} robots failed for good (their server stayed away or refused them)",
+                    "{} of {} robots failed for good (their server stayed away or refused them); first: {}",
                     r.robots_failed,
-                    r.robots
+                    r.robots,
+                    r.first_failure.as_deref().unwrap_or("?")
                 );
             }
         }

@@ -29,6 +29,7 @@ async fn the_ceiling_and_the_health_prober_see_every_check_answered_under_a_rate
         give_up_after: Duration::from_secs(5),
         server_pid: None,
         ceiling_duration: Duration::from_millis(500),
+        percepts_per_frame: locus_client::load::DEFAULT_PERCEPTS_PER_FRAME,
     };
     let r = run_load(&cfg).await.expect("the run");
     assert_eq!(r.robots_failed, 0, "{r:?}");
