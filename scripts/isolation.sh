@@ -4,7 +4,7 @@
 # RATE frames/s, 2 beacon percepts a frame) alone, then the same light load while one
 # robot of another field sends frames of 63 beacon percepts and the ball at HEAVY_RATE frames/s.
 # Prints both p99s of the light load and their ratio, and what the heavy client got.
-# Loopback only; every run lasts DURATION seconds (default 10) and stops by itself.
+# Loopback only; every run lasts DURATION whole seconds (default 10) and stops by itself.
 # Usage: bash scripts/isolation.sh [DURATION] [FIELDS] [RATE] [HEAVY_RATE]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,7 +21,11 @@ work="$(mktemp -d)"
 server=""
 heavy=""
 cleanup() {
-  [[ -n "$heavy" ]] && kill "$heavy" 2>/dev/null || true
+  if [[ -n "$heavy" ]]; then
+    # SIGTERM: the heavy client deletes its field; wait so it does before the server goes.
+    kill "$heavy" 2>/dev/null || true
+    wait "$heavy" 2>/dev/null || true
+  fi
   if [[ -n "$server" ]]; then
     kill "$server" 2>/dev/null || true
     wait "$server" 2>/dev/null || true
@@ -42,15 +46,20 @@ light() {
     --rate "$rate" --duration "$duration" --ceiling-seconds 0 --json >"$1"
 }
 light "$work/alone.json"
-# The heavy client starts first and runs a second longer on each side.
+# The heavy client starts a second before the light run and runs two seconds beyond
+# its length, so it covers the light run's window (not always its setup).
 "$bin/locus" load --server "http://$addr" --fields 1 --robots-per-field 1 \
   --rate "$heavy_rate" --percepts-per-frame 63 --duration $((duration + 2)) \
   --ceiling-seconds 0 --field-prefix heavy- --json >"$work/heavy.json" &
 heavy=$!
 sleep 1
 light "$work/with.json"
-wait "$heavy"
+heavy_status=0
+wait "$heavy" || heavy_status=$?
 heavy=""
+if [[ "$heavy_status" -ne 0 ]]; then
+  echo "the heavy client exited with $heavy_status"
+fi
 python3 - "$work/alone.json" "$work/with.json" "$work/heavy.json" <<'PY'
 import json, sys
 alone, with_heavy, heavy = (json.load(open(p)) for p in sys.argv[1:4])

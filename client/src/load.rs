@@ -456,8 +456,12 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         ..Backoff::default()
     };
     let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
+    let probe_connection = cfg.connection.connect().await?;
     let start = Instant::now();
     let deadline = start + cfg.duration;
+    // In a set of its own, so it stops with the run if the run ends early.
+    let mut prober = JoinSet::new();
+    prober.spawn(probe_health(probe_connection, deadline));
     let mut tasks = JoinSet::new();
     let mut n = 0usize;
     for (id, map) in &fields {
@@ -484,7 +488,6 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
             n += 1;
         }
     }
-    let prober = tokio::spawn(probe_health(cfg.connection.connect().await?, deadline));
     let mut total = new_histogram();
     let (mut errors, mut failed) = (0, 0);
     let mut first_failure = None;
@@ -498,7 +501,11 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         stats.add(&o.stats);
     }
     let elapsed = start.elapsed().as_secs_f64();
-    let health = prober.await.context("health prober panicked")?;
+    let health = prober
+        .join_next()
+        .await
+        .context("no health prober")?
+        .context("health prober panicked")?;
     let frames = total.len();
     let cpu_after = server_pid.and_then(crate::proc_stat::cpu_time);
     let rss_after = server_pid.and_then(crate::proc_stat::rss_kib);

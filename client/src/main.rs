@@ -472,9 +472,10 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 {
                     anyhow::bail!(
                         "{} of {} robots failed for good in the run at {rate:.1} Hz per robot \
-                         (their server stayed away or refused them)",
+                         (their server stayed away or refused them); first: {}",
                         r.robots_failed,
-                        r.robots
+                        r.robots,
+                        r.first_failure.as_deref().unwrap_or("?")
                     );
                 }
                 match search.best {

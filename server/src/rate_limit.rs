@@ -15,8 +15,9 @@
 //!
 //! Health checks (`grpc.health.v1.Health`) are not counted: an orchestrator's probe or
 //! a proxy's check shares the address of the clients it fronts, and a refused probe
-//! would take a busy but healthy server out of service. They are cheap, and the
-//! connection cap still bounds them.
+//! would take a busy but healthy server out of service. They are cheap (no field,
+//! no filter), so one client calling them without pause costs a share of the I/O
+//! threads, not the filters; the connection cap bounds how many connections do.
 
 use crate::auth::Tokens;
 use crate::refusals::Refusals;

@@ -15,6 +15,7 @@
 //!   `RECOVERED_M` (None if that does not happen before the next kick or the end).
 
 use super::engine::Sample;
+use super::placements::{quantile, share};
 use serde::Serialize;
 
 /// A sighting counts for this long, s.
@@ -33,16 +34,12 @@ pub struct ErrorStats {
 }
 
 impl ErrorStats {
-    fn of(mut errors: Vec<f64>) -> Self {
-        errors.sort_by(f64::total_cmp);
-        let n = errors.len();
-        let at = |q: f64| (n > 0).then(|| errors[((q * n as f64).ceil() as usize).clamp(1, n) - 1]);
+    fn of(errors: &[f64]) -> Self {
         Self {
-            frames: n,
-            median_m: at(0.5),
-            p90_m: at(0.9),
-            within_0_2_m: (n > 0)
-                .then(|| errors.iter().filter(|e| **e <= RECOVERED_M).count() as f64 / n as f64),
+            frames: errors.len(),
+            median_m: quantile(errors, 0.5),
+            p90_m: quantile(errors, 0.9),
+            within_0_2_m: share(errors, |e| e <= RECOVERED_M),
         }
     }
 }
@@ -84,8 +81,10 @@ pub fn ball_tracking(samples: &[Sample], method: usize, kicks: &[f64]) -> Option
     let (mut compared, mut fused_wins) = (0usize, 0usize);
     let mut seen_frames = 0usize;
     for s in &mine {
-        let lo = s.time_s - SEEN_WINDOW_S;
-        let window = sightings.iter().filter(|w| w.0 >= lo && w.0 <= s.time_s);
+        // The sightings in [t − window, t] (they are in time order).
+        let from = sightings.partition_point(|w| w.0 < s.time_s - SEEN_WINDOW_S);
+        let to = sightings.partition_point(|w| w.0 <= s.time_s);
+        let window = sightings[from..to.max(from)].iter();
         let mut latest: Vec<(f64, usize, Option<f64>)> = Vec::new();
         for w in window {
             match latest.iter_mut().find(|l| l.1 == w.1) {
@@ -123,9 +122,9 @@ pub fn ball_tracking(samples: &[Sample], method: usize, kicks: &[f64]) -> Option
         .collect();
     Some(BallTracking {
         seen_share: seen_frames as f64 / mine.len().max(1) as f64,
-        seen: ErrorStats::of(seen_errors),
-        unseen: ErrorStats::of(unseen_errors),
-        best_single_robot: ErrorStats::of(single_errors),
+        seen: ErrorStats::of(&seen_errors),
+        unseen: ErrorStats::of(&unseen_errors),
+        best_single_robot: ErrorStats::of(&single_errors),
         fused_at_least_as_good: (compared > 0).then(|| fused_wins as f64 / compared as f64),
         recoveries_s,
     })
@@ -145,8 +144,6 @@ pub fn tracking_lines(t: &BallTracking) -> Vec<String> {
         )
     };
     let back: Vec<f64> = t.recoveries_s.iter().flatten().copied().collect();
-    let mut back_sorted = back.clone();
-    back_sorted.sort_by(f64::total_cmp);
     vec![
         format!(
             "ball tracking: seen (by some robot in the last {SEEN_WINDOW_S} s) at {:.0} % of the frames",
@@ -166,9 +163,7 @@ pub fn tracking_lines(t: &BallTracking) -> Vec<String> {
             "  after {} kicks: back within {RECOVERED_M} m in {} of them, median {} s after the first sighting, {} within 0.5 s",
             t.recoveries_s.len(),
             back.len(),
-            back_sorted
-                .get(back_sorted.len().saturating_sub(1) / 2)
-                .map_or("–".into(), |x| format!("{x:.2}")),
+            quantile(&back, 0.5).map_or("–".into(), |x| format!("{x:.2}")),
             back.iter().filter(|x| **x <= 0.5).count()
         ),
     ]
@@ -216,7 +211,7 @@ mod tests {
         assert!((t.seen_share - 6.0 / 8.0).abs() < 1e-12);
         assert_eq!(t.seen.frames, 6);
         assert_eq!(t.unseen.frames, 2);
-        assert_eq!(t.unseen.median_m, Some(0.5));
+        assert!((t.unseen.median_m.expect("a median") - 0.7).abs() < 1e-12);
         // Best single robot: 0.10; robot 0's latest at 0.1 is 0.30 → 0.30; at 0.2
         // min(0.30, 0.05); at 0.6 the same; at 1.2 and 1.5 robot 1's 0.02.
         assert_eq!(t.best_single_robot.frames, 6);

@@ -147,7 +147,6 @@ async fn run_tagged(o: &SimOptions, tag: &str) -> Result<Report, ClientError> {
             duration_s,
             frames: p.frames,
             reconnects: p.reconnects,
-            ball_tracking: None,
             placements: Some(p),
             ..Report::default()
         });

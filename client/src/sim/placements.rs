@@ -596,7 +596,8 @@ pub fn quantile(v: &[f64], q: f64) -> Option<f64> {
     Some(s[k - 1])
 }
 
-fn share(v: &[f64], ok: impl Fn(f64) -> bool) -> Option<f64> {
+/// Share of `v` for which `ok` holds; None if empty.
+pub(crate) fn share(v: &[f64], ok: impl Fn(f64) -> bool) -> Option<f64> {
     (!v.is_empty()).then(|| v.iter().filter(|x| ok(**x)).count() as f64 / v.len() as f64)
 }
 

@@ -4,9 +4,10 @@
 //!
 //! Every vertex and every segment is evaluated, without branches, in fixed-size lanes
 //! the compiler vectorizes. Single points (the ball track's Newton steps, which take
-//! finite differences) use f64; whole particle sets use f32 in twice the lanes, whose
-//! z² differs from f64 by about 1e-3 where it matters (z² ≤ 16), far below the
-//! likelihood's own uncertainty.
+//! finite differences) use f64 over every vertex; whole particle sets use f32, one
+//! particle a lane, over the chunks of vertices some particle of the block can reach
+//! below the likelihood's cap. f32 z² differs from f64 by about 1e-3 where it matters
+//! (z² ≤ 16), far below the likelihood's own uncertainty.
 
 use crate::particles::likelihood::OUTLIER_Z2;
 use locus_field::geometry::Vec2;
@@ -14,7 +15,8 @@ use num_traits::{AsPrimitive, Float};
 
 /// f64 lanes of the single-point search (one AVX-512 register).
 const F64_LANES: usize = 8;
-/// f32 lanes of the particle-set search (both powers of two).
+/// Vertices per chunk of the f32 metric: the particle-set search skips or searches a
+/// chunk as a whole, and the f32 single-point search (tests) takes it in lanes.
 const F32_LANES: usize = 8;
 /// Offset that moves invalid and padding vertices out of every search, m.
 const FAR_M: f64 = 1e6;
@@ -55,7 +57,8 @@ struct VertexMetrics<T> {
     ss: Vec<T>,
     half_inv_ss: Vec<T>,
     /// Per chunk of lanes, where its vertices and segments can score below the
-    /// likelihood's cap (`ChunkReach`), so the particle search skips the others.
+    /// likelihood's cap (`ChunkReach`), so the particle search skips the others
+    /// (only in the f32 metric).
     reach: Vec<ChunkReach<T>>,
 }
 
@@ -167,7 +170,8 @@ where
     T: Float + 'static,
     f64: AsPrimitive<T>,
 {
-    fn new(line: &Polyline, along: f64, across: f64, lanes: usize) -> Self {
+    /// `with_reach`: also the chunks' `reach`, for the particle-set search.
+    fn new(line: &Polyline, along: f64, across: f64, lanes: usize, with_reach: bool) -> Self {
         let n = line.xs.len();
         let origin = (0..n)
             .find(|&i| line.valid[i])
@@ -204,9 +208,11 @@ where
         while !m.x.len().is_multiple_of(lanes) {
             m.push([FAR_M, FAR_M, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
         }
-        for start in (0..m.x.len()).step_by(lanes) {
-            m.reach
-                .push(ChunkReach::new(line, origin, start..start + lanes, along, across).as_());
+        if with_reach {
+            for start in (0..m.x.len()).step_by(lanes) {
+                m.reach
+                    .push(ChunkReach::new(line, origin, start..start + lanes, along, across).as_());
+            }
         }
         m
     }
@@ -299,8 +305,8 @@ where
 impl Polyline {
     /// Precomputes the metric for `mahalanobis2` and `subtract_costs` with these σ.
     pub fn prepare_metric(&mut self, along: f64, across: f64) {
-        self.fine = VertexMetrics::new(self, along, across, F64_LANES);
-        self.fast = VertexMetrics::new(self, along, across, F32_LANES);
+        self.fine = VertexMetrics::new(self, along, across, F64_LANES, false);
+        self.fast = VertexMetrics::new(self, along, across, F32_LANES, true);
     }
 
     /// Squared Mahalanobis distance from `p` to the curve in the metric of
@@ -507,6 +513,91 @@ mod tests {
                     (batch[i] + single).abs() < 2e-3,
                     "f32 {} f64 {single} at ({}, {})",
                     -batch[i],
+                    xs[i],
+                    ys[i]
+                );
+            }
+            checked += 1;
+        }
+        assert!(checked >= 10, "only {checked} goal relations");
+    }
+
+    /// The culled particle search gives the very bits of the full f32 search, capped
+    /// as the filter caps it — also for points on the edge of where a vertex or a
+    /// segment stops counting (z² ≈ 16 on its start vertex's 4σ ellipse), where a
+    /// chunk skipped by mistake would show.
+    #[test]
+    fn culling_changes_no_cost_even_at_the_edge_of_reach() {
+        let map = four_legged_2005();
+        let mut rng = StdRng::seed_from_u64(11);
+        let mut checked = 0;
+        for _ in 0..30 {
+            let pose = Pose2::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-0.5..0.5),
+            );
+            let g = &map.goals[rng.random_range(0..2)];
+            let ball = Vec2::new(rng.random_range(-2.0..2.5), rng.random_range(-1.5..1.5));
+            let r = pose.to_robot(ball);
+            let percept = GoalPercept {
+                goal: if std::ptr::eq(g, &map.goals[0]) { 0 } else { 1 },
+                left_post_bearing: Some(pose.bearing_to(g.left())),
+                right_post_bearing: Some(pose.bearing_to(g.right())),
+            };
+            let seen = BallPercept {
+                bearing: r.y.atan2(r.x),
+                distance: r.norm(),
+            };
+            let Some(rel) = goal_ball_relation(&map, &percept, &seen, &SensorModel::default())
+            else {
+                continue;
+            };
+            let Locus::Polyline(line) = &rel.locus else {
+                panic!("goal locus is a polyline")
+            };
+            let (along, across) = (rel.sigma, rel.lateral_sigma);
+            let (mut xs, mut ys) = (Vec::new(), Vec::new());
+            let n = line.xs.len();
+            for i in (0..n).filter(|&i| line.valid[i]) {
+                let v = Vec2::new(line.xs[i], line.ys[i]);
+                let (u, perp) = (
+                    Vec2::new(line.ux[i], line.uy[i]),
+                    Vec2::new(-line.uy[i], line.ux[i]),
+                );
+                // The vertex, and the middle of its segment when there is one.
+                let mut centres = vec![v];
+                if i + 1 < n && line.valid[i + 1] {
+                    centres.push(0.5 * (v + Vec2::new(line.xs[i + 1], line.ys[i + 1])));
+                }
+                for c in centres {
+                    for k in 0..8 {
+                        let phi =
+                            k as f64 * std::f64::consts::FRAC_PI_4 + rng.random_range(0.0..0.3);
+                        for scale in [0.98, 0.995, 1.0, 1.005, 1.02] {
+                            let e =
+                                4.0 * scale * (along * phi.cos() * u + across * phi.sin() * perp);
+                            xs.push(c.x + e.x);
+                            ys.push(c.y + e.y);
+                        }
+                    }
+                }
+            }
+            for _ in 0..200 {
+                xs.push(ball.x + rng.random_range(-3.0..3.0));
+                ys.push(ball.y + rng.random_range(-3.0..3.0));
+            }
+            let mut batch = vec![0.0; xs.len()];
+            line.subtract_costs(&xs, &ys, &mut batch);
+            for i in 0..xs.len() {
+                let p = Vec2::new(xs[i], ys[i]);
+                let full = |z2: f64| -robust_cost_z2(z2);
+                let fused = full(line.fast.min_z2::<F32_LANES, true>(p));
+                let plain = full(line.fast.min_z2::<F32_LANES, false>(p));
+                assert!(
+                    batch[i] == fused || batch[i] == plain,
+                    "culled {} full {fused} / {plain} at ({}, {})",
+                    batch[i],
                     xs[i],
                     ys[i]
                 );

@@ -721,6 +721,17 @@ mod tests {
     /// the late frames are weighed at the ball retrodicted to their capture time, so
     /// they agree with the others instead of pulling the ball back.
     #[test]
+    fn bounce_into_puts_particles_back_and_turns_them_at_half_speed() {
+        let mut p = [-2.0, -1.0, 0.0, 1.0, 3.0, -0.0];
+        let mut v = [1.0, -2.0, 0.5, 4.0, 2.0, 0.0];
+        bounce_into(&mut p, &mut v, -1.0, 1.0);
+        assert_eq!(p, [-1.0, -1.0, 0.0, 1.0, 1.0, -0.0]);
+        // Outside: clamped, velocity × −0.5; on the bound or inside: untouched.
+        assert_eq!(v, [-0.5, -2.0, 0.5, 4.0, -1.0, 0.0]);
+        assert!(p[5].is_sign_negative() && v[5].is_sign_positive());
+    }
+
+    #[test]
     fn late_frames_of_a_rolling_ball_are_weighed_at_their_capture_time() {
         let map = four_legged_2005();
         let a = BallModelParams::default().deceleration_mps2;
