@@ -9,7 +9,7 @@
 //! below the likelihood's cap. f32 z² differs from f64 by about 1e-3 where it matters
 //! (z² ≤ 16), far below the likelihood's own uncertainty.
 
-use crate::particles::likelihood::OUTLIER_Z2;
+use crate::particles::likelihood::{OUTLIER_Z2, robust_cost_z2};
 use locus_field::geometry::Vec2;
 use num_traits::{AsPrimitive, Float};
 
@@ -244,7 +244,6 @@ where
         T: AsPrimitive<f64>,
     {
         let (px, py): (T, T) = ((p.x - self.origin.x).as_(), (p.y - self.origin.y).as_());
-        let (zero, one) = (T::zero(), T::one());
         // a·b + c.
         let madd = |a: T, b: T, c: T| if FUSED { a.mul_add(b, c) } else { a * b + c };
         let mut lane_best = [T::infinity(); L];
@@ -262,20 +261,17 @@ where
             .zip(self.half_inv_ss.chunks_exact(L));
         for (((((((((x, y), ax), ay), cx), cy), ka), kc), ss), half_inv_ss) in chunks {
             for k in 0..L {
-                let (ex, ey) = (px - x[k], py - y[k]);
-                // Normalized errors along and across the ray.
-                let (za, zc) = (madd(ex, ax[k], ey * ay[k]), madd(ex, cx[k], -(ey * cy[k])));
-                // |z − t·s|² = z·z − t·(2 z·s) + t²·(s·s), t clamped to the segment.
-                let es2 = madd(za, ka[k], zc * kc[k]);
-                let u = es2 * half_inv_ss[k];
-                let t = if u < zero {
-                    zero
-                } else if u > one {
-                    one
-                } else {
-                    u
-                };
-                let v = madd(za, za, madd(zc, zc, t * madd(t, ss[k], -es2)));
+                let metric = [
+                    ax[k],
+                    ay[k],
+                    cx[k],
+                    cy[k],
+                    ka[k],
+                    kc[k],
+                    ss[k],
+                    half_inv_ss[k],
+                ];
+                let v = segment_z2(&madd, px - x[k], py - y[k], metric);
                 lane_best[k] = if v < lane_best[k] { v } else { lane_best[k] };
             }
         }
@@ -300,6 +296,28 @@ where
             best
         }
     }
+}
+
+/// z² of the offset (`ex`, `ey`) from a vertex to the nearest point of its segment,
+/// in the vertex's metric [a_x, a_y, c_x, c_y, k_a, k_c, ss, 1/(2·ss)] (see
+/// `VertexMetrics`); the one formula of every search, in any precision. `madd`:
+/// a·b + c, fused or not.
+#[inline(always)]
+fn segment_z2<T: Float>(madd: &impl Fn(T, T, T) -> T, ex: T, ey: T, metric: [T; 8]) -> T {
+    let [ax, ay, cx, cy, ka, kc, ss, half_inv_ss] = metric;
+    // Normalized errors along and across the ray.
+    let (za, zc) = (madd(ex, ax, ey * ay), madd(ex, cx, -(ey * cy)));
+    // |z − t·s|² = z·z − t·(2 z·s) + t²·(s·s), t clamped to the segment.
+    let es2 = madd(za, ka, zc * kc);
+    let u = es2 * half_inv_ss;
+    let t = if u < T::zero() {
+        T::zero()
+    } else if u > T::one() {
+        T::one()
+    } else {
+        u
+    };
+    madd(za, za, madd(zc, zc, t * madd(t, ss, -es2)))
 }
 
 impl Polyline {
@@ -412,18 +430,20 @@ fn subtract_costs(metric: &VertexMetrics<f32>, xs: &[f64], ys: &[f64], log_w: &m
                 continue;
             }
             for k in c * F32_LANES..(c + 1) * F32_LANES {
-                let (x, y, ax, ay) = (metric.x[k], metric.y[k], metric.ax[k], metric.ay[k]);
-                let (cx, cy, ka, kc) = (metric.cx[k], metric.cy[k], metric.ka[k], metric.kc[k]);
-                let (ss, half_inv_ss) = (metric.ss[k], metric.half_inv_ss[k]);
+                let (x, y) = (metric.x[k], metric.y[k]);
+                let vertex = [
+                    metric.ax[k],
+                    metric.ay[k],
+                    metric.cx[k],
+                    metric.cy[k],
+                    metric.ka[k],
+                    metric.kc[k],
+                    metric.ss[k],
+                    metric.half_inv_ss[k],
+                ];
                 let mut v = [0.0f32; P];
                 for j in 0..P {
-                    let (ex, ey) = (px[j] - x, py[j] - y);
-                    // Normalized errors along and across the ray.
-                    let (za, zc) = (madd(ex, ax, ey * ay), madd(ex, cx, -(ey * cy)));
-                    // |z − t·s|² = z·z − t·(2 z·s) + t²·(s·s), t clamped to the segment.
-                    let es2 = madd(za, ka, zc * kc);
-                    let t = (es2 * half_inv_ss).clamp(0.0, 1.0);
-                    v[j] = madd(za, za, madd(zc, zc, t * madd(t, ss, -es2)));
+                    v[j] = segment_z2(&madd, px[j] - x, py[j] - y, vertex);
                 }
                 for j in 0..P {
                     best[j] = best[j].min(v[j]);
@@ -431,7 +451,7 @@ fn subtract_costs(metric: &VertexMetrics<f32>, xs: &[f64], ys: &[f64], log_w: &m
             }
         }
         for (w, &z2) in lw.iter_mut().zip(&best) {
-            *w -= 0.5 * f64::from(z2);
+            *w -= robust_cost_z2(f64::from(z2));
         }
     }
 }
@@ -451,14 +471,44 @@ pub fn segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ball::relations::{Locus, goal_ball_relation};
+    use crate::ball::relations::{Locus, Relation, goal_ball_relation};
     use crate::frame::{BallPercept, GoalPercept};
     use crate::particles::likelihood::robust_cost_z2;
     use locus_field::geometry::Pose2;
+    use locus_field::map::FieldMap;
     use locus_field::presets::four_legged_2005;
     use locus_field::sensor_model::SensorModel;
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
+
+    /// The goal + ball relation a robot at a random pose makes of exact percepts of
+    /// the goal `pick_goal` picks and of a random ball (None where it sees no arc), and that ball.
+    fn random_goal_relation(
+        map: &FieldMap,
+        rng: &mut StdRng,
+        pick_goal: impl FnOnce(&mut StdRng) -> usize,
+    ) -> (Option<Relation>, Vec2) {
+        let pose = Pose2::new(
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-1.5..1.5),
+            rng.random_range(-0.5..0.5),
+        );
+        let goal = pick_goal(rng);
+        let g = &map.goals[goal];
+        let ball = Vec2::new(rng.random_range(-2.0..2.5), rng.random_range(-1.5..1.5));
+        let r = pose.to_robot(ball);
+        let percept = GoalPercept {
+            goal,
+            left_post_bearing: Some(pose.bearing_to(g.left())),
+            right_post_bearing: Some(pose.bearing_to(g.right())),
+        };
+        let seen = BallPercept {
+            bearing: r.y.atan2(r.x),
+            distance: r.norm(),
+        };
+        let relation = goal_ball_relation(map, &percept, &seen, &SensorModel::default());
+        (relation, ball)
+    }
 
     #[test]
     fn particle_set_costs_match_single_point_costs() {
@@ -466,25 +516,7 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(7);
         let mut checked = 0;
         for _ in 0..20 {
-            let pose = Pose2::new(
-                rng.random_range(-2.0..2.0),
-                rng.random_range(-1.5..1.5),
-                rng.random_range(-0.5..0.5),
-            );
-            let g = &map.goals[0];
-            let ball = Vec2::new(rng.random_range(-2.0..2.5), rng.random_range(-1.5..1.5));
-            let r = pose.to_robot(ball);
-            let percept = GoalPercept {
-                goal: 0,
-                left_post_bearing: Some(pose.bearing_to(g.left())),
-                right_post_bearing: Some(pose.bearing_to(g.right())),
-            };
-            let seen = BallPercept {
-                bearing: r.y.atan2(r.x),
-                distance: r.norm(),
-            };
-            let Some(rel) = goal_ball_relation(&map, &percept, &seen, &SensorModel::default())
-            else {
+            let (Some(rel), ball) = random_goal_relation(&map, &mut rng, |_| 0) else {
                 continue;
             };
             let Locus::Polyline(line) = &rel.locus else {
@@ -532,24 +564,7 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(11);
         let mut checked = 0;
         for _ in 0..30 {
-            let pose = Pose2::new(
-                rng.random_range(-2.0..2.0),
-                rng.random_range(-1.5..1.5),
-                rng.random_range(-0.5..0.5),
-            );
-            let g = &map.goals[rng.random_range(0..2)];
-            let ball = Vec2::new(rng.random_range(-2.0..2.5), rng.random_range(-1.5..1.5));
-            let r = pose.to_robot(ball);
-            let percept = GoalPercept {
-                goal: if std::ptr::eq(g, &map.goals[0]) { 0 } else { 1 },
-                left_post_bearing: Some(pose.bearing_to(g.left())),
-                right_post_bearing: Some(pose.bearing_to(g.right())),
-            };
-            let seen = BallPercept {
-                bearing: r.y.atan2(r.x),
-                distance: r.norm(),
-            };
-            let Some(rel) = goal_ball_relation(&map, &percept, &seen, &SensorModel::default())
+            let (Some(rel), ball) = random_goal_relation(&map, &mut rng, |r| r.random_range(0..2))
             else {
                 continue;
             };
