@@ -15,7 +15,7 @@ scenarios=(experiment-a experiment-b experiment-c match kidnap border)
 cargo build -q -p locus-server -p locus-client
 bin=target/debug
 work="$(mktemp -d)"
-trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; rm -rf "$work"' EXIT
+trap 'stop_server; rm -rf "$work"' EXIT
 start_server "$bin" "$work/server.log"
 echo "== server on $addr"
 

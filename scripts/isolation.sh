@@ -26,10 +26,7 @@ cleanup() {
     kill "$heavy" 2>/dev/null || true
     wait "$heavy" 2>/dev/null || true
   fi
-  if [[ -n "$server" ]]; then
-    kill "$server" 2>/dev/null || true
-    wait "$server" 2>/dev/null || true
-  fi
+  stop_server
   rm -rf "$work"
 }
 trap cleanup EXIT

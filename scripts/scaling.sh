@@ -19,13 +19,6 @@ cargo build -q --release -p locus-server -p locus-client
 bin="${CARGO_TARGET_DIR:-target}/release"
 work="$(mktemp -d)"
 server=""
-stop_server() {
-  if [[ -n "$server" ]]; then
-    kill "$server" 2>/dev/null || true
-    wait "$server" 2>/dev/null || true
-    server=""
-  fi
-}
 trap 'stop_server; rm -rf "$work"' EXIT
 # Room for 5,000 robots on 1,000 fields (besides `default`) and their streams; the
 # registration burst of a large run is not a client to rate-limit here.

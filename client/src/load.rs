@@ -187,11 +187,6 @@ fn frame_at(
         y: prev_t.sin(),
         theta: crate::frames::normalize_angle(prev_t + std::f64::consts::FRAC_PI_2),
     };
-    let seen: Vec<proto::FlagPercept> = map
-        .landmarks
-        .iter()
-        .filter_map(|l| flag_percept(&pose, l))
-        .collect();
     let frame = proto::Frame {
         field_id: field_id.to_string(),
         robot_id: robot_id.to_string(),
@@ -199,7 +194,15 @@ fn frame_at(
         capture_time_us: sequence * 33_333,
         odometry: Some(odometry_between(&prev, &pose)),
         ball: Some(ball_percept(&pose, 0.3, 0.2)),
-        flags: seen.iter().cycle().take(percepts).cloned().collect(),
+        // Lazily, so the usual 2 percepts cost two beacons; bounded, in case none is seen.
+        flags: map
+            .landmarks
+            .iter()
+            .cycle()
+            .take(percepts * map.landmarks.len())
+            .filter_map(|l| flag_percept(&pose, l))
+            .take(percepts)
+            .collect(),
         ..Default::default()
     };
     (frame, pose)
@@ -317,14 +320,20 @@ pub struct MaxSearch {
     pub runs: Vec<(f64, LoadReport)>,
     /// The highest rate held, if any.
     pub best: Option<f64>,
-    /// The rate of the run whose robots failed for good, which ended the search.
-    pub failed_at: Option<f64>,
+}
+
+impl MaxSearch {
+    /// The run whose robots failed for good, if one did: it ended the search, so it
+    /// is the last.
+    pub fn failed_run(&self) -> Option<&(f64, LoadReport)> {
+        self.runs.last().filter(|(_, r)| r.robots_failed > 0)
+    }
 }
 
 /// `--max`: the highest per-robot rate whose run holds p99 ≤ `p99_limit` with every
 /// offered frame delivered (≥ 95 %). Doubles the rate from `cfg.rate_hz` until a run
 /// misses, then bisects `steps` times. A run whose robots failed for good (the server
-/// went away or refused them) ends the search (`failed_at`): that is a failed run,
+/// went away or refused them) ends the search (`failed_run`): that is a failed run,
 /// not a rate that was too high.
 pub async fn run_max(
     cfg: &LoadConfig,
@@ -338,7 +347,6 @@ pub async fn run_max(
     let mut search = MaxSearch {
         runs: Vec::new(),
         best: None,
-        failed_at: None,
     };
     // Runs at `rate`; whether it held, or None when its robots failed for good.
     let run_at = async |search: &mut MaxSearch, rate: f64| -> anyhow::Result<Option<bool>> {
@@ -351,7 +359,6 @@ pub async fn run_max(
         let ok = held(rate, &r);
         search.runs.push((rate, r));
         if failed {
-            search.failed_at = Some(rate);
             return Ok(None);
         }
         Ok(Some(ok))

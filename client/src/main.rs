@@ -309,6 +309,20 @@ async fn main() -> ExitCode {
     }
 }
 
+/// The error a load run ends with when robots failed for good (`run`: the rate per
+/// robot of the `--max` run they failed in).
+fn failed_for_good(r: &locus_client::load::LoadReport, run: Option<f64>) -> anyhow::Error {
+    let at = run.map_or(String::new(), |rate| {
+        format!(" in the run at {rate:.1} Hz per robot")
+    });
+    anyhow::anyhow!(
+        "{} of {} robots failed for good{at} (their server stayed away or refused them); first: {}",
+        r.robots_failed,
+        r.robots,
+        r.first_failure.as_deref().unwrap_or("?")
+    )
+}
+
 async fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Health { server } => {
@@ -466,17 +480,8 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                         );
                     }
                 }
-                if let Some((rate, r)) = search
-                    .failed_at
-                    .and_then(|at| search.runs.iter().find(|(rate, _)| *rate == at))
-                {
-                    anyhow::bail!(
-                        "{} of {} robots failed for good in the run at {rate:.1} Hz per robot \
-                         (their server stayed away or refused them); first: {}",
-                        r.robots_failed,
-                        r.robots,
-                        r.first_failure.as_deref().unwrap_or("?")
-                    );
+                if let Some((rate, r)) = search.failed_run() {
+                    return Err(failed_for_good(r, Some(*rate)));
                 }
                 match search.best {
                     Some(rate) => {
@@ -540,12 +545,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
             if r.robots_failed > 0 {
-                anyhow::bail!(
-                    "{} of {} robots failed for good (their server stayed away or refused them); first: {}",
-                    r.robots_failed,
-                    r.robots,
-                    r.first_failure.as_deref().unwrap_or("?")
-                );
+                return Err(failed_for_good(&r, None));
             }
         }
         Command::Fuzz {

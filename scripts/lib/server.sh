@@ -1,7 +1,7 @@
 # Sourced by the scripts that need a server of their own: start_server BIN LOG [ARGS…]
 # starts BIN/locus-server on a free loopback port (no HTTP side, in memory, plus ARGS),
 # sets `server` to its pid and `addr` to the address it logged, or prints the log and
-# exits when it did not start within 10 s.
+# exits when it did not start within 10 s; stop_server stops it (if any) and waits.
 start_server() {
   local bin="$1" log="$2"
   shift 2
@@ -17,4 +17,12 @@ start_server() {
   echo "server did not start:"
   cat "$log"
   exit 1
+}
+
+stop_server() {
+  if [[ -n "${server:-}" ]]; then
+    kill "$server" 2>/dev/null || true
+    wait "$server" 2>/dev/null || true
+    server=""
+  fi
 }

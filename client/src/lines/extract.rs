@@ -223,7 +223,7 @@ impl Extractor {
             green = green + usize::from(line[u] == Class::Green)
                 - usize::from(line[u - m] == Class::Green);
         }
-        (m.max(1)..end).find(|&u| {
+        (m..end).find(|&u| {
             line[u] == Class::Green
                 && line[u - 1] == Class::White
                 && count(&line[u - m..u], Class::White) >= p.min_white

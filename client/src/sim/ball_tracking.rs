@@ -72,7 +72,7 @@ pub fn ball_tracking(samples: &[Sample], method: usize, kicks: &[f64]) -> Option
     // Sightings in time order: (time, robot, own estimate's error).
     let sightings: Vec<(f64, usize, Option<f64>)> = mine
         .iter()
-        .filter(|s| s.ball_seen)
+        .filter(|s| s.own_ball_error_m.is_some())
         .map(|s| (s.time_s, s.robot, s.own_ball_error_m))
         .collect();
     let mut seen_errors = Vec::new();
@@ -186,7 +186,6 @@ mod tests {
             ball_speed_mps: None,
             ball_modes: None,
             ball_nearest_mode_error_m: None,
-            ball_seen: seen.is_some(),
             own_ball_error_m: seen,
         }
     }

@@ -54,10 +54,8 @@ pub struct Sample {
     /// nearest one, m (None without modes).
     pub ball_modes: Option<usize>,
     pub ball_nearest_mode_error_m: Option<f64>,
-    /// Whether this frame had a ball percept.
-    pub ball_seen: bool,
-    /// With a ball percept: the error of the robot's own ball estimate (its
-    /// estimated pose and that percept) against the truth, m.
+    /// Some exactly when this frame had a ball percept: the error of the robot's own
+    /// ball estimate (its estimated pose and that percept) against the truth, m.
     pub own_ball_error_m: Option<f64>,
 }
 
@@ -257,7 +255,6 @@ fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sam
         ball_speed_mps,
         ball_modes,
         ball_nearest_mode_error_m,
-        ball_seen: o.frame.ball.is_some(),
         own_ball_error_m,
     }
 }
