@@ -153,7 +153,6 @@ mod tests {
                 growth: SigmaGrowth::constant(sigma),
             },
             sigma,
-            lateral_sigma: sigma,
         }
     }
 

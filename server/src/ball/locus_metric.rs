@@ -1,6 +1,6 @@
 //! A sampled locus curve (the goal + ball relation's spiral) and its likelihood metric:
-//! the squared Mahalanobis distance of a ball hypothesis to the curve, with σ along
-//! and across each vertex's view ray.
+//! the squared Mahalanobis distance of a ball hypothesis to the curve, with each
+//! vertex's own σ along and across its view ray.
 //!
 //! Every vertex and every segment is evaluated, without branches, in fixed-size lanes
 //! the compiler vectorizes. Single points (the ball track's Newton steps, which take
@@ -24,8 +24,8 @@ const FAR_M: f64 = 1e6;
 const NO_VERTEX_Z2: f64 = 1e11;
 
 /// A sampled curve with possibly missing pieces (vertices outside the carpet), and
-/// optionally the unit view-ray direction of each vertex with the metric built from
-/// them by `prepare_metric`.
+/// optionally the unit view-ray direction of each vertex and its σ along and across
+/// that ray, with the metric built from them by `prepare_metric`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Polyline {
     pub xs: Vec<f64>,
@@ -33,6 +33,9 @@ pub struct Polyline {
     pub valid: Vec<bool>,
     pub ux: Vec<f64>,
     pub uy: Vec<f64>,
+    /// σ along and across each vertex's ray, m (any positive value where invalid).
+    pub along: Vec<f64>,
+    pub across: Vec<f64>,
     fine: VertexMetrics<f64>,
     fast: VertexMetrics<f32>,
 }
@@ -82,13 +85,7 @@ struct ChunkReach<T> {
 }
 
 impl ChunkReach<f64> {
-    fn new(
-        line: &Polyline,
-        origin: Vec2,
-        chunk: std::ops::Range<usize>,
-        along: f64,
-        across: f64,
-    ) -> Self {
+    fn new(line: &Polyline, origin: Vec2, chunk: std::ops::Range<usize>) -> Self {
         let n = line.xs.len();
         let valid = |i: usize| i < n && line.valid[i];
         let (mut ux, mut uy) = (0.0, 0.0);
@@ -122,6 +119,7 @@ impl ChunkReach<f64> {
                 line.ux[i] * ux + line.uy[i] * uy,
                 line.ux[i] * uy - line.uy[i] * ux,
             );
+            let (along, across) = (line.along[i], line.across[i]);
             let grow_a = reach_z * (along * cos).hypot(across * sin) * (1.0 + 1e-3) + margin;
             let grow_c = reach_z * (along * sin).hypot(across * cos) * (1.0 + 1e-3) + margin;
             let ends = if valid(i + 1) { i..i + 2 } else { i..i + 1 };
@@ -171,7 +169,7 @@ where
     f64: AsPrimitive<T>,
 {
     /// `with_reach`: also the chunks' `reach`, for the particle-set search.
-    fn new(line: &Polyline, along: f64, across: f64, lanes: usize, with_reach: bool) -> Self {
+    fn new(line: &Polyline, lanes: usize, with_reach: bool) -> Self {
         let n = line.xs.len();
         let origin = (0..n)
             .find(|&i| line.valid[i])
@@ -191,6 +189,7 @@ where
             reach: Vec::new(),
         };
         for i in 0..n {
+            let (along, across) = (line.along[i], line.across[i]);
             let (ax, ay) = (line.ux[i] / along, line.uy[i] / along);
             let (cx, cy) = (line.uy[i] / across, line.ux[i] / across);
             let (mut ka, mut kc, mut ss) = (0.0, 0.0, 0.0);
@@ -211,7 +210,7 @@ where
         if with_reach {
             for start in (0..m.x.len()).step_by(lanes) {
                 m.reach
-                    .push(ChunkReach::new(line, origin, start..start + lanes, along, across).as_());
+                    .push(ChunkReach::new(line, origin, start..start + lanes).as_());
             }
         }
         m
@@ -321,14 +320,15 @@ fn segment_z2<T: Float>(madd: &impl Fn(T, T, T) -> T, ex: T, ey: T, metric: [T; 
 }
 
 impl Polyline {
-    /// Precomputes the metric for `mahalanobis2` and `subtract_costs` with these σ.
-    pub fn prepare_metric(&mut self, along: f64, across: f64) {
-        self.fine = VertexMetrics::new(self, along, across, F64_LANES, false);
-        self.fast = VertexMetrics::new(self, along, across, F32_LANES, true);
+    /// Precomputes the metric for `mahalanobis2` and `subtract_costs` from the
+    /// vertices' rays and σ.
+    pub fn prepare_metric(&mut self) {
+        self.fine = VertexMetrics::new(self, F64_LANES, false);
+        self.fast = VertexMetrics::new(self, F32_LANES, true);
     }
 
     /// Squared Mahalanobis distance from `p` to the curve in the metric of
-    /// `prepare_metric` (σ along and across each vertex's ray): the exact minimum over
+    /// `prepare_metric` (each vertex's σ along and across its ray): the exact minimum over
     /// every valid vertex and every segment, each segment measured in the metric of
     /// its start vertex; ∞ if no vertex is valid (or `prepare_metric` has not run).
     pub fn mahalanobis2(&self, p: Vec2) -> f64 {
@@ -571,10 +571,10 @@ mod tests {
             let Locus::Polyline(line) = &rel.locus else {
                 panic!("goal locus is a polyline")
             };
-            let (along, across) = (rel.sigma, rel.lateral_sigma);
             let (mut xs, mut ys) = (Vec::new(), Vec::new());
             let n = line.xs.len();
             for i in (0..n).filter(|&i| line.valid[i]) {
+                let (along, across) = (line.along[i], line.across[i]);
                 let v = Vec2::new(line.xs[i], line.ys[i]);
                 let (u, perp) = (
                     Vec2::new(line.ux[i], line.uy[i]),

@@ -742,7 +742,6 @@ mod tests {
         let point = |t: f64| Relation {
             locus: Locus::Point(truth(t)),
             sigma: 0.05,
-            lateral_sigma: 0.05,
         };
         let seed = std::env::var("LOCUS_SEED")
             .ok()
@@ -797,7 +796,6 @@ mod tests {
         let rel = [Relation {
             locus: Locus::Point(truth),
             sigma: 0.1,
-            lateral_sigma: 0.1,
         }];
         for k in 0..30 {
             m.update(&rel, k * 33_000, k);

@@ -143,10 +143,9 @@ fn circle_costs(
 #[derive(Debug, Clone, PartialEq)]
 pub struct Relation {
     pub locus: Locus,
-    /// σ of the distance to the locus; for a goal locus, σ along the view ray.
+    /// σ of the distance to the locus; for a goal locus (whose vertices carry their
+    /// own σ along and across their view rays) the mean σ along the rays.
     pub sigma: f64,
-    /// For a goal locus: σ across the view ray (the ball–post angle error).
-    pub lateral_sigma: f64,
 }
 
 impl Relation {
@@ -261,7 +260,6 @@ pub fn flag_ball_relation(
             growth,
         },
         sigma,
-        lateral_sigma: sigma,
     }
 }
 
@@ -365,7 +363,10 @@ pub fn heading_from_post(p: Vec2, post: Vec2, bearing: f64) -> f64 {
 }
 
 /// The goal+ball relation: the spiral-like locus of the ball as the robot sweeps the
-/// inscribed arc of the two posts. `None` unless both posts were seen.
+/// inscribed arc of the two posts, each vertex with the σ along and across its view
+/// ray that the percepts' errors give there by propagation (ball distance at the
+/// measured distance, ball–post angle, one edge σ per post). `None` unless both posts
+/// were seen.
 pub fn goal_ball_relation(
     map: &FieldMap,
     goal: &GoalPercept,
@@ -381,6 +382,16 @@ pub fn goal_ball_relation(
     }
     let carpet = &map.carpet;
     let arc = inscribed_arc_on(left, right, gamma, GOAL_LOCUS_VERTICES, carpet, 0.3);
+    let sigmas = [
+        sensors.ball_distance_sigma(ball.distance),
+        sensors.goal_ball.angle_sigma_rad,
+        sensors.edge_sigma(),
+        sensors.edge_sigma(),
+    ];
+    // Along the rays never below the relation's measured σ (Table 1's ball–goal
+    // distance σ): the propagated σ alone, small at short range, let the wrong
+    // crossing of Experiment B win in 4 of seeds 1–20.
+    let along_floor = sensors.goal_ball.distance_sigma_m.max(MIN_DISTANCE_SIGMA);
     let mut line = Polyline::default();
     for p in arc {
         let Some(p) = p else {
@@ -390,6 +401,8 @@ pub fn goal_ball_relation(
             line.ys.push(y.unwrap_or(0.0));
             line.ux.push(1.0);
             line.uy.push(0.0);
+            line.along.push(1.0);
+            line.across.push(1.0);
             line.valid.push(false);
             continue;
         };
@@ -403,26 +416,49 @@ pub fn goal_ball_relation(
         ));
         line.xs.push(b.x);
         line.ys.push(b.y);
-        let ray = (theta + ball.bearing).sin_cos();
-        line.ux.push(ray.1);
-        line.uy.push(ray.0);
+        let (sin, cos) = (theta + ball.bearing).sin_cos();
+        let (u, u_perp) = (Vec2::new(cos, sin), Vec2::new(-sin, cos));
+        line.ux.push(cos);
+        line.uy.push(sin);
         line.valid
             .push(on_carpet(carpet, p, 0.3) && on_carpet(carpet, b, 0.3));
+        // How the ball point moves per unit error of each percept: the ball distance
+        // (along the ray), the ball's bearing against the posts (across it), and each
+        // post's bearing, which changes the angle γ between the posts (the robot
+        // leaves its arc the least way, along ∇γ) and the heading read from them.
+        let grad = |q: Vec2| {
+            let d = q - p;
+            Vec2::new(d.y, -d.x) / d.norm_squared().max(1e-6)
+        };
+        let (gl, gr) = (grad(left), grad(right));
+        let step = (gl - gr) / (gl - gr).norm_squared().max(1e-9);
+        let heading = 0.5 * (gl + gr);
+        let post_move = |dp: Vec2| dp + u_perp * (ball.distance * (heading.dot(&dp) - 0.5));
+        let moves = [u, u_perp * ball.distance, post_move(step), post_move(-step)];
+        let var = |dir: Vec2| {
+            moves
+                .iter()
+                .zip(&sigmas)
+                .map(|(m, s)| (m.dot(&dir) * s).powi(2))
+                .sum::<f64>()
+        };
+        line.along.push(var(u).sqrt().max(along_floor));
+        line.across.push(var(u_perp).sqrt().max(MIN_LATERAL_SIGMA));
     }
-    // Along the view ray: Table 1's σ of the ball–goal relation (fixed, like the flag
-    // relation's was). The ball distance's σ alone (smaller at short range) leaves out
-    // how far the robot's place on the arc is off, and measured worse in Experiment B
-    // (dominant mode within 15 cm in 16 of seeds 1–20 instead of 19): the goal locus's
-    // σ is not yet propagated from the post bearings. Across it: the ball–post angle
-    // error at the ball's distance.
-    let along = sensors.goal_ball.distance_sigma_m;
-    let across = (ball.distance * sensors.goal_ball.angle_sigma_rad).max(MIN_LATERAL_SIGMA);
-    let along = along.max(MIN_DISTANCE_SIGMA);
-    line.prepare_metric(along, across);
+    line.prepare_metric();
+    // The σ new particles on this locus are blurred with: the mean along the rays.
+    let valid = line.valid.iter().filter(|v| **v).count().max(1) as f64;
+    let sigma = line
+        .along
+        .iter()
+        .zip(&line.valid)
+        .filter(|(_, ok)| **ok)
+        .map(|(s, _)| s)
+        .sum::<f64>()
+        / valid;
     Some(Relation {
         locus: Locus::Polyline(Box::new(line)),
-        sigma: along,
-        lateral_sigma: across,
+        sigma,
     })
 }
 
@@ -445,7 +481,6 @@ pub fn own_ball_relation(
     Relation {
         locus: Locus::Point(point),
         sigma,
-        lateral_sigma: sigma,
     }
 }
 
@@ -636,7 +671,7 @@ mod tests {
                 let (ev, _) = (p - Vec2::new(line.xs[i], line.ys[i]), ());
                 let a = ev.x * line.ux[i] + ev.y * line.uy[i];
                 let c = ev.x * line.uy[i] - ev.y * line.ux[i];
-                brute = brute.min((a / rel.sigma).powi(2) + (c / rel.lateral_sigma).powi(2));
+                brute = brute.min((a / line.along[i]).powi(2) + (c / line.across[i]).powi(2));
                 let j = i + 1;
                 if j >= line.xs.len() || !line.valid[j] {
                     continue;
@@ -650,7 +685,7 @@ mod tests {
                     let e = p - q;
                     let a = e.x * line.ux[i] + e.y * line.uy[i];
                     let c = e.x * line.uy[i] - e.y * line.ux[i];
-                    brute = brute.min((a / rel.sigma).powi(2) + (c / rel.lateral_sigma).powi(2));
+                    brute = brute.min((a / line.along[i]).powi(2) + (c / line.across[i]).powi(2));
                 }
             }
             let fast = rel.z2(p);

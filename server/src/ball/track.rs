@@ -253,7 +253,6 @@ mod tests {
         Relation {
             locus: Locus::Point(p),
             sigma,
-            lateral_sigma: sigma,
         }
     }
 
@@ -270,7 +269,6 @@ mod tests {
                 growth: SigmaGrowth::constant(0.1),
             },
             sigma: 0.1,
-            lateral_sigma: 0.1,
         };
         let (p, info) = position_fix(&[rel(c1), rel(c2)], Vec2::new(1.1, 0.85));
         assert!((p - truth).norm() < 0.01, "{p:?}");

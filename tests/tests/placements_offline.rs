@@ -1,0 +1,217 @@
+//! Diagnostic (ignored; run by hand): `locus sim placements` without gRPC — the ball
+//! model fed the relations of the simulated frames directly, beside the grid optimum
+//! of the same relations' costs, the batch ML (robots keep their pose over the frames)
+//! and, with `PER_FRAME_ML=1`, the batch ML that gives every image its own pose (the
+//! best any estimator that eliminates the pose per image could do). Deterministic, so
+//! two estimator versions can be compared on the very same frames:
+//!
+//! `TRIALS=150 NOISE=camera cargo test --release -p locus-tests --test placements_offline -- --ignored --nocapture`
+//!
+//! Only trials without a localized robot and with a unique ML fix count.
+
+use locus_client::noise::{ImageNoise, NoiseModel};
+use locus_client::sim::ml::{MlFrame, MlOptions, MlProblem, MlRobot, MlSolution};
+use locus_client::sim::placements::{AMBIGUOUS_M, placement, quantile};
+use locus_client::sim::world::{View, percepts};
+use locus_field::geometry::{Rect, Vec2, normalize_angle};
+use locus_field::observation::{AiboCamera, distance_from_width};
+use locus_field::sensor_model::SensorModel;
+use locus_proto::convert;
+use locus_server::filters::{
+    BallModel, BallModelParams, BallPercept, FlagPercept, GoalPercept, Relation,
+    flag_ball_relation, goal_ball_relation,
+};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+
+/// The point of least summed cost: a 5 cm grid over the carpet, then halving steps.
+fn grid_optimum(relations: &[Relation], carpet: Rect) -> Vec2 {
+    let cost = |p: Vec2| relations.iter().map(|r| r.cost(p)).sum::<f64>();
+    let mut best = (f64::INFINITY, Vec2::zeros());
+    let (nx, ny) = (
+        ((carpet.x_max - carpet.x_min) / 0.05) as usize,
+        ((carpet.y_max - carpet.y_min) / 0.05) as usize,
+    );
+    for i in 0..=nx {
+        for j in 0..=ny {
+            let p = Vec2::new(
+                carpet.x_min + 0.05 * i as f64,
+                carpet.y_min + 0.05 * j as f64,
+            );
+            let c = cost(p);
+            if c < best.0 {
+                best = (c, p);
+            }
+        }
+    }
+    let mut step = 0.025;
+    while step > 0.002 {
+        let centre = best.1;
+        for dx in -2..=2 {
+            for dy in -2..=2 {
+                let p = centre + Vec2::new(f64::from(dx) * step, f64::from(dy) * step);
+                let c = cost(p);
+                if c < best.0 {
+                    best = (c, p);
+                }
+            }
+        }
+        step /= 2.0;
+    }
+    best.1
+}
+
+fn error(s: &MlSolution, truth: Vec2) -> f64 {
+    (Vec2::new(s.ball.0, s.ball.1) - truth).norm()
+}
+
+#[test]
+#[ignore]
+fn placements_offline() {
+    let env = |k: &str| std::env::var(k).ok();
+    let trials: usize = env("TRIALS").and_then(|v| v.parse().ok()).unwrap_or(60);
+    let noise = match env("NOISE").as_deref() {
+        Some("table1") => NoiseModel::default(),
+        _ => NoiseModel::camera(),
+    };
+    let per_frame_ml = env("PER_FRAME_ML").is_some();
+    let fmap = locus_field::presets::four_legged_2005();
+    let map = convert::map_to_proto(&fmap);
+    let camera = AiboCamera::default();
+    let sensors = SensorModel::default();
+    let mut rng = StdRng::seed_from_u64(7 ^ 0x91ace);
+    let (mut filter, mut grid, mut ml_all, mut ml_frames) = (vec![], vec![], vec![], vec![]);
+    for i in 0..trials {
+        let p = placement(&map, &camera, i, &mut rng);
+        let mut model = BallModel::new(BallModelParams::default(), fmap.carpet, 1000 + i as u64);
+        let mut relations = Vec::new();
+        let mut ml: Vec<MlRobot> = p.robots.iter().map(|_| MlRobot::default()).collect();
+        let poses: Vec<_> = p.robots.iter().map(|r| r.pose).collect();
+        for k in 0..30 {
+            for (r, robot) in p.robots.iter().enumerate() {
+                let t_us = ((k + 1) as f64 / 30.0 * 1e6) as u64 + 1000 * r as u64;
+                let img = ImageNoise::new(noise, &mut rng);
+                let only = vec![robot.landmark.clone()];
+                let view = View::Only {
+                    flags: if robot.is_goal { vec![] } else { only.clone() },
+                    goals: if robot.is_goal { only } else { vec![] },
+                    ball: true,
+                };
+                let others: Vec<_> = poses
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != r)
+                    .map(|(_, q)| *q)
+                    .collect();
+                let (ball, flags, goals) = percepts(
+                    &map,
+                    &camera,
+                    &view,
+                    &robot.pose,
+                    0.0,
+                    Some(p.ball),
+                    &others,
+                    &img,
+                    &mut rng,
+                );
+                ml[r].frames.push(MlFrame {
+                    ball,
+                    flags: flags.clone(),
+                    goals: goals.clone(),
+                });
+                let Some(b) = ball else { continue };
+                let ball = BallPercept {
+                    bearing: b.bearing,
+                    distance: b.distance,
+                };
+                let mut frame_relations = Vec::new();
+                for f in &flags {
+                    let Some(landmark) = fmap.landmark_index(&f.landmark_id) else {
+                        continue;
+                    };
+                    let width = normalize_angle(f.left_bearing - f.right_bearing);
+                    let flag = FlagPercept {
+                        landmark,
+                        left_bearing: f.left_bearing,
+                        right_bearing: f.right_bearing,
+                        distance: f.distance.unwrap_or_else(|| {
+                            distance_from_width(fmap.landmarks[landmark].radius, width)
+                        }),
+                        width_derived: f.distance.is_none(),
+                    };
+                    frame_relations.push(flag_ball_relation(&fmap, &flag, &ball, &sensors));
+                }
+                for g in &goals {
+                    let Some(goal) = fmap.goal_index(&g.goal_id) else {
+                        continue;
+                    };
+                    let percept = GoalPercept {
+                        goal,
+                        left_post_bearing: g.left_post_bearing,
+                        right_post_bearing: g.right_post_bearing,
+                    };
+                    frame_relations.extend(goal_ball_relation(&fmap, &percept, &ball, &sensors));
+                }
+                model.update(&frame_relations, t_us, t_us);
+                relations.extend(frame_relations);
+            }
+        }
+        if p.robots.iter().any(|r| r.localized) {
+            continue;
+        }
+        let solutions = MlProblem::new(&map, &noise, &ml).solve(&MlOptions::default());
+        let truth = Vec2::new(p.ball.0, p.ball.1);
+        let Some(best) = solutions.first() else {
+            continue;
+        };
+        let far = |s: &MlSolution| {
+            (Vec2::new(s.ball.0, s.ball.1) - Vec2::new(best.ball.0, best.ball.1)).norm()
+                > AMBIGUOUS_M
+        };
+        if solutions.iter().any(far) {
+            continue;
+        }
+        let e_ml = error(best, truth);
+        let e_filter = (model.estimate().position - truth).norm();
+        let e_grid = (grid_optimum(&relations, fmap.carpet) - truth).norm();
+        let e_frames = per_frame_ml.then(|| {
+            let split: Vec<MlRobot> = ml
+                .iter()
+                .flat_map(|r| {
+                    r.frames.iter().map(|f| MlRobot {
+                        frames: vec![f.clone()],
+                        prior: None,
+                    })
+                })
+                .collect();
+            let s = MlProblem::new(&map, &noise, &split).solve(&MlOptions::default());
+            s.first().map_or(f64::NAN, |b| error(b, truth))
+        });
+        println!(
+            "trial {i:3} {:?}: filter {e_filter:.3} relations' optimum {e_grid:.3} ML {e_ml:.3} per-image-pose ML {:.3}",
+            p.robots
+                .iter()
+                .map(|r| r.landmark.as_str())
+                .collect::<Vec<_>>(),
+            e_frames.unwrap_or(f64::NAN)
+        );
+        filter.push(e_filter);
+        grid.push(e_grid);
+        ml_all.push(e_ml);
+        ml_frames.extend(e_frames.filter(|e| e.is_finite()));
+    }
+    let q = |v: &[f64], x| quantile(v, x).unwrap_or(f64::NAN);
+    println!(
+        "{} unique trials, median / p90 (m): filter {:.3} / {:.3}, relations' optimum {:.3} / {:.3}, ML {:.3} / {:.3}, per-image-pose ML {:.3} / {:.3}",
+        filter.len(),
+        q(&filter, 0.5),
+        q(&filter, 0.9),
+        q(&grid, 0.5),
+        q(&grid, 0.9),
+        q(&ml_all, 0.5),
+        q(&ml_all, 0.9),
+        q(&ml_frames, 0.5),
+        q(&ml_frames, 0.9),
+    );
+    assert!(!filter.is_empty(), "no unique trial");
+}
