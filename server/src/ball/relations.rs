@@ -431,7 +431,8 @@ pub fn goal_ball_relation(
             Vec2::new(d.y, -d.x) / d.norm_squared().max(1e-6)
         };
         let (gl, gr) = (grad(left), grad(right));
-        let step = (gl - gr) / (gl - gr).norm_squared().max(1e-9);
+        let grad_gamma = gl - gr;
+        let step = grad_gamma / grad_gamma.norm_squared().max(1e-9);
         let heading = 0.5 * (gl + gr);
         let post_move = |dp: Vec2| dp + u_perp * (ball.distance * (heading.dot(&dp) - 0.5));
         let moves = [u, u_perp * ball.distance, post_move(step), post_move(-step)];
