@@ -5,7 +5,7 @@
 //! best any estimator that eliminates the pose per image could do). Deterministic, so
 //! two estimator versions can be compared on the very same frames:
 //!
-//! `TRIALS=150 NOISE=camera cargo test --release -p locus-tests --test placements_offline -- --ignored --nocapture`
+//! `TRIALS=150 NOISE=camera [SENSORS=cam.toml] cargo test --release -p locus-tests --test placements_offline -- --ignored --nocapture`
 //!
 //! Only trials without a localized robot and with a unique ML fix count.
 
@@ -18,7 +18,7 @@ use locus_field::observation::{AiboCamera, distance_from_width};
 use locus_field::sensor_model::SensorModel;
 use locus_proto::convert;
 use locus_server::filters::{
-    BallModel, BallModelParams, BallPercept, FlagPercept, GoalPercept, Relation,
+    BallModel, BallModelParams, BallPercept, FlagPercept, GoalPercept, Locus, Relation,
     flag_ball_relation, goal_ball_relation,
 };
 use rand::SeedableRng;
@@ -78,9 +78,17 @@ fn placements_offline() {
     let fmap = locus_field::presets::four_legged_2005();
     let map = convert::map_to_proto(&fmap);
     let camera = AiboCamera::default();
-    let sensors = SensorModel::default();
+    // SENSORS=file: the sensor model of a server config (`locus sim calibrate`'s).
+    let sensors = env("SENSORS").map_or_else(SensorModel::default, |f| {
+        let text = std::fs::read_to_string(&f).expect("SENSORS file");
+        locus_server::config::ServerConfig::from_toml(&text)
+            .expect("SENSORS config")
+            .sensor_model
+    });
     let mut rng = StdRng::seed_from_u64(7 ^ 0x91ace);
     let (mut filter, mut grid, mut ml_all, mut ml_frames) = (vec![], vec![], vec![], vec![]);
+    // z² of every relation at the true ball, by locus: calibrated σ give χ²₁.
+    let (mut z2_circle, mut z2_goal) = (vec![], vec![]);
     for i in 0..trials {
         let p = placement(&map, &camera, i, &mut rng);
         let mut model = BallModel::new(BallModelParams::default(), fmap.carpet, 1000 + i as u64);
@@ -161,6 +169,12 @@ fn placements_offline() {
         }
         let solutions = MlProblem::new(&map, &noise, &ml).solve(&MlOptions::default());
         let truth = Vec2::new(p.ball.0, p.ball.1);
+        for r in &relations {
+            match r.locus {
+                Locus::Circle { .. } => z2_circle.push(r.z2(truth)),
+                _ => z2_goal.push(r.z2(truth)),
+            }
+        }
         let Some(best) = solutions.first() else {
             continue;
         };
@@ -213,5 +227,14 @@ fn placements_offline() {
         q(&ml_frames, 0.5),
         q(&ml_frames, 0.9),
     );
+    for (name, z2) in [("flag circles", &z2_circle), ("goal loci", &z2_goal)] {
+        let beyond = z2.iter().filter(|z| **z > 9.0).count() as f64 / z2.len().max(1) as f64;
+        println!(
+            "{name}: {} relations, z² at the true ball median {:.2}, beyond 3σ {:.1} % (χ²₁: 0.45, 0.3 %)",
+            z2.len(),
+            q(z2, 0.5),
+            100.0 * beyond
+        );
+    }
     assert!(!filter.is_empty(), "no unique trial");
 }
