@@ -20,6 +20,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .build_server(true)
         // The HTTP monitor's feed sends the same World messages as JSON.
         .type_attribute(".", "#[derive(serde::Serialize)]")
+        // Small per-call buffers: thousands of robot streams stay cheap.
+        .codec_path("crate::codec::SmallBufferCodec")
         .compile_fds(descriptors)?;
 
     let foxglove = "foxglove/scene.proto";

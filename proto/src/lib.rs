@@ -25,6 +25,7 @@ pub mod foxglove {
 pub const FOXGLOVE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/foxglove_descriptor.bin"));
 
+pub mod codec;
 pub mod convert;
 
 /// The gRPC name of a status code, as in the .proto docs and grpcurl (`NOT_FOUND`).

@@ -29,8 +29,8 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::{Semaphore, mpsc, oneshot};
-use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::{Stream, StreamExt};
 use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{Instrument, debug, info, info_span};
@@ -38,7 +38,9 @@ use tracing::{Instrument, debug, info, info_span};
 /// Slowest WatchWorld rate, Hz (one state every 100 s).
 pub const MIN_WATCH_RATE_HZ: f64 = 0.01;
 
-/// Estimates buffered per frame stream before the server stops reading frames.
+/// Estimates buffered per frame stream before the server stops reading frames. They
+/// wait boxed: the channel allocates its slots 32 at a time, which for an `Estimate`
+/// itself (344 bytes) was 11 KiB held by every open stream.
 const STREAM_BUFFER: usize = 16;
 
 /// Microseconds since the Unix epoch.
@@ -670,13 +672,14 @@ impl Localization for LocalizationService {
                         Err(status) => (Err(status), true),
                         ok => (ok, false),
                     };
-                    if tx.send(result).await.is_err() || end {
+                    if tx.send(result.map(Box::new)).await.is_err() || end {
                         break;
                     }
                 }
             };
             tokio::spawn(task.instrument(info_span!("stream_frames")));
-            let stream: Self::StreamFramesStream = Box::pin(ReceiverStream::new(rx));
+            let stream: Self::StreamFramesStream =
+                Box::pin(ReceiverStream::new(rx).map(|answer| answer.map(|estimate| *estimate)));
             Ok(Response::new(stream))
         }
         .await;
