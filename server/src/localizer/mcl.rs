@@ -369,9 +369,13 @@ impl Mcl {
             .zip(self.cs[start..end].iter_mut().zip(&mut self.ss[start..end]))
             .zip(dts);
         for ((t, (c, s)), &dt) in lanes {
+            // Multiplications by the reciprocals: a division by 12, 30, … is not
+            // turned into one by the compiler (not exact), and five of them per
+            // particle were most of this loop.
             let d2 = dt * dt;
-            let cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0));
-            let sd = dt * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)));
+            let cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)));
+            let sd = dt
+                * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))));
             let (c2, s2) = (*c * cd - *s * sd, *s * cd + *c * sd);
             // One Newton step back onto the unit circle keeps rounding from piling up.
             let k = 1.5 - 0.5 * (c2 * c2 + s2 * s2);
