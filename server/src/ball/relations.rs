@@ -11,7 +11,6 @@
 
 pub use crate::ball::locus_metric::Polyline;
 use crate::frame::{BallPercept, FlagPercept, GoalPercept};
-use crate::particles::lanes::{F32x8, VECTOR_WIDTH};
 use crate::particles::likelihood::{OUTLIER_Z2, robust_cost_z2};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use locus_field::map::FieldMap;
@@ -95,9 +94,36 @@ fn circle_cost(centre: Vec2, radius: f64, growth: &SigmaGrowth, measured_var: f6
     robust_cost_z2((d - radius) * (d - radius) / var) + 0.5 * (var / measured_var).ln()
 }
 
-/// `circle_cost` for a whole particle set, eight particles at a time in f32 lanes
-/// (positions relative to the centre, so f32 keeps sub-micrometre precision; z² and
-/// the log agree with the f64 cost to about 1e-5).
+/// Particles per block of `circle_costs`: four AVX2 vectors of f32.
+const CIRCLE_LANES: usize = 32;
+
+/// ln x for a positive normal f32 without a library call, so a loop of it
+/// vectorizes: x = m·2^e with m in [√½, √2), ln m = 2·atanh((m − 1)/(m + 1)) by its
+/// series to t⁷ (relative error below 1e-7 there).
+#[inline(always)]
+fn ln_f32(x: f32) -> f32 {
+    let bits = x.to_bits();
+    // Exponent and mantissa with the mantissa's top bit folded so m < √2.
+    let e = ((bits >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let big = m > std::f32::consts::SQRT_2;
+    let m = if big { 0.5 * m } else { m };
+    let e = (e + i32::from(big)) as f32;
+    let t = (m - 1.0) / (m + 1.0);
+    let t2 = t * t;
+    let series = t * (2.0 + t2 * (2.0 / 3.0 + t2 * (2.0 / 5.0 + t2 * (2.0 / 7.0))));
+    e * std::f32::consts::LN_2 + series
+}
+
+/// `circle_cost` for a whole particle set in f32 lanes (positions relative to the
+/// centre, so f32 keeps sub-micrometre precision; z² and the log agree with the f64
+/// cost to about 1e-5), compiled for AVX-512, AVX2 or the baseline, whichever the CPU
+/// has.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
 fn circle_costs(
     centre: Vec2,
     radius: f64,
@@ -106,35 +132,37 @@ fn circle_costs(
     ys: &[f64],
     log_w: &mut [f64],
 ) {
-    let splat = |v: f64| F32x8::splat(v as f32);
-    let (r, eps) = (splat(radius), splat(SCALE_EPS_M));
-    let inv_scale = splat(1.0 / (radius + SCALE_EPS_M));
+    const P: usize = CIRCLE_LANES;
+    let r = radius as f32;
+    let eps = SCALE_EPS_M as f32;
+    let inv_scale = (1.0 / (radius + SCALE_EPS_M)) as f32;
     let (fixed, linear, quadratic) = (
-        splat(growth.fixed),
-        splat(growth.linear),
-        splat(growth.quadratic),
+        growth.fixed as f32,
+        growth.linear as f32,
+        growth.quadratic as f32,
     );
-    let floor = splat(MIN_DISTANCE_SIGMA * MIN_DISTANCE_SIGMA);
-    let inv_measured = splat(1.0 / growth.variance_at_measured());
-    let (outlier, half) = (splat(OUTLIER_Z2), splat(0.5));
-    let w = VECTOR_WIDTH;
-    for ((lw8, x8), y8) in log_w.chunks_mut(w).zip(xs.chunks(w)).zip(ys.chunks(w)) {
+    let floor = (MIN_DISTANCE_SIGMA * MIN_DISTANCE_SIGMA) as f32;
+    let inv_measured = (1.0 / growth.variance_at_measured()) as f32;
+    let outlier = OUTLIER_Z2 as f32;
+    for ((lw, bx), by) in log_w.chunks_mut(P).zip(xs.chunks(P)).zip(ys.chunks(P)) {
         // Padding lanes sit on the circle: they cost nothing and are not stored.
-        let (mut dx, mut dy) = ([radius as f32; VECTOR_WIDTH], [0.0f32; VECTOR_WIDTH]);
-        for (j, (&x, &y)) in x8.iter().zip(y8).enumerate() {
+        let (mut dx, mut dy) = ([r; P], [0.0f32; P]);
+        for (j, (&x, &y)) in bx.iter().zip(by).enumerate() {
             dx[j] = (x - centre.x) as f32;
             dy[j] = (y - centre.y) as f32;
         }
-        let (dx, dy) = (F32x8::new(dx), F32x8::new(dy));
-        let d = (dx * dx + dy * dy).sqrt();
-        let k = (d + eps) * inv_scale;
-        let k2 = k * k;
-        let var = (fixed + k2 * (linear + k2 * quadratic)).max(floor);
-        let e = d - r;
-        let z2 = (e * e / var).min(outlier);
-        let cost = (half * (z2 + (var * inv_measured).ln())).to_array();
-        for (lw, &c) in lw8.iter_mut().zip(&cost) {
-            *lw -= f64::from(c);
+        let mut cost = [0.0f32; P];
+        for j in 0..P {
+            let d = (dx[j] * dx[j] + dy[j] * dy[j]).sqrt();
+            let k = (d + eps) * inv_scale;
+            let k2 = k * k;
+            let var = (fixed + k2 * (linear + k2 * quadratic)).max(floor);
+            let e = d - r;
+            let z2 = (e * e / var).min(outlier);
+            cost[j] = 0.5 * (z2 + ln_f32(var * inv_measured));
+        }
+        for (w, &c) in lw.iter_mut().zip(&cost) {
+            *w -= f64::from(c);
         }
     }
 }
@@ -739,6 +767,19 @@ mod tests {
         };
         let (near, far) = (sigma_at(1.5), sigma_at(3.9));
         assert!(far > 3.0 * near, "σ near {near:.3} m, far {far:.3} m");
+    }
+
+    #[test]
+    fn ln_without_a_library_call_matches_ln() {
+        let mut x = 1e-6f32;
+        while x < 1e6 {
+            let (fast, exact) = (ln_f32(x), f64::from(x).ln());
+            assert!(
+                (f64::from(fast) - exact).abs() < 2e-6 * exact.abs().max(1.0),
+                "ln {x}: {fast} vs {exact}"
+            );
+            x *= 1.0137;
+        }
     }
 
     #[test]

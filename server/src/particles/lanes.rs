@@ -17,9 +17,6 @@ pub fn exp8(x: [f32; VECTOR_WIDTH]) -> [f32; VECTOR_WIDTH] {
     wide::f32x8::new(x).exp().to_array()
 }
 
-/// Eight f32 lanes (`wide`), for kernels that evaluate a particle set in lanes.
-pub type F32x8 = wide::f32x8;
-
 /// Σ f(v) over the slice.
 #[inline]
 pub fn sum_by(v: &[f64], f: impl Fn(f64) -> f64) -> f64 {
