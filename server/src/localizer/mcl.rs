@@ -66,8 +66,17 @@ pub struct MclParams {
     /// ... and the dominant mode holds at least this share of the ball belief,
     pub ball_min_mode_weight: f64,
     /// ... and a relation updated it at most this long before the frame, s (a ball
-    /// nobody has seen for a while may have been kicked away).
+    /// nobody has seen for a while may have been kicked away),
     pub ball_max_age_s: f64,
+    /// ... and, when this is above 0, its σ is at most this multiple of the spread of
+    /// the robot's own position belief (σ along the larger axis of all its particles
+    /// before the frame's percepts): a robot its landmarks already localize gains
+    /// little from the ball, and one just kicked pulls it off. Off (0) by default:
+    /// measured over seeds, 0.5 brings `locus sim match`'s fused ball while seen from
+    /// 0.20 to 0.08 m but slows Experiment C (median 0.07 → 0.12 m) and the kidnap
+    /// recovery (10/10 → 7/10), which lean on a still ball while their own belief is
+    /// tight and wrong (README, accuracy).
+    pub ball_max_sigma_vs_pose: f64,
     /// Mean-shift radius of the dominant pose cluster, m.
     pub cluster_radius_m: f64,
 }
@@ -91,6 +100,7 @@ impl Default for MclParams {
             ball_max_sigma_m: 0.25,
             ball_min_mode_weight: 0.6,
             ball_max_age_s: 0.5,
+            ball_max_sigma_vs_pose: 0.0,
             cluster_radius_m: 0.5,
         }
     }
@@ -126,6 +136,7 @@ impl MclParams {
                 ("roughening_m", self.roughening_m),
                 ("roughening_rad", self.roughening_rad),
                 ("ball_max_sigma_m", self.ball_max_sigma_m),
+                ("ball_max_sigma_vs_pose", self.ball_max_sigma_vs_pose),
                 ("ball_max_age_s", self.ball_max_age_s),
                 ("cluster_radius_m", self.cluster_radius_m),
             ],
@@ -502,7 +513,10 @@ impl Mcl {
             }
         }
         self.ball_usable = self.params.use_modeled_ball
-            && modeled_ball_usable(ball, &self.params, frame.capture_time_us);
+            && modeled_ball_usable(ball, &self.params, frame.capture_time_us)
+            && (self.params.ball_max_sigma_vs_pose == 0.0
+                || largest_eigenvalue(&ball.covariance).max(0.0).sqrt()
+                    <= self.params.ball_max_sigma_vs_pose * self.position_spread());
         if let (Some(percept), true) = (frame.ball, self.ball_usable)
             && self.since_reset >= RECOVERY_UPDATES
         {
@@ -802,6 +816,33 @@ pub fn ball_is_confident(ball: &BallEstimate, params: &MclParams) -> bool {
         && largest_eigenvalue(&ball.covariance).sqrt() <= params.ball_max_sigma_m
 }
 
+impl Mcl {
+    /// σ along the larger axis of the whole particle set's positions (not only the
+    /// dominant cluster's: a robot that knows only its distance to one flag has
+    /// particles all along that circle, each cluster of them tight).
+    fn position_spread(&self) -> f64 {
+        let total: f64 = self.ws.iter().sum();
+        if total <= 0.0 {
+            return f64::INFINITY;
+        }
+        let (mut mx, mut my) = (0.0, 0.0);
+        for ((&x, &y), &w) in self.xs.iter().zip(&self.ys).zip(&self.ws) {
+            mx += w * x;
+            my += w * y;
+        }
+        (mx, my) = (mx / total, my / total);
+        let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+        for ((&x, &y), &w) in self.xs.iter().zip(&self.ys).zip(&self.ws) {
+            let (dx, dy) = (x - mx, y - my);
+            sxx += w * dx * dx;
+            sxy += w * dx * dy;
+            syy += w * dy * dy;
+        }
+        let c = nalgebra::Matrix2::new(sxx, sxy, sxy, syy) / total;
+        largest_eigenvalue(&c).max(0.0).sqrt()
+    }
+}
+
 impl SelfLocalizer for Mcl {
     fn apply(&mut self, frame: &Frame, ctx: &FrameContext<'_>) {
         self.motion(frame);
@@ -997,6 +1038,57 @@ mod tests {
             goals,
             ..Default::default()
         }
+    }
+
+    /// With `ball_max_sigma_vs_pose` set, a robot whose particles already agree on its
+    /// position does not lean on a confident modeled ball, while one whose particles
+    /// are spread over the carpet does; off (0), both lean on it.
+    #[test]
+    fn the_modeled_ball_is_used_only_by_a_robot_less_sure_than_it() {
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let truth = Pose2::new(0.4, -0.6, 0.3);
+        let ball_at = Vec2::new(1.0, -0.2);
+        let mut ball = BallEstimate::unavailable();
+        ball.available = true;
+        ball.position = ball_at;
+        ball.covariance = nalgebra::Matrix2::identity() * 0.05f64.powi(2);
+        ball.modes = vec![crate::estimate::BallMode {
+            position: ball_at,
+            covariance: ball.covariance,
+            weight: 1.0,
+        }];
+        ball.observed_at_us = Some(0);
+        let ctx = FrameContext {
+            map: &map,
+            sensor_model: &sm,
+            ball: &ball,
+        };
+        let rel = ball_at - truth.position();
+        let frame = Frame {
+            sequence: 1,
+            ball: Some(crate::frame::BallPercept {
+                bearing: normalize_angle(rel.y.atan2(rel.x) - truth.theta),
+                distance: rel.norm(),
+            }),
+            ..Default::default()
+        };
+        let leans = |ratio: f64, start: Option<PoseBelief>| {
+            let params = MclParams {
+                ball_max_sigma_vs_pose: ratio,
+                ..MclParams::default()
+            };
+            let mut mcl = Mcl::new(params, MotionNoise::default(), map.carpet, 3, start);
+            mcl.apply(&frame, &ctx);
+            mcl.leans_on_modeled_ball()
+        };
+        let tight = || Some(PoseBelief::from_sigmas("start", truth, 0.02, 0.02).expect("sigmas"));
+        assert!(!leans(0.5, tight()), "a localized robot leaned on the ball");
+        assert!(leans(0.5, None), "a lost robot did not lean on the ball");
+        assert!(
+            leans(0.0, tight()),
+            "off, the localized robot should lean on it"
+        );
     }
 
     #[test]
