@@ -70,12 +70,11 @@ pub struct MclParams {
     pub ball_max_age_s: f64,
     /// ... and, when this is above 0, its σ is at most this multiple of the spread of
     /// the robot's own position belief (σ along the larger axis of all its particles
-    /// before the frame's percepts): a robot its landmarks already localize gains
-    /// little from the ball, and one just kicked pulls it off. Off (0) by default:
-    /// measured over seeds, 0.5 brings `locus sim match`'s fused ball while seen from
-    /// 0.20 to 0.08 m but slows Experiment C (median 0.07 → 0.12 m) and the kidnap
-    /// recovery (10/10 → 7/10), which lean on a still ball while their own belief is
-    /// tight and wrong (README, accuracy).
+    /// before the frame's percepts) unless the robot saw fewer than two landmarks in
+    /// the last 30 frames: a robot its landmarks already localize gains little from the
+    /// ball, and one just kicked pulls it off. Off (0) by default: measured over seeds
+    /// 1–10, 0.5 brings `locus sim match`'s fused ball while seen from 0.20 to about
+    /// 0.08 m, but the kidnap recovery from 10/10 to 7/10 (README, accuracy).
     pub ball_max_sigma_vs_pose: f64,
     /// Mean-shift radius of the dominant pose cluster, m.
     pub cluster_radius_m: f64,
@@ -294,6 +293,10 @@ pub struct Mcl {
     started_localized: bool,
     /// The modeled ball was good enough to localize against in the last frame.
     ball_usable: bool,
+    /// Frames applied, and the landmarks (flag index, or goal index + `GOAL_KEY`)
+    /// seen with the frame count when each was last seen.
+    frames: u64,
+    landmarks_seen: Vec<(usize, u64)>,
     /// The dominant cluster's particles (scratch of `summarize`).
     members: Vec<usize>,
 }
@@ -354,6 +357,8 @@ impl Mcl {
             since_reset: RECOVERY_UPDATES,
             started_localized: false,
             ball_usable: false,
+            frames: 0,
+            landmarks_seen: Vec::new(),
             members: Vec::with_capacity(n),
         };
         m.reset(initial);
@@ -512,9 +517,28 @@ impl Mcl {
                 });
             }
         }
+        self.frames += 1;
+        let now = self.frames;
+        let seen = frame
+            .flags
+            .iter()
+            .map(|f| f.landmark)
+            .chain(frame.goals.iter().map(|g| GOAL_KEY + g.goal));
+        for key in seen {
+            match self.landmarks_seen.iter_mut().find(|(k, _)| *k == key) {
+                Some(entry) => entry.1 = now,
+                None => self.landmarks_seen.push((key, now)),
+            }
+        }
+        self.landmarks_seen
+            .retain(|(_, at)| now - at < RECENT_LANDMARK_FRAMES);
+        // One landmark cannot localize a robot (a circle of poses): the ball is its
+        // second one, whatever its own belief's spread.
+        let few_landmarks = self.landmarks_seen.len() < 2;
         self.ball_usable = self.params.use_modeled_ball
             && modeled_ball_usable(ball, &self.params, frame.capture_time_us)
             && (self.params.ball_max_sigma_vs_pose == 0.0
+                || few_landmarks
                 || largest_eigenvalue(&ball.covariance).max(0.0).sqrt()
                     <= self.params.ball_max_sigma_vs_pose * self.position_spread());
         if let (Some(percept), true) = (frame.ball, self.ball_usable)
@@ -816,6 +840,12 @@ pub fn ball_is_confident(ball: &BallEstimate, params: &MclParams) -> bool {
         && largest_eigenvalue(&ball.covariance).sqrt() <= params.ball_max_sigma_m
 }
 
+/// Goal indices are kept apart from flag indices in `Mcl::landmarks_seen` by this.
+const GOAL_KEY: usize = 1 << 16;
+
+/// A landmark counts as recently seen for this many frames (1 s at 30 Hz).
+const RECENT_LANDMARK_FRAMES: u64 = 30;
+
 impl Mcl {
     /// σ along the larger axis of the whole particle set's positions (not only the
     /// dominant cluster's: a robot that knows only its distance to one flag has
@@ -1041,8 +1071,9 @@ mod tests {
     }
 
     /// With `ball_max_sigma_vs_pose` set, a robot whose particles already agree on its
-    /// position does not lean on a confident modeled ball, while one whose particles
-    /// are spread over the carpet does; off (0), both lean on it.
+    /// position and that sees two landmarks does not lean on a confident modeled ball,
+    /// while one whose particles are spread over the carpet, or that sees no landmark,
+    /// does; off (0), all lean on it.
     #[test]
     fn the_modeled_ball_is_used_only_by_a_robot_less_sure_than_it() {
         let map = four_legged_2005();
@@ -1065,7 +1096,7 @@ mod tests {
             ball: &ball,
         };
         let rel = ball_at - truth.position();
-        let frame = Frame {
+        let ball_only = Frame {
             sequence: 1,
             ball: Some(crate::frame::BallPercept {
                 bearing: normalize_angle(rel.y.atan2(rel.x) - truth.theta),
@@ -1073,20 +1104,36 @@ mod tests {
             }),
             ..Default::default()
         };
-        let leans = |ratio: f64, start: Option<PoseBelief>| {
+        let with_flags = Frame {
+            flags: (0..2)
+                .map(|i| FlagPercept::seen_from(&map, &truth, i).expect("flag in view"))
+                .collect(),
+            ..ball_only.clone()
+        };
+        let leans = |ratio: f64, start: Option<PoseBelief>, frame: &Frame| {
             let params = MclParams {
                 ball_max_sigma_vs_pose: ratio,
                 ..MclParams::default()
             };
             let mut mcl = Mcl::new(params, MotionNoise::default(), map.carpet, 3, start);
-            mcl.apply(&frame, &ctx);
+            mcl.apply(frame, &ctx);
             mcl.leans_on_modeled_ball()
         };
         let tight = || Some(PoseBelief::from_sigmas("start", truth, 0.02, 0.02).expect("sigmas"));
-        assert!(!leans(0.5, tight()), "a localized robot leaned on the ball");
-        assert!(leans(0.5, None), "a lost robot did not lean on the ball");
         assert!(
-            leans(0.0, tight()),
+            !leans(0.5, tight(), &with_flags),
+            "a localized robot leaned on the ball"
+        );
+        assert!(
+            leans(0.5, None, &with_flags),
+            "a lost robot did not lean on the ball"
+        );
+        assert!(
+            leans(0.5, tight(), &ball_only),
+            "a robot without two landmarks did not lean on the ball"
+        );
+        assert!(
+            leans(0.0, tight(), &with_flags),
             "off, the localized robot should lean on it"
         );
     }
