@@ -79,8 +79,12 @@ fn placements_offline() {
     let map = convert::map_to_proto(&fmap);
     let camera = AiboCamera::default();
     // SENSORS=file: the sensor model of a server config (`locus sim calibrate`'s).
+    // A relative path is taken from the workspace root (cargo runs tests in `tests/`).
     let sensors = env("SENSORS").map_or_else(SensorModel::default, |f| {
-        let text = std::fs::read_to_string(&f).expect("SENSORS file");
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join(&f);
+        let text = std::fs::read_to_string(&path).expect("SENSORS file");
         locus_server::config::ServerConfig::from_toml(&text)
             .expect("SENSORS config")
             .sensor_model
@@ -172,7 +176,8 @@ fn placements_offline() {
         for r in &relations {
             match r.locus {
                 Locus::Circle { .. } => z2_circle.push(r.z2(truth)),
-                _ => z2_goal.push(r.z2(truth)),
+                Locus::Polyline(_) => z2_goal.push(r.z2(truth)),
+                Locus::Point(_) => {}
             }
         }
         let Some(best) = solutions.first() else {

@@ -98,10 +98,12 @@ fn circle_cost(centre: Vec2, radius: f64, growth: &SigmaGrowth, measured_var: f6
 const CIRCLE_LANES: usize = 32;
 
 /// ln x for a positive normal f32 without a library call, so a loop of it
-/// vectorizes: x = m·2^e with m in [√½, √2), ln m = 2·atanh((m − 1)/(m + 1)) by its
-/// series to t⁷ (relative error below 1e-7 there).
+/// vectorizes: x = m·2^e with m in (√½, √2], ln m = 2·atanh((m − 1)/(m + 1)) by its
+/// series to t⁷ (relative error below 1e-7 there). Not for 0, subnormals or ∞ (the
+/// callers' variance floor keeps them out).
 #[inline(always)]
 fn ln_f32(x: f32) -> f32 {
+    debug_assert!(x.is_normal() && x > 0.0, "ln_f32({x})");
     let bits = x.to_bits();
     // Exponent and mantissa with the mantissa's top bit folded so m < √2.
     let e = ((bits >> 23) & 0xff) as i32 - 127;

@@ -294,7 +294,8 @@ pub struct Mcl {
     /// The modeled ball was good enough to localize against in the last frame.
     ball_usable: bool,
     /// Frames applied, and the landmarks (flag index, or goal index + `GOAL_KEY`)
-    /// seen with the frame count when each was last seen.
+    /// seen with the frame count when each was last seen (kept only while
+    /// `ball_max_sigma_vs_pose` is on).
     frames: u64,
     landmarks_seen: Vec<(usize, u64)>,
     /// The dominant cluster's particles (scratch of `summarize`).
@@ -517,27 +518,16 @@ impl Mcl {
                 });
             }
         }
-        self.frames += 1;
-        let now = self.frames;
-        let seen = frame
-            .flags
-            .iter()
-            .map(|f| f.landmark)
-            .chain(frame.goals.iter().map(|g| GOAL_KEY + g.goal));
-        for key in seen {
-            match self.landmarks_seen.iter_mut().find(|(k, _)| *k == key) {
-                Some(entry) => entry.1 = now,
-                None => self.landmarks_seen.push((key, now)),
-            }
+        let gated = self.params.ball_max_sigma_vs_pose > 0.0;
+        if gated {
+            self.note_landmarks(frame);
         }
-        self.landmarks_seen
-            .retain(|(_, at)| now - at < RECENT_LANDMARK_FRAMES);
         // One landmark cannot localize a robot (a circle of poses): the ball is its
         // second one, whatever its own belief's spread.
         let few_landmarks = self.landmarks_seen.len() < 2;
         self.ball_usable = self.params.use_modeled_ball
             && modeled_ball_usable(ball, &self.params, frame.capture_time_us)
-            && (self.params.ball_max_sigma_vs_pose == 0.0
+            && (!gated
                 || few_landmarks
                 || largest_eigenvalue(&ball.covariance).max(0.0).sqrt()
                     <= self.params.ball_max_sigma_vs_pose * self.position_spread());
@@ -843,10 +833,31 @@ pub fn ball_is_confident(ball: &BallEstimate, params: &MclParams) -> bool {
 /// Goal indices are kept apart from flag indices in `Mcl::landmarks_seen` by this.
 const GOAL_KEY: usize = 1 << 16;
 
-/// A landmark counts as recently seen for this many frames (1 s at 30 Hz).
+/// A landmark counts as recently seen for this many frames (1 s at 30 Hz, 6 s at
+/// 5 Hz).
 const RECENT_LANDMARK_FRAMES: u64 = 30;
 
 impl Mcl {
+    /// Counts this frame and marks the landmarks it shows as seen now; forgets those
+    /// not seen for `RECENT_LANDMARK_FRAMES` frames.
+    fn note_landmarks(&mut self, frame: &Frame) {
+        self.frames += 1;
+        let now = self.frames;
+        let seen = frame
+            .flags
+            .iter()
+            .map(|f| f.landmark)
+            .chain(frame.goals.iter().map(|g| GOAL_KEY + g.goal));
+        for key in seen {
+            match self.landmarks_seen.iter_mut().find(|(k, _)| *k == key) {
+                Some(entry) => entry.1 = now,
+                None => self.landmarks_seen.push((key, now)),
+            }
+        }
+        self.landmarks_seen
+            .retain(|(_, at)| now - at < RECENT_LANDMARK_FRAMES);
+    }
+
     /// σ along the larger axis of the whole particle set's positions (not only the
     /// dominant cluster's: a robot that knows only its distance to one flag has
     /// particles all along that circle, each cluster of them tight).
@@ -939,6 +950,8 @@ impl SelfLocalizer for Mcl {
     }
 
     fn reset(&mut self, pose: Option<PoseBelief>) {
+        // The robot may have been carried: what it saw before counts no more.
+        self.landmarks_seen.clear();
         // A reset filter starts with all its particles; resampling adapts the count.
         let n = self.params.particles;
         for v in [
