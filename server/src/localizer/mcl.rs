@@ -265,6 +265,82 @@ enum Observation {
     },
 }
 
+/// Subtracts every observation's cost from `out[i]` for every pose (`xs`, `ys`,
+/// heading cos/sin `cs`, `ss`), compiled for AVX-512, AVX2 or the baseline, whichever
+/// the CPU has (the loops are f64 without fused operations: the same bits in every
+/// version).
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn observation_costs(
+    observations: &[Observation],
+    xs: &[f64],
+    ys: &[f64],
+    cs: &[f64],
+    ss: &[f64],
+    out: &mut [f64],
+) {
+    let particles = || {
+        xs.iter()
+            .zip(ys)
+            .zip(cs.iter().zip(ss))
+            .map(|((&x, &y), (&c, &s))| (x, y, c, s))
+    };
+    for o in observations {
+        match *o {
+            Observation::Point {
+                target,
+                cos_b,
+                sin_b,
+                sigma_b,
+                distance,
+            } => {
+                // One tight loop per kind of distance cue, so each vectorizes.
+                let bearing = BearingCue {
+                    target,
+                    cos_b,
+                    sin_b,
+                    sigma_b,
+                };
+                match distance {
+                    DistanceCue::None => bearing.weigh(xs, ys, cs, ss, out, |_| 0.0),
+                    DistanceCue::Absolute { d, inv_sigma } => {
+                        bearing.weigh(xs, ys, cs, ss, out, |r| (r - d) * inv_sigma)
+                    }
+                    DistanceCue::Relative { d, inv_rel } => {
+                        bearing.weigh(xs, ys, cs, ss, out, |r| log_ratio(r, d) * inv_rel)
+                    }
+                    DistanceCue::Width {
+                        width,
+                        radius,
+                        inv_sigma_w,
+                    } => bearing.weigh(xs, ys, cs, ss, out, |r| {
+                        (angular_width(radius, r) - width) * inv_sigma_w
+                    }),
+                }
+            }
+            Observation::Inscribed {
+                left,
+                right,
+                cos_g,
+                sin_g,
+                sigma,
+            } => {
+                for (lw, (x, y, _, _)) in out.iter_mut().zip(particles()) {
+                    let (lx, ly) = (left.x - x, left.y - y);
+                    let (qx, qy) = (right.x - x, right.y - y);
+                    let (dot, cross) = (qx * lx + qy * ly, qx * ly - qy * lx);
+                    let norm = (dot * dot + cross * cross).sqrt();
+                    let z = angle_error(cos_g, sin_g, dot, cross, norm) / sigma;
+                    *lw -= robust_cost_z2(z * z);
+                }
+            }
+        }
+    }
+}
+
 pub struct Mcl {
     params: MclParams,
     noise: MotionNoise,
@@ -557,63 +633,7 @@ impl Mcl {
     fn log_likelihoods(&self, xs: &[f64], ys: &[f64], cs: &[f64], ss: &[f64], out: &mut Vec<f64>) {
         out.clear();
         out.resize(xs.len(), 0.0);
-        let particles = || {
-            xs.iter()
-                .zip(ys)
-                .zip(cs.iter().zip(ss))
-                .map(|((&x, &y), (&c, &s))| (x, y, c, s))
-        };
-        for o in &self.observations {
-            match *o {
-                Observation::Point {
-                    target,
-                    cos_b,
-                    sin_b,
-                    sigma_b,
-                    distance,
-                } => {
-                    // One tight loop per kind of distance cue, so each vectorizes.
-                    let bearing = BearingCue {
-                        target,
-                        cos_b,
-                        sin_b,
-                        sigma_b,
-                    };
-                    match distance {
-                        DistanceCue::None => bearing.weigh(xs, ys, cs, ss, out, |_| 0.0),
-                        DistanceCue::Absolute { d, inv_sigma } => {
-                            bearing.weigh(xs, ys, cs, ss, out, |r| (r - d) * inv_sigma)
-                        }
-                        DistanceCue::Relative { d, inv_rel } => {
-                            bearing.weigh(xs, ys, cs, ss, out, |r| log_ratio(r, d) * inv_rel)
-                        }
-                        DistanceCue::Width {
-                            width,
-                            radius,
-                            inv_sigma_w,
-                        } => bearing.weigh(xs, ys, cs, ss, out, |r| {
-                            (angular_width(radius, r) - width) * inv_sigma_w
-                        }),
-                    }
-                }
-                Observation::Inscribed {
-                    left,
-                    right,
-                    cos_g,
-                    sin_g,
-                    sigma,
-                } => {
-                    for (lw, (x, y, _, _)) in out.iter_mut().zip(particles()) {
-                        let (lx, ly) = (left.x - x, left.y - y);
-                        let (qx, qy) = (right.x - x, right.y - y);
-                        let (dot, cross) = (qx * lx + qy * ly, qx * ly - qy * lx);
-                        let norm = (dot * dot + cross * cross).sqrt();
-                        let z = angle_error(cos_g, sin_g, dot, cross, norm) / sigma;
-                        *lw -= robust_cost_z2(z * z);
-                    }
-                }
-            }
-        }
+        observation_costs(&self.observations, xs, ys, cs, ss, out);
     }
 
     /// Candidate poses for sensor resetting with their weights: points on every seen
