@@ -12,7 +12,7 @@
 use locus_client::noise::{ImageNoise, NoiseModel};
 use locus_client::sim::ml::{MlFrame, MlOptions, MlProblem, MlRobot, MlSolution};
 use locus_client::sim::placements::{AMBIGUOUS_M, placement, quantile};
-use locus_client::sim::world::{View, percepts};
+use locus_client::sim::world::{others, percepts};
 use locus_field::geometry::{Rect, Vec2, normalize_angle};
 use locus_field::observation::{AiboCamera, distance_from_width};
 use locus_field::sensor_model::SensorModel;
@@ -103,18 +103,8 @@ fn placements_offline() {
             for (r, robot) in p.robots.iter().enumerate() {
                 let t_us = ((k + 1) as f64 / 30.0 * 1e6) as u64 + 1000 * r as u64;
                 let img = ImageNoise::new(noise, &mut rng);
-                let only = vec![robot.landmark.clone()];
-                let view = View::Only {
-                    flags: if robot.is_goal { vec![] } else { only.clone() },
-                    goals: if robot.is_goal { only } else { vec![] },
-                    ball: true,
-                };
-                let others: Vec<_> = poses
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| *j != r)
-                    .map(|(_, q)| *q)
-                    .collect();
+                let view = robot.view();
+                let others = others(&poses, r);
                 let (ball, flags, goals) = percepts(
                     &map,
                     &camera,

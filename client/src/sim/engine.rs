@@ -5,7 +5,7 @@
 //! next one) or delayed (sent after the robot's next capture time). The streams
 //! reconnect by themselves (`reconnect`).
 
-use super::world::{SimBall, SimRobot, compose, percepts};
+use super::world::{SimBall, SimRobot, compose, others, percepts};
 use crate::frames::{Pose, normalize_angle, pose_from_estimate};
 use crate::noise::{ImageNoise, NoiseModel};
 use crate::reconnect::{Backoff, ReconnectStats, ReconnectingRobot};
@@ -148,12 +148,7 @@ pub async fn run_engine(
             bar.inc(1);
             continue;
         }
-        let others: Vec<Pose> = current
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| *i != r)
-            .map(|(_, p)| *p)
-            .collect();
+        let others = others(&current, r);
         let (ball_at, _) = ball.at(t);
         let img = ImageNoise::new(opts.noise, &mut rng);
         let pan = robots[r].head.pan(t);

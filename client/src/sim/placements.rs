@@ -12,7 +12,7 @@
 //! deletes the fields.
 
 use super::ml::{MlFrame, MlOptions, MlProblem, MlRobot, MlSolution};
-use super::world::{View, percepts};
+use super::world::{View, others, percepts};
 use crate::frames::{Pose, Vec2, normalize_angle, pose_with_sigma};
 use crate::noise::{ImageNoise, NoiseModel};
 use crate::reconnect::{Backoff, FieldRecipe, ReconnectStats, ReconnectingRobot};
@@ -60,6 +60,23 @@ pub struct Placed {
     pub landmark: String,
     pub is_goal: bool,
     pub localized: bool,
+}
+
+impl Placed {
+    /// What the robot sees in every image: its one landmark and the ball.
+    pub fn view(&self) -> View {
+        let only = vec![self.landmark.clone()];
+        let (flags, goals) = if self.is_goal {
+            (vec![], only)
+        } else {
+            (only, vec![])
+        };
+        View::Only {
+            flags,
+            goals,
+            ball: true,
+        }
+    }
 }
 
 /// One trial's setting.
@@ -383,23 +400,7 @@ async fn run_trial(
             ));
         }
     }
-    let views: Vec<View> = p
-        .robots
-        .iter()
-        .map(|r| View::Only {
-            flags: if r.is_goal {
-                vec![]
-            } else {
-                vec![r.landmark.clone()]
-            },
-            goals: if r.is_goal {
-                vec![r.landmark.clone()]
-            } else {
-                vec![]
-            },
-            ball: true,
-        })
-        .collect();
+    let views: Vec<View> = p.robots.iter().map(Placed::view).collect();
     let poses: Vec<Pose> = p.robots.iter().map(|r| r.pose).collect();
     let mut ml: Vec<MlRobot> = p
         .robots
@@ -416,12 +417,7 @@ async fn run_trial(
         for (r, robot) in p.robots.iter().enumerate() {
             let t = (k + 1) as f64 / o.rate_hz + 0.001 * r as f64;
             let img = ImageNoise::new(o.noise, rng);
-            let others: Vec<Pose> = poses
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| *i != r)
-                .map(|(_, q)| *q)
-                .collect();
+            let others = others(&poses, r);
             let (ball, flags, goals) = percepts(
                 map,
                 &camera,

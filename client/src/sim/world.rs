@@ -117,6 +117,17 @@ fn hidden_by(bearing: f64, distance: f64, other_bearing: f64, other_distance: f6
     normalize_angle(bearing - other_bearing).abs() < half_width(ROBOT_RADIUS_M, other_distance)
 }
 
+/// The poses of every robot but robot `r`: the robots robot `r` may see, and that
+/// may hide what it looks at.
+pub fn others(poses: &[Pose], r: usize) -> Vec<Pose> {
+    poses
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i != r)
+        .map(|(_, p)| *p)
+        .collect()
+}
+
 /// The percepts of one image of a robot at true `pose` with head `pan`, the ball at
 /// `ball` (`None`: no ball on the field), the other robots at `others`. The one
 /// percept model of the simulator and of the end-to-end tests.

@@ -16,7 +16,9 @@ use crate::particles::likelihood::robust_cost_z2;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
 };
-use crate::particles::summary::{find_modes, mean_shift, pose_entropy_bits, strided};
+use crate::particles::summary::{
+    find_modes, mean_shift, pose_entropy_bits, strided, weighted_covariance,
+};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
 use locus_field::map::FieldMap;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
@@ -369,11 +371,10 @@ pub struct Mcl {
     started_localized: bool,
     /// The modeled ball was good enough to localize against in the last frame.
     ball_usable: bool,
-    /// Frames applied, and the landmarks (flag index, or goal index + `GOAL_KEY`)
-    /// seen with the frame count when each was last seen (kept only while
-    /// `ball_max_sigma_vs_pose` is on).
+    /// Frames applied, and the landmarks seen with the frame count when each was last
+    /// seen (kept only while `ball_max_sigma_vs_pose` is on).
     frames: u64,
-    landmarks_seen: Vec<(usize, u64)>,
+    landmarks_seen: Vec<(Seen, u64)>,
     /// The dominant cluster's particles (scratch of `summarize`).
     members: Vec<usize>,
 }
@@ -594,19 +595,10 @@ impl Mcl {
                 });
             }
         }
-        let gated = self.params.ball_max_sigma_vs_pose > 0.0;
-        if gated {
-            self.note_landmarks(frame);
-        }
-        // One landmark cannot localize a robot (a circle of poses): the ball is its
-        // second one, whatever its own belief's spread.
-        let few_landmarks = self.landmarks_seen.len() < 2;
+        let knows_more = self.ball_knows_more(frame, ball);
         self.ball_usable = self.params.use_modeled_ball
             && modeled_ball_usable(ball, &self.params, frame.capture_time_us)
-            && (!gated
-                || few_landmarks
-                || largest_eigenvalue(&ball.covariance).max(0.0).sqrt()
-                    <= self.params.ball_max_sigma_vs_pose * self.position_spread());
+            && knows_more;
         if let (Some(percept), true) = (frame.ball, self.ball_usable)
             && self.since_reset >= RECOVERY_UPDATES
         {
@@ -850,14 +842,33 @@ pub fn ball_is_confident(ball: &BallEstimate, params: &MclParams) -> bool {
         && largest_eigenvalue(&ball.covariance).sqrt() <= params.ball_max_sigma_m
 }
 
-/// Goal indices are kept apart from flag indices in `Mcl::landmarks_seen` by this.
-const GOAL_KEY: usize = 1 << 16;
+/// A landmark a robot saw, for `Mcl::landmarks_seen`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Seen {
+    Flag(usize),
+    Goal(usize),
+}
 
 /// A landmark counts as recently seen for this many frames (1 s at 30 Hz, 6 s at
 /// 5 Hz).
 const RECENT_LANDMARK_FRAMES: u64 = 30;
 
 impl Mcl {
+    /// `ball_max_sigma_vs_pose`: whether the modeled ball may tell this robot more than
+    /// it knows (always, with the option off). One landmark cannot localize a robot (a
+    /// circle of poses): with fewer than two seen recently the ball is its second one,
+    /// whatever its own belief's spread.
+    fn ball_knows_more(&mut self, frame: &Frame, ball: &BallEstimate) -> bool {
+        let ratio = self.params.ball_max_sigma_vs_pose;
+        if ratio == 0.0 {
+            return true;
+        }
+        self.note_landmarks(frame);
+        self.landmarks_seen.len() < 2
+            || largest_eigenvalue(&ball.covariance).max(0.0).sqrt()
+                <= ratio * self.position_spread()
+    }
+
     /// Counts this frame and marks the landmarks it shows as seen now; forgets those
     /// not seen for `RECENT_LANDMARK_FRAMES` frames.
     fn note_landmarks(&mut self, frame: &Frame) {
@@ -866,8 +877,8 @@ impl Mcl {
         let seen = frame
             .flags
             .iter()
-            .map(|f| f.landmark)
-            .chain(frame.goals.iter().map(|g| GOAL_KEY + g.goal));
+            .map(|f| Seen::Flag(f.landmark))
+            .chain(frame.goals.iter().map(|g| Seen::Goal(g.goal)));
         for key in seen {
             match self.landmarks_seen.iter_mut().find(|(k, _)| *k == key) {
                 Some(entry) => entry.1 = now,
@@ -882,25 +893,8 @@ impl Mcl {
     /// dominant cluster's: a robot that knows only its distance to one flag has
     /// particles all along that circle, each cluster of them tight).
     fn position_spread(&self) -> f64 {
-        let total: f64 = self.ws.iter().sum();
-        if total <= 0.0 {
-            return f64::INFINITY;
-        }
-        let (mut mx, mut my) = (0.0, 0.0);
-        for ((&x, &y), &w) in self.xs.iter().zip(&self.ys).zip(&self.ws) {
-            mx += w * x;
-            my += w * y;
-        }
-        (mx, my) = (mx / total, my / total);
-        let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
-        for ((&x, &y), &w) in self.xs.iter().zip(&self.ys).zip(&self.ws) {
-            let (dx, dy) = (x - mx, y - my);
-            sxx += w * dx * dx;
-            sxy += w * dx * dy;
-            syy += w * dy * dy;
-        }
-        let c = nalgebra::Matrix2::new(sxx, sxy, sxy, syy) / total;
-        largest_eigenvalue(&c).max(0.0).sqrt()
+        weighted_covariance(&self.xs, &self.ys, &self.ws)
+            .map_or(f64::INFINITY, |c| largest_eigenvalue(&c).max(0.0).sqrt())
     }
 }
 

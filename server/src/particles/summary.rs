@@ -365,6 +365,26 @@ fn shift_sums(xs: &[f64], ys: &[f64], ws: &[f64], centre: (f64, f64), r2: f64) -
     [sx, sy, sw].map(|lanes| lanes.iter().sum::<f64>())
 }
 
+/// Weighted covariance of all the points; None when their weights sum to nothing.
+pub fn weighted_covariance(xs: &[f64], ys: &[f64], ws: &[f64]) -> Option<Matrix2<f64>> {
+    let total = lanes::sum(ws);
+    if total <= 0.0 || !total.is_finite() {
+        return None;
+    }
+    let mean = Vec2::new(
+        xs.iter().zip(ws).map(|(x, w)| x * w).sum::<f64>() / total,
+        ys.iter().zip(ws).map(|(y, w)| y * w).sum::<f64>() / total,
+    );
+    let (mut cxx, mut cxy, mut cyy) = (0.0, 0.0, 0.0);
+    for ((&x, &y), &w) in xs.iter().zip(ys).zip(ws) {
+        let (dx, dy) = (x - mean.x, y - mean.y);
+        cxx += w * dx * dx;
+        cxy += w * dx * dy;
+        cyy += w * dy * dy;
+    }
+    Some(Matrix2::new(cxx, cxy, cxy, cyy) / total)
+}
+
 /// Weighted covariance of the points `members` about `mean`, `total` their weight.
 fn covariance(
     xs: &[f64],
