@@ -75,8 +75,8 @@ pub struct MclParams {
     /// before the frame's percepts) unless the robot saw fewer than two landmarks in
     /// the last 30 frames: a robot its landmarks already localize gains little from the
     /// ball, and one just kicked pulls it off. Off (0) by default: measured over seeds
-    /// 1–10, 0.5 brings `locus sim match`'s fused ball while seen from 0.20 to about
-    /// 0.08 m, but the kidnap recovery from 10/10 to 7/10 (README, accuracy).
+    /// 1–10, 0.5 brings `locus sim match`'s fused ball while seen from 0.20 to
+    /// 0.08–0.11 m (three runs), but the kidnap recovery from 10/10 to 7/10 (README, accuracy).
     pub ball_max_sigma_vs_pose: f64,
     /// Mean-shift radius of the dominant pose cluster, m.
     pub cluster_radius_m: f64,
