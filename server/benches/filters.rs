@@ -152,9 +152,18 @@ fn mcl(c: &mut Criterion) {
     };
     let start = PoseBelief::from_sigmas("start", truth, 0.1, 0.1).expect("valid sigmas");
     // Two flags, two goal posts (plus the inscribed angle) and the ball: with
-    // the particle count fixed at 300 (the default) and with KLD-sampling.
+    // the particle count fixed at 300 (the default: this localized robot leaves the
+    // modeled ball out, `ball_max_sigma_vs_pose`), the ball always weighed, and with
+    // KLD-sampling.
     for (name, params) in [
         ("300 particles", MclParams::default()),
+        (
+            "300 particles, ball always weighed",
+            MclParams {
+                ball_max_sigma_vs_pose: 0.0,
+                ..MclParams::default()
+            },
+        ),
         (
             "KLD-sampled (eps 0.15, 100-300 particles)",
             MclParams {

@@ -158,8 +158,8 @@ fn median(v: Vec<f64>) -> f64 {
 /// The kidnap scenario (a walking robot carried 2 m and turned 90° halfway through
 /// 10 s) over seeds 1–10; recovered means within 15 cm from then to the end.
 ///
-/// Measured: recovered in all but seed 2 (0.35 m off at the end), after 0.9–4.4 s,
-/// median 3.5 s; 3 of 10 within 3 s.
+/// Measured: recovered in all ten after 2.5–4.7 s, median 4.1 s, 3 of 10 within 3 s
+/// (with `[mcl] ball_max_sigma_vs_pose = 0`, the old default: 1.5–4.7 s, median 3.5 s).
 #[tokio::test]
 async fn kidnapped_robot_recovers() {
     let reports = sweep(Scenario::Kidnap, 10.0, 1..=10).await;

@@ -72,11 +72,15 @@ pub struct MclParams {
     pub ball_max_age_s: f64,
     /// ... and, when this is above 0, its σ is at most this multiple of the spread of
     /// the robot's own position belief (σ along the larger axis of all its particles
-    /// before the frame's percepts) unless the robot saw fewer than two landmarks in
-    /// the last 30 frames: a robot its landmarks already localize gains little from the
-    /// ball, and one just kicked pulls it off. Off (0) by default: measured over seeds
-    /// 1–10, 0.5 brings `locus sim match`'s fused ball while seen from 0.20 to
-    /// 0.08–0.11 m (three runs), but the kidnap recovery from 10/10 to 7/10 (README, accuracy).
+    /// before the frame's percepts), unless the robot saw fewer than two landmarks in
+    /// the last 30 frames (one landmark leaves a circle of poses) or a frame's
+    /// landmarks contradicted its particles in the last 30 (a carried robot, sure and
+    /// wrong): a robot
+    /// its landmarks already localize gains little from the ball, one just kicked pulls
+    /// it off, and a pose that leaned on the ball cannot give the ball model the
+    /// robot's own percept. 0 turns it off (always lean on a confident, fresh ball).
+    /// Over seeds 1–10 of `locus sim match`, 0.1 (the default) halves the fused ball's
+    /// error while seen (0.20 → 0.10 m; README, accuracy).
     pub ball_max_sigma_vs_pose: f64,
     /// Mean-shift radius of the dominant pose cluster, m.
     pub cluster_radius_m: f64,
@@ -101,7 +105,7 @@ impl Default for MclParams {
             ball_max_sigma_m: 0.25,
             ball_min_mode_weight: 0.6,
             ball_max_age_s: 0.5,
-            ball_max_sigma_vs_pose: 0.0,
+            ball_max_sigma_vs_pose: 0.1,
             cluster_radius_m: 0.5,
         }
     }
@@ -371,6 +375,13 @@ pub struct Mcl {
     started_localized: bool,
     /// The modeled ball was good enough to localize against in the last frame.
     ball_usable: bool,
+    /// The last of `observations` is the modeled ball.
+    ball_observed: bool,
+    /// `ball_knows_more` of the last frame.
+    ball_knows_more: bool,
+    /// The frame count (`frames`) when a frame's landmarks last contradicted the
+    /// particles.
+    contradicted_at: Option<u64>,
     /// Frames applied, and the landmarks seen with the frame count when each was last
     /// seen (kept only while `ball_max_sigma_vs_pose` is on).
     frames: u64,
@@ -435,6 +446,9 @@ impl Mcl {
             since_reset: RECOVERY_UPDATES,
             started_localized: false,
             ball_usable: false,
+            ball_observed: false,
+            ball_knows_more: true,
+            contradicted_at: None,
             frames: 0,
             landmarks_seen: Vec::new(),
             members: Vec::with_capacity(n),
@@ -595,13 +609,14 @@ impl Mcl {
                 });
             }
         }
-        let knows_more = self.ball_knows_more(frame, ball);
+        self.ball_knows_more = self.ball_knows_more(frame, ball);
         self.ball_usable = self.params.use_modeled_ball
-            && modeled_ball_usable(ball, &self.params, frame.capture_time_us)
-            && knows_more;
+            && modeled_ball_usable(ball, &self.params, frame.capture_time_us);
+        self.ball_observed = false;
         if let (Some(percept), true) = (frame.ball, self.ball_usable)
             && self.since_reset >= RECOVERY_UPDATES
         {
+            self.ball_observed = true;
             let sigma_ball = largest_eigenvalue(&ball.covariance).max(0.0).sqrt();
             let d = percept.distance;
             let sd = sm.ball_distance_sigma(d).hypot(sigma_ball);
@@ -842,6 +857,27 @@ pub fn ball_is_confident(ball: &BallEstimate, params: &MclParams) -> bool {
         && largest_eigenvalue(&ball.covariance).sqrt() <= params.ball_max_sigma_m
 }
 
+/// −2 ln of the likelihood, averaged over the particles (weights `ws`), of the
+/// observations whose log-likelihood per particle is `log_l`: the observations'
+/// squared z-score as the whole belief predicts it.
+fn predictive_z2(ws: &[f64], log_l: &[f64]) -> f64 {
+    let best = log_l.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (mut sum, mut total) = (0.0, 0.0);
+    for (&w, &l) in ws.iter().zip(log_l) {
+        sum += w * (l - best).exp();
+        total += w;
+    }
+    if !(sum > 0.0 && total > 0.0) {
+        return f64::INFINITY;
+    }
+    -2.0 * (best + (sum / total).ln())
+}
+
+/// A frame's landmarks agree with the particles while their predictive z² per
+/// observation is at most this (a bearing and a distance each: χ²₂ exceeds 9 with
+/// probability 1.1 %).
+const LANDMARKS_AGREE_Z2: f64 = 9.0;
+
 /// A landmark a robot saw, for `Mcl::landmarks_seen`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Seen {
@@ -864,9 +900,40 @@ impl Mcl {
             return true;
         }
         self.note_landmarks(frame);
+        let contradicted = self
+            .contradicted_at
+            .is_some_and(|at| self.frames - at < RECENT_LANDMARK_FRAMES);
         self.landmarks_seen.len() < 2
+            || contradicted
             || largest_eigenvalue(&ball.covariance).max(0.0).sqrt()
                 <= ratio * self.position_spread()
+    }
+
+    /// The particles' log-likelihoods of this frame's observations into `log_w`. With
+    /// `ball_max_sigma_vs_pose` on, the modeled ball is left out (popped from
+    /// `observations`) when it knows no more than the robot — unless the frame's
+    /// landmarks disagree with the particles: a robot carried away is sure and wrong,
+    /// and the ball is what tells it.
+    fn frame_costs(&mut self, log_w: &mut Vec<f64>) {
+        if !self.ball_observed || self.ball_knows_more {
+            self.log_likelihoods(&self.xs, &self.ys, &self.cs, &self.ss, log_w);
+            return;
+        }
+        let landmarks = self.observations.len() - 1;
+        let (xs, ys, cs, ss) = (&self.xs, &self.ys, &self.cs, &self.ss);
+        log_w.clear();
+        log_w.resize(xs.len(), 0.0);
+        observation_costs(&self.observations[..landmarks], xs, ys, cs, ss, log_w);
+        let landmarks_disagree =
+            landmarks > 0 && predictive_z2(&self.ws, log_w) > LANDMARKS_AGREE_Z2 * landmarks as f64;
+        if landmarks_disagree {
+            self.contradicted_at = Some(self.frames);
+            observation_costs(&self.observations[landmarks..], xs, ys, cs, ss, log_w);
+        } else {
+            self.observations.pop();
+            self.ball_observed = false;
+            self.ball_usable = false;
+        }
     }
 
     /// Counts this frame and marks the landmarks it shows as seen now; forgets those
@@ -905,8 +972,13 @@ impl SelfLocalizer for Mcl {
         if !self.observations.is_empty() {
             let n = self.xs.len();
             let mut log_w = std::mem::take(&mut self.log_w);
-            log_w.clear();
-            self.log_likelihoods(&self.xs, &self.ys, &self.cs, &self.ss, &mut log_w);
+            self.frame_costs(&mut log_w);
+            if self.observations.is_empty() {
+                // Only the modeled ball, and the robot knows more than it.
+                self.log_w = log_w;
+                self.summarize();
+                return;
+            }
             let w_avg = reweight(&mut self.ws, &log_w, self.observations.len());
             self.log_w = log_w;
             let p = &self.params;
@@ -966,6 +1038,7 @@ impl SelfLocalizer for Mcl {
     fn reset(&mut self, pose: Option<PoseBelief>) {
         // The robot may have been carried: what it saw before counts no more.
         self.landmarks_seen.clear();
+        self.contradicted_at = None;
         // A reset filter starts with all its particles; resampling adapts the count.
         let n = self.params.particles;
         for v in [
@@ -1097,10 +1170,11 @@ mod tests {
         }
     }
 
-    /// With `ball_max_sigma_vs_pose` set, a robot whose particles already agree on its
-    /// position and that sees two landmarks does not lean on a confident modeled ball,
-    /// while one whose particles are spread over the carpet, or that sees no landmark,
-    /// does; off (0), all lean on it.
+    /// With `ball_max_sigma_vs_pose` set (the default), a robot whose particles already
+    /// agree on its position and that sees two landmarks does not lean on a confident
+    /// modeled ball, while one whose particles are spread over the carpet, or that sees
+    /// no landmark, or whose particles are tight at a pose its landmarks contradict (it
+    /// was carried), does; off (0), all lean on it.
     #[test]
     fn the_modeled_ball_is_used_only_by_a_robot_less_sure_than_it() {
         let map = four_legged_2005();
@@ -1147,17 +1221,45 @@ mod tests {
             mcl.leans_on_modeled_ball()
         };
         let tight = || Some(PoseBelief::from_sigmas("start", truth, 0.02, 0.02).expect("sigmas"));
+        let on = MclParams::default().ball_max_sigma_vs_pose;
+        assert!(on > 0.0, "the default is on");
         assert!(
-            !leans(0.5, tight(), &with_flags),
+            !leans(on, tight(), &with_flags),
             "a localized robot leaned on the ball"
         );
         assert!(
-            leans(0.5, None, &with_flags),
+            leans(on, None, &with_flags),
             "a lost robot did not lean on the ball"
         );
         assert!(
-            leans(0.5, tight(), &ball_only),
+            leans(on, tight(), &ball_only),
             "a robot without two landmarks did not lean on the ball"
+        );
+        let carried = Pose2::new(truth.x - 1.2, truth.y + 0.7, truth.theta + 0.8);
+        let sure_and_wrong =
+            Some(PoseBelief::from_sigmas("start", carried, 0.02, 0.02).expect("sigmas"));
+        assert!(
+            leans(on, sure_and_wrong, &with_flags),
+            "a carried robot did not lean on the ball"
+        );
+        // Frames later without a landmark: the carried robot still asks the ball, the
+        // localized one still does not.
+        let then_ball_only = |start: Option<PoseBelief>| {
+            let mut mcl = Mcl::new(
+                MclParams::default(),
+                MotionNoise::default(),
+                map.carpet,
+                3,
+                start,
+            );
+            mcl.apply(&with_flags, &ctx);
+            mcl.apply(&ball_only, &ctx);
+            mcl.leans_on_modeled_ball()
+        };
+        assert!(then_ball_only(sure_and_wrong), "the carried robot forgot");
+        assert!(
+            !then_ball_only(tight()),
+            "the localized robot leaned on the ball"
         );
         assert!(
             leans(0.0, tight(), &with_flags),
