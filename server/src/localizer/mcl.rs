@@ -12,6 +12,7 @@ use crate::frame::Frame;
 use crate::particles::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
 use crate::particles::gauss;
 use crate::particles::kld::{kld_sample_count, occupied_pose_cells};
+use crate::particles::lanes;
 use crate::particles::likelihood::robust_cost_z2;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
@@ -609,7 +610,9 @@ impl Mcl {
                 });
             }
         }
-        self.ball_knows_more = self.ball_knows_more(frame, ball);
+        if self.params.ball_max_sigma_vs_pose > 0.0 {
+            self.note_landmarks(frame);
+        }
         self.ball_usable = self.params.use_modeled_ball
             && modeled_ball_usable(ball, &self.params, frame.capture_time_us);
         self.ball_observed = false;
@@ -617,6 +620,7 @@ impl Mcl {
             && self.since_reset >= RECOVERY_UPDATES
         {
             self.ball_observed = true;
+            self.ball_knows_more = self.ball_knows_more(ball);
             let sigma_ball = largest_eigenvalue(&ball.covariance).max(0.0).sqrt();
             let d = percept.distance;
             let sd = sm.ball_distance_sigma(d).hypot(sigma_ball);
@@ -861,11 +865,22 @@ pub fn ball_is_confident(ball: &BallEstimate, params: &MclParams) -> bool {
 /// observations whose log-likelihood per particle is `log_l`: the observations'
 /// squared z-score as the whole belief predicts it.
 fn predictive_z2(ws: &[f64], log_l: &[f64]) -> f64 {
-    let best = log_l.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (_, best) = lanes::min_max(log_l);
     let (mut sum, mut total) = (0.0, 0.0);
-    for (&w, &l) in ws.iter().zip(log_l) {
-        sum += w * (l - best).exp();
-        total += w;
+    // Eight at a time in f32 (`wide`'s vector exp; 1e-7 relative is plenty for a
+    // threshold), particles far below the best (e^−60) counted as 0.
+    for (w8, l8) in ws
+        .chunks(lanes::VECTOR_WIDTH)
+        .zip(log_l.chunks(lanes::VECTOR_WIDTH))
+    {
+        let mut scaled = [-80.0f32; lanes::VECTOR_WIDTH];
+        for (s, &l) in scaled.iter_mut().zip(l8) {
+            *s = (l - best).max(-60.0) as f32;
+        }
+        for (&w, &e) in w8.iter().zip(&lanes::exp8(scaled)) {
+            sum += w * f64::from(e);
+            total += w;
+        }
     }
     if !(sum > 0.0 && total > 0.0) {
         return f64::INFINITY;
@@ -894,12 +909,11 @@ impl Mcl {
     /// it knows (always, with the option off). One landmark cannot localize a robot (a
     /// circle of poses): with fewer than two seen recently the ball is its second one,
     /// whatever its own belief's spread.
-    fn ball_knows_more(&mut self, frame: &Frame, ball: &BallEstimate) -> bool {
+    fn ball_knows_more(&self, ball: &BallEstimate) -> bool {
         let ratio = self.params.ball_max_sigma_vs_pose;
         if ratio == 0.0 {
             return true;
         }
-        self.note_landmarks(frame);
         let contradicted = self
             .contradicted_at
             .is_some_and(|at| self.frames - at < RECENT_LANDMARK_FRAMES);
