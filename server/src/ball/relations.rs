@@ -493,8 +493,13 @@ pub fn goal_ball_relation(
     })
 }
 
-/// A localized robot's own ball percept as a point relation. σ combines the ball
-/// percept's noise with the robot's pose uncertainty (σ_xy, σ_θ).
+/// A localized robot's own ball percept as a point relation, Gaussian along and
+/// across the robot's view ray with their own σ: along it the ball distance's error,
+/// across it the bearing's and the heading's (times the distance), both with the
+/// robot's position σ. A ball 2 m away is known to ~5 cm across the ray and ~15 cm
+/// along it; robots seeing it from different sides pin it where one round σ (the
+/// larger, as before) could not. The relation's σ, which new particles on it are
+/// blurred with, stays that larger one.
 pub fn own_ball_relation(
     pose: &Pose2,
     sigma_xy: f64,
@@ -506,12 +511,23 @@ pub fn own_ball_relation(
         ball.distance * ball.bearing.cos(),
         ball.distance * ball.bearing.sin(),
     ));
-    let radial = sensors.ball_distance_sigma(ball.distance);
-    let lateral = ball.distance * sensors.ball.angle_sigma_rad.hypot(sigma_theta);
-    let sigma = (radial.max(lateral)).hypot(sigma_xy);
+    let along = sensors.ball_distance_sigma(ball.distance).hypot(sigma_xy);
+    let across = (ball.distance * sensors.ball.angle_sigma_rad.hypot(sigma_theta))
+        .hypot(sigma_xy)
+        .max(MIN_LATERAL_SIGMA);
+    let (sin, cos) = (pose.theta + ball.bearing).sin_cos();
+    let mut line = Polyline::default();
+    line.xs.push(point.x);
+    line.ys.push(point.y);
+    line.valid.push(true);
+    line.ux.push(cos);
+    line.uy.push(sin);
+    line.along.push(along);
+    line.across.push(across);
+    line.prepare_metric();
     Relation {
-        locus: Locus::Point(point),
-        sigma,
+        locus: Locus::Polyline(Box::new(line)),
+        sigma: along.max(across),
     }
 }
 
@@ -533,6 +549,46 @@ mod tests {
     use locus_field::presets::four_legged_2005;
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
+
+    /// The own-ball relation's z² is 1 at one σ along the view ray (the distance's,
+    /// with the pose's) and at one σ across it (bearing and heading times the
+    /// distance, with the pose's), for the whole particle set as for one point.
+    #[test]
+    fn own_ball_relation_has_its_own_sigma_along_and_across_the_view_ray() {
+        let sm = SensorModel::default();
+        let pose = Pose2::new(-1.0, 0.5, 0.4);
+        let ball_at = Vec2::new(1.0, 1.2);
+        let (sigma_xy, sigma_theta) = (0.03, 0.02);
+        let r = own_ball_relation(
+            &pose,
+            sigma_xy,
+            sigma_theta,
+            &exact_ball(&pose, ball_at),
+            &sm,
+        );
+        let ray = ball_at - pose.position();
+        let d = ray.norm();
+        let u = ray / d;
+        let normal = Vec2::new(-u.y, u.x);
+        let along = sm.ball_distance_sigma(d).hypot(sigma_xy);
+        let across = (d * sm.ball.angle_sigma_rad.hypot(sigma_theta)).hypot(sigma_xy);
+        assert!(across < 0.5 * along, "across {across} along {along}");
+        let points = [
+            (ball_at, 0.0),
+            (ball_at + u * along, 1.0),
+            (ball_at - normal * across, 1.0),
+            (ball_at + u * (2.0 * along) + normal * (2.0 * across), 8.0),
+        ];
+        for (p, z2) in points {
+            assert!((r.z2(p) - z2).abs() < 1e-6, "{p:?}: {} vs {z2}", r.z2(p));
+        }
+        let (xs, ys): (Vec<f64>, Vec<f64>) = points.iter().map(|(p, _)| (p.x, p.y)).unzip();
+        let mut log_w = vec![0.0; xs.len()];
+        r.subtract_costs(&xs, &ys, &mut log_w);
+        for ((_, z2), lw) in points.iter().zip(&log_w) {
+            assert!((lw + 0.5 * z2).abs() < 1e-4, "{lw} vs {}", -0.5 * z2);
+        }
+    }
 
     fn exact_ball(pose: &Pose2, ball: Vec2) -> BallPercept {
         let r = pose.to_robot(ball);
