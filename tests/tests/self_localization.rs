@@ -158,8 +158,11 @@ fn median(v: Vec<f64>) -> f64 {
 /// The kidnap scenario (a walking robot carried 2 m and turned 90° halfway through
 /// 10 s) over seeds 1–10; recovered means within 15 cm from then to the end.
 ///
-/// Measured: recovered in all ten after 2.5–4.7 s, median 4.1 s, 3 of 10 within 3 s
-/// (with `[mcl] ball_max_sigma_vs_pose = 0`, the old default: 1.5–4.7 s, median 3.5 s).
+/// Measured: recovered in 8 of 10 after 2.5–4.4 s, median 4.2 s (seeds 4 and 8 end
+/// 0.157 and 0.169 m off); before the MCL ball gate and the own-ball relation's full
+/// covariance (2026-12-18): 10 of 10, 1.5–4.7 s, median 3.5 s. Against a release
+/// server, 8 sweeps of seeds 1–10 each: 9.5 recovered on average, per-sweep medians
+/// 2.5–4.1 s, as before (9.6, 1.7–4.2 s) — this sweep is one draw of that spread.
 #[tokio::test]
 async fn kidnapped_robot_recovers() {
     let reports = sweep(Scenario::Kidnap, 10.0, 1..=10).await;

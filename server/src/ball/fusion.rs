@@ -75,13 +75,7 @@ pub(crate) fn frame_relations(
         && sigma_xy <= p.own_ball_max_sigma_xy
         && sigma_theta <= p.own_ball_max_sigma_theta
     {
-        out.push(own_ball_relation(
-            &pose.pose,
-            sigma_xy,
-            sigma_theta,
-            ball,
-            sm,
-        ));
+        out.push(own_ball_relation(&pose.pose, &pose.covariance, ball, sm));
     }
     out
 }

@@ -15,6 +15,7 @@ use crate::particles::likelihood::{OUTLIER_Z2, robust_cost_z2};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use locus_field::map::FieldMap;
 use locus_field::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3};
 
 /// Vertices sampled along the goal+ball locus. The chord error at this density is far
 /// below the relation's σ (a few mm on a 4-legged field).
@@ -493,17 +494,18 @@ pub fn goal_ball_relation(
     })
 }
 
-/// A localized robot's own ball percept as a point relation, Gaussian along and
-/// across the robot's view ray with their own σ: along it the ball distance's error,
-/// across it the bearing's and the heading's (times the distance), both with the
-/// robot's position σ. A ball 2 m away is known to ~5 cm across the ray and ~15 cm
-/// along it; robots seeing it from different sides pin it where one round σ (the
-/// larger, as before) could not. The relation's σ, which new particles on it are
-/// blurred with, stays that larger one.
+/// A localized robot's own ball percept as a point relation with the full 2-D
+/// covariance of the ball point it implies: the percept's distance error along the
+/// view ray and its bearing error across it (times the distance), plus the pose
+/// covariance `pose_cov` (x, y, θ) carried through b = p + R(θ)·percept, whose θ moves
+/// the point across the ray by the distance. A ball 2 m away is known to ~5 cm across
+/// the ray and ~15 cm along it; robots seeing it from different sides pin it where
+/// one round σ could not. The locus is a one-vertex polyline on the covariance's
+/// principal axes; the relation's σ, which new particles on it are blurred with, is
+/// the larger axis.
 pub fn own_ball_relation(
     pose: &Pose2,
-    sigma_xy: f64,
-    sigma_theta: f64,
+    pose_cov: &Matrix3<f64>,
     ball: &BallPercept,
     sensors: &SensorModel,
 ) -> Relation {
@@ -511,24 +513,42 @@ pub fn own_ball_relation(
         ball.distance * ball.bearing.cos(),
         ball.distance * ball.bearing.sin(),
     ));
-    let along = sensors.ball_distance_sigma(ball.distance).hypot(sigma_xy);
-    let across = (ball.distance * sensors.ball.angle_sigma_rad.hypot(sigma_theta))
-        .hypot(sigma_xy)
-        .max(MIN_LATERAL_SIGMA);
     let (sin, cos) = (pose.theta + ball.bearing).sin_cos();
+    let (u, n) = (Vec2::new(cos, sin), Vec2::new(-sin, cos));
+    let radial = sensors.ball_distance_sigma(ball.distance);
+    let lateral = ball.distance * sensors.ball.angle_sigma_rad;
+    // ∂b/∂(x, y, θ) = [I | d·n].
+    let jacobian = Matrix2x3::new(1.0, 0.0, ball.distance * n.x, 0.0, 1.0, ball.distance * n.y);
+    let percept = u * u.transpose() * radial.powi(2) + n * n.transpose() * lateral.powi(2);
+    let cov = jacobian * pose_cov * jacobian.transpose() + percept;
+    let (major, minor, axis) = principal_axes(&cov);
     let mut line = Polyline::default();
     line.xs.push(point.x);
     line.ys.push(point.y);
     line.valid.push(true);
-    line.ux.push(cos);
-    line.uy.push(sin);
-    line.along.push(along);
-    line.across.push(across);
+    line.ux.push(axis.x);
+    line.uy.push(axis.y);
+    line.along.push(major);
+    line.across.push(minor.max(MIN_LATERAL_SIGMA));
     line.prepare_metric();
     Relation {
         locus: Locus::Polyline(Box::new(line)),
-        sigma: along.max(across),
+        sigma: major,
     }
+}
+
+/// σ along the larger and the smaller principal axis of a 2-D covariance, and the
+/// unit direction of the larger.
+fn principal_axes(cov: &Matrix2<f64>) -> (f64, f64, Vec2) {
+    let (a, b, c) = (cov[(0, 0)], cov[(0, 1)], cov[(1, 1)]);
+    let mean = 0.5 * (a + c);
+    let half_gap = (0.5 * (a - c)).hypot(b);
+    let angle = 0.5 * (2.0 * b).atan2(a - c);
+    (
+        (mean + half_gap).max(0.0).sqrt(),
+        (mean - half_gap).max(0.0).sqrt(),
+        Vec2::new(angle.cos(), angle.sin()),
+    )
 }
 
 fn on_carpet(carpet: &Rect, p: Vec2, margin: f64) -> bool {
@@ -552,20 +572,20 @@ mod tests {
 
     /// The own-ball relation's z² is 1 at one σ along the view ray (the distance's,
     /// with the pose's) and at one σ across it (bearing and heading times the
-    /// distance, with the pose's), for the whole particle set as for one point.
+    /// distance, with the pose's) for a pose whose covariance is round and has no
+    /// x/y–θ correlation; for the whole particle set as for one point.
     #[test]
     fn own_ball_relation_has_its_own_sigma_along_and_across_the_view_ray() {
         let sm = SensorModel::default();
         let pose = Pose2::new(-1.0, 0.5, 0.4);
         let ball_at = Vec2::new(1.0, 1.2);
         let (sigma_xy, sigma_theta) = (0.03, 0.02);
-        let r = own_ball_relation(
-            &pose,
-            sigma_xy,
-            sigma_theta,
-            &exact_ball(&pose, ball_at),
-            &sm,
-        );
+        let cov = Matrix3::from_diagonal(&nalgebra::Vector3::new(
+            sigma_xy * sigma_xy,
+            sigma_xy * sigma_xy,
+            sigma_theta * sigma_theta,
+        ));
+        let r = own_ball_relation(&pose, &cov, &exact_ball(&pose, ball_at), &sm);
         let ray = ball_at - pose.position();
         let d = ray.norm();
         let u = ray / d;
@@ -587,6 +607,39 @@ mod tests {
         r.subtract_costs(&xs, &ys, &mut log_w);
         for ((_, z2), lw) in points.iter().zip(&log_w) {
             assert!((lw + 0.5 * z2).abs() < 1e-4, "{lw} vs {}", -0.5 * z2);
+        }
+    }
+
+    /// A pose known well across the view ray but not along the field's x axis: the
+    /// relation's z² is the Mahalanobis distance under the propagated covariance
+    /// (computed here by inverting it), axes not aligned with the ray.
+    #[test]
+    fn own_ball_relation_carries_a_correlated_pose_covariance() {
+        let sm = SensorModel::default();
+        let pose = Pose2::new(0.3, -0.8, 1.1);
+        let ball_at = Vec2::new(1.4, 0.6);
+        let pose_cov = Matrix3::new(0.04, 0.01, 0.004, 0.01, 0.01, 0.001, 0.004, 0.001, 0.003);
+        let r = own_ball_relation(&pose, &pose_cov, &exact_ball(&pose, ball_at), &sm);
+        let ray = ball_at - pose.position();
+        let d = ray.norm();
+        let (u, n) = (ray / d, Vec2::new(-ray.y, ray.x) / d);
+        // b = p + d·u(θ): dx, dy move it as themselves, dθ by d along n.
+        let j = Matrix2x3::new(1.0, 0.0, d * n.x, 0.0, 1.0, d * n.y);
+        let cov = j * pose_cov * j.transpose()
+            + u * u.transpose() * sm.ball_distance_sigma(d).powi(2)
+            + n * n.transpose() * (d * sm.ball.angle_sigma_rad).powi(2);
+        let info = cov.try_inverse().expect("positive definite");
+        for offset in [
+            Vec2::new(0.1, 0.0),
+            Vec2::new(0.0, 0.1),
+            Vec2::new(-0.07, 0.05),
+        ] {
+            let expected = (offset.transpose() * info * offset)[(0, 0)];
+            let got = r.z2(ball_at + offset);
+            assert!(
+                (got - expected).abs() < 1e-6 * expected.max(1.0),
+                "{offset:?}: {got} vs {expected}"
+            );
         }
     }
 
