@@ -74,6 +74,7 @@ pub(crate) fn frame_relations(
         && pose.quality >= Quality::Ok
         && sigma_xy <= p.own_ball_max_sigma_xy
         && sigma_theta <= p.own_ball_max_sigma_theta
+        && pose.covariance.iter().all(|c| c.is_finite())
     {
         out.push(own_ball_relation(&pose.pose, &pose.covariance, ball, sm));
     }

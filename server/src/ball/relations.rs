@@ -4,7 +4,8 @@
 //! * flag + ball: a circle of radius d_bf around the flag (law of cosines);
 //! * goal + ball: the robot lies on the inscribed-angle arc through both posts, its
 //!   heading follows from a post bearing, and the ball sweeps a spiral-like curve;
-//! * a well-localized robot's own ball percept: a point (beyond the paper).
+//! * a well-localized robot's own ball percept: a point with the full covariance the
+//!   percept and the robot's pose give it, as a one-vertex polyline (beyond the paper).
 //!
 //! Each relation carries its σ for the Gaussian likelihood of the shortest distance δ
 //! from a ball hypothesis to the locus.
@@ -175,13 +176,15 @@ fn circle_costs(
 pub struct Relation {
     pub locus: Locus,
     /// σ of the distance to the locus; for a goal locus (whose vertices carry their
-    /// own σ along and across their view rays) the mean σ along the rays.
+    /// own σ along and across their view rays) the mean σ along the rays; for an own
+    /// ball percept (one vertex) the larger axis of its covariance. New particles on
+    /// the relation are blurred with it.
     pub sigma: f64,
 }
 
 impl Relation {
     /// Squared normalized error z² of a ball hypothesis: (δ/σ)² for circles and points;
-    /// for the goal locus the Mahalanobis distance with σ along and across each
+    /// for the goal locus and the own ball percept the Mahalanobis distance with σ along and across each
     /// vertex's view ray, because a wrong ball distance moves the ball along its ray
     /// (which may cross the locus or slide along it).
     #[inline]
@@ -520,7 +523,8 @@ pub fn own_ball_relation(
     // ∂b/∂(x, y, θ) = [I | d·n].
     let jacobian = Matrix2x3::new(1.0, 0.0, ball.distance * n.x, 0.0, 1.0, ball.distance * n.y);
     let percept = u * u.transpose() * radial.powi(2) + n * n.transpose() * lateral.powi(2);
-    let cov = jacobian * pose_cov * jacobian.transpose() + percept;
+    let pose_part = jacobian * pose_cov * jacobian.transpose();
+    let cov = 0.5 * (pose_part + pose_part.transpose()) + percept;
     let (major, minor, axis) = principal_axes(&cov);
     let mut line = Polyline::default();
     line.xs.push(point.x);

@@ -81,7 +81,8 @@ pub struct MclParams {
     /// it off, and a pose that leaned on the ball cannot give the ball model the
     /// robot's own percept. 0 turns it off (always lean on a confident, fresh ball).
     /// Over seeds 1–10 of `locus sim match`, 0.1 (the default) halves the fused ball's
-    /// error while seen (0.20 → 0.10 m; README, accuracy).
+    /// error while seen (0.20 → 0.10 m, the own-ball relation's covariance then
+    /// 0.08 m; README, simulator).
     pub ball_max_sigma_vs_pose: f64,
     /// Mean-shift radius of the dominant pose cluster, m.
     pub cluster_radius_m: f64,
@@ -889,8 +890,9 @@ fn predictive_z2(ws: &[f64], log_l: &[f64]) -> f64 {
 }
 
 /// A frame's landmarks agree with the particles while their predictive z² per
-/// observation is at most this (a bearing and a distance each: χ²₂ exceeds 9 with
-/// probability 1.1 %).
+/// observation is at most this. An observation is a bearing with its distance (2
+/// degrees of freedom: χ²₂ exceeds 9 with probability 1.1 %), a goal post's bearing or
+/// the angle between two posts (1 each: a looser test for goals).
 const LANDMARKS_AGREE_Z2: f64 = 9.0;
 
 /// A landmark a robot saw, for `Mcl::landmarks_seen`.
@@ -908,7 +910,8 @@ impl Mcl {
     /// `ball_max_sigma_vs_pose`: whether the modeled ball may tell this robot more than
     /// it knows (always, with the option off). One landmark cannot localize a robot (a
     /// circle of poses): with fewer than two seen recently the ball is its second one,
-    /// whatever its own belief's spread.
+    /// whatever its own belief's spread; and a robot whose landmarks contradicted its
+    /// particles in the last 30 frames may have been carried, so it asks the ball too.
     fn ball_knows_more(&self, ball: &BallEstimate) -> bool {
         let ratio = self.params.ball_max_sigma_vs_pose;
         if ratio == 0.0 {
