@@ -134,23 +134,47 @@ mod tests {
         }
     }
 
-    /// Runs `f` with every event at `debug` and above written as JSON into the
-    /// returned buffer.
+    thread_local! {
+        /// The buffer this thread's events go to while `capture` runs.
+        static SINK: std::cell::RefCell<Option<Captured>> = const { std::cell::RefCell::new(None) };
+    }
+
+    /// The global test subscriber's writer: the calling thread's `SINK`, or nowhere.
+    struct ThreadSink;
+
+    impl Write for ThreadSink {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            SINK.with(|s| {
+                if let Some(out) = s.borrow_mut().as_mut() {
+                    out.write_all(buf)?;
+                }
+                Ok(buf.len())
+            })
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// Runs `f` with every event this thread logs at `debug` and above written as JSON
+    /// into the returned buffer. One global subscriber for the whole test binary: a
+    /// scoped one per test (`with_default`) races with other test threads over
+    /// tracing's global callsite interest and max level, and lost events.
     fn capture(f: impl FnOnce()) -> Vec<Value> {
-        let out = Captured::default();
-        let writer = out.clone();
-        let subscriber = tracing_subscriber::fmt()
-            .json()
-            .with_max_level(tracing::Level::DEBUG)
-            .with_writer(move || writer.clone())
-            .finish();
-        tracing::subscriber::with_default(subscriber, || {
-            // Another test thread may hit a callsite first, under no subscriber, and
-            // tracing can cache that callsite as never enabled (a known race of
-            // scoped dispatchers); recompute the interest with ours in place.
-            tracing::callsite::rebuild_interest_cache();
-            f()
+        static INSTALL: std::sync::Once = std::sync::Once::new();
+        INSTALL.call_once(|| {
+            let subscriber = tracing_subscriber::fmt()
+                .json()
+                .with_max_level(tracing::Level::DEBUG)
+                .with_writer(|| ThreadSink)
+                .finish();
+            // Another test may have installed one first; then events reach theirs.
+            let _ = tracing::subscriber::set_global_default(subscriber);
         });
+        let out = Captured::default();
+        SINK.with(|s| *s.borrow_mut() = Some(out.clone()));
+        f();
+        SINK.with(|s| *s.borrow_mut() = None);
         out.lines()
     }
 
