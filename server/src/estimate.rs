@@ -41,11 +41,30 @@ impl Quality {
 
 /// Largest eigenvalue of a symmetric 2×2 matrix.
 pub fn largest_eigenvalue(m: &Matrix2<f64>) -> f64 {
+    eigenvalues_2x2(m).0
+}
+
+/// σ along the larger and the smaller principal axis of a 2-D covariance, and the
+/// unit direction of the larger.
+pub fn principal_axes(cov: &Matrix2<f64>) -> (f64, f64, Vec2) {
+    let (larger, smaller) = eigenvalues_2x2(cov);
+    let b = 0.5 * (cov[(0, 1)] + cov[(1, 0)]);
+    let angle = 0.5 * (2.0 * b).atan2(cov[(0, 0)] - cov[(1, 1)]);
+    (
+        larger.max(0.0).sqrt(),
+        smaller.max(0.0).sqrt(),
+        Vec2::new(angle.cos(), angle.sin()),
+    )
+}
+
+/// Eigenvalues (larger, smaller) of a symmetric 2×2 matrix, in closed form.
+fn eigenvalues_2x2(m: &Matrix2<f64>) -> (f64, f64) {
     let a = m[(0, 0)];
     let d = m[(1, 1)];
     let b = 0.5 * (m[(0, 1)] + m[(1, 0)]);
     let mean = 0.5 * (a + d);
-    mean + (0.25 * (a - d) * (a - d) + b * b).sqrt()
+    let half_gap = (0.25 * (a - d) * (a - d) + b * b).sqrt();
+    (mean + half_gap, mean - half_gap)
 }
 
 /// A robot's pose belief.

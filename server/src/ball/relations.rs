@@ -11,12 +11,13 @@
 //! from a ball hypothesis to the locus.
 
 pub use crate::ball::locus_metric::Polyline;
+use crate::estimate::principal_axes;
 use crate::frame::{BallPercept, FlagPercept, GoalPercept};
 use crate::particles::likelihood::{OUTLIER_Z2, robust_cost_z2};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use locus_field::map::FieldMap;
 use locus_field::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
-use nalgebra::{Matrix2, Matrix2x3, Matrix3};
+use nalgebra::{Matrix2x3, Matrix3};
 
 /// Vertices sampled along the goal+ball locus. The chord error at this density is far
 /// below the relation's σ (a few mm on a 4-legged field).
@@ -539,20 +540,6 @@ pub fn own_ball_relation(
         locus: Locus::Polyline(Box::new(line)),
         sigma: major,
     }
-}
-
-/// σ along the larger and the smaller principal axis of a 2-D covariance, and the
-/// unit direction of the larger.
-fn principal_axes(cov: &Matrix2<f64>) -> (f64, f64, Vec2) {
-    let (a, b, c) = (cov[(0, 0)], cov[(0, 1)], cov[(1, 1)]);
-    let mean = 0.5 * (a + c);
-    let half_gap = (0.5 * (a - c)).hypot(b);
-    let angle = 0.5 * (2.0 * b).atan2(a - c);
-    (
-        (mean + half_gap).max(0.0).sqrt(),
-        (mean - half_gap).max(0.0).sqrt(),
-        Vec2::new(angle.cos(), angle.sin()),
-    )
 }
 
 fn on_carpet(carpet: &Rect, p: Vec2, margin: f64) -> bool {

@@ -377,10 +377,8 @@ pub struct Mcl {
     started_localized: bool,
     /// The modeled ball was good enough to localize against in the last frame.
     ball_usable: bool,
-    /// The last of `observations` is the modeled ball.
-    ball_observed: bool,
-    /// `ball_knows_more` of the last frame.
-    ball_knows_more: bool,
+    /// Whether the last of `observations` is the modeled ball, and whether it stays.
+    ball_cue: BallCue,
     /// The frame count (`frames`) when a frame's landmarks last contradicted the
     /// particles.
     contradicted_at: Option<u64>,
@@ -448,8 +446,7 @@ impl Mcl {
             since_reset: RECOVERY_UPDATES,
             started_localized: false,
             ball_usable: false,
-            ball_observed: false,
-            ball_knows_more: true,
+            ball_cue: BallCue::Absent,
             contradicted_at: None,
             frames: 0,
             landmarks_seen: Vec::new(),
@@ -616,12 +613,15 @@ impl Mcl {
         }
         self.ball_usable = self.params.use_modeled_ball
             && modeled_ball_usable(ball, &self.params, frame.capture_time_us);
-        self.ball_observed = false;
+        self.ball_cue = BallCue::Absent;
         if let (Some(percept), true) = (frame.ball, self.ball_usable)
             && self.since_reset >= RECOVERY_UPDATES
         {
-            self.ball_observed = true;
-            self.ball_knows_more = self.ball_knows_more(ball);
+            self.ball_cue = if self.ball_knows_more(ball) {
+                BallCue::Weighed
+            } else {
+                BallCue::UnlessLandmarksAgree
+            };
             let sigma_ball = largest_eigenvalue(&ball.covariance).max(0.0).sqrt();
             let d = percept.distance;
             let sd = sm.ball_distance_sigma(d).hypot(sigma_ball);
@@ -641,7 +641,8 @@ impl Mcl {
 
     /// Log-likelihoods of this frame's observations for the poses (x, y, cos θ, sin θ)
     /// given as arrays, one observation at a time: branch-free inner loops the compiler
-    /// vectorizes. Used for the particles and for the sensor-reset candidates.
+    /// vectorizes. Used for the sensor-reset candidates (the particles' go through
+    /// `frame_costs`).
     fn log_likelihoods(&self, xs: &[f64], ys: &[f64], cs: &[f64], ss: &[f64], out: &mut Vec<f64>) {
         out.clear();
         out.resize(xs.len(), 0.0);
@@ -895,6 +896,18 @@ fn predictive_z2(ws: &[f64], log_l: &[f64]) -> f64 {
 /// the angle between two posts (1 each: a looser test for goals).
 const LANDMARKS_AGREE_Z2: f64 = 9.0;
 
+/// The modeled ball among a frame's observations (`Mcl::ball_cue`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BallCue {
+    /// Not observed: no percept, or the ball is not usable, or the filter recovers.
+    Absent,
+    /// The last observation, weighed.
+    Weighed,
+    /// The last observation, left out unless the frame's landmarks contradict the
+    /// particles (`ball_max_sigma_vs_pose`: the ball knows no more than the robot).
+    UnlessLandmarksAgree,
+}
+
 /// A landmark a robot saw, for `Mcl::landmarks_seen`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Seen {
@@ -932,15 +945,15 @@ impl Mcl {
     /// landmarks disagree with the particles: a robot carried away is sure and wrong,
     /// and the ball is what tells it.
     fn frame_costs(&mut self, log_w: &mut Vec<f64>) {
-        if !self.ball_observed || self.ball_knows_more {
-            self.log_likelihoods(&self.xs, &self.ys, &self.cs, &self.ss, log_w);
-            return;
-        }
-        let landmarks = self.observations.len() - 1;
         let (xs, ys, cs, ss) = (&self.xs, &self.ys, &self.cs, &self.ss);
         log_w.clear();
         log_w.resize(xs.len(), 0.0);
+        let optional = self.ball_cue == BallCue::UnlessLandmarksAgree;
+        let landmarks = self.observations.len() - usize::from(optional);
         observation_costs(&self.observations[..landmarks], xs, ys, cs, ss, log_w);
+        if !optional {
+            return;
+        }
         let landmarks_disagree =
             landmarks > 0 && predictive_z2(&self.ws, log_w) > LANDMARKS_AGREE_Z2 * landmarks as f64;
         if landmarks_disagree {
@@ -948,7 +961,7 @@ impl Mcl {
             observation_costs(&self.observations[landmarks..], xs, ys, cs, ss, log_w);
         } else {
             self.observations.pop();
-            self.ball_observed = false;
+            self.ball_cue = BallCue::Absent;
             self.ball_usable = false;
         }
     }
