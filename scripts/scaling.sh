@@ -5,15 +5,20 @@
 # share of the bare Health/Check ceiling measured in the same run, latency p50/p99,
 # server CPU time per frame, resident memory (idle, under load, per robot) and the
 # p99 of a health prober's Health/Check (every 20 ms on its own connection) meanwhile.
-# Loopback only; each run lasts DURATION seconds (default 10) and stops by itself.
+# The robots' clocks are independent (each starts at its own seeded random phase) but
+# in the rows marked aligned (all send in the same instant: the worst burst); each row
+# is measured after a 2 s warm-up, whose own latency p99 has a column of its own.
+# Loopback only; each run lasts 2 + DURATION seconds (default 10) and stops by itself.
 # Usage: bash scripts/scaling.sh [DURATION]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck source=lib/server.sh
 source scripts/lib/server.sh
 duration="${1:-10}"
-# fields robots-per-field rate
-rows=("2 5 5" "2 5 30" "20 5 5" "20 5 30" "100 5 5" "100 5 30" "200 5 5" "200 5 30" "1000 5 5")
+# fields robots-per-field rate clocks
+rows=("2 5 5 independent" "2 5 30 independent" "20 5 5 independent" "20 5 30 independent"
+  "100 5 5 independent" "100 5 30 independent" "100 5 30 aligned" "200 5 5 independent"
+  "200 5 30 independent" "1000 5 5 independent")
 
 cargo build -q --release -p locus-server -p locus-client
 bin="${CARGO_TARGET_DIR:-target}/release"
@@ -31,10 +36,10 @@ requests_per_s_per_peer = 1000000.0
 request_burst_per_peer = 1000000
 TOML
 
-echo "| robots | Hz each | offered frames/s | delivered frames/s | × ceiling (Health/Check/s) | p50 ms | p99 ms | server CPU µs/frame | server RSS idle → loaded MiB | KiB/robot | Health/Check p99 ms under load | failed |"
-echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+echo "| robots | Hz each | clocks | offered frames/s | delivered frames/s | × ceiling (Health/Check/s) | p50 ms | p99 ms | warm-up p99 ms | server CPU µs/frame | server RSS idle → loaded MiB | KiB/robot | Health/Check p99 ms under load | failed |"
+echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 for row in "${rows[@]}"; do
-  read -r fields per rate <<<"$row"
+  read -r fields per rate clocks <<<"$row"
   start_server "$bin" "$work/server.log" --config "$work/scale.toml"
   robots=$((fields * per))
   # At most 256 streams per connection (the server's default limit).
@@ -43,11 +48,12 @@ for row in "${rows[@]}"; do
   status=0
   "$bin/locus" load --server "http://$addr" --server-pid "$server" --fields "$fields" \
     --robots-per-field "$per" --rate "$rate" --duration "$duration" \
-    --connections "$connections" --json >"$work/report.json" || status=$?
+    --connections "$connections" --clocks "$clocks" --warmup 2 --json >"$work/report.json" \
+    || status=$?
   stop_server
-  python3 - "$work/report.json" "$rate" "$status" <<'PY'
+  python3 - "$work/report.json" "$rate" "$status" "$clocks" <<'PY'
 import json, sys
-path, rate, status = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
+path, rate, status, clocks = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 try:
     r = json.load(open(path))
 except (OSError, ValueError):
@@ -57,9 +63,10 @@ mib = lambda k: "?" if r.get(k) is None else f"{r[k] / 1024:.1f}"
 cpu = r.get("server_cpu_us_per_frame")
 per = r.get("server_rss_per_robot_kib")
 print(
-    f"| {r['robots']} | {rate:g} | {r['robots'] * rate:.0f} | {r['frames_per_s']:.0f} "
+    f"| {r['robots']} | {rate:g} | {clocks} | {r['robots'] * rate:.0f} | {r['frames_per_s']:.0f} "
     f"| {r['share_of_ceiling']:.2f} ({r['ceiling_per_s']:.0f}) "
     f"| {r['latency_p50_us'] / 1000:.1f} | {r['latency_p99_us'] / 1000:.1f} "
+    f"| {r['warmup_latency_p99_us'] / 1000:.1f} "
     f"| {'?' if cpu is None else f'{cpu:.0f}'} "
     f"| {mib('server_rss_before_kib')} → {mib('server_rss_after_kib')} "
     f"| {'?' if per is None else f'{per:.0f}'} "

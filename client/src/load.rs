@@ -41,6 +41,38 @@ pub struct LoadConfig {
     /// Beacon percepts in every frame (the visible beacons, repeated as needed): 2 as
     /// a robot sees them; up to the server's percept limit for a heavy client.
     pub percepts_per_frame: usize,
+    /// When each robot's frames start within the period.
+    pub clocks: RobotClocks,
+    /// Seconds of load before `duration` whose frames are sent but not measured: the
+    /// streams opening and every filter's first frames (a lost robot's global
+    /// localization), which are not the steady state a rate is held at.
+    pub warmup: Duration,
+}
+
+/// When the robots' frame clocks tick relative to each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RobotClocks {
+    /// Each robot's first frame at its own random phase within the period (seeded):
+    /// robots with cameras of their own, which nothing synchronizes, as on a field.
+    Independent { seed: u64 },
+    /// Every robot's frame in the same instant, every period: the worst burst a
+    /// server can be sent at this rate (the latency then includes draining it).
+    Aligned,
+}
+
+/// Each of `robots` robots' delay before its first frame, within `period`.
+pub fn first_frame_offsets(robots: usize, period: Duration, clocks: RobotClocks) -> Vec<Duration> {
+    use rand::{Rng, SeedableRng};
+    match clocks {
+        RobotClocks::Aligned => vec![Duration::ZERO; robots],
+        RobotClocks::Independent { seed } => {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+            (0..robots)
+                .map(|_| period.mul_f64(rng.random::<f64>()))
+                .collect()
+        }
+    }
 }
 
 /// Beacon percepts per frame of a run unless told otherwise.
@@ -50,6 +82,7 @@ pub const DEFAULT_PERCEPTS_PER_FRAME: usize = 2;
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct LoadReport {
     pub robots: usize,
+    /// Frames answered within the measured window (after the warm-up), and its length.
     pub frames: u64,
     pub errors: u64,
     pub elapsed_s: f64,
@@ -100,6 +133,14 @@ pub struct LoadReport {
     pub health_p50_us: u64,
     pub health_p99_us: u64,
     pub health_max_us: u64,
+    /// How the robots' frame clocks were set against each other.
+    pub clocks: RobotClocks,
+    /// The warm-up before the measured window: its length, the frames answered in it
+    /// and their latency p99 and max, µs (the streams' start-up cost).
+    pub warmup_s: f64,
+    pub warmup_frames: u64,
+    pub warmup_latency_p99_us: u64,
+    pub warmup_latency_max_us: u64,
 }
 
 /// How often the health prober checks during a load run.
@@ -111,9 +152,9 @@ struct HealthProbe {
     failures: u64,
 }
 
-/// One `Health/Check` every `HEALTH_PROBE_PERIOD` on `client` until `deadline`: how
-/// responsive the server's I/O stays while its filters are busy.
-async fn probe_health(client: LocusClient, deadline: Instant) -> HealthProbe {
+/// One `Health/Check` every `HEALTH_PROBE_PERIOD` on `client` from `from` until
+/// `deadline`: how responsive the server's I/O stays while its filters are busy.
+async fn probe_health(client: LocusClient, from: Instant, deadline: Instant) -> HealthProbe {
     use tonic_health::pb::HealthCheckRequest;
     use tonic_health::pb::health_client::HealthClient;
     let mut health = HealthClient::new(client.channel());
@@ -121,7 +162,7 @@ async fn probe_health(client: LocusClient, deadline: Instant) -> HealthProbe {
         latencies: new_histogram(),
         failures: 0,
     };
-    let mut tick = tokio::time::interval(HEALTH_PROBE_PERIOD);
+    let mut tick = tokio::time::interval_at(from.into(), HEALTH_PROBE_PERIOD);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     while Instant::now() < deadline {
         tick.tick().await;
@@ -210,7 +251,9 @@ fn frame_at(
 
 /// What one robot's run gave.
 struct RobotOutcome {
+    /// Latencies of the frames sent in the measured window, and in the warm-up.
     latencies: Histogram<u64>,
+    warmup_latencies: Histogram<u64>,
     errors: u64,
     /// Why the robot failed for good, if it did.
     failure: Option<String>,
@@ -223,19 +266,35 @@ struct FrameSource {
     percepts: usize,
 }
 
+/// When a robot sends: every `period` from `first_frame`; frames sent from
+/// `measure_from` on are measured; none after `deadline`.
+#[derive(Clone, Copy)]
+struct SendTimes {
+    period: Duration,
+    first_frame: Instant,
+    measure_from: Instant,
+    deadline: Instant,
+}
+
 async fn robot_loop(
     mut robot: ReconnectingRobot,
     field_id: String,
     robot_id: String,
     source: FrameSource,
-    period: Duration,
-    deadline: Instant,
+    times: SendTimes,
     phase: f64,
 ) -> RobotOutcome {
+    let SendTimes {
+        period,
+        first_frame,
+        measure_from,
+        deadline,
+    } = times;
     let mut hist = new_histogram();
+    let mut warmup_hist = new_histogram();
     let mut errors = 0;
     let mut failure = None;
-    let mut ticks = tokio::time::interval(period);
+    let mut ticks = tokio::time::interval_at(first_frame.into(), period);
     ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut sequence = 0;
     loop {
@@ -255,7 +314,13 @@ async fn robot_loop(
         let sent = Instant::now();
         match robot.exchange(frame).await {
             Ok(Some(_)) => {
-                let _ = hist.record(sent.elapsed().as_micros().max(1) as u64);
+                let us = sent.elapsed().as_micros().max(1) as u64;
+                let h = if sent < measure_from {
+                    &mut warmup_hist
+                } else {
+                    &mut hist
+                };
+                let _ = h.record(us);
             }
             Ok(None) => {}
             Err(e) => {
@@ -268,6 +333,7 @@ async fn robot_loop(
     robot.finish();
     RobotOutcome {
         latencies: hist,
+        warmup_latencies: warmup_hist,
         errors,
         failure,
         stats: robot.stats,
@@ -456,7 +522,6 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     } else {
         health_ceiling(&clients, robots.max(1), cfg.ceiling_duration).await?
     };
-    let cpu_before = server_pid.and_then(crate::proc_stat::cpu_time);
 
     let backoff = Backoff {
         give_up_after: cfg.give_up_after,
@@ -465,11 +530,13 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
     let probe_connection = cfg.connection.connect().await?;
     let start = Instant::now();
-    let deadline = start + cfg.duration;
+    let measure_from = start + cfg.warmup;
+    let deadline = measure_from + cfg.duration;
     // In a set of its own, so it stops with the run if the run ends early.
     let mut prober = JoinSet::new();
-    prober.spawn(probe_health(probe_connection, deadline));
+    prober.spawn(probe_health(probe_connection, measure_from, deadline));
     let mut tasks = JoinSet::new();
+    let offsets = first_frame_offsets(robots, period, cfg.clocks);
     let mut n = 0usize;
     for (id, map) in &fields {
         for r in 0..cfg.robots_per_field {
@@ -488,26 +555,43 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
                     map: map.clone(),
                     percepts: cfg.percepts_per_frame,
                 },
-                period,
-                deadline,
+                SendTimes {
+                    period,
+                    first_frame: start + offsets.get(n).copied().unwrap_or_default(),
+                    measure_from,
+                    deadline,
+                },
                 phase,
             ));
             n += 1;
         }
     }
+    // The server's CPU time from the start of the measured window (the robots run
+    // meanwhile; they are joined below).
+    tokio::time::sleep_until(measure_from.into()).await;
+    let cpu_before = server_pid.and_then(crate::proc_stat::cpu_time);
     let mut total = new_histogram();
+    let mut warmup = new_histogram();
     let (mut errors, mut failed) = (0, 0);
     let mut first_failure = None;
     let mut stats = ReconnectStats::default();
     while let Some(joined) = tasks.join_next().await {
         let o = joined.context("robot task panicked")?;
         total.add(&o.latencies).context("merging histograms")?;
+        warmup
+            .add(&o.warmup_latencies)
+            .context("merging histograms")?;
         errors += o.errors;
         failed += usize::from(o.failure.is_some());
         first_failure = first_failure.or(o.failure);
         stats.add(&o.stats);
     }
-    let elapsed = start.elapsed().as_secs_f64();
+    // Frames sent in the window over its length (a run whose robots all failed ends
+    // early); answers still arriving after it count for it.
+    let elapsed = measure_from
+        .elapsed()
+        .as_secs_f64()
+        .min(cfg.duration.as_secs_f64());
     let health = prober
         .join_next()
         .await
@@ -559,6 +643,11 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         health_p50_us: health.latencies.value_at_quantile(0.50),
         health_p99_us: health.latencies.value_at_quantile(0.99),
         health_max_us: health.latencies.max(),
+        clocks: cfg.clocks,
+        warmup_s: cfg.warmup.as_secs_f64(),
+        warmup_frames: warmup.len(),
+        warmup_latency_p99_us: warmup.value_at_quantile(0.99),
+        warmup_latency_max_us: warmup.max(),
     })
 }
 
@@ -583,6 +672,32 @@ mod tests {
             }
             assert!(frame.ball.is_some());
         }
+    }
+
+    /// Independent clocks spread the robots' first frames evenly over the period
+    /// (every tenth of it holds about a tenth of them), differently per seed;
+    /// aligned clocks start them all at once.
+    #[test]
+    fn independent_clocks_spread_the_first_frames_over_the_period() {
+        let period = Duration::from_millis(33);
+        let offsets = first_frame_offsets(2000, period, RobotClocks::Independent { seed: 1 });
+        assert_eq!(offsets.len(), 2000);
+        assert!(offsets.iter().all(|&o| o < period));
+        let mut tenths = [0usize; 10];
+        for o in &offsets {
+            tenths[(10.0 * o.as_secs_f64() / period.as_secs_f64()) as usize] += 1;
+        }
+        assert!(
+            tenths.iter().all(|&k| (140..=260).contains(&k)),
+            "{tenths:?}"
+        );
+        let other = first_frame_offsets(2000, period, RobotClocks::Independent { seed: 2 });
+        assert_ne!(offsets, other);
+        assert!(
+            first_frame_offsets(50, period, RobotClocks::Aligned)
+                .iter()
+                .all(|o| o.is_zero())
+        );
     }
 
     #[test]

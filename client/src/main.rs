@@ -3,7 +3,7 @@
 use clap::builder::PossibleValuesParser;
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use locus_client::fuzz::{FuzzConfig, run_fuzz};
-use locus_client::load::{LoadConfig, run_load};
+use locus_client::load::{LoadConfig, RobotClocks, run_load};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -20,6 +20,15 @@ enum BallFusion {
     /// The paper's baseline: the robots' field-frame ball beliefs merged.
     #[value(alias = "BELIEF_MERGE", alias = "BALL_FUSION_MODE_BELIEF_MERGE")]
     BeliefMerge,
+}
+
+/// `locus load --clocks`: how the robots' frame clocks stand against each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ClockArg {
+    /// Each robot at its own random phase within the period (seeded by --seed).
+    Independent,
+    /// Every robot in the same instant of every period.
+    Aligned,
 }
 
 mod commands;
@@ -224,6 +233,19 @@ enum Command {
         /// default limit): a heavy client, to measure what it costs the others.
         #[arg(long, value_name = "N", default_value_t = locus_client::load::DEFAULT_PERCEPTS_PER_FRAME)]
         percepts_per_frame: usize,
+        /// How the robots' frame clocks stand against each other: `independent` (each
+        /// robot starts at its own random phase within the period, as robots with
+        /// their own cameras do) or `aligned` (all robots send in the same instant
+        /// every period: the worst burst at this rate).
+        #[arg(long, value_enum, default_value_t = ClockArg::Independent)]
+        clocks: ClockArg,
+        /// Seed of the independent clocks' phases.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Seconds of load before --duration whose frames are not measured (the
+        /// streams opening, every filter's first frames); 0: measure from the start.
+        #[arg(long, value_name = "SECONDS", default_value_t = 2.0)]
+        warmup: f64,
         #[command(flatten)]
         server: ServerArgs,
     },
@@ -435,6 +457,9 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             max,
             ceiling_seconds,
             percepts_per_frame,
+            clocks,
+            seed,
+            warmup,
             server,
         } => {
             locus_client::load::check_loopback(&server.server)
@@ -458,6 +483,15 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     seconds("--ceiling-seconds", ceiling_seconds)?
                 },
                 percepts_per_frame,
+                clocks: match clocks {
+                    ClockArg::Independent => RobotClocks::Independent { seed },
+                    ClockArg::Aligned => RobotClocks::Aligned,
+                },
+                warmup: if warmup == 0.0 {
+                    std::time::Duration::ZERO
+                } else {
+                    seconds("--warmup", warmup)?
+                },
             };
             if max {
                 let search =

@@ -1,5 +1,6 @@
 //! Filter update costs: the ball model with 1000 particles and one flag + one goal
-//! relation, the cost per particle per relation of each kind, and MCL (300 particles,
+//! relation, the cost per 1000 particles of each kind of relation (flag, goal, a
+//! localized robot's own ball percept), and MCL (300 particles,
 //! and KLD-sampled) with four landmark observations and the modeled ball.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
@@ -13,8 +14,8 @@ use locus_server::filters::{BallPercept, FlagPercept, Frame, GoalPercept, LineSe
 use locus_server::filters::{BorderKalman, BorderKalmanParams, BorderUpdate};
 use locus_server::filters::{FrameContext, PoseBelief, SelfLocalizer};
 use locus_server::filters::{Mcl, MclParams};
-use locus_server::filters::{Relation, flag_ball_relation, goal_ball_relation};
-use nalgebra::Matrix2;
+use locus_server::filters::{Relation, flag_ball_relation, goal_ball_relation, own_ball_relation};
+use nalgebra::{Matrix2, Matrix3};
 use std::hint::black_box;
 
 fn flag(map: &locus_field::map::FieldMap, pose: &Pose2, i: usize) -> FlagPercept {
@@ -101,7 +102,17 @@ fn ball_model(c: &mut Criterion) {
         .collect();
     let (xs, ys): (Vec<f64>, Vec<f64>) = points.iter().map(|p| (p.x, p.y)).unzip();
     let mut log_w = vec![0.0; points.len()];
-    for (name, rel) in [("flag", &flag_rel), ("goal", &goal_rel)] {
+    // A localized robot's own ball percept, its pose known to ~3 cm and ~1°.
+    let seer = Pose2::new(0.2, 0.5, 0.35);
+    let pose_cov = Matrix3::from_diagonal(&nalgebra::Vector3::new(9e-4, 9e-4, 3e-4));
+    let sm = SensorModel::default();
+    let own = own_ball_relation(
+        &seer,
+        &pose_cov,
+        &ball_percept(&seer, Vec2::new(1.8, 0.3)),
+        &sm,
+    );
+    for (name, rel) in [("flag", &flag_rel), ("goal", &goal_rel), ("own ball", &own)] {
         group.bench_with_input(BenchmarkId::from_parameter(name), rel, |b, rel| {
             b.iter(|| {
                 log_w.iter_mut().for_each(|w| *w = 0.0);

@@ -50,7 +50,9 @@ pub use server::{run, run_with_http, shutdown_signal};
 /// its relations, MCL and the border-line filter on validated frames.
 pub mod filters {
     pub use crate::ball::model::{BallModel, BallModelParams, FrameRelations};
-    pub use crate::ball::relations::{Locus, Relation, flag_ball_relation, goal_ball_relation};
+    pub use crate::ball::relations::{
+        Locus, Relation, flag_ball_relation, goal_ball_relation, own_ball_relation,
+    };
     pub use crate::estimate::{BallEstimate, BallMode};
     pub use crate::frame::{BallPercept, FlagPercept, Frame, GoalPercept, LineSegment};
     pub use crate::localizer::border_kalman::{BorderKalman, BorderKalmanParams, BorderUpdate};

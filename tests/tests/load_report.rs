@@ -30,6 +30,8 @@ async fn the_ceiling_and_the_health_prober_see_every_check_answered_under_a_rate
         server_pid: None,
         ceiling_duration: Duration::from_millis(500),
         percepts_per_frame: locus_client::load::DEFAULT_PERCEPTS_PER_FRAME,
+        clocks: locus_client::load::RobotClocks::Independent { seed: 1 },
+        warmup: Duration::ZERO,
     };
     let r = run_load(&cfg).await.expect("the run");
     assert_eq!(r.robots_failed, 0, "{r:?}");

@@ -36,6 +36,8 @@ fn load_config(url: &str, duration_s: f64, give_up_s: f64) -> LoadConfig {
         // The restart timing of these tests starts with the load itself.
         ceiling_duration: Duration::ZERO,
         percepts_per_frame: locus_client::load::DEFAULT_PERCEPTS_PER_FRAME,
+        clocks: locus_client::load::RobotClocks::Independent { seed: 1 },
+        warmup: Duration::ZERO,
     }
 }
 

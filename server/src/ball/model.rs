@@ -334,7 +334,7 @@ impl BallModel {
                     .random_range(-std::f64::consts::PI..std::f64::consts::PI);
                 centre + Vec2::new(a.cos(), a.sin()) * *radius
             }
-            Locus::Point(p) => *p,
+            Locus::Point(p) | Locus::Gaussian { mean: p, .. } => *p,
             Locus::Polyline(line) => {
                 let count = line.valid.iter().filter(|v| **v).count();
                 if count == 0 {

@@ -5,7 +5,7 @@
 //! * goal + ball: the robot lies on the inscribed-angle arc through both posts, its
 //!   heading follows from a post bearing, and the ball sweeps a spiral-like curve;
 //! * a well-localized robot's own ball percept: a point with the full covariance the
-//!   percept and the robot's pose give it, as a one-vertex polyline (beyond the paper).
+//!   percept and the robot's pose give it, a Gaussian locus (beyond the paper).
 //!
 //! Each relation carries its σ for the Gaussian likelihood of the shortest distance δ
 //! from a ball hypothesis to the locus.
@@ -13,11 +13,12 @@
 pub use crate::ball::locus_metric::Polyline;
 use crate::estimate::principal_axes;
 use crate::frame::{BallPercept, FlagPercept, GoalPercept};
+use crate::particles::lanes::ln_f32;
 use crate::particles::likelihood::{OUTLIER_Z2, robust_cost_z2};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use locus_field::map::FieldMap;
 use locus_field::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
-use nalgebra::{Matrix2x3, Matrix3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3};
 
 /// Vertices sampled along the goal+ball locus. The chord error at this density is far
 /// below the relation's σ (a few mm on a 4-legged field).
@@ -42,6 +43,13 @@ pub enum Locus {
     Polyline(Box<Polyline>),
     /// A single point.
     Point(Vec2),
+    /// A point known with a 2-D covariance (the ball an own percept implies, with
+    /// its pose's uncertainty): z² is the Mahalanobis distance under `information`,
+    /// the covariance's inverse.
+    Gaussian {
+        mean: Vec2,
+        information: Matrix2<f64>,
+    },
 }
 
 /// How a circle relation's σ follows the ball hypothesis. A hypothesis at distance D
@@ -100,26 +108,6 @@ fn circle_cost(centre: Vec2, radius: f64, growth: &SigmaGrowth, measured_var: f6
 /// Particles per block of `circle_costs`: four AVX2 vectors of f32.
 const CIRCLE_LANES: usize = 32;
 
-/// ln x for a positive normal f32 without a library call, so a loop of it
-/// vectorizes: x = m·2^e with m in (√½, √2], ln m = 2·atanh((m − 1)/(m + 1)) by its
-/// series to t⁷ (relative error below 1e-7 there). Not for 0, subnormals or ∞ (the
-/// callers' variance floor keeps them out).
-#[inline(always)]
-fn ln_f32(x: f32) -> f32 {
-    debug_assert!(x.is_normal() && x > 0.0, "ln_f32({x})");
-    let bits = x.to_bits();
-    // Exponent and mantissa with the mantissa's top bit folded so m < √2.
-    let e = ((bits >> 23) & 0xff) as i32 - 127;
-    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
-    let big = m > std::f32::consts::SQRT_2;
-    let m = if big { 0.5 * m } else { m };
-    let e = (e + i32::from(big)) as f32;
-    let t = (m - 1.0) / (m + 1.0);
-    let t2 = t * t;
-    let series = t * (2.0 + t2 * (2.0 / 3.0 + t2 * (2.0 / 5.0 + t2 * (2.0 / 7.0))));
-    e * std::f32::consts::LN_2 + series
-}
-
 /// `circle_cost` for a whole particle set in f32 lanes (positions relative to the
 /// centre, so f32 keeps sub-micrometre precision; z² and the log agree with the f64
 /// cost to about 1e-5), compiled for AVX-512, AVX2 or the baseline, whichever the CPU
@@ -172,22 +160,38 @@ fn circle_costs(
     }
 }
 
+/// `Relation::subtract_costs` of a Gaussian locus: the robust cost of the
+/// Mahalanobis distance, in a loop without branches (it vectorizes).
+fn gaussian_costs(mean: Vec2, info: &Matrix2<f64>, xs: &[f64], ys: &[f64], log_w: &mut [f64]) {
+    let (ixx, ixy, iyy) = (
+        info[(0, 0)],
+        0.5 * (info[(0, 1)] + info[(1, 0)]),
+        info[(1, 1)],
+    );
+    for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
+        let (dx, dy) = (x - mean.x, y - mean.y);
+        let z2 = dx * (ixx * dx + 2.0 * ixy * dy) + iyy * dy * dy;
+        *lw -= robust_cost_z2(z2);
+    }
+}
+
 /// A ball constraint with its likelihood σ (m).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Relation {
     pub locus: Locus,
     /// σ of the distance to the locus; for a goal locus (whose vertices carry their
     /// own σ along and across their view rays) the mean σ along the rays; for an own
-    /// ball percept (one vertex) the larger axis of its covariance. New particles on
-    /// the relation are blurred with it.
+    /// ball percept (a Gaussian locus) the larger axis of its covariance. New
+    /// particles on the relation are blurred with it.
     pub sigma: f64,
 }
 
 impl Relation {
     /// Squared normalized error z² of a ball hypothesis: (δ/σ)² for circles and points;
-    /// for the goal locus and the own ball percept the Mahalanobis distance with σ along and across each
+    /// for the goal locus the Mahalanobis distance with σ along and across each
     /// vertex's view ray, because a wrong ball distance moves the ball along its ray
-    /// (which may cross the locus or slide along it).
+    /// (which may cross the locus or slide along it); for a Gaussian locus (an own
+    /// ball percept) the Mahalanobis distance under its covariance.
     #[inline]
     pub fn z2(&self, p: Vec2) -> f64 {
         match &self.locus {
@@ -201,6 +205,10 @@ impl Relation {
                 (d - radius) * (d - radius) / growth.variance(d, *radius)
             }
             Locus::Point(q) => ((p - q).norm() / self.sigma).powi(2),
+            Locus::Gaussian { mean, information } => {
+                let d = p - mean;
+                (d.transpose() * information * d)[(0, 0)]
+            }
         }
     }
 
@@ -237,6 +245,9 @@ impl Relation {
                     *lw -= robust_cost_z2(self.z2(Vec2::new(x, y)));
                 }
             }
+            Locus::Gaussian { mean, information } => {
+                gaussian_costs(*mean, information, xs, ys, log_w);
+            }
         }
     }
 }
@@ -247,7 +258,7 @@ impl Locus {
         match self {
             Locus::Circle { centre, radius, .. } => ((p - centre).norm() - radius).abs(),
             Locus::Polyline(line) => line.distance(p),
-            Locus::Point(q) => (p - q).norm(),
+            Locus::Point(q) | Locus::Gaussian { mean: q, .. } => (p - q).norm(),
         }
     }
 }
@@ -504,9 +515,9 @@ pub fn goal_ball_relation(
 /// covariance `pose_cov` (x, y, θ) carried through b = p + R(θ)·percept, whose θ moves
 /// the point across the ray by the distance. A ball 2 m away is known to ~5 cm across
 /// the ray and ~15 cm along it; robots seeing it from different sides pin it where
-/// one round σ could not. The locus is a one-vertex polyline on the covariance's
-/// principal axes; the relation's σ, which new particles on it are blurred with, is
-/// the larger axis.
+/// one round σ could not. The locus is a Gaussian with that covariance (its smaller
+/// axis floored at the goal locus's least σ across a ray); the relation's σ, which new
+/// particles on it are blurred with, is the larger axis.
 pub fn own_ball_relation(
     pose: &Pose2,
     pose_cov: &Matrix3<f64>,
@@ -527,17 +538,16 @@ pub fn own_ball_relation(
     let pose_part = jacobian * pose_cov * jacobian.transpose();
     let cov = 0.5 * (pose_part + pose_part.transpose()) + percept;
     let (major, minor, axis) = principal_axes(&cov);
-    let mut line = Polyline::default();
-    line.xs.push(point.x);
-    line.ys.push(point.y);
-    line.valid.push(true);
-    line.ux.push(axis.x);
-    line.uy.push(axis.y);
-    line.along.push(major);
-    line.across.push(minor.max(MIN_LATERAL_SIGMA));
-    line.prepare_metric();
+    // On the principal axes, the smaller σ floored as a goal locus's across its ray.
+    let normal = Vec2::new(-axis.y, axis.x);
+    let minor = minor.max(MIN_LATERAL_SIGMA);
+    let information =
+        axis * axis.transpose() / (major * major) + normal * normal.transpose() / (minor * minor);
     Relation {
-        locus: Locus::Polyline(Box::new(line)),
+        locus: Locus::Gaussian {
+            mean: point,
+            information,
+        },
         sigma: major,
     }
 }
@@ -589,6 +599,8 @@ mod tests {
             (ball_at + u * along, 1.0),
             (ball_at - normal * across, 1.0),
             (ball_at + u * (2.0 * along) + normal * (2.0 * across), 8.0),
+            // Beyond the outlier cap: the cost stays flat there.
+            (ball_at - u * (5.0 * along), 25.0),
         ];
         for (p, z2) in points {
             assert!((r.z2(p) - z2).abs() < 1e-6, "{p:?}: {} vs {z2}", r.z2(p));
@@ -597,7 +609,8 @@ mod tests {
         let mut log_w = vec![0.0; xs.len()];
         r.subtract_costs(&xs, &ys, &mut log_w);
         for ((_, z2), lw) in points.iter().zip(&log_w) {
-            assert!((lw + 0.5 * z2).abs() < 1e-4, "{lw} vs {}", -0.5 * z2);
+            let cost = 0.5 * z2.min(OUTLIER_Z2);
+            assert!((lw + cost).abs() < 1e-4, "{lw} vs {}", -cost);
         }
     }
 
@@ -869,19 +882,6 @@ mod tests {
         };
         let (near, far) = (sigma_at(1.5), sigma_at(3.9));
         assert!(far > 3.0 * near, "σ near {near:.3} m, far {far:.3} m");
-    }
-
-    #[test]
-    fn ln_without_a_library_call_matches_ln() {
-        let mut x = 1e-6f32;
-        while x < 1e6 {
-            let (fast, exact) = (ln_f32(x), f64::from(x).ln());
-            assert!(
-                (f64::from(fast) - exact).abs() < 2e-6 * exact.abs().max(1.0),
-                "ln {x}: {fast} vs {exact}"
-            );
-            x *= 1.0137;
-        }
     }
 
     #[test]

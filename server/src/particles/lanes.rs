@@ -2,7 +2,7 @@
 //! running min/max is one dependency chain (the compiler may not reorder it), so its
 //! speed is one addition's latency per element; four partial results in turn run
 //! four times as fast and vectorize. Results agree with the serial ones to rounding.
-//! Also the vector exp and log the filters weigh particles with, eight at a time.
+//! Also the vector exp and log the filters weigh particles with.
 
 /// Partial results per reduction.
 pub const LANES: usize = 4;
@@ -15,6 +15,26 @@ pub const VECTOR_WIDTH: usize = 8;
 #[inline]
 pub fn exp8(x: [f32; VECTOR_WIDTH]) -> [f32; VECTOR_WIDTH] {
     wide::f32x8::new(x).exp().to_array()
+}
+
+/// ln x for a positive normal f32 without a library call, so a loop of it
+/// vectorizes: x = m·2^e with m in (√½, √2], ln m = 2·atanh((m − 1)/(m + 1)) by its
+/// series to t⁷ (relative error below 1e-7 there). Not for 0, subnormals or ∞ (the
+/// callers' variance floor keeps them out).
+#[inline(always)]
+pub fn ln_f32(x: f32) -> f32 {
+    debug_assert!(x.is_normal() && x > 0.0, "ln_f32({x})");
+    let bits = x.to_bits();
+    // Exponent and mantissa with the mantissa's top bit folded so m < √2.
+    let e = ((bits >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let big = m > std::f32::consts::SQRT_2;
+    let m = if big { 0.5 * m } else { m };
+    let e = (e + i32::from(big)) as f32;
+    let t = (m - 1.0) / (m + 1.0);
+    let t2 = t * t;
+    let series = t * (2.0 + t2 * (2.0 / 3.0 + t2 * (2.0 / 5.0 + t2 * (2.0 / 7.0))));
+    e * std::f32::consts::LN_2 + series
 }
 
 /// Σ f(v) over the slice.
@@ -100,6 +120,19 @@ mod tests {
             let (lo, hi) = min_max(&v);
             assert_eq!(lo, v.iter().copied().fold(f64::INFINITY, f64::min));
             assert_eq!(hi, v.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+        }
+    }
+
+    #[test]
+    fn ln_without_a_library_call_matches_ln() {
+        let mut x = 1e-6f32;
+        while x < 1e6 {
+            let (fast, exact) = (ln_f32(x), f64::from(x).ln());
+            assert!(
+                (f64::from(fast) - exact).abs() < 2e-6 * exact.abs().max(1.0),
+                "ln {x}: {fast} vs {exact}"
+            );
+            x *= 1.0137;
         }
     }
 }
