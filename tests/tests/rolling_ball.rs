@@ -3,11 +3,11 @@
 //!
 //! The ball is kicked at 1.58 m/s; the robots stand 1–1.5 m from its path. The
 //! velocity comes from the ball model's Kalman track of its dominant mode. At the
-//! fixed seed 1 (as in the other experiments): 0.029 m and 6 %. Over seeds 1–20
-//! (`LOCUS_SEED=N cargo test -p locus-tests --test rolling_ball -- --nocapture`)
-//! 14 are within 10 % and 10 cm, three more within 13 %, 19 within 10 cm: one
-//! frame's position fix scatters by 0.1–0.25 m, so 10 % in 1 s is close to what
-//! these frames hold.
+//! fixed seed 1 (as in the other experiments): 0.023 m and 3 % (2026-12-23). Over
+//! seeds 1–20 (`LOCUS_SEED=N cargo test -p locus-tests --test rolling_ball --
+//! --nocapture`) all are within 4.3 cm and 6 % (with the own-ball relation's full
+//! covariance; before it 14 were within 10 % and 10 cm: one frame's position fix
+//! scatters by 0.1–0.25 m).
 
 use locus_client::frames::Pose;
 use locus_client::noise::NoiseModel;
