@@ -167,7 +167,7 @@ fn placements_offline() {
             match r.locus {
                 Locus::Circle { .. } => z2_circle.push(r.z2(truth)),
                 Locus::Polyline(_) => z2_goal.push(r.z2(truth)),
-                Locus::Point(_) | Locus::Gaussian { .. } => {}
+                Locus::Point(_) | Locus::Gaussian(_) => {}
             }
         }
         let Some(best) = solutions.first() else {

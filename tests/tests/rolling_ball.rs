@@ -3,7 +3,7 @@
 //!
 //! The ball is kicked at 1.58 m/s; the robots stand 1–1.5 m from its path. The
 //! velocity comes from the ball model's Kalman track of its dominant mode. At the
-//! fixed seed 1 (as in the other experiments): 0.023 m and 3 % (2026-12-23). Over
+//! fixed seed 1 (as in the other experiments): 0.027 m and 3 % (2026-12-23). Over
 //! seeds 1–20 (`LOCUS_SEED=N cargo test -p locus-tests --test rolling_ball --
 //! --nocapture`) all are within 4.3 cm and 6 % (with the own-ball relation's full
 //! covariance; before it 14 were within 10 % and 10 cm: one frame's position fix

@@ -158,9 +158,9 @@ fn median(v: Vec<f64>) -> f64 {
 /// The kidnap scenario (a walking robot carried 2 m and turned 90° halfway through
 /// 10 s) over seeds 1–10; recovered means within 15 cm from then to the end.
 ///
-/// Measured (2026-12-23): recovered in 9 of 10 after 2.5–4.3 s, median 4.07 s (seed 8
-/// ends 0.172 m off); with the own-ball relation as a one-vertex polyline (the same
-/// z² in f32) 8 of 10, median 4.2 s; before the MCL ball gate and the own-ball
+/// Measured (2026-12-23): recovered in 9 of 10 after 2.5–5.0 s, median 4.18 s (seed 6
+/// ends 0.150 m off); with the own-ball relation as a one-vertex polyline (the same
+/// z² in f32, new particles blurred round) 8 of 10, median 4.2 s; before the MCL ball gate and the own-ball
 /// relation's full covariance (2026-12-18): 10 of 10, 1.5–4.7 s, median 3.5 s. Against a release
 /// server, 8 sweeps of seeds 1–10 each: 9.5 recovered on average, per-sweep medians
 /// 2.5–4.1 s, as before (9.6, 1.7–4.2 s) — this sweep is one draw of that spread.

@@ -320,7 +320,8 @@ impl BallModel {
         crate::particles::gauss(&mut self.rng)
     }
 
-    /// Particle `i` drawn from a relation's locus, σ-blurred.
+    /// Particle `i` drawn from a relation's locus, σ-blurred (a Gaussian locus: from
+    /// its own Gaussian).
     fn place_on_locus(
         &mut self,
         i: usize,
@@ -334,7 +335,12 @@ impl BallModel {
                     .random_range(-std::f64::consts::PI..std::f64::consts::PI);
                 centre + Vec2::new(a.cos(), a.sin()) * *radius
             }
-            Locus::Point(p) | Locus::Gaussian { mean: p, .. } => *p,
+            Locus::Point(p) => *p,
+            Locus::Gaussian(g) => {
+                // Drawn from the relation's own Gaussian, not blurred round by σ.
+                let (ga, gc) = (self.gauss(), self.gauss());
+                return self.place_at(i, g.at_sigmas(ga, gc), track);
+            }
             Locus::Polyline(line) => {
                 let count = line.valid.iter().filter(|v| **v).count();
                 if count == 0 {
@@ -349,6 +355,11 @@ impl BallModel {
         };
         let (gx, gy) = (self.gauss(), self.gauss());
         let q = p + Vec2::new(gx, gy) * relation.sigma;
+        self.place_at(i, q, track)
+    }
+
+    /// Particle `i` at `q` with a new velocity, unless `q` is off the carpet.
+    fn place_at(&mut self, i: usize, q: Vec2, track: Option<(Vec2, f64)>) -> bool {
         if !self.carpet.contains(q) {
             return false;
         }
@@ -715,6 +726,7 @@ impl BallModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ball::relations::GaussianLocus;
     use locus_field::presets::four_legged_2005;
 
     /// A rolling ball seen every 33 ms, every third frame arriving five frames late:
@@ -729,6 +741,42 @@ mod tests {
         // Outside: clamped, velocity × −0.5; on the bound or inside: untouched.
         assert_eq!(v, [-0.5, -2.0, 0.5, 4.0, -1.0, 0.0]);
         assert!(p[5].is_sign_negative() && v[5].is_sign_positive());
+    }
+
+    /// Particles placed on a Gaussian locus (an own ball percept) spread as its
+    /// covariance says: σ along its axis and across it, the axis turned off the
+    /// field's; not a round blur of the larger σ.
+    #[test]
+    fn particles_placed_on_a_gaussian_locus_have_its_covariance() {
+        let map = four_legged_2005();
+        let mut model = BallModel::new(BallModelParams::default(), map.carpet, 5);
+        let (mean, along, across) = (Vec2::new(0.5, -0.3), 0.15, 0.04);
+        let axis = Vec2::new(0.6, 0.8);
+        let relation = Relation {
+            locus: Locus::Gaussian(GaussianLocus {
+                mean,
+                axis,
+                along,
+                across,
+            }),
+            sigma: along,
+        };
+        let normal = Vec2::new(-axis.y, axis.x);
+        let (mut sa, mut sc, mut sac) = (0.0, 0.0, 0.0);
+        let n = model.xs.len();
+        for i in 0..n {
+            assert!(model.place_on_locus(i, &relation, None));
+            let d = Vec2::new(model.xs[i], model.ys[i]) - mean;
+            let (a, c) = (d.dot(&axis), d.dot(&normal));
+            (sa, sc, sac) = (sa + a * a, sc + c * c, sac + a * c);
+        }
+        let (sd_a, sd_c) = ((sa / n as f64).sqrt(), (sc / n as f64).sqrt());
+        assert!((sd_a / along - 1.0).abs() < 0.1, "σ along {sd_a}");
+        assert!((sd_c / across - 1.0).abs() < 0.1, "σ across {sd_c}");
+        assert!(
+            (sac / n as f64).abs() < 0.1 * along * across,
+            "correlation {sac}"
+        );
     }
 
     #[test]

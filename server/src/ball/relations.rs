@@ -18,7 +18,7 @@ use crate::particles::likelihood::{OUTLIER_Z2, robust_cost_z2};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use locus_field::map::FieldMap;
 use locus_field::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
-use nalgebra::{Matrix2, Matrix2x3, Matrix3};
+use nalgebra::{Matrix2x3, Matrix3};
 
 /// Vertices sampled along the goal+ball locus. The chord error at this density is far
 /// below the relation's σ (a few mm on a 4-legged field).
@@ -43,13 +43,52 @@ pub enum Locus {
     Polyline(Box<Polyline>),
     /// A single point.
     Point(Vec2),
-    /// A point known with a 2-D covariance (the ball an own percept implies, with
-    /// its pose's uncertainty): z² is the Mahalanobis distance under `information`,
-    /// the covariance's inverse.
-    Gaussian {
-        mean: Vec2,
-        information: Matrix2<f64>,
-    },
+    /// A point known with a 2-D covariance (the ball an own percept implies).
+    Gaussian(GaussianLocus),
+}
+
+/// A point known with a 2-D covariance (the ball an own percept implies, with its
+/// pose's uncertainty), on its principal axes: σ `along` the unit vector `axis` and
+/// `across` it. z² is the Mahalanobis distance; new particles on it are drawn from
+/// the same Gaussian.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GaussianLocus {
+    pub mean: Vec2,
+    pub axis: Vec2,
+    pub along: f64,
+    pub across: f64,
+}
+
+impl GaussianLocus {
+    /// Offsets from the mean along the axis and across it (counter-clockwise).
+    #[inline]
+    fn components(&self, dx: f64, dy: f64) -> (f64, f64) {
+        let u = self.axis;
+        (dx * u.x + dy * u.y, dy * u.x - dx * u.y)
+    }
+
+    /// Squared Mahalanobis distance of `p` from the mean.
+    pub fn z2(&self, p: Vec2) -> f64 {
+        let (a, c) = self.components(p.x - self.mean.x, p.y - self.mean.y);
+        (a / self.along).powi(2) + (c / self.across).powi(2)
+    }
+
+    /// The point `ga` σ along the axis and `gc` σ across it from the mean (standard
+    /// normal draws give a sample of the Gaussian).
+    pub fn at_sigmas(&self, ga: f64, gc: f64) -> Vec2 {
+        let normal = Vec2::new(-self.axis.y, self.axis.x);
+        self.mean + self.axis * (self.along * ga) + normal * (self.across * gc)
+    }
+
+    /// `Relation::subtract_costs` of this locus: the robust cost of z², in a loop
+    /// without branches (it vectorizes).
+    fn subtract_costs(&self, xs: &[f64], ys: &[f64], log_w: &mut [f64]) {
+        let (ia, ic) = (1.0 / self.along.powi(2), 1.0 / self.across.powi(2));
+        for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
+            let (a, c) = self.components(x - self.mean.x, y - self.mean.y);
+            *lw -= robust_cost_z2(a * a * ia + c * c * ic);
+        }
+    }
 }
 
 /// How a circle relation's σ follows the ball hypothesis. A hypothesis at distance D
@@ -160,21 +199,6 @@ fn circle_costs(
     }
 }
 
-/// `Relation::subtract_costs` of a Gaussian locus: the robust cost of the
-/// Mahalanobis distance, in a loop without branches (it vectorizes).
-fn gaussian_costs(mean: Vec2, info: &Matrix2<f64>, xs: &[f64], ys: &[f64], log_w: &mut [f64]) {
-    let (ixx, ixy, iyy) = (
-        info[(0, 0)],
-        0.5 * (info[(0, 1)] + info[(1, 0)]),
-        info[(1, 1)],
-    );
-    for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
-        let (dx, dy) = (x - mean.x, y - mean.y);
-        let z2 = dx * (ixx * dx + 2.0 * ixy * dy) + iyy * dy * dy;
-        *lw -= robust_cost_z2(z2);
-    }
-}
-
 /// A ball constraint with its likelihood σ (m).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Relation {
@@ -182,7 +206,8 @@ pub struct Relation {
     /// σ of the distance to the locus; for a goal locus (whose vertices carry their
     /// own σ along and across their view rays) the mean σ along the rays; for an own
     /// ball percept (a Gaussian locus) the larger axis of its covariance. New
-    /// particles on the relation are blurred with it.
+    /// particles on the relation are blurred with it (drawn from its own covariance
+    /// on a Gaussian locus).
     pub sigma: f64,
 }
 
@@ -205,10 +230,7 @@ impl Relation {
                 (d - radius) * (d - radius) / growth.variance(d, *radius)
             }
             Locus::Point(q) => ((p - q).norm() / self.sigma).powi(2),
-            Locus::Gaussian { mean, information } => {
-                let d = p - mean;
-                (d.transpose() * information * d)[(0, 0)]
-            }
+            Locus::Gaussian(g) => g.z2(p),
         }
     }
 
@@ -245,9 +267,7 @@ impl Relation {
                     *lw -= robust_cost_z2(self.z2(Vec2::new(x, y)));
                 }
             }
-            Locus::Gaussian { mean, information } => {
-                gaussian_costs(*mean, information, xs, ys, log_w);
-            }
+            Locus::Gaussian(g) => g.subtract_costs(xs, ys, log_w),
         }
     }
 }
@@ -258,7 +278,7 @@ impl Locus {
         match self {
             Locus::Circle { centre, radius, .. } => ((p - centre).norm() - radius).abs(),
             Locus::Polyline(line) => line.distance(p),
-            Locus::Point(q) | Locus::Gaussian { mean: q, .. } => (p - q).norm(),
+            Locus::Point(q) | Locus::Gaussian(GaussianLocus { mean: q, .. }) => (p - q).norm(),
         }
     }
 }
@@ -516,8 +536,8 @@ pub fn goal_ball_relation(
 /// the point across the ray by the distance. A ball 2 m away is known to ~5 cm across
 /// the ray and ~15 cm along it; robots seeing it from different sides pin it where
 /// one round σ could not. The locus is a Gaussian with that covariance (its smaller
-/// axis floored at the goal locus's least σ across a ray); the relation's σ, which new
-/// particles on it are blurred with, is the larger axis.
+/// axis floored at the goal locus's least σ across a ray), new particles on it drawn
+/// from it; the relation's σ is the larger axis.
 pub fn own_ball_relation(
     pose: &Pose2,
     pose_cov: &Matrix3<f64>,
@@ -538,16 +558,14 @@ pub fn own_ball_relation(
     let pose_part = jacobian * pose_cov * jacobian.transpose();
     let cov = 0.5 * (pose_part + pose_part.transpose()) + percept;
     let (major, minor, axis) = principal_axes(&cov);
-    // On the principal axes, the smaller σ floored as a goal locus's across its ray.
-    let normal = Vec2::new(-axis.y, axis.x);
-    let minor = minor.max(MIN_LATERAL_SIGMA);
-    let information =
-        axis * axis.transpose() / (major * major) + normal * normal.transpose() / (minor * minor);
     Relation {
-        locus: Locus::Gaussian {
+        locus: Locus::Gaussian(GaussianLocus {
             mean: point,
-            information,
-        },
+            axis,
+            along: major,
+            // Floored as a goal locus's σ across its ray.
+            across: minor.max(MIN_LATERAL_SIGMA),
+        }),
         sigma: major,
     }
 }
