@@ -43,7 +43,7 @@ pub struct LoadConfig {
     pub percepts_per_frame: usize,
     /// When each robot's frames start within the period.
     pub clocks: RobotClocks,
-    /// Seconds of load before `duration` whose frames are sent but not measured: the
+    /// Seconds of load before `duration` whose frames are sent but reported apart: the
     /// streams opening and every filter's first frames (a lost robot's global
     /// localization), which are not the steady state a rate is held at.
     pub warmup: Duration,
@@ -82,7 +82,8 @@ pub const DEFAULT_PERCEPTS_PER_FRAME: usize = 2;
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct LoadReport {
     pub robots: usize,
-    /// Frames answered within the measured window (after the warm-up), and its length.
+    /// Frames due in the measured window (after the warm-up) and answered, and the
+    /// window's length.
     pub frames: u64,
     pub errors: u64,
     pub elapsed_s: f64,
@@ -294,12 +295,16 @@ async fn robot_loop(
     let mut warmup_hist = new_histogram();
     let mut errors = 0;
     let mut failure = None;
+    // Every frame at first_frame + k·period: a late answer skips the frames whose
+    // times passed (they count as not delivered) instead of moving the robot's clock,
+    // so clocks stay as `RobotClocks` set them, aligned ones too.
     let mut ticks = tokio::time::interval_at(first_frame.into(), period);
-    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut sequence = 0;
     loop {
-        ticks.tick().await;
-        if Instant::now() >= deadline {
+        // The frame's own time decides where it counts, not when the task ran.
+        let due = ticks.tick().await.into_std();
+        if due >= deadline {
             break;
         }
         sequence += 1;
@@ -315,7 +320,7 @@ async fn robot_loop(
         match robot.exchange(frame).await {
             Ok(Some(_)) => {
                 let us = sent.elapsed().as_micros().max(1) as u64;
-                let h = if sent < measure_from {
+                let h = if due < measure_from {
                     &mut warmup_hist
                 } else {
                     &mut hist
@@ -530,8 +535,14 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
     let probe_connection = cfg.connection.connect().await?;
     let start = Instant::now();
-    let measure_from = start + cfg.warmup;
-    let deadline = measure_from + cfg.duration;
+    let (Some(measure_from), Some(deadline)) = (
+        start.checked_add(cfg.warmup),
+        start
+            .checked_add(cfg.warmup)
+            .and_then(|m| m.checked_add(cfg.duration)),
+    ) else {
+        bail!("--warmup plus --duration is too long");
+    };
     // In a set of its own, so it stops with the run if the run ends early.
     let mut prober = JoinSet::new();
     prober.spawn(probe_health(probe_connection, measure_from, deadline));
@@ -604,7 +615,11 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
         (Some(a), Some(b)) if frames > 0 => Some((b - a).as_secs_f64() * 1e6 / frames as f64),
         _ => None,
     };
-    let frames_per_s = frames as f64 / elapsed;
+    let frames_per_s = if elapsed > 0.0 {
+        frames as f64 / elapsed
+    } else {
+        0.0
+    };
     Ok(LoadReport {
         ceiling_per_s,
         ceiling_failures,

@@ -199,7 +199,8 @@ enum Command {
         /// Frames per second per robot, 0.01 to 10000.
         #[arg(long, value_name = "HZ", default_value_t = 20.0)]
         rate: f64,
-        /// Seconds to run.
+        /// Seconds of load that are measured, after --warmup (and the
+        /// --ceiling-seconds before both).
         #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
         duration: f64,
         /// HTTP/2 connections to spread the streams over.
@@ -222,7 +223,7 @@ enum Command {
         server_pid: Option<u32>,
         /// Find the highest rate (frames/s per robot, doubling from --rate, then
         /// bisecting) that holds p99 ≤ 10 ms with every frame delivered; each trial
-        /// runs --duration seconds.
+        /// runs --warmup plus --duration seconds.
         #[arg(long)]
         max: bool,
         /// Seconds of bare Health/Check calls before the load, at the same concurrency,
@@ -493,6 +494,13 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     seconds("--warmup", warmup)?
                 },
             };
+            // A run of days is a typo; an Instant that far ahead may not exist.
+            if !(cfg.duration > std::time::Duration::ZERO && duration <= 1e6 && warmup <= 1e6) {
+                return Err(UsageError(
+                    "--duration must be in (0, 10^6] and --warmup in [0, 10^6] seconds".into(),
+                )
+                .into());
+            }
             if max {
                 let search =
                     locus_client::load::run_max(&cfg, std::time::Duration::from_millis(10), 3)
@@ -562,6 +570,17 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 println!(
                     "latency p50 {} µs, p90 {} µs, p99 {} µs, max {} µs",
                     r.latency_p50_us, r.latency_p90_us, r.latency_p99_us, r.latency_max_us
+                );
+                println!(
+                    "warm-up before it: {:.1} s, {} frames, latency p99 {} µs, max {} µs; clocks {}",
+                    r.warmup_s,
+                    r.warmup_frames,
+                    r.warmup_latency_p99_us,
+                    r.warmup_latency_max_us,
+                    match r.clocks {
+                        RobotClocks::Independent { seed } => format!("independent (seed {seed})"),
+                        RobotClocks::Aligned => "aligned".into(),
+                    }
                 );
                 println!(
                     "health prober (own connection, every {} ms): {} checks, p50 {} µs, p99 {} µs, max {} µs, {} failed",

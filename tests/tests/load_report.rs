@@ -52,3 +52,46 @@ async fn the_ceiling_and_the_health_prober_see_every_check_answered_under_a_rate
     assert!(r.health_p99_us <= r.health_max_us);
     server.stop().await.unwrap();
 }
+
+/// A run with a warm-up: the frames due before it are reported apart, the measured
+/// window holds at most one frame per robot per period of its length (each robot's
+/// frames are due at its first frame + k periods, late ones skipped, so neither
+/// robots that start late nor slow answers add frames), and its rate is taken over
+/// the window alone. Aligned clocks and independent ones alike.
+#[tokio::test]
+async fn the_warm_up_is_reported_apart_and_the_window_holds_its_frames() {
+    use locus_client::load::RobotClocks;
+    let server = TestServer::start(ServerConfig::default()).await;
+    let (robots, rate, warmup, duration) = (4, 20.0, 0.5, 1.0);
+    for clocks in [RobotClocks::Independent { seed: 3 }, RobotClocks::Aligned] {
+        let cfg = LoadConfig {
+            connection: ConnectOptions::new(&server.url(), Duration::from_secs(5)),
+            fields: 2,
+            robots_per_field: robots / 2,
+            rate_hz: rate,
+            duration: Duration::from_secs_f64(duration),
+            connections: 1,
+            field_prefix: "window-".into(),
+            give_up_after: Duration::from_secs(5),
+            server_pid: None,
+            ceiling_duration: Duration::ZERO,
+            percepts_per_frame: locus_client::load::DEFAULT_PERCEPTS_PER_FRAME,
+            clocks,
+            warmup: Duration::from_secs_f64(warmup),
+        };
+        let r = run_load(&cfg).await.expect("the run");
+        assert_eq!((r.robots_failed, r.errors), (0, 0), "{r:?}");
+        let per_window = (robots as f64 * rate * duration).round() as u64;
+        let per_warmup = (robots as f64 * rate * warmup).round() as u64;
+        assert!(r.frames > 0 && r.frames <= per_window, "{clocks:?}: {r:?}");
+        assert!(
+            r.warmup_frames > 0 && r.warmup_frames <= per_warmup,
+            "{clocks:?}: {r:?}"
+        );
+        assert!(r.elapsed_s > 0.0 && r.elapsed_s <= duration, "{r:?}");
+        assert!((r.frames_per_s - r.frames as f64 / r.elapsed_s).abs() < 1e-9);
+        assert_eq!(r.clocks, clocks);
+        assert_eq!(r.warmup_s, warmup);
+    }
+    server.stop().await.unwrap();
+}

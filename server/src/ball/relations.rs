@@ -8,7 +8,8 @@
 //!   percept and the robot's pose give it, a Gaussian locus (beyond the paper).
 //!
 //! Each relation carries its σ for the Gaussian likelihood of the shortest distance δ
-//! from a ball hypothesis to the locus.
+//! from a ball hypothesis to the locus (for the goal locus and an own ball percept, of
+//! a Mahalanobis distance with σ along and across view rays or axes).
 
 pub use crate::ball::locus_metric::Polyline;
 use crate::estimate::principal_axes;
