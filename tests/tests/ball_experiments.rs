@@ -4,12 +4,15 @@
 //! noise correlated within each image. The same frames go to a PERCEPT_RELATIONS
 //! field and a BELIEF_MERGE field, so the two methods are compared on identical
 //! input. Each experiment runs 1 s at the default 30 Hz (30 frames per robot) for
-//! seeds 1–20, one after the other on one server, and the assertions are over the
-//! distribution of the final estimates, not one seed: how many seeds end with the
-//! ball (A) or a mode (B) near the truth, the median error, how many keep the
-//! entropy at least 2 bits below BELIEF_MERGE (and all at least 1 bit), and how many
-//! report the still ball still. The thresholds leave a margin of about two seeds
-//! below what was measured (each test's comment).
+//! seeds 1–100, one after the other on one server (~5 s in release), and the
+//! assertions are over the distribution of the final estimates, not one seed: how
+//! many seeds end with the ball (A) or a mode (B) near the truth, the median error,
+//! how many keep the entropy at least 2 bits (and 1 bit) below BELIEF_MERGE, and how
+//! many report the still ball still. Each share's threshold sits about three binomial
+//! σ below its measured rate (each test's comment), so a change to the order of the
+//! random draws does not flip it — at 20 seeds "18 of 20" on a rate of 90 % failed a
+//! third of such changes — while a real loss does: with 500 instead of 1000 ball
+//! particles A ends within 10 cm in 55 % of the seeds, below the 70 % it needs.
 
 use locus_client::sim::placements::quantile;
 use locus_client::sim::report::Report;
@@ -18,7 +21,7 @@ use locus_client::sim::{SimOptions, run};
 use locus_server::config::ServerConfig;
 use locus_tests::TestServer;
 
-const SEEDS: std::ops::RangeInclusive<u64> = 1..=20;
+const SEEDS: std::ops::RangeInclusive<u64> = 1..=100;
 
 /// One seed's final numbers: percept relations, and the belief-merge baseline.
 struct Row {
@@ -129,12 +132,13 @@ fn at_least(rows: &[Row], need: usize, what: &str, f: impl Fn(&Row) -> bool) {
 /// Experiment A: two robots in front of the two flags on the +y side, the ball between
 /// them; each sees its flag and the ball (both within a 57° camera).
 ///
-/// Measured over seeds 1–20 (1 s), with relation σ at the distances the hypothesis
-/// implies: 17 end within 10 cm and 19 within 15 cm, the worst 0.169 m off, median
-/// 0.057 m (with Table 1's fixed σ: 13, 17, 0.214 m and 0.085 m); the 2-bit entropy
-/// margin over BELIEF_MERGE holds in 17 and a 1-bit margin in all (the smallest
-/// 1.27 bits), relations end nearer than merge in all 20, and the still ball is
-/// reported below 0.1 m/s in 19 (the worst 0.18 m/s).
+/// Measured over seeds 1–100 (1 s), with relation σ at the distances the hypothesis
+/// implies: 81 end within 10 cm, 95 within 15 cm and all within 0.3 m, median
+/// 0.067 m; the 2-bit entropy margin over BELIEF_MERGE holds in 92 and a 1-bit margin
+/// in all, relations end nearer than merge in 97, and the still ball is reported below
+/// 0.1 m/s in 98 and below 1 m/s in all. (Seeds 1–20 alone: 17 within 10 cm, median
+/// 0.057 m; with Table 1's fixed σ 13 and 0.085 m.) A run with other random draws
+/// (a vectorized normal generator, not kept): 75, 93, 0.069 m, 94, 94, 99.
 #[tokio::test]
 async fn experiment_a_two_flags() {
     let rows = sweep(Scenario::ExperimentA).await;
@@ -149,36 +153,38 @@ async fn experiment_a_two_flags() {
         count(&rows, |x| x.error_m < x.merge_error_m),
         count(&rows, |x| x.speed_mps < 0.1),
     );
-    at_least(&rows, n, "ball within 0.3 m", |x| x.error_m < 0.3);
-    at_least(&rows, 15, "ball within 10 cm", |x| x.error_m < 0.10);
-    at_least(&rows, 17, "ball within 15 cm", |x| x.error_m < 0.15);
+    at_least(&rows, 97, "ball within 0.3 m", |x| x.error_m < 0.3);
+    at_least(&rows, 70, "ball within 10 cm", |x| x.error_m < 0.10);
+    at_least(&rows, 88, "ball within 15 cm", |x| x.error_m < 0.15);
     assert!(
         median_error <= 0.08,
         "median ball error {median_error:.3} m"
     );
-    at_least(&rows, 14, "entropy ≤ merge − 2 bits", |x| {
+    at_least(&rows, 84, "entropy ≤ merge − 2 bits", |x| {
         x.margin_bits() >= 2.0
     });
-    at_least(&rows, 18, "entropy ≤ merge − 1 bit", |x| {
+    at_least(&rows, 97, "entropy ≤ merge − 1 bit", |x| {
         x.margin_bits() >= 1.0
     });
-    at_least(&rows, 17, "nearer than belief merge", |x| {
+    at_least(&rows, 91, "nearer than belief merge", |x| {
         x.error_m < x.merge_error_m
     });
     // The ball lies still: scattered single-frame fixes must not make it roll.
-    at_least(&rows, 17, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
-    at_least(&rows, n, "still ball below 1 m/s", |x| x.speed_mps < 1.0);
+    at_least(&rows, 93, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
+    at_least(&rows, 97, "still ball below 1 m/s", |x| x.speed_mps < 1.0);
 }
 
 /// Experiment B: one robot sees a flag and the ball, the other the sky-blue goal and
 /// the ball. At most two modes remain and the truth is within 15 cm of one of them.
 ///
-/// Measured over seeds 1–20 (1 s), with relation σ at the distances the hypothesis
-/// implies: one or two modes in all, the nearest mode within 9.6 cm in all (median
-/// 0.049 m; 0.061 m with Table 1's fixed σ), the dominant mode within 15 cm in 19
-/// (seed 1 keeps the wrong one heavier, 0.31 m off, and reports it rolling at
-/// 0.52 m/s); the 2-bit margin holds in 18 (the others 1.88 and 1.99 bits), and the
-/// ball is reported below 0.1 m/s in 19.
+/// Measured over seeds 1–100 (1 s), with relation σ at the distances the hypothesis
+/// implies: one or two modes in all, the nearest mode within 15 cm in all (median
+/// 0.040 m), the dominant mode within 15 cm in 90 (where the loci cross twice, which
+/// crossing weighs more is close to a coin toss in some seeds); the 2-bit margin holds
+/// in 89 and a 1-bit margin in all, and the ball is reported below 0.1 m/s in all.
+/// (Seeds 1–20 alone: dominant 19, margin 18, nearest median 0.048 m.) A run with
+/// other random draws (a vectorized normal generator, not kept): nearest 99, dominant
+/// 86, margin 96, still 98.
 #[tokio::test]
 async fn experiment_b_flag_and_goal() {
     let rows = sweep(Scenario::ExperimentB).await;
@@ -194,23 +200,25 @@ async fn experiment_b_flag_and_goal() {
         count(&rows, |x| x.margin_bits() >= 2.0),
         count(&rows, |x| x.speed_mps < 0.1),
     );
-    at_least(&rows, n, "one or two modes", |x| (1..=2).contains(&x.modes));
-    at_least(&rows, n, "nearest mode within 15 cm", |x| {
+    at_least(&rows, 97, "one or two modes", |x| {
+        (1..=2).contains(&x.modes)
+    });
+    at_least(&rows, 97, "nearest mode within 15 cm", |x| {
         x.nearest_mode_m < 0.15
     });
     assert!(
         median_nearest <= 0.10,
         "median nearest-mode error {median_nearest:.3} m"
     );
-    at_least(&rows, 18, "dominant mode within 15 cm", |x| {
+    at_least(&rows, 81, "dominant mode within 15 cm", |x| {
         x.error_m < 0.15
     });
-    at_least(&rows, 16, "entropy ≤ merge − 2 bits", |x| {
+    at_least(&rows, 80, "entropy ≤ merge − 2 bits", |x| {
         x.margin_bits() >= 2.0
     });
-    at_least(&rows, n, "entropy ≤ merge − 1 bit", |x| {
+    at_least(&rows, 97, "entropy ≤ merge − 1 bit", |x| {
         x.margin_bits() >= 1.0
     });
-    at_least(&rows, 18, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
-    at_least(&rows, n, "still ball below 1 m/s", |x| x.speed_mps < 1.0);
+    at_least(&rows, 95, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
+    at_least(&rows, 97, "still ball below 1 m/s", |x| x.speed_mps < 1.0);
 }
