@@ -12,7 +12,8 @@
 //! σ below its measured rate (each test's comment), so a change to the order of the
 //! random draws does not flip it — at 20 seeds "18 of 20" on a rate of 90 % failed a
 //! third of such changes — while a real loss does: with 500 instead of 1000 ball
-//! particles A ends within 10 cm in 55 % of the seeds, below the 70 % it needs.
+//! particles A ended within 10 cm in 11 of seeds 1–20 (55 %), below the 70 % it
+//! needs.
 
 use locus_client::sim::placements::quantile;
 use locus_client::sim::report::Report;
