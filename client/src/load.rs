@@ -535,12 +535,10 @@ async fn load(cfg: &LoadConfig, prefix: &str) -> anyhow::Result<LoadReport> {
     let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
     let probe_connection = cfg.connection.connect().await?;
     let start = Instant::now();
-    let (Some(measure_from), Some(deadline)) = (
-        start.checked_add(cfg.warmup),
-        start
-            .checked_add(cfg.warmup)
-            .and_then(|m| m.checked_add(cfg.duration)),
-    ) else {
+    let Some((measure_from, deadline)) = start
+        .checked_add(cfg.warmup)
+        .and_then(|m| Some((m, m.checked_add(cfg.duration)?)))
+    else {
         bail!("--warmup plus --duration is too long");
     };
     // In a set of its own, so it stops with the run if the run ends early.

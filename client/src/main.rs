@@ -488,11 +488,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                     ClockArg::Independent => RobotClocks::Independent { seed },
                     ClockArg::Aligned => RobotClocks::Aligned,
                 },
-                warmup: if warmup == 0.0 {
-                    std::time::Duration::ZERO
-                } else {
-                    seconds("--warmup", warmup)?
-                },
+                warmup: seconds("--warmup", warmup)?,
             };
             // A run of days is a typo; an Instant that far ahead may not exist.
             if !(cfg.duration > std::time::Duration::ZERO && duration <= 1e6 && warmup <= 1e6) {
