@@ -15,6 +15,28 @@ pub fn pose_from_estimate(e: &proto::Estimate) -> (Pose, f64) {
     (convert::pose2_from_proto(&q), p.entropy_bits)
 }
 
+/// The truth's normalized estimation error squared (NEES) under the pose covariance
+/// the server reported: eᵀ Σ⁻¹ e over (x, y, θ), the heading error wrapped to (−π, π].
+/// A consistent estimator gives χ² with 3 degrees of freedom (mean 3, ≤ 14.16 in 99.73 %
+/// of frames). None without a covariance or with a singular one.
+pub fn pose_nees(e: &proto::Estimate, truth: &Pose) -> Option<f64> {
+    let p = e.pose.as_ref()?;
+    let c = p.covariance.as_ref()?;
+    let (est, _) = pose_from_estimate(e);
+    let sigma = nalgebra::Matrix3::new(
+        c.xx, c.xy, c.xt, //
+        c.xy, c.yy, c.yt, //
+        c.xt, c.yt, c.tt,
+    );
+    let err = nalgebra::Vector3::new(
+        est.x - truth.x,
+        est.y - truth.y,
+        normalize_angle(est.theta - truth.theta),
+    );
+    let nees = err.dot(&(sigma.try_inverse()? * err));
+    (nees.is_finite() && nees >= 0.0).then_some(nees)
+}
+
 /// `pose` with its σ, to start or reset a robot's localizer.
 pub fn pose_with_sigma(pose: &Pose, sigma_xy: f64, sigma_theta: f64) -> proto::PoseWithSigma {
     proto::PoseWithSigma {

@@ -29,7 +29,7 @@ pub struct SimArgs {
     #[arg(long, value_name = "N")]
     pub robots: Option<usize>,
     /// Simulated seconds, up to 3600 (default per scenario: experiments 2–3 s,
-    /// match/free 20 s, kidnap 10 s, border 120 s).
+    /// match/free 20 s, kidnap 10 s, border 120 s, placements 1 s, poses 3 s).
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
     /// Frames per second per robot, 0.5 to 200 (default 30; border 10).
@@ -60,9 +60,9 @@ pub struct SimArgs {
     /// the placements harness's ML reference.
     #[arg(long, default_value_t = 1.0)]
     pub noise_scale: f64,
-    /// Trials of the placements scenario.
-    #[arg(long, default_value_t = locus_client::sim::DEFAULT_TRIALS)]
-    pub trials: usize,
+    /// Trials of the placements (default 200) and poses (default 90) scenarios.
+    #[arg(long, value_name = "N")]
+    pub trials: Option<usize>,
     /// Tag in the ids of the fields the run creates (default: one unique to the run,
     /// so concurrent runs never collide). The server seeds its filters from the field
     /// ids: give the same tag (and --seed) to repeat a run exactly.
@@ -207,10 +207,9 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
         a.noise_scale.is_finite() && a.noise_scale > 0.0 && a.noise_scale <= 100.0,
         "--noise-scale must be in (0, 100]",
     )?;
-    usage(
-        (1..=100_000).contains(&a.trials),
-        "--trials must be in 1..=100000",
-    )?;
+    if let Some(n) = a.trials {
+        usage((1..=100_000).contains(&n), "--trials must be in 1..=100000")?;
+    }
     if let Some(n) = a.robots {
         usage((1..=64).contains(&n), "--robots must be in 1..=64")?;
     }
@@ -228,11 +227,13 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
         progress: !a.json,
         noise: a.noise,
         noise_scale: a.noise_scale,
-        trials: Some(a.trials),
+        trials: a.trials,
         run_tag: a.run_tag,
     };
     let report = run(&opts).await?;
     if let (true, Some(p)) = (a.json, &report.placements) {
+        println!("{}", serde_json::to_string_pretty(p)?);
+    } else if let (true, Some(p)) = (a.json, &report.poses) {
         println!("{}", serde_json::to_string_pretty(p)?);
     } else if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

@@ -6,7 +6,7 @@ use super::drive::{Crash, DrivePlan, DriveStep, OdometryDrift, Route, drive};
 use super::percepts::frame_percepts;
 use super::render::RayTable;
 use super::{Camera, ExtractParams, Extractor, Scene};
-use crate::frames::{Pose, normalize_angle, pose_from_estimate, pose_with_sigma};
+use crate::frames::{Pose, normalize_angle, pose_from_estimate, pose_nees, pose_with_sigma};
 use crate::noise::NoiseModel;
 use crate::reconnect::{Backoff, FieldRecipe, ReconnectStats, ReconnectingRobot};
 use crate::{ClientError, LocusClient, RobotSpec, proto};
@@ -30,7 +30,21 @@ pub struct BorderRun {
     /// How to recreate the field if the server forgets it (an in-memory restart);
     /// None: the field is somebody else's.
     pub recipe: Option<FieldRecipe>,
+    /// Where the robot starts and walks; None: the zigzag between the side walls from
+    /// its corner, registered at the true start.
+    pub path: Option<BorderPath>,
 }
+
+/// A start, a route, and the pose the robot is registered with (σ 0.05 m, 0.05 rad).
+#[derive(Debug, Clone)]
+pub struct BorderPath {
+    pub start: Pose,
+    pub route: Route,
+    pub registered: Pose,
+}
+
+/// σ of the pose a border robot is registered with, m and rad.
+pub const REGISTERED_SIGMA: (f64, f64) = (0.05, 0.05);
 
 impl BorderRun {
     /// Two minutes at 10 Hz with two crashes of 30 cm and 20°, as the issue asks.
@@ -59,6 +73,7 @@ impl BorderRun {
             recovered_m: 0.10,
             recovered_rad: 3f64.to_radians(),
             recipe: None,
+            path: None,
         }
     }
 }
@@ -68,6 +83,8 @@ impl BorderRun {
 pub struct PoseTrack {
     /// (time s, position error m, heading error rad, pose entropy bits) per frame.
     pub errors: Vec<(f64, f64, f64, f64)>,
+    /// Per frame of `errors`: the truth's NEES under the reported pose covariance.
+    pub nees: Vec<Option<f64>>,
     /// Over the frames outside the recovery windows (from each crash until recovered).
     pub rmse_m: f64,
     pub heading_rmse_rad: f64,
@@ -99,11 +116,17 @@ pub async fn run_border(
     let field = client.get_field(&run.field_id).await?;
     let map = field.map.unwrap_or_default();
     let carpet = map.carpet.unwrap_or_default();
-    let route = Route::zigzag(carpet.x_max, carpet.y_max);
-    let start = Pose {
-        x: route.waypoints[0].0 - 0.5,
-        y: route.waypoints[0].1 - 0.5,
-        theta: 0.5,
+    let (start, route, registered) = match &run.path {
+        Some(p) => (p.start, p.route.clone(), p.registered),
+        None => {
+            let route = Route::zigzag(carpet.x_max, carpet.y_max);
+            let start = Pose {
+                x: route.waypoints[0].0 - 0.5,
+                y: route.waypoints[0].1 - 0.5,
+                theta: 0.5,
+            };
+            (start, route, start)
+        }
     };
     let mut rng = StdRng::seed_from_u64(run.seed);
     let plan = DrivePlan {
@@ -125,7 +148,11 @@ pub async fn run_border(
             robot_id: id.into(),
             team: "blue".into(),
             localizer: kind,
-            initial_pose: Some(pose_with_sigma(&start, 0.05, 0.05)),
+            initial_pose: Some(pose_with_sigma(
+                &registered,
+                REGISTERED_SIGMA.0,
+                REGISTERED_SIGMA.1,
+            )),
             ignore_modeled_ball: false,
         };
         client.register_robot(&spec).await?;
@@ -143,6 +170,7 @@ pub async fn run_border(
     let rays = RayTable::new(&camera, params.column_step);
     let extractor = Extractor::new(camera, params);
     let mut tracks = vec![Vec::new(), Vec::new()];
+    let mut nees = vec![Vec::new(), Vec::new()];
     let mut entropies = [0.0; 2];
     let mut with_lines = 0;
     for (k, step) in steps.iter().enumerate() {
@@ -167,6 +195,7 @@ pub async fn run_border(
             };
             let (est, entropy) = pose_from_estimate(&e);
             entropies[m] = entropy;
+            nees[m].push(pose_nees(&e, &step.truth));
             tracks[m].push((
                 step.time_s,
                 (est.x - step.truth.x).hypot(est.y - step.truth.y),
@@ -183,12 +212,15 @@ pub async fn run_border(
     for (id, _) in methods {
         client.unregister_robot(&run.field_id, id).await?;
     }
-    let summarize =
-        |errors: Vec<(f64, f64, f64, f64)>, entropy: f64| summarize(errors, entropy, &steps, run);
-    let mut tracks = tracks.into_iter();
+    let [ekf, fixed_gain] = [0, 1].map(|m| {
+        let errors = std::mem::take(&mut tracks[m]);
+        let mut track = summarize(errors, entropies[m], &steps, run);
+        track.nees = std::mem::take(&mut nees[m]);
+        track
+    });
     Ok(BorderReport {
-        ekf: summarize(tracks.next().unwrap_or_default(), entropies[0]),
-        fixed_gain: summarize(tracks.next().unwrap_or_default(), entropies[1]),
+        ekf,
+        fixed_gain,
         frames_with_lines: with_lines,
         frames: steps.len(),
         reconnects,
@@ -227,5 +259,6 @@ fn summarize(
         final_error_m: errors.last().map_or(0.0, |e| e.1),
         final_entropy_bits: entropy,
         errors,
+        nees: Vec::new(),
     }
 }

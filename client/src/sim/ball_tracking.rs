@@ -181,6 +181,7 @@ mod tests {
             pose_error_m: 0.0,
             heading_error_rad: 0.0,
             pose_entropy_bits: 0.0,
+            pose_nees: None,
             ball_error_m: Some(error),
             ball_entropy_bits: Some(0.0),
             ball_speed_mps: None,

@@ -6,7 +6,7 @@
 //! reconnect by themselves (`reconnect`).
 
 use super::world::{SimBall, SimRobot, compose, others, percepts};
-use crate::frames::{Pose, normalize_angle, pose_from_estimate};
+use crate::frames::{Pose, normalize_angle, pose_from_estimate, pose_nees};
 use crate::noise::{ImageNoise, NoiseModel};
 use crate::reconnect::{Backoff, ReconnectStats, ReconnectingRobot};
 use crate::{ClientError, ConnectOptions, RobotSpec, proto};
@@ -45,6 +45,8 @@ pub struct Sample {
     pub pose_error_m: f64,
     pub heading_error_rad: f64,
     pub pose_entropy_bits: f64,
+    /// The truth's NEES under the reported pose covariance (`frames::pose_nees`).
+    pub pose_nees: Option<f64>,
     /// None while the ball model has no estimate.
     pub ball_error_m: Option<f64>,
     pub ball_entropy_bits: Option<f64>,
@@ -245,6 +247,7 @@ fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sam
         pose_error_m: (p.x - o.truth.x).hypot(p.y - o.truth.y),
         heading_error_rad: normalize_angle(p.theta - o.truth.theta).abs(),
         pose_entropy_bits,
+        pose_nees: pose_nees(e, &o.truth),
         ball_error_m,
         ball_entropy_bits,
         ball_speed_mps,

@@ -7,6 +7,7 @@ pub mod engine;
 pub mod ml;
 pub mod placements;
 pub mod plot;
+pub mod poses;
 pub mod report;
 pub mod scenarios;
 pub mod world;
@@ -77,6 +78,8 @@ impl SimOptions {
 
 /// Trials of `placements` unless --trials says otherwise.
 pub const DEFAULT_TRIALS: usize = 200;
+/// Trials of `poses` unless --trials says otherwise (a third of them each kind).
+pub const DEFAULT_POSE_TRIALS: usize = 90;
 
 /// Runs a scenario against the server and returns its report. The fields the
 /// scenario creates carry a tag unique to the run (two runs of one scenario never
@@ -148,6 +151,27 @@ async fn run_tagged(o: &SimOptions, tag: &str) -> Result<Report, ClientError> {
             frames: p.frames,
             reconnects: p.reconnects,
             placements: Some(p),
+            ..Report::default()
+        });
+    }
+    if o.scenario == Scenario::Poses {
+        let popts = poses::PosesOptions {
+            connection: o.connection.clone(),
+            trials: o.trials.unwrap_or(DEFAULT_POSE_TRIALS),
+            seed: o.seed,
+            noise: o.noise.model(o.noise_scale),
+            duration_s,
+            rate_hz,
+            progress: o.progress,
+        };
+        let p = poses::run_poses(&popts, &format!("sim-poses-{tag}")).await?;
+        return Ok(Report {
+            scenario: p.scenario.clone(),
+            seed: o.seed,
+            duration_s,
+            frames: p.frames,
+            reconnects: p.reconnects,
+            poses: Some(p),
             ..Report::default()
         });
     }
@@ -263,6 +287,7 @@ async fn run_plan(
         ball_tracking: ball_tracking::ball_tracking(&samples, 0, &plan.ball.kick_times()),
         events: plan.events(),
         placements: None,
+        poses: None,
         reconnects,
     })
 }
@@ -342,6 +367,7 @@ async fn run_border_scenario(
             .map(|c| (c.at_s, "crash".to_string()))
             .collect(),
         placements: None,
+        poses: None,
         reconnects: r.reconnects,
         ball_tracking: None,
     })

@@ -20,6 +20,7 @@
 use super::ball_tracking::{BallTracking, tracking_lines};
 use super::engine::Sample;
 use super::placements::{PlacementsReport, print_placements, write_placements_csv};
+use super::poses::{PosesReport, print_poses, write_poses_csv};
 use serde::Serialize;
 use std::io::Write;
 use std::path::Path;
@@ -82,6 +83,9 @@ pub struct Report {
     /// The placements scenario's trials and distribution (its JSON is this alone).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub placements: Option<PlacementsReport>,
+    /// The poses scenario's trials and distribution (its JSON is this alone).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub poses: Option<PosesReport>,
     /// What riding out server outages cost the robots' streams.
     pub reconnects: crate::reconnect::ReconnectStats,
     /// How the method under test's ball followed the ball in play (None without a
@@ -248,6 +252,10 @@ pub fn print_table(r: &Report) {
         print_placements(p);
         return;
     }
+    if let Some(p) = &r.poses {
+        print_poses(p);
+        return;
+    }
     println!(
         "scenario {} (seed {}): {:.1} s, {} frames",
         r.scenario, r.seed, r.duration_s, r.frames
@@ -304,6 +312,9 @@ pub fn print_table(r: &Report) {
 pub fn write_csv(r: &Report, dir: &Path) -> std::io::Result<()> {
     if let Some(p) = &r.placements {
         return write_placements_csv(p, dir);
+    }
+    if let Some(p) = &r.poses {
+        return write_poses_csv(p, dir);
     }
     std::fs::create_dir_all(dir)?;
     let mut ball = std::fs::File::create(dir.join("ball.csv"))?;

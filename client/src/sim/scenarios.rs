@@ -30,6 +30,11 @@ pub enum Scenario {
     /// Many random trials (--trials): 2–4 still robots, each seeing the ball and one
     /// landmark, against both fusion modes and a batch maximum-likelihood reference.
     Placements,
+    /// Many random self-localization trials (--trials): one robot at a random pose,
+    /// head scanning, walking and turning; MCL without and with an initial pose, and
+    /// the border-line EKF and fixed gains on the walled field; pose error and NEES
+    /// after 1 s and at the end.
+    Poses,
 }
 
 impl Scenario {
@@ -43,6 +48,7 @@ impl Scenario {
             Scenario::Kidnap => "kidnap",
             Scenario::Border => "border",
             Scenario::Placements => "placements",
+            Scenario::Poses => "poses",
         }
     }
 
@@ -51,7 +57,7 @@ impl Scenario {
         match self {
             Scenario::ExperimentA | Scenario::ExperimentB => (2.0, 30.0),
             Scenario::Placements => (1.0, 30.0),
-            Scenario::ExperimentC => (3.0, 30.0),
+            Scenario::ExperimentC | Scenario::Poses => (3.0, 30.0),
             Scenario::Match | Scenario::Free => (20.0, 30.0),
             Scenario::Kidnap => (10.0, 30.0),
             Scenario::Border => (120.0, 10.0),
@@ -150,16 +156,18 @@ fn still(pose: Pose, o: &PlanOptions) -> Vec<DriveStep> {
         .collect()
 }
 
-fn walking(
+/// A legged robot walking `route` from `start` for `duration_s` at `rate_hz`, with
+/// its odometry drifting and slipping.
+pub(crate) fn walking(
     route: &Route,
     start: Pose,
-    o: &PlanOptions,
+    (duration_s, rate_hz): (f64, f64),
     crashes: Vec<Crash>,
     rng: &mut StdRng,
 ) -> Vec<DriveStep> {
     let plan = DrivePlan {
-        duration_s: o.duration_s,
-        rate_hz: o.rate_hz,
+        duration_s,
+        rate_hz,
         crashes,
         drift: OdometryDrift {
             scale_error: 0.02,
@@ -173,7 +181,7 @@ fn walking(
 }
 
 /// A random route inside `area` (x_min, x_max, y_min, y_max), walked by a legged robot.
-fn random_route(area: (f64, f64, f64, f64), rng: &mut StdRng) -> Route {
+pub(crate) fn random_route(area: (f64, f64, f64, f64), rng: &mut StdRng) -> Route {
     Route {
         waypoints: (0..12)
             .map(|_| {
@@ -247,8 +255,8 @@ fn method(
 
 const FOUR_LEGGED: &str = locus_field::presets::FOUR_LEGGED_2005;
 
-/// Builds the plan of `scenario`; None for `Border` and `Placements`, which have
-/// their own runs (`lines::run`, `placements`). `area`: the field-line rectangle of the field the free scenario
+/// Builds the plan of `scenario`; None for `Border`, `Placements` and `Poses`, which
+/// have their own runs (`lines::run`, `placements`). `area`: the field-line rectangle of the field the free scenario
 /// runs on.
 pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> Option<Plan> {
     let mut rng = StdRng::seed_from_u64(o.seed ^ 0x5151);
@@ -260,7 +268,7 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
     let merge = proto::BallFusionMode::BeliefMerge;
     let pose = |x, y, theta| Pose { x, y, theta };
     Some(match scenario {
-        Scenario::Border | Scenario::Placements => return None,
+        Scenario::Border | Scenario::Placements | Scenario::Poses => return None,
         Scenario::ExperimentA | Scenario::ExperimentB | Scenario::ExperimentC => {
             let (robots, ball) = match scenario {
                 Scenario::ExperimentB => (
@@ -382,7 +390,13 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
                     let route = random_route(inner, &mut rng);
                     SimRobot {
                         id: format!("{id_prefix}{}", i + 1),
-                        steps: walking(&route, start, o, Vec::new(), &mut rng),
+                        steps: walking(
+                            &route,
+                            start,
+                            (o.duration_s, o.rate_hz),
+                            Vec::new(),
+                            &mut rng,
+                        ),
                         rate_hz: o.rate_hz,
                         offset_s: i as f64 * 0.003,
                         view: View::Camera,
@@ -463,7 +477,13 @@ pub fn plan(scenario: Scenario, o: &PlanOptions, area: (f64, f64, f64, f64)) -> 
             };
             let robot = SimRobot {
                 id: "walker".into(),
-                steps: walking(&route, start, o, vec![kidnap], &mut rng),
+                steps: walking(
+                    &route,
+                    start,
+                    (o.duration_s, o.rate_hz),
+                    vec![kidnap],
+                    &mut rng,
+                ),
                 rate_hz: o.rate_hz,
                 offset_s: 0.0,
                 view: View::Camera,
