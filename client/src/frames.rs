@@ -81,3 +81,60 @@ pub fn goal_percept(pose: &Pose, goal: &proto::Goal) -> Option<proto::GoalPercep
         right_post_bearing: Some(pose.observe(Vec2::new(r.x, r.y)).0),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn estimate(pose: Pose, c: proto::Covariance3) -> proto::Estimate {
+        proto::Estimate {
+            pose: Some(proto::PoseEstimate {
+                pose: Some(convert::pose2(&pose)),
+                covariance: Some(c),
+                ..Default::default()
+            }),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn pose_nees_is_the_error_squared_in_units_of_the_reported_sigma() {
+        let truth = Pose::new(1.0, -0.5, 3.1);
+        // 0.2 m off in x at σ 0.1 (z = 2), 0.1 m in y at σ 0.05 (z = 2), and 0.1 rad
+        // across ±π at σ 0.1 (z = 1): 4 + 4 + 1.
+        let est = Pose::new(1.2, -0.4, normalize_angle(3.1 + 0.1));
+        let diagonal = proto::Covariance3 {
+            xx: 0.01,
+            yy: 0.0025,
+            tt: 0.01,
+            ..Default::default()
+        };
+        let nees = pose_nees(&estimate(est, diagonal), &truth).unwrap();
+        assert!((nees - 9.0).abs() < 1e-9, "{nees}");
+        // Correlated x and y: an error along the long axis of the ellipse counts less
+        // than the same error across it.
+        let correlated = proto::Covariance3 {
+            xx: 0.01,
+            xy: 0.009,
+            yy: 0.01,
+            tt: 0.01,
+            ..Default::default()
+        };
+        let along = Pose::new(1.1, -0.4, 3.1);
+        let across = Pose::new(1.1, -0.6, 3.1);
+        let (a, b) = (
+            pose_nees(&estimate(along, correlated), &truth).unwrap(),
+            pose_nees(&estimate(across, correlated), &truth).unwrap(),
+        );
+        // eᵀΣ⁻¹e for e = 0.1·(1, ±1): 0.02 / (0.01 ± 0.009).
+        assert!((a - 0.02 / 0.019).abs() < 1e-9 && (b - 0.02 / 0.001).abs() < 1e-6);
+        // No covariance, or a singular one: no NEES.
+        let mut none = estimate(est, diagonal);
+        none.pose.as_mut().unwrap().covariance = None;
+        assert_eq!(pose_nees(&none, &truth), None);
+        assert_eq!(
+            pose_nees(&estimate(est, proto::Covariance3::default()), &truth),
+            None
+        );
+    }
+}

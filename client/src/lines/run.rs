@@ -169,8 +169,8 @@ pub async fn run_border(
     // Only the columns the extractor scans are drawn.
     let rays = RayTable::new(&camera, params.column_step);
     let extractor = Extractor::new(camera, params);
-    let mut tracks = vec![Vec::new(), Vec::new()];
-    let mut nees = vec![Vec::new(), Vec::new()];
+    let mut tracks = [Vec::new(), Vec::new()];
+    let mut nees = [Vec::new(), Vec::new()];
     let mut entropies = [0.0; 2];
     let mut with_lines = 0;
     for (k, step) in steps.iter().enumerate() {

@@ -214,7 +214,8 @@ async fn mcl_trial(
         rng.random_range(c.x_min + 0.2..c.x_max - 0.2),
         rng.random_range(c.y_min + 0.2..c.y_max - 0.2),
     );
-    let initial = (method == PoseMethod::MclTracking).then(|| perturbed(&start, TRACKING_SIGMA, rng));
+    let initial =
+        (method == PoseMethod::MclTracking).then(|| perturbed(&start, TRACKING_SIGMA, rng));
     let robot = SimRobot {
         id: "r1".into(),
         steps: walking(&route, start, (o.duration_s, o.rate_hz), Vec::new(), rng),
@@ -232,8 +233,7 @@ async fn mcl_trial(
         robot_id: "r1".into(),
         team: "blue".into(),
         localizer: proto::LocalizerKind::Mcl,
-        initial_pose: initial
-            .map(|p| pose_with_sigma(&p, TRACKING_SIGMA.0, TRACKING_SIGMA.1)),
+        initial_pose: initial.map(|p| pose_with_sigma(&p, TRACKING_SIGMA.0, TRACKING_SIGMA.1)),
         ignore_modeled_ball: false,
     };
     let _ = client.delete_field(field_id).await;
@@ -423,10 +423,7 @@ fn pose_stats(time_s: f64, at: &[&PoseAt]) -> PoseStats {
     let headings: Vec<f64> = at.iter().map(|a| a.heading_error_deg).collect();
     let nees: Vec<f64> = at.iter().filter_map(|a| a.nees).collect();
     // Without a covariance a trial is not consistent.
-    let consistent: Vec<f64> = at
-        .iter()
-        .map(|a| a.nees.unwrap_or(f64::INFINITY))
-        .collect();
+    let consistent: Vec<f64> = at.iter().map(|a| a.nees.unwrap_or(f64::INFINITY)).collect();
     PoseStats {
         time_s,
         trials: at.len(),
@@ -541,8 +538,14 @@ mod tests {
         ];
         let at = snapshots(&series, &snapshot_times(3.0));
         assert_eq!(at.len(), 2);
-        assert_eq!((at[0].time_s, at[0].error_m, at[0].nees), (1.0, 0.5, Some(2.0)));
-        assert_eq!((at[1].time_s, at[1].error_m, at[1].nees), (3.0, 0.1, Some(4.0)));
+        assert_eq!(
+            (at[0].time_s, at[0].error_m, at[0].nees),
+            (1.0, 0.5, Some(2.0))
+        );
+        assert_eq!(
+            (at[1].time_s, at[1].error_m, at[1].nees),
+            (3.0, 0.1, Some(4.0))
+        );
         // Before the first answer there is nothing to report.
         assert!(snapshots(&series, &[0.2]).is_empty());
         assert_eq!(snapshot_times(0.5), vec![0.5]);
