@@ -28,10 +28,12 @@ use rand_distr::{Distribution, StandardNormal};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum NoiseKind {
-    /// Table 1's σ, correlated within an image; flags send a measured distance.
-    #[default]
+    /// Table 1's σ, correlated within an image; flags send a measured distance (the
+    /// paper's experiments).
     Table1,
-    /// Quantized to the ERS-7's pixels; flag distance only from the edge width.
+    /// Quantized to the ERS-7's pixels; flag distance only from the edge width: error
+    /// that grows with distance as a real camera's does, hence the default.
+    #[default]
     Camera,
 }
 

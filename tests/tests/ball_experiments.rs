@@ -1,7 +1,8 @@
 //! The paper's Experiments A and B through the real gRPC API, driven by the simulator
 //! (`locus_client::sim::run`, the driver behind `locus sim experiment-a|experiment-b`):
-//! two robots, each seeing one landmark and the ball, neither localized, Table-1
-//! noise correlated within each image. The same frames go to a PERCEPT_RELATIONS
+//! two robots, each seeing one landmark and the ball, neither localized, with the
+//! paper's Table-1 noise (correlated within each image) and again with the
+//! simulator's default camera noise (edges quantized to the ERS-7's pixels). The same frames go to a PERCEPT_RELATIONS
 //! field and a BELIEF_MERGE field, so the two methods are compared on identical
 //! input. Each experiment runs 1 s at the default 30 Hz (30 frames per robot) for
 //! seeds 1–100, one after the other on one server (~5 s in release), and the
@@ -15,6 +16,7 @@
 //! particles A ended within 10 cm in 11 of seeds 1–20 (55 %), below the 70 % it
 //! needs.
 
+use locus_client::noise::NoiseKind;
 use locus_client::sim::placements::quantile;
 use locus_client::sim::report::Report;
 use locus_client::sim::scenarios::Scenario;
@@ -61,14 +63,16 @@ fn row(r: &Report) -> Row {
     }
 }
 
-/// Runs `scenario` for every seed of [`SEEDS`] on one server and prints the table.
-async fn sweep(scenario: Scenario) -> Vec<Row> {
+/// Runs `scenario` with `noise` for every seed of [`SEEDS`] on one server and prints
+/// the table.
+async fn sweep(scenario: Scenario, noise: NoiseKind) -> Vec<Row> {
     let server = TestServer::start(ServerConfig::default()).await;
     let mut rows = Vec::new();
     for seed in SEEDS {
         let r = run(&SimOptions {
             duration_s: Some(1.0),
             seed,
+            noise,
             // The sweep's numbers are those of the fixed field ids (no run tag): the
             // server seeds its filters from field ids.
             run_tag: Some(String::new()),
@@ -88,6 +92,7 @@ async fn sweep(scenario: Scenario) -> Vec<Row> {
         rows.push(row(&r));
     }
     server.stop().await.unwrap();
+    println!("{} noise {}", scenario.name(), noise.name());
     println!(
         "{} seed | relations: error m  speed m/s  entropy bits  modes  nearest m | merge: entropy bits  error m | margin bits",
         scenario.name()
@@ -142,7 +147,7 @@ fn at_least(rows: &[Row], need: usize, what: &str, f: impl Fn(&Row) -> bool) {
 /// (a vectorized normal generator, not kept): 75, 93, 0.069 m, 94, 94, 99.
 #[tokio::test]
 async fn experiment_a_two_flags() {
-    let rows = sweep(Scenario::ExperimentA).await;
+    let rows = sweep(Scenario::ExperimentA, NoiseKind::Table1).await;
     let n = rows.len();
     let median_error = median(rows.iter().map(|x| x.error_m).collect());
     println!(
@@ -188,7 +193,7 @@ async fn experiment_a_two_flags() {
 /// 86, margin 96, still 98.
 #[tokio::test]
 async fn experiment_b_flag_and_goal() {
-    let rows = sweep(Scenario::ExperimentB).await;
+    let rows = sweep(Scenario::ExperimentB, NoiseKind::Table1).await;
     let n = rows.len();
     let median_nearest = median(rows.iter().map(|x| x.nearest_mode_m).collect());
     println!(
@@ -222,4 +227,56 @@ async fn experiment_b_flag_and_goal() {
     });
     at_least(&rows, 95, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
     at_least(&rows, 97, "still ball below 1 m/s", |x| x.speed_mps < 1.0);
+}
+
+/// Experiment A with the simulator's default camera noise (edges quantized to the
+/// pixels, the flag distance from its width).
+///
+/// Measured over seeds 1–100 (2026-12-23): 97 within 10 cm, all within 15 cm,
+/// median 0.048 m; the 2-bit margin over BELIEF_MERGE in all.
+#[tokio::test]
+async fn experiment_a_with_camera_noise() {
+    let rows = sweep(Scenario::ExperimentA, NoiseKind::Camera).await;
+    let median_error = median(rows.iter().map(|x| x.error_m).collect());
+    println!("A camera: median error {median_error:.3} m");
+    at_least(&rows, 91, "ball within 10 cm", |x| x.error_m < 0.10);
+    at_least(&rows, 97, "ball within 15 cm", |x| x.error_m < 0.15);
+    assert!(
+        median_error <= 0.065,
+        "median ball error {median_error:.3} m"
+    );
+    at_least(&rows, 94, "entropy ≤ merge − 2 bits", |x| {
+        x.margin_bits() >= 2.0
+    });
+    at_least(&rows, 95, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
+}
+
+/// Experiment B with camera noise.
+///
+/// Measured over seeds 1–100 (2026-12-23): the nearest mode within 15 cm in 95
+/// (median 0.034 m), the dominant one in 72 — which of the two crossings of the loci
+/// weighs more is a closer call with quantized post bearings than with Table 1's
+/// noise (90) — and the 2-bit margin in 98.
+#[tokio::test]
+async fn experiment_b_with_camera_noise() {
+    let rows = sweep(Scenario::ExperimentB, NoiseKind::Camera).await;
+    let median_nearest = median(rows.iter().map(|x| x.nearest_mode_m).collect());
+    println!("B camera: median nearest-mode error {median_nearest:.3} m");
+    at_least(&rows, 95, "one or two modes", |x| {
+        (1..=2).contains(&x.modes)
+    });
+    at_least(&rows, 88, "nearest mode within 15 cm", |x| {
+        x.nearest_mode_m < 0.15
+    });
+    assert!(
+        median_nearest <= 0.08,
+        "median nearest-mode error {median_nearest:.3} m"
+    );
+    at_least(&rows, 58, "dominant mode within 15 cm", |x| {
+        x.error_m < 0.15
+    });
+    at_least(&rows, 93, "entropy ≤ merge − 2 bits", |x| {
+        x.margin_bits() >= 2.0
+    });
+    at_least(&rows, 95, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
 }

@@ -4,10 +4,12 @@
 //! covariance. 150 trials (50 of each kind), seed 7, fixed field ids so the server's
 //! filters are seeded alike in every run.
 //!
-//! Measured with this setup (2026-12-23): MCL without an initial pose median 0.115 m
-//! after 1 s and 0.050 m / 0.6° after 3 s, 96 % within χ²₃'s 3σ; MCL with an initial
-//! pose 0.036 m, 100 %; border EKF 0.028 m, 100 %. The thresholds leave about three
-//! binomial σ (shares of 50) or ~50 % (medians) for changes to the random draws.
+//! Measured with this setup (2026-12-23, the default camera noise): MCL without an
+//! initial pose median 0.064 m after 1 s and 0.031 m / 0.4° after 3 s, 98 % within
+//! χ²₃'s 3σ; MCL with an initial pose 0.025 m, 100 %; border EKF 0.028 m, 100 %
+//! (seeds 1–4: 0.028–0.042, 0.024–0.032 and 0.022–0.038 m). The thresholds leave
+//! about three binomial σ (shares of 50) or ~50 % (medians) for changes to the random
+//! draws; Table-1 noise passes them too (seed 7: 0.050, 0.036, 0.028 m).
 
 use locus_client::sim::poses::{PoseMethod, PoseStats, PosesReport, print_poses};
 use locus_client::sim::scenarios::Scenario;
@@ -61,7 +63,7 @@ async fn random_walking_robots_localize_and_their_covariances_cover_the_truth() 
         late.median_m.unwrap() < early.median_m.unwrap(),
         "{early:?} {late:?}"
     );
-    assert!(late.median_m.unwrap() <= 0.08, "{late:?}");
+    assert!(late.median_m.unwrap() <= 0.06, "{late:?}");
     assert!(late.heading_median_deg.unwrap() <= 2.0, "{late:?}");
     assert!(late.nees_within_3sigma.unwrap() >= 0.86, "{late:?}");
     // Tracking from a pose ± 0.1 m and both border localizers.

@@ -1,10 +1,12 @@
 //! Monte-Carlo self-localization through the real gRPC API: a walking robot with a
 //! scanning head (the simulator's percept model, one seed), and the paper's Experiment
 //! C and kidnapping driven by `locus sim`'s scenario code over seeds 1–10. Table-1
-//! noise correlated within each image.
+//! noise correlated within each image (the paper's; not the simulator's default camera
+//! noise, with which these sweeps do better: Experiment C median 0.054 m, all 10 within
+//! 15 cm; the kidnapped robot back in all 10, median 0.8 s, on 2026-12-23).
 
 use locus_client::frames::{Pose, normalize_angle, pose_from_estimate};
-use locus_client::noise::NoiseModel;
+use locus_client::noise::{NoiseKind, NoiseModel};
 use locus_client::sim::placements::quantile;
 use locus_client::sim::report::Report;
 use locus_client::sim::scenarios::Scenario;
@@ -138,6 +140,7 @@ async fn sweep(
         let r = run(&SimOptions {
             duration_s: Some(duration_s),
             seed,
+            noise: NoiseKind::Table1,
             // The sweep's numbers are those of the fixed field ids (no run tag).
             run_tag: Some(String::new()),
             ..SimOptions::new(server.url(), scenario)

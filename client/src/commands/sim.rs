@@ -50,11 +50,11 @@ pub struct SimArgs {
     /// Seed of every random choice: the same seed gives the same run.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Percept noise of the simulated cameras: `table1` (the paper's Table 1 σ,
-    /// correlated within an image; the default, the server's sensor model is tuned
-    /// for it) or `camera` (edges quantized to the ERS-7's 208 px with 0.3 px blur,
-    /// flag distance only from the edge width — the server is not tuned for it yet).
-    #[arg(long, value_enum, default_value = "table1")]
+    /// Percept noise of the simulated cameras: `camera` (the default; edges quantized
+    /// to the ERS-7's 208 px with 0.3 px blur, flag distance only from the edge width,
+    /// so errors grow with distance as a real camera's do) or `table1` (the paper's
+    /// Table 1 σ, correlated within an image, as its experiments had them).
+    #[arg(long, value_enum, default_value = "camera")]
     pub noise: NoiseKind,
     /// Factor on every σ of the noise (camera: on the pixel size), e.g. 0.01 to check
     /// the placements harness's ML reference.
@@ -99,10 +99,10 @@ pub enum SimAction {
         /// Print the measured σ as one JSON object instead of the table.
         #[arg(long)]
         json: bool,
-        /// Percept noise to measure: `table1` (the default) or `camera` (edges
-        /// quantized to the ERS-7's pixels; then the fitted edge σ and the d² growth of
-        /// the ball distance's σ are what the server needs in `[sensor_model.camera]`).
-        #[arg(long, value_enum, default_value_t = NoiseKind::Table1)]
+        /// Percept noise to measure: `camera` (the default; edges quantized to the
+        /// ERS-7's pixels: the fitted edge σ and the d² growth of the ball distance's σ
+        /// are what the server needs in `[sensor_model.camera]`) or `table1`.
+        #[arg(long, value_enum, default_value_t = NoiseKind::Camera)]
         noise: NoiseKind,
     },
 }

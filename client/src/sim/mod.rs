@@ -53,7 +53,7 @@ pub struct SimOptions {
 impl SimOptions {
     /// `scenario` against `server` with the `locus sim` defaults: the `default` field,
     /// the scenario's own duration and rate, lockstep, no drops or delays, seed 1,
-    /// Table-1 noise, no progress bar, a 5 s connection timeout, plaintext or TLS
+    /// camera noise, no progress bar, a 5 s connection timeout, plaintext or TLS
     /// with the webpki roots by the URL, the token from `LOCUS_TOKEN`.
     pub fn new(server: impl Into<String>, scenario: Scenario) -> Self {
         Self {
