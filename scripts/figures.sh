@@ -20,8 +20,11 @@ start_server "$bin" "$work/server.log"
 echo "== server on $addr"
 
 for s in "${scenarios[@]}"; do
-  echo "== locus sim $s --seed $seed"
-  "$bin/locus" sim "$s" --seed "$seed" --plot "$work/plots" --run-tag "" --server "http://$addr" >"$work/$s.txt"
+  # The paper's experiments with its Table-1 noise; the rest with the default camera noise.
+  noise=camera
+  case "$s" in experiment-*) noise=table1 ;; esac
+  echo "== locus sim $s --seed $seed --noise $noise"
+  "$bin/locus" sim "$s" --seed "$seed" --noise "$noise" --plot "$work/plots" --run-tag "" --server "http://$addr" >"$work/$s.txt"
   cp "$work/plots/$s.png" "docs/$s.png"
 done
 echo "== wrote ${scenarios[*]/%/.png} into docs/"
