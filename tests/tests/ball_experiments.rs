@@ -2,7 +2,10 @@
 //! (`locus_client::sim::run`, the driver behind `locus sim experiment-a|experiment-b`):
 //! two robots, each seeing one landmark and the ball, neither localized, with the
 //! paper's Table-1 noise (correlated within each image) and again with the
-//! simulator's default camera noise (edges quantized to the ERS-7's pixels). The same frames go to a PERCEPT_RELATIONS
+//! simulator's default camera noise (edges quantized to the ERS-7's pixels). Every
+//! seed's report carries the batch maximum-likelihood ball from the same frames
+//! (`locus_client::sim::ml`, independent of the server), and each sweep asserts the
+//! median of the final error over the ML's as well. The same frames go to a PERCEPT_RELATIONS
 //! field and a BELIEF_MERGE field, so the two methods are compared on identical
 //! input. Each experiment runs 1 s at the default 30 Hz (30 frames per robot) for
 //! seeds 1–100, one after the other on one server (~5 s in release), and the
@@ -36,6 +39,10 @@ struct Row {
     merge_error_m: f64,
     modes: usize,
     nearest_mode_m: f64,
+    /// The batch ML's ball error from the same frames, and this seed's final error
+    /// over it.
+    ml_error_m: f64,
+    ratio_to_ml: f64,
 }
 
 impl Row {
@@ -60,6 +67,15 @@ fn row(r: &Report) -> Row {
         merge_error_m: need(base.final_error_m, "belief merge error"),
         modes: b.final_modes.unwrap_or(0),
         nearest_mode_m: b.final_nearest_mode_error_m.unwrap_or(f64::INFINITY),
+        ml_error_m: r
+            .ml_reference
+            .as_ref()
+            .map(|m| m.error_m)
+            .unwrap_or_else(|| panic!("seed {seed}: no ML reference")),
+        ratio_to_ml: need(
+            r.ml_reference.as_ref().and_then(|m| m.ratio),
+            "ratio to the ML",
+        ),
     }
 }
 
@@ -92,14 +108,22 @@ async fn sweep(scenario: Scenario, noise: NoiseKind) -> Vec<Row> {
         rows.push(row(&r));
     }
     server.stop().await.unwrap();
-    println!("{} noise {}", scenario.name(), noise.name());
+    let ratios: Vec<f64> = rows.iter().map(|x| x.ratio_to_ml).collect();
     println!(
-        "{} seed | relations: error m  speed m/s  entropy bits  modes  nearest m | merge: entropy bits  error m | margin bits",
+        "{} noise {}: final error / batch ML median {:.2}, p90 {:.2}; ML median {:.3} m",
+        scenario.name(),
+        noise.name(),
+        median(ratios.clone()),
+        quantile(&ratios, 0.9).unwrap_or(f64::NAN),
+        median(rows.iter().map(|x| x.ml_error_m).collect()),
+    );
+    println!(
+        "{} seed | relations: error m  speed m/s  entropy bits  modes  nearest m | merge: entropy bits  error m | margin bits | ML m  ratio",
         scenario.name()
     );
     for x in &rows {
         println!(
-            "{:>12} {:>4} | {:>18.3} {:>10.3} {:>13.2} {:>6} {:>10.3} | {:>20.2} {:>8.3} | {:>11.2}",
+            "{:>12} {:>4} | {:>18.3} {:>10.3} {:>13.2} {:>6} {:>10.3} | {:>20.2} {:>8.3} | {:>11.2} | {:>5.3} {:>6.2}",
             "",
             x.seed,
             x.error_m,
@@ -109,7 +133,9 @@ async fn sweep(scenario: Scenario, noise: NoiseKind) -> Vec<Row> {
             x.nearest_mode_m,
             x.merge_entropy_bits,
             x.merge_error_m,
-            x.margin_bits()
+            x.margin_bits(),
+            x.ml_error_m,
+            x.ratio_to_ml
         );
     }
     rows
@@ -122,6 +148,16 @@ fn median(v: Vec<f64>) -> f64 {
 
 fn count(rows: &[Row], f: impl Fn(&Row) -> bool) -> usize {
     rows.iter().filter(|x| f(x)).count()
+}
+
+/// Asserts that the median over the seeds of the final ball error over the batch ML's
+/// (from the same frames, the simulator's true noise model) is at most `most`.
+fn ratio_to_ml_at_most(rows: &[Row], most: f64) {
+    let m = median(rows.iter().map(|x| x.ratio_to_ml).collect());
+    assert!(
+        m <= most,
+        "final error / batch ML: median {m:.2} over the seeds, wanted at most {most}"
+    );
 }
 
 /// Asserts that `what` holds in at least `need` of the seeds.
@@ -148,6 +184,9 @@ fn at_least(rows: &[Row], need: usize, what: &str, f: impl Fn(&Row) -> bool) {
 #[tokio::test]
 async fn experiment_a_two_flags() {
     let rows = sweep(Scenario::ExperimentA, NoiseKind::Table1).await;
+    // Measured: median 0.75 (the batch ML's own median 0.099 m: with Table 1's
+    // per-image distance scale it is not the bound the filter is held to).
+    ratio_to_ml_at_most(&rows, 1.1);
     let n = rows.len();
     let median_error = median(rows.iter().map(|x| x.error_m).collect());
     println!(
@@ -194,6 +233,8 @@ async fn experiment_a_two_flags() {
 #[tokio::test]
 async fn experiment_b_flag_and_goal() {
     let rows = sweep(Scenario::ExperimentB, NoiseKind::Table1).await;
+    // Measured: median 0.73 (the ML's median 0.063 m).
+    ratio_to_ml_at_most(&rows, 1.1);
     let n = rows.len();
     let median_nearest = median(rows.iter().map(|x| x.nearest_mode_m).collect());
     println!(
@@ -237,6 +278,8 @@ async fn experiment_b_flag_and_goal() {
 #[tokio::test]
 async fn experiment_a_with_camera_noise() {
     let rows = sweep(Scenario::ExperimentA, NoiseKind::Camera).await;
+    // Measured: median 1.43, p90 3.07 (the ML's median 0.035 m).
+    ratio_to_ml_at_most(&rows, 1.9);
     let median_error = median(rows.iter().map(|x| x.error_m).collect());
     println!("A camera: median error {median_error:.3} m");
     at_least(&rows, 91, "ball within 10 cm", |x| x.error_m < 0.10);
@@ -260,6 +303,9 @@ async fn experiment_a_with_camera_noise() {
 #[tokio::test]
 async fn experiment_b_with_camera_noise() {
     let rows = sweep(Scenario::ExperimentB, NoiseKind::Camera).await;
+    // Measured: median 1.37, p90 37.8 (the seeds whose dominant mode is the other
+    // crossing; the ML's median 0.028 m).
+    ratio_to_ml_at_most(&rows, 1.9);
     let median_nearest = median(rows.iter().map(|x| x.nearest_mode_m).collect());
     println!("B camera: median nearest-mode error {median_nearest:.3} m");
     at_least(&rows, 95, "one or two modes", |x| {

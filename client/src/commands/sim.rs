@@ -229,6 +229,7 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
         noise_scale: a.noise_scale,
         trials: a.trials,
         run_tag: a.run_tag,
+        ml_reference: true,
     };
     let report = run(&opts).await?;
     if let (true, Some(p)) = (a.json, &report.placements) {

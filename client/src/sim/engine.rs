@@ -5,6 +5,7 @@
 //! next one) or delayed (sent after the robot's next capture time). The streams
 //! reconnect by themselves (`reconnect`).
 
+use super::ml::MlFrame;
 use super::world::{SimBall, SimRobot, compose, others, percepts};
 use crate::frames::{Pose, normalize_angle, pose_from_estimate, pose_nees};
 use crate::noise::{ImageNoise, NoiseModel};
@@ -61,6 +62,15 @@ pub struct Sample {
     pub own_ball_error_m: Option<f64>,
 }
 
+/// What a run returned: every answer against the truth, what riding out server
+/// restarts cost, and per robot the percepts of every frame it sent (for a batch
+/// maximum-likelihood reference from the same frames).
+pub struct EngineRun {
+    pub samples: Vec<Sample>,
+    pub reconnects: ReconnectStats,
+    pub percepts: Vec<Vec<MlFrame>>,
+}
+
 struct Outgoing {
     frame: proto::Frame,
     time_s: f64,
@@ -69,7 +79,7 @@ struct Outgoing {
 }
 
 /// Streams every robot's frames to every target and returns what came back, with
-/// what reconnecting cost. `specs[m][r]` registered robot `r` on target `m`: a robot
+/// what reconnecting cost and what was sent. `specs[m][r]` registered robot `r` on target `m`: a robot
 /// the server forgot is registered again with it. A robot that fails for good (its
 /// server stayed away, or refused it) fails the run.
 pub async fn run_engine(
@@ -79,7 +89,7 @@ pub async fn run_engine(
     targets: &[Target],
     specs: &[Vec<RobotSpec>],
     opts: &EngineOptions,
-) -> Result<(Vec<Sample>, ReconnectStats), ClientError> {
+) -> Result<EngineRun, ClientError> {
     // Each robot its own connection, with one stream per method.
     let mut streams: Vec<Vec<ReconnectingRobot>> = Vec::new();
     for r in 0..robots.len() {
@@ -137,6 +147,7 @@ pub async fn run_engine(
     let mut held: Vec<Option<Outgoing>> = (0..robots.len()).map(|_| None).collect();
     let mut sequence = vec![0u64; robots.len()];
     let mut samples = Vec::new();
+    let mut sent: Vec<Vec<MlFrame>> = vec![Vec::new(); robots.len()];
     let start = Instant::now();
     for &(t, r, k) in &events {
         let step = robots[r].steps[k];
@@ -192,6 +203,11 @@ pub async fn run_engine(
             to_send.push(out);
         }
         for o in to_send {
+            sent[r].push(MlFrame {
+                ball: o.frame.ball,
+                flags: o.frame.flags.clone(),
+                goals: o.frame.goals.clone(),
+            });
             for (m, target) in targets.iter().enumerate() {
                 let mut frame = o.frame.clone();
                 frame.field_id = target.field_id.clone();
@@ -211,7 +227,11 @@ pub async fn run_engine(
         }
     }
     bar.finish_and_clear();
-    Ok((samples, stats))
+    Ok(EngineRun {
+        samples,
+        reconnects: stats,
+        percepts: sent,
+    })
 }
 
 fn sample(e: &proto::Estimate, o: &Outgoing, method: usize, robot: usize) -> Sample {

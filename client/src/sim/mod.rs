@@ -19,7 +19,10 @@ use crate::reconnect::FieldRecipe;
 use crate::{ClientError, ConnectOptions, LocusClient, RobotSpec, cleanup, proto};
 use engine::{EngineOptions, run_engine};
 use locus_field::observation::AiboCamera;
-use report::{BallReport, MethodReport, MethodSeries, Report, RobotReport, method_report};
+use ml::{MlOptions, MlProblem, MlRobot};
+use report::{
+    BallReport, MethodReport, MethodSeries, MlReference, Report, RobotReport, method_report,
+};
 use scenarios::{Plan, PlanOptions, Scenario, plan};
 use std::time::Duration;
 
@@ -48,6 +51,9 @@ pub struct SimOptions {
     /// its filters from the field ids, so a run repeats exactly only with the same tag
     /// (and seed), one run at a time.
     pub run_tag: Option<String>,
+    /// In a scenario whose robots and ball stand still, also solve the batch ML of the
+    /// ball from the frames sent (`Report::ml_reference`; ~0.5 s per run).
+    pub ml_reference: bool,
 }
 
 impl SimOptions {
@@ -72,9 +78,13 @@ impl SimOptions {
             noise_scale: 1.0,
             trials: None,
             run_tag: None,
+            ml_reference: true,
         }
     }
 }
+
+/// σ (m, rad) of the initial pose a scenario's robot is registered with.
+const INITIAL_POSE_SIGMA: (f64, f64) = (0.1, 0.1);
 
 /// Trials of `placements` unless --trials says otherwise.
 pub const DEFAULT_TRIALS: usize = 200;
@@ -233,7 +243,9 @@ async fn run_plan(
                 robot_id: m.target.robot_ids[r].clone(),
                 team: "blue".into(),
                 localizer: reg.localizer,
-                initial_pose: reg.initial_pose.map(|p| pose_with_sigma(&p, 0.1, 0.1)),
+                initial_pose: reg
+                    .initial_pose
+                    .map(|p| pose_with_sigma(&p, INITIAL_POSE_SIGMA.0, INITIAL_POSE_SIGMA.1)),
                 ignore_modeled_ball: reg.ignore_modeled_ball,
             };
             client.register_robot(&spec).await?;
@@ -254,8 +266,8 @@ async fn run_plan(
         progress: o.progress,
         seed: o.seed,
     };
-    let (samples, reconnects) =
-        run_engine(&map, &plan.robots, &plan.ball, &targets, &specs, &eopts).await?;
+    let run = run_engine(&map, &plan.robots, &plan.ball, &targets, &specs, &eopts).await?;
+    let (samples, reconnects) = (run.samples, run.reconnects);
     let mut reports = Vec::new();
     let mut series = Vec::new();
     for (i, m) in plan.methods.iter().enumerate() {
@@ -275,6 +287,42 @@ async fn run_plan(
         reports.push(r);
         series.push(s);
     }
+    let ml_reference = if o.ml_reference && plan.is_still() {
+        let robots: Vec<MlRobot> = run
+            .percepts
+            .into_iter()
+            .zip(&plan.methods[0].registrations)
+            .map(|(frames, registration)| MlRobot {
+                frames,
+                prior: registration
+                    .initial_pose
+                    .map(|p| (p, INITIAL_POSE_SIGMA.0, INITIAL_POSE_SIGMA.1)),
+            })
+            .collect();
+        let (noise, map2) = (eopts.noise, map.clone());
+        let solutions = tokio::task::spawn_blocking(move || {
+            MlProblem::new(&map2, &noise, &robots).solve(&MlOptions::default())
+        })
+        .await
+        .map_err(|e| ClientError::Invalid(format!("ML task: {e}")))?;
+        let truth = plan.ball.at(0.0).0;
+        let (best, nearest, _) = placements::ml_errors(&solutions, truth);
+        best.zip(nearest).map(|(error_m, nearest_error_m)| {
+            let ratio = |r: Option<&MethodReport>| {
+                r.and_then(|m| m.ball.final_error_m)
+                    .map(|e| e / error_m.max(1e-9))
+            };
+            MlReference {
+                error_m,
+                nearest_error_m,
+                minima: solutions.len(),
+                ratio: ratio(reports.first()),
+                baseline_ratio: ratio(reports.get(1)),
+            }
+        })
+    } else {
+        None
+    };
     let mut reports = reports.into_iter();
     Ok(Report {
         scenario: o.scenario.name().into(),
@@ -289,6 +337,7 @@ async fn run_plan(
         placements: None,
         poses: None,
         reconnects,
+        ml_reference,
     })
 }
 
@@ -370,5 +419,6 @@ async fn run_border_scenario(
         poses: None,
         reconnects: r.reconnects,
         ball_tracking: None,
+        ml_reference: None,
     })
 }

@@ -469,7 +469,9 @@ async fn run_trial(
     Ok((ml, out, reconnects))
 }
 
-fn ml_errors(s: &[MlSolution], truth: (f64, f64)) -> (Option<f64>, Option<f64>, bool) {
+/// The errors of the ML's best minimum and of its minimum nearest `truth`, and
+/// whether another minimum lies `AMBIGUOUS_M` or more from the best.
+pub(crate) fn ml_errors(s: &[MlSolution], truth: (f64, f64)) -> (Option<f64>, Option<f64>, bool) {
     let err = |x: &MlSolution| (x.ball.0 - truth.0).hypot(x.ball.1 - truth.1);
     let best = s.first().map(err);
     let nearest = s.iter().map(err).reduce(f64::min);

@@ -274,7 +274,8 @@ async fn mcl_trial(
     }
     .await;
     let _ = client.delete_field(field_id).await;
-    let (samples, reconnects) = result?;
+    let run = result?;
+    let (samples, reconnects) = (run.samples, run.reconnects);
     let series: Vec<_> = samples
         .iter()
         .map(|s| (s.time_s, s.pose_error_m, s.heading_error_rad, s.pose_nees))

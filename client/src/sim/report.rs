@@ -91,6 +91,26 @@ pub struct Report {
     /// How the method under test's ball followed the ball in play (None without a
     /// ball estimate).
     pub ball_tracking: Option<BallTracking>,
+    /// The batch maximum-likelihood ball from the same frames (scenarios whose robots
+    /// and ball stand still: the experiments).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ml_reference: Option<MlReference>,
+}
+
+/// The best fix of a still ball any estimator could reach from the frames the robots
+/// sent: a batch maximum-likelihood over the ball and every robot's pose with the
+/// simulator's true noise model (`ml`, independent of the server), against the final
+/// ball of each compared method.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct MlReference {
+    /// Error of the ML's best minimum, and of its minimum nearest the truth, m.
+    pub error_m: f64,
+    pub nearest_error_m: f64,
+    /// Distinct minima within the search's margin (two: the loci cross twice).
+    pub minima: usize,
+    /// The method under test's final ball error / `error_m`, and the baseline's.
+    pub ratio: Option<f64>,
+    pub baseline_ratio: Option<f64>,
 }
 
 /// Error and entropy over time of one method.
@@ -304,6 +324,19 @@ pub fn print_table(r: &Report) {
         for line in tracking_lines(t) {
             println!("{line}");
         }
+    }
+    if let Some(ml) = &r.ml_reference {
+        let ratio = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.2}"));
+        println!(
+            "batch ML from the same frames: ball {:.3} m ({} minima, the nearest {:.3} m); final ball error / ML: {} {}, {} {}",
+            ml.error_m,
+            ml.minima,
+            ml.nearest_error_m,
+            r.main.method,
+            ratio(ml.ratio),
+            r.baseline.as_ref().map_or("", |b| b.method.as_str()),
+            ratio(ml.baseline_ratio),
+        );
     }
 }
 

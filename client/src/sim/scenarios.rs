@@ -113,6 +113,17 @@ pub struct Plan {
 }
 
 impl Plan {
+    /// Whether every robot and the ball stand still the whole run (the experiments),
+    /// so a batch ML with one pose per robot describes the frames.
+    pub fn is_still(&self) -> bool {
+        let (_, v) = self.ball.at(0.0);
+        self.ball.kick_times().is_empty()
+            && v == (0.0, 0.0)
+            && self.robots.iter().all(|r| {
+                r.head.amplitude_rad == 0.0 && r.steps.iter().all(|s| s.truth == r.steps[0].truth)
+            })
+    }
+
     /// Disturbances for the plots: every kick of the ball and every crash (or
     /// kidnapping) of a robot, (time s, label), in time order.
     pub fn events(&self) -> Vec<(f64, String)> {
