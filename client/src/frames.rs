@@ -33,8 +33,9 @@ pub fn pose_nees(e: &proto::Estimate, truth: &Pose) -> Option<f64> {
         est.y - truth.y,
         normalize_angle(est.theta - truth.theta),
     );
-    let nees = err.dot(&(sigma.try_inverse()? * err));
-    (nees.is_finite() && nees >= 0.0).then_some(nees)
+    // Cholesky: None for a covariance that is not positive definite.
+    let nees = err.dot(&sigma.cholesky()?.solve(&err));
+    nees.is_finite().then_some(nees)
 }
 
 /// `pose` with its σ, to start or reset a robot's localizer.
@@ -128,6 +129,31 @@ mod tests {
         );
         // eᵀΣ⁻¹e for e = 0.1·(1, ±1): 0.02 / (0.01 ± 0.009).
         assert!((a - 0.02 / 0.019).abs() < 1e-9 && (b - 0.02 / 0.001).abs() < 1e-6);
+        // An x–θ correlation in its own slot (xt, not yt): an error along (1, 0, 1)
+        // runs along it, one along (0, 1, 1) does not (a swapped xt / yt fails both).
+        let heading_xy = proto::Covariance3 {
+            xx: 0.01,
+            xt: 0.009,
+            yy: 0.01,
+            tt: 0.01,
+            ..Default::default()
+        };
+        let e = 0.1;
+        let x_and_turn = Pose::new(1.0 + e, -0.5, normalize_angle(3.1 + e));
+        let y_and_turn = Pose::new(1.0, -0.5 + e, normalize_angle(3.1 + e));
+        let (a, b) = (
+            pose_nees(&estimate(x_and_turn, heading_xy), &truth).unwrap(),
+            pose_nees(&estimate(y_and_turn, heading_xy), &truth).unwrap(),
+        );
+        // (x, θ) = (e, e) along the eigenvector (1, 1) of [[0.01, 0.009], [0.009, 0.01]]:
+        // 2e²/0.019. (y, θ) = (e, e): e²/0.01 for y, and for θ alone (x held) the
+        // conditional information 0.01 / (0.01² − 0.009²).
+        assert!((a - 2.0 * e * e / 0.019).abs() < 1e-9, "{a}");
+        let theta_information = 0.01 / (0.01f64.powi(2) - 0.009f64.powi(2));
+        assert!(
+            (b - e * e * (1.0 / 0.01 + theta_information)).abs() < 1e-6,
+            "{b}"
+        );
         // No covariance, or a singular one: no NEES.
         let mut none = estimate(est, diagonal);
         none.pose.as_mut().unwrap().covariance = None;

@@ -8,8 +8,8 @@
 //! ball 11.3 %, flag 13.7 % of the distance) while the angle between two percepts of
 //! one image is far more precise (ball–flag ≈ 0.007 rad against Table 1's 0.008).
 //!
-//! The camera model (`--noise camera`, [`CameraNoise`]) instead sees every edge as a
-//! real camera does: the true edge bearing plus the image's common bearing offset plus
+//! The camera model (`--noise camera`, the simulator's default, [`CameraNoise`]) instead
+//! sees every edge as a real camera does: the true edge bearing plus the image's common bearing offset plus
 //! a small blur (σ ≈ 0.3 px), quantized to the pixel grid of a pinhole camera
 //! (u = f·tan(bearing − pan), f = (W/2)/tan(fov/2)). Flags send their two quantized
 //! edges and no distance (the server derives it from the width, d = r/sin(w/2), so
@@ -125,6 +125,9 @@ pub struct NoiseModel {
     pub camera: Option<CameraNoise>,
 }
 
+/// Table 1's model (`--noise table1`). The simulator's default is the camera model
+/// (`NoiseKind::default()`, `NoiseModel::camera()`); this default stays the Table-1
+/// one, which the odometry of every drive and the paper's experiments use.
 impl Default for NoiseModel {
     fn default() -> Self {
         Self {

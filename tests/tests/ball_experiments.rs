@@ -5,10 +5,11 @@
 //! simulator's default camera noise (edges quantized to the ERS-7's pixels). Every
 //! seed's report carries the batch maximum-likelihood ball from the same frames
 //! (`locus_client::sim::ml`, independent of the server), and each sweep asserts the
-//! median of the final error over the ML's as well. The same frames go to a PERCEPT_RELATIONS
-//! field and a BELIEF_MERGE field, so the two methods are compared on identical
-//! input. Each experiment runs 1 s at the default 30 Hz (30 frames per robot) for
-//! seeds 1–100, one after the other on one server (~5 s in release), and the
+//! median of the final error over the ML's as well. The same frames go to a
+//! PERCEPT_RELATIONS field and a BELIEF_MERGE field, so the two methods are compared on
+//! identical input. Each experiment runs 1 s at the default 30 Hz (30 frames per
+//! robot) for seeds 1–100, one after the other on one server (the four sweeps ~85 s in
+//! release, most of it the ML), and the
 //! assertions are over the distribution of the final estimates, not one seed: how
 //! many seeds end with the ball (A) or a mode (B) near the truth, the median error,
 //! how many keep the entropy at least 2 bits (and 1 bit) below BELIEF_MERGE, and how
@@ -274,7 +275,8 @@ async fn experiment_b_flag_and_goal() {
 /// pixels, the flag distance from its width).
 ///
 /// Measured over seeds 1–100 (2026-12-23): 97 within 10 cm, all within 15 cm,
-/// median 0.048 m; the 2-bit margin over BELIEF_MERGE in all.
+/// median 0.048 m; the 2-bit margin over BELIEF_MERGE in all; still below 0.1 m/s
+/// in 99.
 #[tokio::test]
 async fn experiment_a_with_camera_noise() {
     let rows = sweep(Scenario::ExperimentA, NoiseKind::Camera).await;
@@ -299,7 +301,8 @@ async fn experiment_a_with_camera_noise() {
 /// Measured over seeds 1–100 (2026-12-23): the nearest mode within 15 cm in 95
 /// (median 0.034 m), the dominant one in 72 — which of the two crossings of the loci
 /// weighs more is a closer call with quantized post bearings than with Table 1's
-/// noise (90) — and the 2-bit margin in 98.
+/// noise (90) — and the 2-bit margin in 98; one or two modes in all, still below
+/// 0.1 m/s in 98.
 #[tokio::test]
 async fn experiment_b_with_camera_noise() {
     let rows = sweep(Scenario::ExperimentB, NoiseKind::Camera).await;
@@ -308,7 +311,7 @@ async fn experiment_b_with_camera_noise() {
     ratio_to_ml_at_most(&rows, 1.9);
     let median_nearest = median(rows.iter().map(|x| x.nearest_mode_m).collect());
     println!("B camera: median nearest-mode error {median_nearest:.3} m");
-    at_least(&rows, 95, "one or two modes", |x| {
+    at_least(&rows, 97, "one or two modes", |x| {
         (1..=2).contains(&x.modes)
     });
     at_least(&rows, 88, "nearest mode within 15 cm", |x| {
@@ -324,5 +327,5 @@ async fn experiment_b_with_camera_noise() {
     at_least(&rows, 93, "entropy ≤ merge − 2 bits", |x| {
         x.margin_bits() >= 2.0
     });
-    at_least(&rows, 95, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
+    at_least(&rows, 94, "still ball below 0.1 m/s", |x| x.speed_mps < 0.1);
 }

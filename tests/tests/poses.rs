@@ -49,8 +49,14 @@ async fn random_walking_robots_localize_and_their_covariances_cover_the_truth() 
         let rows: Vec<_> = r.rows.iter().filter(|t| t.method == method).collect();
         assert_eq!(rows.len(), TRIALS / 3, "{method:?}");
         for t in rows {
-            assert_eq!(t.at.len(), 2, "trial {} {method:?}: {:?}", t.trial, t.at);
-            assert!(t.at[1].time_s > 2.9 && t.at[0].time_s <= 1.0 + 1e-6);
+            let [Some(early), Some(late)] = t.at[..] else {
+                panic!("trial {} {method:?}: {:?}", t.trial, t.at);
+            };
+            assert!(
+                late.time_s > 2.9 && early.time_s <= 1.0 + 1e-6,
+                "{:?}",
+                t.at
+            );
         }
     }
     let json = serde_json::to_value(r).unwrap();

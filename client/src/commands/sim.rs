@@ -54,7 +54,7 @@ pub struct SimArgs {
     /// to the ERS-7's 208 px with 0.3 px blur, flag distance only from the edge width,
     /// so errors grow with distance as a real camera's do) or `table1` (the paper's
     /// Table 1 σ, correlated within an image, as its experiments had them).
-    #[arg(long, value_enum, default_value = "camera")]
+    #[arg(long, value_enum, default_value_t = NoiseKind::default())]
     pub noise: NoiseKind,
     /// Factor on every σ of the noise (camera: on the pixel size), e.g. 0.01 to check
     /// the placements harness's ML reference.
@@ -102,7 +102,7 @@ pub enum SimAction {
         /// Percept noise to measure: `camera` (the default; edges quantized to the
         /// ERS-7's pixels: the fitted edge σ and the d² growth of the ball distance's σ
         /// are what the server needs in `[sensor_model.camera]`) or `table1`.
-        #[arg(long, value_enum, default_value_t = NoiseKind::Camera)]
+        #[arg(long, value_enum, default_value_t = NoiseKind::default())]
         noise: NoiseKind,
     },
 }

@@ -16,6 +16,9 @@ pub struct Route {
     pub reach_m: f64,
 }
 
+/// The border-line robot's walking speed (m/s) and turn rate (rad/s).
+pub const BORDER_GAIT: (f64, f64) = (0.5, 0.8);
+
 impl Route {
     /// A zigzag between the side walls of a field of half-size `xmax` × `ymax`, so the
     /// camera faces a wall most of the time; back and forth along the field.
@@ -37,8 +40,8 @@ impl Route {
         waypoints.extend(back);
         Self {
             waypoints,
-            speed_mps: 0.5,
-            turn_rate: 0.8,
+            speed_mps: BORDER_GAIT.0,
+            turn_rate: BORDER_GAIT.1,
             reach_m: 0.15,
         }
     }

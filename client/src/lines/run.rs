@@ -213,10 +213,8 @@ pub async fn run_border(
         client.unregister_robot(&run.field_id, id).await?;
     }
     let [ekf, fixed_gain] = [0, 1].map(|m| {
-        let errors = std::mem::take(&mut tracks[m]);
-        let mut track = summarize(errors, entropies[m], &steps, run);
-        track.nees = std::mem::take(&mut nees[m]);
-        track
+        let (errors, nees) = (std::mem::take(&mut tracks[m]), std::mem::take(&mut nees[m]));
+        summarize(errors, nees, entropies[m], &steps, run)
     });
     Ok(BorderReport {
         ekf,
@@ -229,6 +227,7 @@ pub async fn run_border(
 
 fn summarize(
     errors: Vec<(f64, f64, f64, f64)>,
+    nees: Vec<Option<f64>>,
     entropy: f64,
     steps: &[DriveStep],
     run: &BorderRun,
@@ -259,6 +258,6 @@ fn summarize(
         final_error_m: errors.last().map_or(0.0, |e| e.1),
         final_entropy_bits: entropy,
         errors,
-        nees: Vec::new(),
+        nees,
     }
 }

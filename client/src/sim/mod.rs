@@ -45,7 +45,8 @@ pub struct SimOptions {
     /// The simulator's percept noise, and a factor on all its σ (1: as measured).
     pub noise: NoiseKind,
     pub noise_scale: f64,
-    /// Trials of the placements scenario (default 200).
+    /// Trials of the placements (default `DEFAULT_TRIALS`) and poses
+    /// (`DEFAULT_POSE_TRIALS`) scenarios.
     pub trials: Option<usize>,
     /// The tag in the run's field ids; None: one unique to the run. The server seeds
     /// its filters from the field ids, so a run repeats exactly only with the same tag
@@ -84,7 +85,7 @@ impl SimOptions {
 }
 
 /// σ (m, rad) of the initial pose a scenario's robot is registered with.
-const INITIAL_POSE_SIGMA: (f64, f64) = (0.1, 0.1);
+pub(crate) const INITIAL_POSE_SIGMA: (f64, f64) = (0.1, 0.1);
 
 /// Trials of `placements` unless --trials says otherwise.
 pub const DEFAULT_TRIALS: usize = 200;
@@ -170,6 +171,8 @@ async fn run_tagged(o: &SimOptions, tag: &str) -> Result<Report, ClientError> {
             trials: o.trials.unwrap_or(DEFAULT_POSE_TRIALS),
             seed: o.seed,
             noise: o.noise.model(o.noise_scale),
+            noise_name: o.noise.name().into(),
+            noise_scale: o.noise_scale,
             duration_s,
             rate_hz,
             progress: o.progress,

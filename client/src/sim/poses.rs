@@ -10,12 +10,13 @@
 //! 0.05 rad), whose rendered images go to the EKF and to the paper's fixed gains. Each
 //! trial creates a fresh field and deletes it afterwards.
 
+use super::INITIAL_POSE_SIGMA;
 use super::engine::{EngineOptions, Target, run_engine};
 use super::placements::{quantile, share};
 use super::scenarios::{random_route, walking};
 use super::world::{HeadScan, SimBall, SimRobot, View};
 use crate::frames::{Pose, normalize_angle, pose_with_sigma};
-use crate::lines::drive::Route;
+use crate::lines::drive::{BORDER_GAIT, Route};
 use crate::lines::run::{BorderPath, BorderRun, PoseTrack, REGISTERED_SIGMA, run_border};
 use crate::noise::NoiseModel;
 use crate::reconnect::ReconnectStats;
@@ -31,12 +32,8 @@ use std::path::Path;
 
 /// χ²₃ at 3σ (99.73 %): a pose NEES at most this counts as consistent.
 pub const POSE_NEES_3_SIGMA: f64 = 14.16;
-/// σ of the pose an MCL tracking trial is registered with, m and rad.
-pub const TRACKING_SIGMA: (f64, f64) = (0.1, 0.1);
-/// The first snapshot of every trial, s after its first frame.
+/// The first snapshot of every trial, s after its start.
 pub const EARLY_S: f64 = 1.0;
-/// Frame rate of the border-line robot (its camera renders and extracts every image).
-pub const BORDER_RATE_HZ: f64 = 10.0;
 
 /// What `poses` was asked for.
 #[derive(Debug, Clone)]
@@ -44,10 +41,13 @@ pub struct PosesOptions {
     pub connection: ConnectOptions,
     pub trials: usize,
     pub seed: u64,
-    /// The MCL robots' percept noise (the border robot's comes from its images).
+    /// The MCL robots' percept noise (the border robot's comes from its images), and
+    /// its name and scale for the report.
     pub noise: NoiseModel,
+    pub noise_name: String,
+    pub noise_scale: f64,
     pub duration_s: f64,
-    /// MCL frame rate (the border robot runs at `BORDER_RATE_HZ`).
+    /// MCL frame rate (the border robot runs at the border scenario's).
     pub rate_hz: f64,
     pub progress: bool,
 }
@@ -85,7 +85,7 @@ impl PoseMethod {
 /// A trial's pose error at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PoseAt {
-    /// Seconds after the trial's first frame (of the last answer at or before it).
+    /// Seconds since the trial started, of the last answer at or before the snapshot.
     pub time_s: f64,
     pub error_m: f64,
     pub heading_error_deg: f64,
@@ -100,8 +100,8 @@ pub struct PoseTrial {
     pub method: PoseMethod,
     /// The true start pose (x m, y m, θ rad).
     pub start: (f64, f64, f64),
-    /// At `EARLY_S` and at the end.
-    pub at: Vec<PoseAt>,
+    /// At `EARLY_S` and at the end; None where no answer had come yet.
+    pub at: Vec<Option<PoseAt>>,
 }
 
 /// The distribution of one localizer's trials at one instant.
@@ -122,6 +122,7 @@ pub struct PoseStats {
     pub nees_within_3sigma: Option<f64>,
 }
 
+/// One localizer's distribution at each snapshot.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PoseGroup {
     pub method: PoseMethod,
@@ -129,10 +130,13 @@ pub struct PoseGroup {
     pub at: Vec<PoseStats>,
 }
 
+/// Every trial and the distributions, as `--json` prints them.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PosesReport {
     pub scenario: String,
     pub seed: u64,
+    pub noise: String,
+    pub noise_scale: f64,
     pub trials: usize,
     pub duration_s: f64,
     pub frames: usize,
@@ -161,9 +165,12 @@ fn perturbed(truth: &Pose, (sigma_xy, sigma_theta): (f64, f64), rng: &mut StdRng
     )
 }
 
+/// Capture times within this of a snapshot count as at it, s.
+const TIME_TOLERANCE_S: f64 = 1e-6;
+
 /// The snapshot instants of a trial of `duration_s`.
 fn snapshot_times(duration_s: f64) -> Vec<f64> {
-    if duration_s > EARLY_S + 1e-9 {
+    if duration_s > EARLY_S + TIME_TOLERANCE_S {
         vec![EARLY_S, duration_s]
     } else {
         vec![duration_s]
@@ -172,14 +179,14 @@ fn snapshot_times(duration_s: f64) -> Vec<f64> {
 
 /// At each of `times`, the last of `series` (time s, error m, heading error rad,
 /// NEES) at or before it (None before the first answer).
-fn snapshots(series: &[(f64, f64, f64, Option<f64>)], times: &[f64]) -> Vec<PoseAt> {
+fn snapshots(series: &[(f64, f64, f64, Option<f64>)], times: &[f64]) -> Vec<Option<PoseAt>> {
     times
         .iter()
-        .filter_map(|&t| {
+        .map(|&t| {
             series
                 .iter()
                 .rev()
-                .find(|s| s.0 <= t + 1e-6)
+                .find(|s| s.0 <= t + TIME_TOLERANCE_S)
                 .map(|s| PoseAt {
                     time_s: s.0,
                     error_m: s.1,
@@ -198,7 +205,7 @@ async fn mcl_trial(
     method: PoseMethod,
     o: &PosesOptions,
     rng: &mut StdRng,
-) -> Result<(Pose, Vec<PoseAt>, usize, ReconnectStats), ClientError> {
+) -> Result<(Pose, Vec<Option<PoseAt>>, usize, ReconnectStats), ClientError> {
     let map = locus_field::presets::four_legged_2005();
     let lines = map.field_lines;
     let inner = (
@@ -215,7 +222,7 @@ async fn mcl_trial(
         rng.random_range(c.y_min + 0.2..c.y_max - 0.2),
     );
     let initial =
-        (method == PoseMethod::MclTracking).then(|| perturbed(&start, TRACKING_SIGMA, rng));
+        (method == PoseMethod::MclTracking).then(|| perturbed(&start, INITIAL_POSE_SIGMA, rng));
     let robot = SimRobot {
         id: "r1".into(),
         steps: walking(&route, start, (o.duration_s, o.rate_hz), Vec::new(), rng),
@@ -233,7 +240,8 @@ async fn mcl_trial(
         robot_id: "r1".into(),
         team: "blue".into(),
         localizer: proto::LocalizerKind::Mcl,
-        initial_pose: initial.map(|p| pose_with_sigma(&p, TRACKING_SIGMA.0, TRACKING_SIGMA.1)),
+        initial_pose: initial
+            .map(|p| pose_with_sigma(&p, INITIAL_POSE_SIGMA.0, INITIAL_POSE_SIGMA.1)),
         ignore_modeled_ball: false,
     };
     let _ = client.delete_field(field_id).await;
@@ -275,16 +283,17 @@ async fn mcl_trial(
     .await;
     let _ = client.delete_field(field_id).await;
     let run = result?;
-    let (samples, reconnects) = (run.samples, run.reconnects);
-    let series: Vec<_> = samples
+    let series: Vec<_> = run
+        .samples
         .iter()
         .map(|s| (s.time_s, s.pose_error_m, s.heading_error_rad, s.pose_nees))
         .collect();
+    let sent = run.percepts.iter().map(Vec::len).sum();
     Ok((
         start,
         snapshots(&series, &snapshot_times(o.duration_s)),
-        samples.len(),
-        reconnects,
+        sent,
+        run.reconnects,
     ))
 }
 
@@ -295,14 +304,13 @@ async fn border_trial(
     field_id: &str,
     o: &PosesOptions,
     rng: &mut StdRng,
-) -> Result<(Pose, [Vec<PoseAt>; 2], usize, ReconnectStats), ClientError> {
+) -> Result<(Pose, [Vec<Option<PoseAt>>; 2], usize, ReconnectStats), ClientError> {
     let map = locus_field::presets::middle_size_2001();
     let c = map.carpet;
     let inner = (c.x_min + 1.0, c.x_max - 1.0, c.y_min + 1.0, c.y_max - 1.0);
     let start = random_pose(inner, rng);
     let mut route: Route = random_route(inner, rng);
-    // The border robot's own gait (as on its zigzag).
-    (route.speed_mps, route.turn_rate) = (0.5, 0.8);
+    (route.speed_mps, route.turn_rate) = BORDER_GAIT;
     let registered = perturbed(&start, REGISTERED_SIGMA, rng);
     let preset = locus_field::presets::MIDDLE_SIZE_2001;
     let _ = client.delete_field(field_id).await;
@@ -312,7 +320,6 @@ async fn border_trial(
     let mut run = BorderRun::standard(field_id, rng.random());
     run.crashes.clear();
     run.duration_s = o.duration_s;
-    run.rate_hz = BORDER_RATE_HZ;
     run.path = Some(BorderPath {
         start,
         route,
@@ -331,6 +338,7 @@ async fn border_trial(
             .collect();
         snapshots(&series, &times)
     };
+    // Frames sent: the same images to both localizers.
     Ok((
         start,
         [at(&r.ekf), at(&r.fixed_gain)],
@@ -400,7 +408,7 @@ pub async fn run_poses(o: &PosesOptions, field_prefix: &str) -> Result<PosesRepo
                     let at: Vec<&PoseAt> = rows
                         .iter()
                         .filter(|r| r.method == method)
-                        .filter_map(|r| r.at.get(k))
+                        .filter_map(|r| r.at.get(k).and_then(Option::as_ref))
                         .collect();
                     pose_stats(times[k], &at)
                 })
@@ -410,6 +418,8 @@ pub async fn run_poses(o: &PosesOptions, field_prefix: &str) -> Result<PosesRepo
     Ok(PosesReport {
         scenario: "poses".into(),
         seed: o.seed,
+        noise: o.noise_name.clone(),
+        noise_scale: o.noise_scale,
         trials: o.trials,
         duration_s: o.duration_s,
         frames,
@@ -455,8 +465,8 @@ fn pct(v: Option<f64>) -> String {
 /// The distribution as a text table.
 pub fn print_poses(r: &PosesReport) {
     println!(
-        "poses (seed {}, {} trials of {:.1} s): pose error of random walking robots",
-        r.seed, r.trials, r.duration_s
+        "poses (seed {}, {} trials of {:.1} s, noise {} ×{}): pose error of random walking robots",
+        r.seed, r.trials, r.duration_s, r.noise, r.noise_scale
     );
     println!(
         "{:<20} {:>5} {:>6} {:>8} {:>8} {:>6} {:>8} {:>8} {:>6} {:>8} {:>8} {:>6}",
@@ -506,7 +516,7 @@ pub fn write_poses_csv(r: &PosesReport, dir: &Path) -> std::io::Result<()> {
         "trial,method,start_x,start_y,start_theta,time_s,error_m,heading_error_deg,nees"
     )?;
     for t in &r.rows {
-        for a in &t.at {
+        for a in t.at.iter().flatten() {
             writeln!(
                 f,
                 "{},{},{:.4},{:.4},{:.4},{:.4},{:.5},{:.4},{}",
@@ -537,7 +547,10 @@ mod tests {
             (1.5, 0.2, 0.01, Some(1.0)),
             (3.0, 0.1, 0.0, Some(4.0)),
         ];
-        let at = snapshots(&series, &snapshot_times(3.0));
+        let at: Vec<PoseAt> = snapshots(&series, &snapshot_times(3.0))
+            .into_iter()
+            .flatten()
+            .collect();
         assert_eq!(at.len(), 2);
         assert_eq!(
             (at[0].time_s, at[0].error_m, at[0].nees),
@@ -547,8 +560,11 @@ mod tests {
             (at[1].time_s, at[1].error_m, at[1].nees),
             (3.0, 0.1, Some(4.0))
         );
-        // Before the first answer there is nothing to report.
-        assert!(snapshots(&series, &[0.2]).is_empty());
+        // Before the first answer there is nothing to report, and the later snapshot
+        // keeps its place.
+        let late_start = snapshots(&series[1..], &[0.7, 3.0]);
+        assert_eq!(late_start[0], None);
+        assert_eq!(late_start[1].map(|a| a.time_s), Some(3.0));
         assert_eq!(snapshot_times(0.5), vec![0.5]);
     }
 
