@@ -151,6 +151,7 @@ mod tests {
                 centre: Vec2::new(cx, cy),
                 radius,
                 growth: SigmaGrowth::constant(sigma),
+                viewpoint: None,
             },
             sigma,
         }

@@ -34,11 +34,13 @@ pub const MIN_LATERAL_SIGMA: f64 = 0.005;
 /// A locus: where the relation puts the ball.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Locus {
-    /// Circle around `centre`; its σ follows the hypothesis as `growth` says.
+    /// Circle around `centre`; its σ follows the hypothesis as `growth` says, and
+    /// (a flag relation) only the arc that leaves its robot on the carpet is likely.
     Circle {
         centre: Vec2,
         radius: f64,
         growth: SigmaGrowth,
+        viewpoint: Option<Viewpoint>,
     },
     /// A sampled curve; segment i joins vertex i and i+1 when both are valid.
     Polyline(Box<Polyline>),
@@ -92,6 +94,42 @@ impl GaussianLocus {
     }
 }
 
+/// Where the robot that saw a flag relation stood, given a ball hypothesis: the
+/// image's flag–robot–ball triangle turned and scaled onto the hypothesis puts the
+/// robot at `centre + T·(p − centre)`, T the fixed turn-and-scale that takes the
+/// image's flag→ball vector to its flag→robot vector (rotation commutes with it, so
+/// the robot's unknown heading drops out). The robot stands on the carpet, so the
+/// circle is in effect the arc of hypotheses that keep it there — about half the
+/// circle for a beacon on the carpet's side line (beyond the paper).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Viewpoint {
+    /// T as the complex number (re, im): T·v = (re·vx − im·vy, im·vx + re·vy).
+    pub turn: (f64, f64),
+    /// Where the robot may stand.
+    pub area: Rect,
+    /// σ of the robot position a hypothesis implies, m.
+    pub sigma: f64,
+}
+
+/// Below this ball–flag distance the triangle's turn is ill-defined, m.
+const MIN_VIEWPOINT_RADIUS_M: f64 = 0.1;
+/// Floor of a viewpoint's σ, m: a robot's body reaches a little past its centre.
+const MIN_VIEWPOINT_SIGMA_M: f64 = 0.05;
+
+impl Viewpoint {
+    /// z² of how far hypothesis `p` puts the robot off its area.
+    #[inline]
+    pub fn z2(&self, centre: Vec2, p: Vec2) -> f64 {
+        let (dx, dy) = (p.x - centre.x, p.y - centre.y);
+        let (re, im) = self.turn;
+        let (x, y) = (centre.x + re * dx - im * dy, centre.y + im * dx + re * dy);
+        let a = &self.area;
+        let ex = (a.x_min - x).max(x - a.x_max).max(0.0);
+        let ey = (a.y_min - y).max(y - a.y_max).max(0.0);
+        (ex * ex + ey * ey) / (self.sigma * self.sigma)
+    }
+}
+
 /// How a circle relation's σ follows the ball hypothesis. A hypothesis at distance D
 /// from the flag implies the robot–ball–flag triangle of the image scaled by
 /// k = D / d_bf, and so ball and flag distances k times the measured ones; the σ of
@@ -139,10 +177,18 @@ impl SigmaGrowth {
 /// distance to the circle under the σ it implies, plus the normalization ln σ
 /// (relative to the σ at the measured radius).
 #[inline]
-fn circle_cost(centre: Vec2, radius: f64, growth: &SigmaGrowth, measured_var: f64, p: Vec2) -> f64 {
+fn circle_cost(
+    centre: Vec2,
+    radius: f64,
+    growth: &SigmaGrowth,
+    viewpoint: Option<&Viewpoint>,
+    p: Vec2,
+) -> f64 {
     let d = (p - centre).norm();
     let var = growth.variance(d, radius);
-    robust_cost_z2((d - radius) * (d - radius) / var) + 0.5 * (var / measured_var).ln()
+    robust_cost_z2((d - radius) * (d - radius) / var)
+        + 0.5 * (var / growth.variance_at_measured()).ln()
+        + viewpoint.map_or(0.0, |v| robust_cost_z2(v.z2(centre, p)))
 }
 
 /// Particles per block of `circle_costs`: four AVX2 vectors of f32.
@@ -161,11 +207,40 @@ fn circle_costs(
     centre: Vec2,
     radius: f64,
     growth: &SigmaGrowth,
+    viewpoint: Option<&Viewpoint>,
     xs: &[f64],
     ys: &[f64],
     log_w: &mut [f64],
 ) {
     const P: usize = CIRCLE_LANES;
+    // Without a viewpoint the robot stays at the centre inside an unbounded area.
+    let (re, im, area, inv_var) = viewpoint.map_or(
+        (
+            0.0,
+            0.0,
+            [
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+            ],
+            0.0,
+        ),
+        |v| {
+            let a = &v.area;
+            (
+                v.turn.0 as f32,
+                v.turn.1 as f32,
+                [
+                    (a.x_min - centre.x) as f32,
+                    (a.x_max - centre.x) as f32,
+                    (a.y_min - centre.y) as f32,
+                    (a.y_max - centre.y) as f32,
+                ],
+                (1.0 / (v.sigma * v.sigma)) as f32,
+            )
+        },
+    );
     let r = radius as f32;
     let eps = SCALE_EPS_M as f32;
     let inv_scale = (1.0 / (radius + SCALE_EPS_M)) as f32;
@@ -192,7 +267,12 @@ fn circle_costs(
             let var = (fixed + k2 * (linear + k2 * quadratic)).max(floor);
             let e = d - r;
             let z2 = (e * e / var).min(outlier);
-            cost[j] = 0.5 * (z2 + ln_f32(var * inv_measured));
+            // The robot the hypothesis implies, relative to the centre.
+            let (rx, ry) = (re * dx[j] - im * dy[j], im * dx[j] + re * dy[j]);
+            let ex = (area[0] - rx).max(rx - area[1]).max(0.0);
+            let ey = (area[2] - ry).max(ry - area[3]).max(0.0);
+            let zv = ((ex * ex + ey * ey) * inv_var).min(outlier);
+            cost[j] = 0.5 * (z2 + zv + ln_f32(var * inv_measured));
         }
         for (w, &c) in lw.iter_mut().zip(&cost) {
             *w -= f64::from(c);
@@ -226,9 +306,11 @@ impl Relation {
                 centre,
                 radius,
                 growth,
+                viewpoint,
             } => {
                 let d = (p - centre).norm();
                 (d - radius) * (d - radius) / growth.variance(d, *radius)
+                    + viewpoint.map_or(0.0, |v| v.z2(*centre, p))
             }
             Locus::Point(q) => ((p - q).norm() / self.sigma).powi(2),
             Locus::Gaussian(g) => g.z2(p),
@@ -244,7 +326,8 @@ impl Relation {
                 centre,
                 radius,
                 growth,
-            } => circle_cost(*centre, *radius, growth, growth.variance_at_measured(), p),
+                viewpoint,
+            } => circle_cost(*centre, *radius, growth, viewpoint.as_ref(), p),
             _ => robust_cost_z2(self.z2(p)),
         }
     }
@@ -260,8 +343,9 @@ impl Relation {
                 centre,
                 radius,
                 growth,
+                viewpoint,
             } => {
-                circle_costs(*centre, *radius, growth, xs, ys, log_w);
+                circle_costs(*centre, *radius, growth, viewpoint.as_ref(), xs, ys, log_w);
             }
             Locus::Point(_) => {
                 for ((lw, &x), &y) in log_w.iter_mut().zip(xs).zip(ys) {
@@ -320,11 +404,36 @@ pub fn flag_ball_relation(
         quadratic: (jb * ball_quadratic).powi(2) + (jf * flag_quadratic).powi(2),
     };
     let sigma = growth.variance_at_measured().sqrt();
+    // The turn T = (−f) / (b − f) with the flag f and ball b in the robot's frame as
+    // complex numbers: flag→robot over flag→ball.
+    let (f, b) = (
+        Vec2::new(df * flag.bearing().cos(), df * flag.bearing().sin()),
+        Vec2::new(db * ball.bearing.cos(), db * ball.bearing.sin()),
+    );
+    let fb = b - f;
+    let viewpoint = (radius >= MIN_VIEWPOINT_RADIUS_M).then(|| {
+        let n2 = fb.norm_squared();
+        let (re, im) = (
+            (-f.x * fb.x - f.y * fb.y) / n2,
+            (-f.y * fb.x + f.x * fb.y) / n2,
+        );
+        let variance = ball_linear.powi(2)
+            + ball_quadratic.powi(2)
+            + flag_linear.powi(2)
+            + flag_quadratic.powi(2)
+            + (df * sensors.flag_ball.angle_sigma_rad).powi(2);
+        Viewpoint {
+            turn: (re, im),
+            area: map.carpet,
+            sigma: variance.sqrt().max(MIN_VIEWPOINT_SIGMA_M),
+        }
+    });
     Relation {
         locus: Locus::Circle {
             centre,
             radius,
             growth,
+            viewpoint,
         },
         sigma,
     }
@@ -678,6 +787,25 @@ mod tests {
         FlagPercept::seen_from(map, pose, landmark).expect("outside the beacon")
     }
 
+    /// A robot at a random pose on the field lines, a random ball, a random beacon,
+    /// and their flag relation from exact percepts.
+    fn random_flag_relation(
+        rng: &mut StdRng,
+        map: &FieldMap,
+        sensors: &SensorModel,
+    ) -> (Pose2, Vec2, Relation) {
+        let pose = random_pose(rng, map);
+        let ball = Vec2::new(rng.random_range(-2.5..2.5), rng.random_range(-1.7..1.7));
+        let lm = rng.random_range(0..map.landmarks.len());
+        let rel = flag_ball_relation(
+            map,
+            &exact_flag(map, &pose, lm),
+            &exact_ball(&pose, ball),
+            sensors,
+        );
+        (pose, ball, rel)
+    }
+
     fn random_pose(rng: &mut StdRng, map: &FieldMap) -> Pose2 {
         let c = &map.field_lines;
         Pose2::new(
@@ -687,21 +815,58 @@ mod tests {
         )
     }
 
+    /// The viewpoint turns a ball hypothesis into the robot that would have seen it:
+    /// at the true ball, the true robot; halfway round the circle, mirrored through
+    /// the flag (a beacon on the side line puts that robot off the carpet, so the
+    /// hypothesis there costs an outlier's worth while the circle alone would not
+    /// tell the two apart).
+    #[test]
+    fn flag_viewpoint_puts_the_robot_where_it_stood_and_penalizes_the_far_arc() {
+        let map = four_legged_2005();
+        let sensors = SensorModel::default();
+        let mut rng = StdRng::seed_from_u64(11);
+        let mut penalized = 0;
+        for _ in 0..300 {
+            let (pose, ball, rel) = random_flag_relation(&mut rng, &map, &sensors);
+            let Locus::Circle {
+                centre,
+                viewpoint: Some(v),
+                ..
+            } = rel.locus
+            else {
+                continue;
+            };
+            let (re, im) = v.turn;
+            let d = ball - centre;
+            let robot = centre + Vec2::new(re * d.x - im * d.y, im * d.x + re * d.y);
+            assert!(
+                (robot - pose.position()).norm() < 1e-6,
+                "{robot:?} vs {:?}",
+                pose.position()
+            );
+            assert!(
+                v.z2(centre, ball) < 1e-12,
+                "the true robot is on the carpet"
+            );
+            // The ball mirrored through the flag puts the robot mirrored too: beyond
+            // the side line by as much as it stood inside.
+            let mirrored = centre - d;
+            let off = (centre - (pose.position() - centre)).y.abs() - map.carpet.y_max;
+            if off > 3.0 * v.sigma {
+                penalized += 1;
+                assert!(rel.cost(mirrored) > rel.cost(ball) + 4.0);
+            }
+        }
+        assert!(penalized > 100, "{penalized} far-arc hypotheses checked");
+    }
+
     #[test]
     fn flag_circle_passes_through_the_true_ball() {
         let map = four_legged_2005();
         let sensors = SensorModel::default();
         let mut rng = StdRng::seed_from_u64(7);
         for _ in 0..500 {
-            let pose = random_pose(&mut rng, &map);
-            let ball = Vec2::new(rng.random_range(-2.5..2.5), rng.random_range(-1.7..1.7));
-            let lm = rng.random_range(0..map.landmarks.len());
-            let rel = flag_ball_relation(
-                &map,
-                &exact_flag(&map, &pose, lm),
-                &exact_ball(&pose, ball),
-                &sensors,
-            );
+            let (_, ball, rel) = random_flag_relation(&mut rng, &map, &sensors);
             assert!(rel.locus.distance(ball) < 1e-9, "{rel:?}");
             assert!(rel.sigma >= MIN_DISTANCE_SIGMA);
         }
@@ -871,6 +1036,7 @@ mod tests {
             centre: Vec2::new(1.0, 1.0),
             radius: 0.5,
             growth: SigmaGrowth::constant(0.1),
+            viewpoint: None,
         };
         assert!((c.distance(Vec2::new(1.0, 2.0)) - 0.5).abs() < 1e-12);
         assert!((c.distance(Vec2::new(1.0, 1.0)) - 0.5).abs() < 1e-12);

@@ -267,6 +267,7 @@ mod tests {
                 centre: c,
                 radius: (truth - c).norm(),
                 growth: SigmaGrowth::constant(0.1),
+                viewpoint: None,
             },
             sigma: 0.1,
         };
