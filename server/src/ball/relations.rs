@@ -111,6 +111,12 @@ pub struct Viewpoint {
     pub sigma: f64,
 }
 
+/// How far past the carpet's edge the robot of a goal locus's vertex may stand, m:
+/// none (measured on the placements, camera noise, seed 1: 0.3 m, as before, left
+/// ambiguous trials' dominant mode at 0.199 m median, 0.1 m at 0.156 m, none at 0.149 m;
+/// unique trials 0.076 → 0.072 m).
+const ROBOT_MARGIN_M: f64 = 0.0;
+
 /// Below this ball–flag distance the triangle's turn is ill-defined, m.
 const MIN_VIEWPOINT_RADIUS_M: f64 = 0.1;
 /// Floor of a viewpoint's σ, m: a robot's body reaches a little past its centre.
@@ -557,7 +563,14 @@ pub fn goal_ball_relation(
         return None;
     }
     let carpet = &map.carpet;
-    let arc = inscribed_arc_on(left, right, gamma, GOAL_LOCUS_VERTICES, carpet, 0.3);
+    let arc = inscribed_arc_on(
+        left,
+        right,
+        gamma,
+        GOAL_LOCUS_VERTICES,
+        carpet,
+        ROBOT_MARGIN_M,
+    );
     let sigmas = [
         sensors.ball_distance_sigma(ball.distance),
         sensors.goal_ball.angle_sigma_rad,
@@ -597,7 +610,7 @@ pub fn goal_ball_relation(
         line.ux.push(cos);
         line.uy.push(sin);
         line.valid
-            .push(on_carpet(carpet, p, 0.3) && on_carpet(carpet, b, 0.3));
+            .push(on_carpet(carpet, p, ROBOT_MARGIN_M) && on_carpet(carpet, b, 0.3));
         // How the ball point moves per unit error of each percept: the ball distance
         // (along the ray), the ball's bearing against the posts (across it), and each
         // post's bearing, which changes the angle γ between the posts (the robot
