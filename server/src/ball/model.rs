@@ -12,6 +12,7 @@ use crate::ball::relations::{Locus, Relation};
 use crate::ball::track::BallTrack;
 use crate::estimate::BallEstimate;
 use crate::particles::gauss;
+use crate::particles::likelihood::robust_cost_z2;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
 };
@@ -205,6 +206,9 @@ pub struct BallModel {
     information: ModeInformation,
 }
 
+/// Draws of a point on a circle locus before the last one is taken as it is.
+const ARC_DRAWS: usize = 8;
+
 /// The track reports its velocity after this many fixes.
 const TRACK_MIN_UPDATES: u32 = 5;
 /// The track starts when the dominant mode has this weight and at most this
@@ -329,11 +333,29 @@ impl BallModel {
         track: Option<(Vec2, f64)>,
     ) -> bool {
         let p = match &relation.locus {
-            Locus::Circle { centre, radius, .. } => {
-                let a = self
-                    .rng
-                    .random_range(-std::f64::consts::PI..std::f64::consts::PI);
-                centre + Vec2::new(a.cos(), a.sin()) * *radius
+            Locus::Circle {
+                centre,
+                radius,
+                viewpoint,
+                ..
+            } => {
+                // On the arc the robot's standing allows: a point whose robot would be
+                // off the carpet is kept with its likelihood, so new particles do not
+                // make a mode there for the summary right after they join.
+                let mut p = *centre;
+                for _ in 0..ARC_DRAWS {
+                    let a = self
+                        .rng
+                        .random_range(-std::f64::consts::PI..std::f64::consts::PI);
+                    p = centre + Vec2::new(a.cos(), a.sin()) * *radius;
+                    let keep = viewpoint.as_ref().is_none_or(|v| {
+                        self.rng.random::<f64>() < (-robust_cost_z2(v.z2(*centre, p))).exp()
+                    });
+                    if keep {
+                        break;
+                    }
+                }
+                p
             }
             Locus::Point(p) => *p,
             Locus::Gaussian(g) => {

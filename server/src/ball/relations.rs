@@ -111,18 +111,23 @@ pub struct Viewpoint {
     pub sigma: f64,
 }
 
-/// How far past the carpet's edge the robot of a goal locus's vertex may stand, m:
-/// none (measured on the placements, camera noise, seed 1: 0.3 m, as before, left
-/// ambiguous trials' dominant mode at 0.199 m median, 0.1 m at 0.156 m, none at 0.149 m;
-/// unique trials 0.076 → 0.072 m).
-const ROBOT_MARGIN_M: f64 = 0.0;
-
-/// Below this ball–flag distance the triangle's turn is ill-defined, m.
+/// Below this ball–flag distance the triangle's turn is ill-defined (|T| = d_f / d_bf), m.
 const MIN_VIEWPOINT_RADIUS_M: f64 = 0.1;
 /// Floor of a viewpoint's σ, m: a robot's body reaches a little past its centre.
 const MIN_VIEWPOINT_SIGMA_M: f64 = 0.05;
 
 impl Viewpoint {
+    /// The σ of the robot a hypothesis implies: an error ε of the image's flag→ball
+    /// vector (σ² `flag_ball_var`: both distances and their angle) turns T by ε / d_bf,
+    /// which moves the robot, d_f away, by d_f / d_bf · ε; the flag distance's own
+    /// error moves it along its ray.
+    fn sigma(df: f64, radius: f64, flag_ball_var: f64, flag_var: f64) -> f64 {
+        let amplification = df / radius;
+        (amplification * amplification * flag_ball_var + flag_var)
+            .sqrt()
+            .max(MIN_VIEWPOINT_SIGMA_M)
+    }
+
     /// z² of how far hypothesis `p` puts the robot off its area.
     #[inline]
     pub fn z2(&self, centre: Vec2, p: Vec2) -> f64 {
@@ -179,7 +184,8 @@ impl SigmaGrowth {
     }
 }
 
-/// The cost of a hypothesis `p` for a circle locus: the robust Gaussian cost of its
+/// The cost of a hypothesis `p` for a circle locus: the robust cost of the robot it
+/// implies standing off the carpet (`Viewpoint`), plus the robust Gaussian cost of its
 /// distance to the circle under the σ it implies, plus the normalization ln σ
 /// (relative to the σ at the measured radius).
 #[inline]
@@ -299,7 +305,9 @@ pub struct Relation {
 }
 
 impl Relation {
-    /// Squared normalized error z² of a ball hypothesis: (δ/σ)² for circles and points;
+    /// Squared normalized error z² of a ball hypothesis: (δ/σ)² for points; for circles
+    /// that plus the z² of the implied robot off the carpet (each capped at the outlier
+    /// level);
     /// for the goal locus the Mahalanobis distance with σ along and across each
     /// vertex's view ray, because a wrong ball distance moves the ball along its ray
     /// (which may cross the locus or slide along it); for a Gaussian locus (an own
@@ -314,9 +322,10 @@ impl Relation {
                 growth,
                 viewpoint,
             } => {
+                // Each part capped at the outlier level, as `cost` weighs them.
                 let d = (p - centre).norm();
-                (d - radius) * (d - radius) / growth.variance(d, *radius)
-                    + viewpoint.map_or(0.0, |v| v.z2(*centre, p))
+                ((d - radius) * (d - radius) / growth.variance(d, *radius)).min(OUTLIER_Z2)
+                    + viewpoint.map_or(0.0, |v| v.z2(*centre, p).min(OUTLIER_Z2))
             }
             Locus::Point(q) => ((p - q).norm() / self.sigma).powi(2),
             Locus::Gaussian(g) => g.z2(p),
@@ -423,15 +432,13 @@ pub fn flag_ball_relation(
             (-f.x * fb.x - f.y * fb.y) / n2,
             (-f.y * fb.x + f.x * fb.y) / n2,
         );
-        let variance = ball_linear.powi(2)
-            + ball_quadratic.powi(2)
-            + flag_linear.powi(2)
-            + flag_quadratic.powi(2)
-            + (df * sensors.flag_ball.angle_sigma_rad).powi(2);
+        let flag_var = flag_linear.powi(2) + flag_quadratic.powi(2);
+        let ball_var = ball_linear.powi(2) + ball_quadratic.powi(2);
+        let angle_var = (db * sensors.flag_ball.angle_sigma_rad).powi(2);
         Viewpoint {
             turn: (re, im),
             area: map.carpet,
-            sigma: variance.sqrt().max(MIN_VIEWPOINT_SIGMA_M),
+            sigma: Viewpoint::sigma(df, radius, ball_var + flag_var + angle_var, flag_var),
         }
     });
     Relation {
@@ -544,6 +551,13 @@ pub fn heading_from_post(p: Vec2, post: Vec2, bearing: f64) -> f64 {
     normalize_angle(d.y.atan2(d.x) - bearing)
 }
 
+/// How far past the carpet's edge a goal locus keeps a vertex's robot, m: none, a robot
+/// off the carpet saw nothing (0.3 m left more ambiguous placements on a wrong mode;
+/// README, placements).
+const GOAL_ROBOT_MARGIN_M: f64 = 0.0;
+/// How far past the carpet's edge a goal locus keeps a vertex's ball, m.
+const GOAL_BALL_MARGIN_M: f64 = 0.3;
+
 /// The goal+ball relation: the spiral-like locus of the ball as the robot sweeps the
 /// inscribed arc of the two posts, each vertex with the σ along and across its view
 /// ray that the percepts' errors give there by propagation (ball distance at the
@@ -569,7 +583,7 @@ pub fn goal_ball_relation(
         gamma,
         GOAL_LOCUS_VERTICES,
         carpet,
-        ROBOT_MARGIN_M,
+        GOAL_ROBOT_MARGIN_M,
     );
     let sigmas = [
         sensors.ball_distance_sigma(ball.distance),
@@ -609,8 +623,9 @@ pub fn goal_ball_relation(
         let (u, u_perp) = (Vec2::new(cos, sin), Vec2::new(-sin, cos));
         line.ux.push(cos);
         line.uy.push(sin);
-        line.valid
-            .push(on_carpet(carpet, p, ROBOT_MARGIN_M) && on_carpet(carpet, b, 0.3));
+        line.valid.push(
+            on_carpet(carpet, p, GOAL_ROBOT_MARGIN_M) && on_carpet(carpet, b, GOAL_BALL_MARGIN_M),
+        );
         // How the ball point moves per unit error of each percept: the ball distance
         // (along the ray), the ball's bearing against the posts (across it), and each
         // post's bearing, which changes the angle γ between the posts (the robot
