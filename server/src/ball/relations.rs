@@ -419,19 +419,14 @@ pub fn flag_ball_relation(
         quadratic: (jb * ball_quadratic).powi(2) + (jf * flag_quadratic).powi(2),
     };
     let sigma = growth.variance_at_measured().sqrt();
-    // The turn T = (−f) / (b − f) with the flag f and ball b in the robot's frame as
-    // complex numbers: flag→robot over flag→ball.
-    let (f, b) = (
-        Vec2::new(df * flag.bearing().cos(), df * flag.bearing().sin()),
-        Vec2::new(db * ball.bearing.cos(), db * ball.bearing.sin()),
-    );
-    let fb = b - f;
+    // The turn T = (−f) / (b − f), flag→robot over flag→ball, with the flag f and the
+    // ball b as complex numbers in the robot's frame turned so the flag lies on its x
+    // axis (a turn of both leaves T as it is): f = d_f, b = d_b·e^{iΔβ}, |b − f| the
+    // radius.
     let viewpoint = (radius >= MIN_VIEWPOINT_RADIUS_M).then(|| {
-        let n2 = fb.norm_squared();
-        let (re, im) = (
-            (-f.x * fb.x - f.y * fb.y) / n2,
-            (-f.y * fb.x + f.x * fb.y) / n2,
-        );
+        let fb = Vec2::new(db * dbeta.cos() - df, db * dbeta.sin());
+        let n2 = radius * radius;
+        let (re, im) = (-df * fb.x / n2, df * fb.y / n2);
         let flag_var = flag_linear.powi(2) + flag_quadratic.powi(2);
         let ball_var = ball_linear.powi(2) + ball_quadratic.powi(2);
         let angle_var = (db * sensors.flag_ball.angle_sigma_rad).powi(2);
