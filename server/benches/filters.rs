@@ -1,5 +1,5 @@
-//! Filter update costs: the ball model with 1000 particles and one flag + one goal
-//! relation, the cost per 1000 particles of each kind of relation (flag, goal, a
+//! Filter update costs: the ball model (1000 particles, KLD-sampled and not) with one
+//! flag + one goal relation, the cost per 1000 particles of each kind of relation (flag, goal, a
 //! localized robot's own ball percept), and MCL (300 particles,
 //! and KLD-sampled) with four landmark observations and the modeled ball.
 
@@ -52,14 +52,39 @@ fn ball_model(c: &mut Criterion) {
     let map = four_legged_2005();
     let (flag_rel, goal_rel) = relations();
     let both = [flag_rel.clone(), goal_rel.clone()];
-    let mut model = BallModel::new(BallModelParams::default(), map.carpet, 1);
-    let mut t = 0u64;
-    c.bench_function("ball update, 1000 particles, flag + goal relation", |b| {
-        b.iter(|| {
+    // By default KLD-sampling runs this converged ball with `min_particles` (300);
+    // the second row keeps all 1000.
+    let all = BallModelParams {
+        kld_epsilon: 0.0,
+        ..BallModelParams::default()
+    };
+    for (name, params) in [
+        (
+            "ball update, 1000 particles, flag + goal relation",
+            BallModelParams::default(),
+        ),
+        (
+            "ball update, 1000 particles, KLD-sampling off, flag + goal relation",
+            all,
+        ),
+    ] {
+        let mut model = BallModel::new(params, map.carpet, 1);
+        let mut t = 0u64;
+        for _ in 0..30 {
             t += 33_333;
-            black_box(model.update(black_box(&both), t, t));
-        })
-    });
+            model.update(&both, t, t);
+        }
+        eprintln!(
+            "{name}: {} particles after 30 frames",
+            model.sample(usize::MAX).len()
+        );
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                t += 33_333;
+                black_box(model.update(black_box(&both), t, t));
+            })
+        });
+    }
     // Five robots' frames of one field (flag + goal relation each, 1–5 ms apart): one
     // update per frame against one fused pass over all five.
     let mut group = c.benchmark_group("ball, 5 frames of one field, 1000 particles");

@@ -60,8 +60,7 @@ struct VertexMetrics<T> {
     ss: Vec<T>,
     half_inv_ss: Vec<T>,
     /// Per chunk of lanes, where its vertices and segments can score below the
-    /// likelihood's cap (`ChunkReach`), so the particle search skips the others
-    /// (only in the f32 metric).
+    /// likelihood's cap (`ChunkReach`), so the searches skip the others.
     reach: Vec<ChunkReach<T>>,
 }
 
@@ -149,6 +148,16 @@ impl ChunkReach<f64> {
     }
 }
 
+impl<T: Float> ChunkReach<T> {
+    /// Whether the point (relative to the metric's origin) lies in the box.
+    #[inline(always)]
+    fn holds(&self, px: T, py: T) -> bool {
+        let a = px * self.ux + py * self.uy;
+        let c = px * self.uy - py * self.ux;
+        (a >= self.a_lo) & (a <= self.a_hi) & (c >= self.c_lo) & (c <= self.c_hi)
+    }
+}
+
 impl ChunkReach<f32> {
     /// Whether any of the points (relative to the metric's origin) lies in the box.
     #[inline(always)]
@@ -168,7 +177,7 @@ where
     T: Float + 'static,
     f64: AsPrimitive<T>,
 {
-    /// `with_reach`: also the chunks' `reach`, for the particle-set search.
+    /// `with_reach`: also the chunks' `reach`, so searches skip chunks out of reach.
     fn new(line: &Polyline, lanes: usize, with_reach: bool) -> Self {
         let n = line.xs.len();
         let origin = (0..n)
@@ -243,22 +252,59 @@ where
         T: AsPrimitive<f64>,
     {
         let (px, py): (T, T) = ((p.x - self.origin.x).as_(), (p.y - self.origin.y).as_());
+        let cap: T = OUTLIER_Z2.as_();
+        // The chunks whose reach holds the point first: if one of them scores below
+        // the cap, no chunk out of reach (all ≥ the cap there) can beat it. Otherwise
+        // every chunk, for the exact value beyond the cap.
+        if self.reach.len() * L == self.x.len() {
+            let near = self
+                .reach
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| r.holds(px, py));
+            let best = self.min_z2_over::<L, FUSED>(px, py, near.map(|(c, _)| c));
+            if best < cap {
+                return best.as_();
+            }
+        }
+        self.min_z2_all::<L, FUSED>(p)
+    }
+
+    /// `min_z2` over every chunk, none skipped.
+    fn min_z2_all<const L: usize, const FUSED: bool>(&self, p: Vec2) -> f64
+    where
+        T: AsPrimitive<f64>,
+    {
+        let (px, py): (T, T) = ((p.x - self.origin.x).as_(), (p.y - self.origin.y).as_());
+        let best: f64 = self
+            .min_z2_over::<L, FUSED>(px, py, 0..self.x.len() / L)
+            .as_();
+        if best > NO_VERTEX_Z2 {
+            f64::INFINITY
+        } else {
+            best
+        }
+    }
+
+    /// The smallest z² at (`px`, `py`) over the vertices and segments of `chunks`
+    /// (of `L` vertices each); ∞ for none.
+    #[inline(always)]
+    fn min_z2_over<const L: usize, const FUSED: bool>(
+        &self,
+        px: T,
+        py: T,
+        chunks: impl Iterator<Item = usize>,
+    ) -> T {
         // a·b + c.
         let madd = |a: T, b: T, c: T| if FUSED { a.mul_add(b, c) } else { a * b + c };
         let mut lane_best = [T::infinity(); L];
-        let chunks = self
-            .x
-            .chunks_exact(L)
-            .zip(self.y.chunks_exact(L))
-            .zip(self.ax.chunks_exact(L))
-            .zip(self.ay.chunks_exact(L))
-            .zip(self.cx.chunks_exact(L))
-            .zip(self.cy.chunks_exact(L))
-            .zip(self.ka.chunks_exact(L))
-            .zip(self.kc.chunks_exact(L))
-            .zip(self.ss.chunks_exact(L))
-            .zip(self.half_inv_ss.chunks_exact(L));
-        for (((((((((x, y), ax), ay), cx), cy), ka), kc), ss), half_inv_ss) in chunks {
+        for c in chunks {
+            let r = c * L..(c + 1) * L;
+            let (x, y) = (&self.x[r.clone()], &self.y[r.clone()]);
+            let (ax, ay) = (&self.ax[r.clone()], &self.ay[r.clone()]);
+            let (cx, cy) = (&self.cx[r.clone()], &self.cy[r.clone()]);
+            let (ka, kc) = (&self.ka[r.clone()], &self.kc[r.clone()]);
+            let (ss, half_inv_ss) = (&self.ss[r.clone()], &self.half_inv_ss[r]);
             for k in 0..L {
                 let metric = [
                     ax[k],
@@ -288,12 +334,7 @@ where
             }
             width /= 2;
         }
-        let best: f64 = lane_best[0].as_();
-        if best > NO_VERTEX_Z2 {
-            f64::INFINITY
-        } else {
-            best
-        }
+        lane_best[0]
     }
 }
 
@@ -323,7 +364,7 @@ impl Polyline {
     /// Precomputes the metric for `mahalanobis2` and `subtract_costs` from the
     /// vertices' rays and σ.
     pub fn prepare_metric(&mut self) {
-        self.fine = VertexMetrics::new(self, F64_LANES, false);
+        self.fine = VertexMetrics::new(self, F64_LANES, true);
         self.fast = VertexMetrics::new(self, F32_LANES, true);
     }
 
@@ -538,8 +579,8 @@ mod tests {
                 let p = Vec2::new(xs[i], ys[i]);
                 let single = robust_cost_z2(line.mahalanobis2(p));
                 // Both f32 variants (the CPU runs one of them), capped as the filter does.
-                let fused = line.fast.min_z2::<F32_LANES, true>(p).min(16.0);
-                let plain = line.fast.min_z2::<F32_LANES, false>(p).min(16.0);
+                let fused = line.fast.min_z2_all::<F32_LANES, true>(p).min(16.0);
+                let plain = line.fast.min_z2_all::<F32_LANES, false>(p).min(16.0);
                 assert!((fused - plain).abs() < 2e-3, "fused {fused} plain {plain}");
                 assert!(
                     (batch[i] + single).abs() < 2e-3,
@@ -555,7 +596,8 @@ mod tests {
     }
 
     /// The culled particle search gives the very bits of the full f32 search, capped
-    /// as the filter caps it — also for points on the edge of where a vertex or a
+    /// as the filter caps it, and the culled single-point search those of the full
+    /// f64 one — also for points on the edge of where a vertex or a
     /// segment stops counting (z² ≈ 16 on its start vertex's 4σ ellipse), where a
     /// chunk skipped by mistake would show.
     #[test]
@@ -607,8 +649,18 @@ mod tests {
             for i in 0..xs.len() {
                 let p = Vec2::new(xs[i], ys[i]);
                 let full = |z2: f64| -robust_cost_z2(z2);
-                let fused = full(line.fast.min_z2::<F32_LANES, true>(p));
-                let plain = full(line.fast.min_z2::<F32_LANES, false>(p));
+                let fused = full(line.fast.min_z2_all::<F32_LANES, true>(p));
+                let plain = full(line.fast.min_z2_all::<F32_LANES, false>(p));
+                // The single-point search skips chunks too, and must give the bits of
+                // the search over all of them, below the cap and beyond it.
+                let single = line.mahalanobis2(p);
+                let single_all = line.fine.min_z2_all::<F64_LANES, false>(p);
+                assert!(
+                    single.to_bits() == single_all.to_bits(),
+                    "culled single point {single} full {single_all} at ({}, {})",
+                    xs[i],
+                    ys[i]
+                );
                 assert!(
                     batch[i] == fused || batch[i] == plain,
                     "culled {} full {fused} / {plain} at ({}, {})",

@@ -11,8 +11,10 @@ use crate::ball::laplace::ModeInformation;
 use crate::ball::relations::{Locus, Relation};
 use crate::ball::track::BallTrack;
 use crate::estimate::BallEstimate;
-use crate::particles::gauss;
+use crate::particles::entropy::BALL_CELL_XY;
+use crate::particles::kld::{kld_sample_count, occupied_cells};
 use crate::particles::likelihood::robust_cost_z2;
+use crate::particles::process_noise;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
 };
@@ -28,7 +30,16 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BallModelParams {
+    /// Particles of the model; with KLD-sampling the most, which a spread or
+    /// multi-modal belief keeps.
     pub particles: usize,
+    /// KLD-sampling (Fox 2003): each resampling keeps as many particles as the
+    /// occupied ball cells need for a histogram within `kld_epsilon` of the posterior
+    /// at confidence `kld_z` (a standard-normal quantile), at least `min_particles`
+    /// (0: off, always `particles`). A converged ball needs far fewer than a lost one.
+    pub kld_epsilon: f64,
+    pub kld_z: f64,
+    pub min_particles: usize,
     /// Rolling deceleration, m/s².
     pub deceleration_mps2: f64,
     /// Random walk of the velocity, m/s per √s.
@@ -88,6 +99,9 @@ impl Default for BallModelParams {
     fn default() -> Self {
         Self {
             particles: 1000,
+            kld_epsilon: 0.05,
+            kld_z: 2.326,
+            min_particles: 300,
             deceleration_mps2: 0.4,
             velocity_noise: 0.3,
             position_noise: 0.02,
@@ -117,6 +131,14 @@ impl Default for BallModelParams {
 impl BallModelParams {
     pub fn validate(&self) -> Result<(), String> {
         check_particles("ball_model", self.particles)?;
+        if self.kld_epsilon > 0.0
+            && (self.min_particles == 0 || self.min_particles > self.particles)
+        {
+            return Err(
+                "ball_model.min_particles must be in [1, ball_model.particles] with KLD-sampling on"
+                    .into(),
+            );
+        }
         check_non_negative(
             "ball_model",
             &[
@@ -126,6 +148,8 @@ impl BallModelParams {
                 ("roughening_m", self.roughening_m),
                 ("roughening_mps", self.roughening_mps),
                 ("max_initial_speed", self.max_initial_speed),
+                ("kld_epsilon", self.kld_epsilon),
+                ("kld_z", self.kld_z),
                 ("max_frame_age_s", self.max_frame_age_s),
                 ("max_clock_skew_s", self.max_clock_skew_s),
                 ("track_accel_sigma", self.track_accel_sigma),
@@ -407,12 +431,12 @@ impl BallModel {
         let (xs, ys, vxs, vys) = (&mut self.xs, &mut self.ys, &mut self.vxs, &mut self.vys);
         for i in 0..xs.len() {
             let (x, y, vx, vy) = roll(xs[i], ys[i], vxs[i], vys[i], dt, a);
-            let (n1, n2) = (gauss(&mut rng), gauss(&mut rng));
+            let (n1, n2) = (process_noise(&mut rng), process_noise(&mut rng));
             xs[i] = x + sp * n1;
             ys[i] = y + sp * n2;
             // A still ball stays still; a rolling one wanders in velocity.
             if vx != 0.0 || vy != 0.0 {
-                let (n3, n4) = (gauss(&mut rng), gauss(&mut rng));
+                let (n3, n4) = (process_noise(&mut rng), process_noise(&mut rng));
                 vxs[i] = vx + sv * n3;
                 vys[i] = vy + sv * n4;
             }
@@ -430,30 +454,48 @@ impl BallModel {
         bounce_into(&mut self.ys, &mut self.vys, c.y_min, c.y_max);
     }
 
-    /// Systematic resampling, then roughening so copies spread out.
+    /// Systematic resampling to as many particles as KLD-sampling asks for, then
+    /// roughening so copies spread out.
     fn resample(&mut self) {
-        let n = self.xs.len();
-        systematic(&self.ws, n, &mut self.rng, &mut self.picks);
+        let most = self.params.particles;
+        systematic(&self.ws, most, &mut self.rng, &mut self.picks);
+        let n = self.kld_count();
+        if n < self.picks.len() {
+            systematic(&self.ws, n, &mut self.rng, &mut self.picks);
+        }
         for v in [&mut self.xs, &mut self.ys, &mut self.vxs, &mut self.vys] {
             gather(v, &self.picks, &mut self.scratch);
         }
-        self.ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
+        self.ws.clear();
+        self.ws.resize(n, 1.0 / n as f64);
         let (rm, rv) = (self.params.roughening_m, self.params.roughening_mps);
         self.information.predict(rm * rm);
         let mut rng = self.rng.clone();
         let (xs, ys, vxs, vys) = (&mut self.xs, &mut self.ys, &mut self.vxs, &mut self.vys);
         for i in 0..n {
-            let (n1, n2) = (gauss(&mut rng), gauss(&mut rng));
+            let (n1, n2) = (process_noise(&mut rng), process_noise(&mut rng));
             xs[i] += rm * n1;
             ys[i] += rm * n2;
             if vxs[i] != 0.0 || vys[i] != 0.0 {
-                let (n3, n4) = (gauss(&mut rng), gauss(&mut rng));
+                let (n3, n4) = (process_noise(&mut rng), process_noise(&mut rng));
                 vxs[i] += rv * n3;
                 vys[i] += rv * n4;
             }
         }
         self.rng = rng;
         self.keep_on_carpet();
+    }
+
+    /// The particles KLD-sampling asks for, from the ball cells the resampled set
+    /// `self.picks` (drawn at the largest count) occupies.
+    fn kld_count(&self) -> usize {
+        let p = &self.params;
+        if p.kld_epsilon <= 0.0 {
+            return p.particles;
+        }
+        let cells = occupied_cells(&self.xs, &self.ys, &self.picks, BALL_CELL_XY);
+        let least = p.min_particles.clamp(1, p.particles);
+        kld_sample_count(cells, p.kld_epsilon, p.kld_z).clamp(least, p.particles)
     }
 
     /// Applies the relations of one frame captured at `capture_us` (common clock).
@@ -576,6 +618,8 @@ impl BallModel {
         if resampled {
             self.resample();
         }
+        // Resampling may have changed the count (KLD-sampling).
+        let n = self.xs.len();
 
         // Diversity: a few uniform particles always, and sensor resetting from the
         // relations' loci while the recent likelihood is below the long-term one.
@@ -877,5 +921,69 @@ mod tests {
         // A frame older than the age limit is not used.
         assert_eq!(m.update(&rel, 0, 99), UpdateOutcome::TooOld);
         assert_eq!(m.update(&[], 2_000_000, 99), UpdateOutcome::NothingToApply);
+    }
+
+    /// KLD-sampling: a ball pinned by a point relation runs with `min_particles`; when
+    /// a flag circle elsewhere takes over (the ball kicked, and only the circle says
+    /// where: spread along it, dozens of cells) the count grows back to most of them, and shrinks again once a point pins it; off, the
+    /// count never changes.
+    #[test]
+    fn kld_sampling_adapts_the_ball_particles_to_the_belief() {
+        let map = four_legged_2005();
+        let count = |m: &BallModel| m.sample(usize::MAX).len();
+        let off = BallModelParams {
+            kld_epsilon: 0.0,
+            ..BallModelParams::default()
+        };
+        let point = |p: Vec2| Relation {
+            locus: Locus::Point(p),
+            sigma: 0.05,
+        };
+        let circle = Relation {
+            locus: Locus::Circle {
+                centre: Vec2::new(-1.5, 0.5),
+                radius: 0.8,
+                growth: crate::ball::relations::SigmaGrowth::constant(0.05),
+                viewpoint: None,
+            },
+            sigma: 0.05,
+        };
+        let at = Vec2::new(0.6, -0.8);
+        for (params, adapts) in [(BallModelParams::default(), true), (off, false)] {
+            assert!(params.kld_epsilon > 0.0 || !adapts);
+            let mut m = BallModel::new(params, map.carpet, 4);
+            assert_eq!(count(&m), params.particles);
+            let mut t = 0;
+            let mut counts = Vec::new();
+            for (rel, frames) in [(point(at), 20), (circle.clone(), 20), (point(at), 20)] {
+                for _ in 0..frames {
+                    t += 33_000;
+                    m.update(std::slice::from_ref(&rel), t, t);
+                    counts.push(count(&m));
+                }
+            }
+            assert!((m.estimate().position - at).norm() < 0.05);
+            if adapts {
+                let most = |r: std::ops::Range<usize>| counts[r].iter().copied().max();
+                assert_eq!(counts[19], params.min_particles, "{counts:?}");
+                assert!(most(20..40) > Some(params.particles * 3 / 5), "{counts:?}");
+                assert_eq!(counts[59], params.min_particles, "{counts:?}");
+            } else {
+                assert!(counts.iter().all(|&c| c == params.particles));
+            }
+        }
+        let few = BallModelParams {
+            particles: 50,
+            ..BallModelParams::default()
+        };
+        assert!(few.validate().is_err(), "min_particles above particles");
+        assert!(
+            BallModelParams {
+                kld_epsilon: 0.0,
+                ..few
+            }
+            .validate()
+            .is_ok()
+        );
     }
 }

@@ -2,7 +2,7 @@
 //! histogram cells its particles occupy. A filter that is sure of itself (few cells)
 //! runs with few particles; a spread or multi-modal belief gets up to the maximum.
 
-use crate::particles::summary::PoseCells;
+use crate::particles::summary::{CellBins, PoseCells};
 
 /// Particles enough that, with probability given by the standard-normal quantile `z`,
 /// the Kullback-Leibler distance between the particle histogram and the true
@@ -18,6 +18,13 @@ pub(crate) fn kld_sample_count(cells: usize, epsilon: f64, z: f64) -> usize {
     n.ceil() as usize
 }
 
+/// Occupied square cells of side `cell` of the points `picks` (indices, repeats
+/// allowed, copies of one point together as resampling yields them).
+pub(crate) fn occupied_cells(xs: &[f64], ys: &[f64], picks: &[usize], cell: f64) -> usize {
+    let bins = CellBins::new(xs, ys, cell);
+    distinct_cells(picks, bins.len(), |i| bins.bin_of(i))
+}
+
 /// Occupied pose cells (`cell_xy` × `cell_xy` × `cell_theta`) of the particles
 /// `picks` (indices, repeats allowed) of a pose set.
 pub(crate) fn occupied_pose_cells(
@@ -29,7 +36,12 @@ pub(crate) fn occupied_pose_cells(
     cell_theta: f64,
 ) -> usize {
     let cells = PoseCells::new(xs, ys, cell_xy, cell_theta);
-    let mut seen = vec![false; cells.len()];
+    distinct_cells(picks, cells.len(), |i| cells.cell_of(i, ts[i]))
+}
+
+/// How many distinct cells (below `cells`) the picks fall in.
+fn distinct_cells(picks: &[usize], cells: usize, cell_of: impl Fn(usize) -> usize) -> usize {
+    let mut seen = vec![false; cells];
     let mut count = 0;
     let mut last = usize::MAX;
     for &i in picks {
@@ -38,7 +50,7 @@ pub(crate) fn occupied_pose_cells(
             continue;
         }
         last = i;
-        let slot = &mut seen[cells.cell_of(i, ts[i])];
+        let slot = &mut seen[cell_of(i)];
         count += usize::from(!*slot);
         *slot = true;
     }
