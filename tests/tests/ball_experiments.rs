@@ -182,7 +182,8 @@ fn at_least(rows: &[Row], need: usize, what: &str, f: impl Fn(&Row) -> bool) {
 /// 0.1 m/s in 98 and below 1 m/s in all. (Seeds 1–20 alone: 17 within 10 cm, median
 /// 0.057 m; with Table 1's fixed σ 13 and 0.085 m.) A run with other random draws
 /// (a vectorized normal generator, not kept): 75, 93, 0.069 m, 94, 94, 99. With the
-/// ball KLD-sampled (2026-12-24): 80, 95, 0.065 m, margin 97, nearer 96, still 96.
+/// ball KLD-sampled (2026-12-24, 500 particles once converged): 79, 96, 0.066 m,
+/// margin 91, nearer 96, still 97.
 #[tokio::test]
 async fn experiment_a_two_flags() {
     let rows = sweep(Scenario::ExperimentA, NoiseKind::Table1).await;
@@ -231,8 +232,8 @@ async fn experiment_a_two_flags() {
 /// in 89 and a 1-bit margin in all, and the ball is reported below 0.1 m/s in all.
 /// (Seeds 1–20 alone: dominant 19, margin 18, nearest median 0.048 m.) A run with
 /// other random draws (a vectorized normal generator, not kept): nearest 99, dominant
-/// 86, margin 96, still 98. With the ball KLD-sampled (2026-12-24): nearest 99 (median
-/// 0.042 m), dominant 95, margin 86, still 99.
+/// 86, margin 96, still 98. With the ball KLD-sampled (2026-12-24, 500): nearest 99
+/// (median 0.045 m), dominant 93, margin 87, still 100.
 #[tokio::test]
 async fn experiment_b_flag_and_goal() {
     let rows = sweep(Scenario::ExperimentB, NoiseKind::Table1).await;

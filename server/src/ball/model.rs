@@ -101,7 +101,7 @@ impl Default for BallModelParams {
             particles: 1000,
             kld_epsilon: 0.05,
             kld_z: 2.326,
-            min_particles: 300,
+            min_particles: 500,
             deceleration_mps2: 0.4,
             velocity_noise: 0.3,
             position_noise: 0.02,
