@@ -52,8 +52,8 @@ fn ball_model(c: &mut Criterion) {
     let map = four_legged_2005();
     let (flag_rel, goal_rel) = relations();
     let both = [flag_rel.clone(), goal_rel.clone()];
-    // By default KLD-sampling runs this converged ball with `min_particles` (300);
-    // the second row keeps all 1000.
+    // By default KLD-sampling runs this converged ball with `min_particles` (500;
+    // the first row prints the count); the second row keeps all 1000.
     let all = BallModelParams {
         kld_epsilon: 0.0,
         ..BallModelParams::default()

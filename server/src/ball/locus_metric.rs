@@ -2,11 +2,13 @@
 //! the squared Mahalanobis distance of a ball hypothesis to the curve, with each
 //! vertex's own σ along and across its view ray.
 //!
-//! Every vertex and every segment is evaluated, without branches, in fixed-size lanes
-//! the compiler vectorizes. Single points (the ball track's Newton steps, which take
-//! finite differences) use f64 over every vertex; whole particle sets use f32, one
-//! particle a lane, over the chunks of vertices some particle of the block can reach
-//! below the likelihood's cap. f32 z² differs from f64 by about 1e-3 where it matters
+//! Vertices and segments are evaluated, without branches, in fixed-size lanes the
+//! compiler vectorizes, a chunk of them at a time; a chunk that cannot score below the
+//! likelihood's cap where the point lies (its reach box) is skipped. Single points
+//! (the ball track's Newton steps and the Laplace curvature, which take finite
+//! differences) use f64, over every chunk when none in reach scores below the cap;
+//! whole particle sets use f32, one particle a lane, over the chunks some particle of
+//! the block can reach. f32 z² differs from f64 by about 1e-3 where it matters
 //! (z² ≤ 16), far below the likelihood's own uncertainty.
 
 use crate::particles::likelihood::{OUTLIER_Z2, robust_cost_z2};
@@ -364,6 +366,13 @@ impl Polyline {
     /// Precomputes the metric for `mahalanobis2` and `subtract_costs` from the
     /// vertices' rays and σ.
     pub fn prepare_metric(&mut self) {
+        // The reach boxes, which let searches skip chunks, assume unit rays.
+        debug_assert!(
+            (0..self.xs.len())
+                .filter(|&i| self.valid[i])
+                .all(|i| (self.ux[i].hypot(self.uy[i]) - 1.0).abs() < 1e-9),
+            "view rays must be unit vectors"
+        );
         self.fine = VertexMetrics::new(self, F64_LANES, true);
         self.fast = VertexMetrics::new(self, F32_LANES, true);
     }

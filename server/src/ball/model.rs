@@ -33,12 +33,15 @@ pub struct BallModelParams {
     /// Particles of the model; with KLD-sampling the most, which a spread or
     /// multi-modal belief keeps.
     pub particles: usize,
-    /// KLD-sampling (Fox 2003): each resampling keeps as many particles as the
-    /// occupied ball cells need for a histogram within `kld_epsilon` of the posterior
-    /// at confidence `kld_z` (a standard-normal quantile), at least `min_particles`
-    /// (0: off, always `particles`). A converged ball needs far fewer than a lost one.
+    /// KLD-sampling (Fox 2003; 0: off, always `particles`): each resampling keeps as
+    /// many particles as the occupied ball cells need for a histogram within this
+    /// Kullback–Leibler distance of the posterior. A converged ball needs far fewer
+    /// than a lost one.
     pub kld_epsilon: f64,
+    /// Confidence of that bound, a standard-normal quantile (2.326: 99 %).
     pub kld_z: f64,
+    /// The fewest particles KLD-sampling keeps (at most `particles`: a smaller filter
+    /// keeps all of its own).
     pub min_particles: usize,
     /// Rolling deceleration, m/s².
     pub deceleration_mps2: f64,
@@ -131,13 +134,8 @@ impl Default for BallModelParams {
 impl BallModelParams {
     pub fn validate(&self) -> Result<(), String> {
         check_particles("ball_model", self.particles)?;
-        if self.kld_epsilon > 0.0
-            && (self.min_particles == 0 || self.min_particles > self.particles)
-        {
-            return Err(
-                "ball_model.min_particles must be in [1, ball_model.particles] with KLD-sampling on"
-                    .into(),
-            );
+        if self.kld_epsilon > 0.0 && self.min_particles == 0 {
+            return Err("ball_model.min_particles must be at least 1 with KLD-sampling on".into());
         }
         check_non_negative(
             "ball_model",
@@ -972,18 +970,22 @@ mod tests {
                 assert!(counts.iter().all(|&c| c == params.particles));
             }
         }
+        // A filter smaller than `min_particles` keeps all of its own (configs written
+        // before KLD-sampling was the default still load); none at all is a mistake.
         let few = BallModelParams {
             particles: 50,
             ..BallModelParams::default()
         };
-        assert!(few.validate().is_err(), "min_particles above particles");
-        assert!(
-            BallModelParams {
-                kld_epsilon: 0.0,
-                ..few
-            }
-            .validate()
-            .is_ok()
-        );
+        assert!(few.validate().is_ok());
+        let mut m = BallModel::new(few, map.carpet, 4);
+        for k in 1..=10 {
+            m.update(&[point(at)], k * 33_000, k * 33_000);
+        }
+        assert_eq!(count(&m), 50);
+        let none = BallModelParams {
+            min_particles: 0,
+            ..BallModelParams::default()
+        };
+        assert!(none.validate().is_err());
     }
 }
