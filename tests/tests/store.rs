@@ -253,9 +253,12 @@ async fn a_restart_on_the_same_data_dir_restores_fields_robots_poses_and_ball() 
     assert!(normalize_angle(t1 - t0).abs() < 0.03, "{t0} -> {t1}");
     let ball = after.ball.unwrap();
     assert!(ball.available);
-    assert_eq!(
-        ball.position, ball_before.position,
-        "the saved ball estimate"
+    // The saved estimate (to rounding: the last digits may differ, 1e-16 m seen; a
+    // ball the store lost would restart metres away).
+    let (p, q) = (ball.position.unwrap(), ball_before.position.unwrap());
+    assert!(
+        (p.x - q.x).hypot(p.y - q.y) < 1e-9,
+        "the saved ball estimate: {p:?} vs {q:?}"
     );
     let kf = &c.get_world("walled", 0).await.unwrap().robots[0];
     assert_eq!((kf.robot_id.as_str(), kf.team.as_str()), ("kf", "red"));

@@ -10,6 +10,7 @@ use crate::ball::relations::{heading_from_post, inscribed_arc_point};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::frame::Frame;
 use crate::particles::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
+use crate::particles::gauss;
 use crate::particles::kld::{kld_sample_count, occupied_pose_cells};
 use crate::particles::lanes;
 use crate::particles::likelihood::robust_cost_z2;
@@ -19,7 +20,6 @@ use crate::particles::resampling::{
 use crate::particles::summary::{
     find_modes, mean_shift, pose_entropy_bits, strided, weighted_covariance,
 };
-use crate::particles::{gauss, process_noise};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
 use locus_field::map::FieldMap;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
@@ -501,7 +501,7 @@ impl Mcl {
     }
 
     /// Moves every particle by `step(self, i, draws)` (its new x, y and its turn), with
-    /// three unit-variance `process_noise` draws per particle taken in particle order, as a
+    /// three standard normal draws per particle taken in particle order, as a
     /// per-particle loop would take them. A chunk's draws and turns live on the stack,
     /// and each chunk is turned in one loop.
     fn move_with_noise(&mut self, step: impl Fn(&Self, usize, &[f64]) -> (f64, f64, f64)) {
@@ -510,11 +510,9 @@ impl Mcl {
         let mut turns = [0.0; NOISE_CHUNK];
         for start in (0..n).step_by(NOISE_CHUNK) {
             let len = NOISE_CHUNK.min(n - start);
-            let mut rng = self.rng.clone();
             for d in &mut draws[..3 * len] {
-                *d = process_noise(&mut rng);
+                *d = gauss(&mut self.rng);
             }
-            self.rng = rng;
             for (k, g) in draws[..3 * len].chunks_exact(3).enumerate() {
                 let i = start + k;
                 let (x, y, turn) = step(self, i, g);
