@@ -183,7 +183,7 @@ fn at_least(rows: &[Row], need: usize, what: &str, f: impl Fn(&Row) -> bool) {
 /// 0.057 m; with Table 1's fixed σ 13 and 0.085 m.) A run with other random draws
 /// (a vectorized normal generator, not kept): 75, 93, 0.069 m, 94, 94, 99. With the
 /// ball KLD-sampled (2026-12-24, 500 particles once converged): 79, 96, 0.066 m,
-/// margin 91, nearer 96, still 97.
+/// margin 89, nearer 97, still 98.
 #[tokio::test]
 async fn experiment_a_two_flags() {
     let rows = sweep(Scenario::ExperimentA, NoiseKind::Table1).await;
@@ -233,7 +233,7 @@ async fn experiment_a_two_flags() {
 /// (Seeds 1–20 alone: dominant 19, margin 18, nearest median 0.048 m.) A run with
 /// other random draws (a vectorized normal generator, not kept): nearest 99, dominant
 /// 86, margin 96, still 98. With the ball KLD-sampled (2026-12-24, 500): nearest 99
-/// (median 0.045 m), dominant 93, margin 87, still 100.
+/// (median 0.045 m), dominant 93, margin 89, still 100.
 #[tokio::test]
 async fn experiment_b_flag_and_goal() {
     let rows = sweep(Scenario::ExperimentB, NoiseKind::Table1).await;
