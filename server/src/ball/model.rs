@@ -12,7 +12,7 @@ use crate::ball::relations::{Locus, Relation};
 use crate::ball::track::BallTrack;
 use crate::estimate::BallEstimate;
 use crate::particles::entropy::BALL_CELL_XY;
-use crate::particles::kld::{kld_sample_count, occupied_cells};
+use crate::particles::kld::{kld_particle_count, occupied_cells};
 use crate::particles::likelihood::robust_cost_z2;
 use crate::particles::process_noise;
 use crate::particles::resampling::{
@@ -492,8 +492,7 @@ impl BallModel {
             return p.particles;
         }
         let cells = occupied_cells(&self.xs, &self.ys, &self.picks, BALL_CELL_XY);
-        let least = p.min_particles.clamp(1, p.particles);
-        kld_sample_count(cells, p.kld_epsilon, p.kld_z).clamp(least, p.particles)
+        kld_particle_count(cells, p.kld_epsilon, p.kld_z, p.min_particles, p.particles)
     }
 
     /// Applies the relations of one frame captured at `capture_us` (common clock).

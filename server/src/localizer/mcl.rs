@@ -11,7 +11,7 @@ use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::frame::Frame;
 use crate::particles::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
 use crate::particles::gauss;
-use crate::particles::kld::{kld_sample_count, occupied_pose_cells};
+use crate::particles::kld::{kld_particle_count, occupied_pose_cells};
 use crate::particles::lanes;
 use crate::particles::likelihood::robust_cost_z2;
 use crate::particles::resampling::{
@@ -760,8 +760,7 @@ impl Mcl {
             POSE_CELL_XY,
             POSE_CELL_THETA,
         );
-        let least = p.min_particles.clamp(1, p.particles);
-        kld_sample_count(cells, p.kld_epsilon, p.kld_z).clamp(least, p.particles)
+        kld_particle_count(cells, p.kld_epsilon, p.kld_z, p.min_particles, p.particles)
     }
 
     fn summarize(&mut self) {

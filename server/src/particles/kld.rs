@@ -18,6 +18,18 @@ pub(crate) fn kld_sample_count(cells: usize, epsilon: f64, z: f64) -> usize {
     n.ceil() as usize
 }
 
+/// The particle count for `cells` occupied cells: the KLD bound within
+/// [`least`, `most`] (`least` itself at most `most`, at least 1).
+pub(crate) fn kld_particle_count(
+    cells: usize,
+    epsilon: f64,
+    z: f64,
+    least: usize,
+    most: usize,
+) -> usize {
+    kld_sample_count(cells, epsilon, z).clamp(least.clamp(1, most), most)
+}
+
 /// Occupied square cells of side `cell` of the points `picks` (indices, repeats
 /// allowed, copies of one point together as resampling yields them).
 pub(crate) fn occupied_cells(xs: &[f64], ys: &[f64], picks: &[usize], cell: f64) -> usize {
