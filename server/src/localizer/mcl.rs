@@ -10,7 +10,6 @@ use crate::ball::relations::{heading_from_post, inscribed_arc_point};
 use crate::estimate::{BallEstimate, PoseEstimate, Quality, largest_eigenvalue};
 use crate::frame::Frame;
 use crate::particles::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
-use crate::particles::gauss;
 use crate::particles::kld::{kld_particle_count, occupied_pose_cells};
 use crate::particles::lanes;
 use crate::particles::likelihood::robust_cost_z2;
@@ -20,6 +19,7 @@ use crate::particles::resampling::{
 use crate::particles::summary::{
     find_modes, mean_shift, pose_entropy_bits, strided, weighted_covariance,
 };
+use crate::particles::{fill_normals, gauss};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
 use locus_field::map::FieldMap;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
@@ -28,7 +28,7 @@ use nalgebra::{Matrix3, Vector3};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
-use std::f64::consts::PI;
+use std::f64::consts::{PI, TAU};
 
 /// MCL settings (`[mcl]` in the server config).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -273,6 +273,42 @@ enum Observation {
     },
 }
 
+/// Turns headings `ts` (with their cosines `cs` and sines `ss`) by the small turns
+/// `dts`, leaving those of |dt| ≥ `SMALL_TURN_RAD` as they are: cosine and sine are
+/// rotated with the Taylor series of the turn (error below 1e-10 for |dt| < 0.2 rad)
+/// instead of recomputed, which was a tenth of an update. Branch-free, in the same
+/// multiversioned build as `observation_costs` (the same bits in every version).
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn turn_small(ts: &mut [f64], cs: &mut [f64], ss: &mut [f64], dts: &[f64]) {
+    let n = dts.len().min(ts.len()).min(cs.len()).min(ss.len());
+    let (ts, cs, ss, dts) = (&mut ts[..n], &mut cs[..n], &mut ss[..n], &dts[..n]);
+    for i in 0..n {
+        let (t, c, s, dt) = (ts[i], cs[i], ss[i], dts[i]);
+        // Multiplications by the reciprocals: a division by 12, 30, … is not
+        // turned into one by the compiler (not exact), and five of them per
+        // particle were most of this loop.
+        let d2 = dt * dt;
+        let cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)));
+        let sd =
+            dt * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))));
+        let (c2, s2) = (c * cd - s * sd, s * cd + c * sd);
+        // One Newton step back onto the unit circle keeps rounding from piling up.
+        let k = 1.5 - 0.5 * (c2 * c2 + s2 * s2);
+        // θ is in (−π, π] and the turn small: one wrap at most (`wrap_once`, as
+        // selects).
+        let raw = t + dt;
+        let wrap = if raw > PI { -TAU } else { 0.0 } + if raw <= -PI { TAU } else { 0.0 };
+        let small = dt.abs() < SMALL_TURN_RAD;
+        cs[i] = if small { c2 * k } else { c };
+        ss[i] = if small { s2 * k } else { s };
+        ts[i] = if small { raw + wrap } else { t };
+    }
+}
+
 /// Subtracts every observation's cost from `out[i]` for every pose (`xs`, `ys`,
 /// heading cos/sin `cs`, `ss`), compiled for AVX-512, AVX2 or the baseline, whichever
 /// the CPU has (the loops are f64 without fused operations: the same bits in every
@@ -464,35 +500,16 @@ impl Mcl {
         self.set_theta(i, t);
     }
 
-    /// Turns particles `start..start + dts.len()` by `dts`: for the small turns of one
-    /// frame their cosine and sine are rotated with the Taylor series of the turn
-    /// (error below 1e-10 for |dt| < 0.2 rad) instead of recomputed, which was a tenth
-    /// of an update. One branch-free loop (it vectorizes), then the rare large turns
-    /// recomputed.
+    /// Turns particles `start..start + dts.len()` by `dts` (`turn_small`), then
+    /// recomputes the rare large turns.
     fn turn_range(&mut self, start: usize, dts: &[f64]) {
         let end = start + dts.len();
-        let lanes = self.ts[start..end]
-            .iter_mut()
-            .zip(self.cs[start..end].iter_mut().zip(&mut self.ss[start..end]))
-            .zip(dts);
-        for ((t, (c, s)), &dt) in lanes {
-            // Multiplications by the reciprocals: a division by 12, 30, … is not
-            // turned into one by the compiler (not exact), and five of them per
-            // particle were most of this loop.
-            let d2 = dt * dt;
-            let cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)));
-            let sd = dt
-                * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))));
-            let (c2, s2) = (*c * cd - *s * sd, *s * cd + *c * sd);
-            // One Newton step back onto the unit circle keeps rounding from piling up.
-            let k = 1.5 - 0.5 * (c2 * c2 + s2 * s2);
-            // θ is in (−π, π] and the turn small: one wrap at most.
-            let wrapped = wrap_once(*t + dt);
-            let small = dt.abs() < SMALL_TURN_RAD;
-            *c = if small { c2 * k } else { *c };
-            *s = if small { s2 * k } else { *s };
-            *t = if small { wrapped } else { *t };
-        }
+        turn_small(
+            &mut self.ts[start..end],
+            &mut self.cs[start..end],
+            &mut self.ss[start..end],
+            dts,
+        );
         for (i, &dt) in (start..end).zip(dts) {
             if dt.abs() >= SMALL_TURN_RAD {
                 self.set_theta(i, self.ts[i] + dt);
@@ -510,9 +527,7 @@ impl Mcl {
         let mut turns = [0.0; NOISE_CHUNK];
         for start in (0..n).step_by(NOISE_CHUNK) {
             let len = NOISE_CHUNK.min(n - start);
-            for d in &mut draws[..3 * len] {
-                *d = gauss(&mut self.rng);
-            }
+            fill_normals(&mut self.rng, &mut draws[..3 * len]);
             for (k, g) in draws[..3 * len].chunks_exact(3).enumerate() {
                 let i = start + k;
                 let (x, y, turn) = step(self, i, g);
@@ -798,22 +813,29 @@ impl Mcl {
                 None => members.extend(0..n),
             }
         }
-        let w: f64 = members.iter().map(|&i| self.ws[i]).sum::<f64>().max(1e-300);
-        let (mut mx, mut my, mut ms, mut mc) = (0.0, 0.0, 0.0, 0.0);
-        for &i in &members {
-            let wi = self.ws[i] / w;
-            mx += wi * self.xs[i];
-            my += wi * self.ys[i];
-            ms += wi * self.ss[i];
-            mc += wi * self.cs[i];
-        }
-        let mt = ms.atan2(mc);
-        let mut cov = Matrix3::zeros();
-        for &i in &members {
-            let wi = self.ws[i] / w;
-            let d = Vector3::new(self.xs[i] - mx, self.ys[i] - my, wrap_once(self.ts[i] - mt));
-            cov += d * d.transpose() * wi;
-        }
+        // The weighted moments in independent lanes (`lanes::sum_over`).
+        let (xs, ys, ts, cs, ss, ws) = (&self.xs, &self.ys, &self.ts, &self.cs, &self.ss, &self.ws);
+        let [w, wx, wy, wsin, wcos] = lanes::sum_over(&members, |i| {
+            let wi = ws[i];
+            [wi, wi * xs[i], wi * ys[i], wi * ss[i], wi * cs[i]]
+        });
+        let w = w.max(1e-300);
+        let (mx, my) = (wx / w, wy / w);
+        let mt = wsin.atan2(wcos);
+        let [cxx, cxy, cxt, cyy, cyt, ctt] = lanes::sum_over(&members, |i| {
+            let wi = ws[i];
+            let (dx, dy, dt) = (xs[i] - mx, ys[i] - my, wrap_once(ts[i] - mt));
+            let (wdx, wdy) = (wi * dx, wi * dy);
+            [
+                wdx * dx,
+                wdx * dy,
+                wdx * dt,
+                wdy * dy,
+                wdy * dt,
+                wi * dt * dt,
+            ]
+        });
+        let cov = Matrix3::new(cxx, cxy, cxt, cxy, cyy, cyt, cxt, cyt, ctt) / w;
         // Particles outside the dominant cluster make the belief multi-modal: the
         // estimate is no better than the share of weight it holds.
         let share: f64 = w / total;

@@ -17,6 +17,27 @@ pub fn exp8(x: [f32; VECTOR_WIDTH]) -> [f32; VECTOR_WIDTH] {
     wide::f32x8::new(x).exp().to_array()
 }
 
+/// e^x for f32 without a library call, so a loop of it vectorizes (in a
+/// multiversioned kernel, on the CPU's widest lanes): x = n·ln 2 + r with |r| ≤ ½ ln 2
+/// (n rounded by the 1.5·2²³ trick: no `floor`, a library call on the baseline
+/// x86-64), e^r by its Taylor series to r⁶, 2ⁿ from the exponent bits. Relative error
+/// below 3e-7; x is clamped to [−87, 88] (the normal range: far below, the tiny
+/// e^−87 instead of 0).
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    const ROUND: f32 = 12_582_912.0;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let series = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    series * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
 /// ln x for a positive normal f32 without a library call, so a loop of it
 /// vectorizes: x = m·2^e with m in (√½, √2], ln m = 2·atanh((m − 1)/(m + 1)) by its
 /// series to t⁷ (relative error below 1e-7 there). Not for 0, subnormals or ∞ (the
@@ -62,18 +83,24 @@ pub fn sum(v: &[f64]) -> f64 {
 /// Σ f(i) over the indices, for `K` sums at once (each in its own lanes).
 #[inline]
 pub fn sum_over<const K: usize>(indices: &[usize], f: impl Fn(usize) -> [f64; K]) -> [f64; K] {
+    sum_range(indices.len(), |k| f(indices[k]))
+}
+
+/// Σ f(i) for i in 0..n, for `K` sums at once (each in its own lanes).
+#[inline]
+pub fn sum_range<const K: usize>(n: usize, f: impl Fn(usize) -> [f64; K]) -> [f64; K] {
     let mut acc = [[0.0; K]; LANES];
-    let mut chunks = indices.chunks_exact(LANES);
-    for chunk in &mut chunks {
-        for (lane, &i) in acc.iter_mut().zip(chunk) {
-            for (a, v) in lane.iter_mut().zip(f(i)) {
-                *a += v;
+    let whole = n - n % LANES;
+    for start in (0..whole).step_by(LANES) {
+        for (lane, a) in acc.iter_mut().enumerate() {
+            for (s, v) in a.iter_mut().zip(f(start + lane)) {
+                *s += v;
             }
         }
     }
-    for &i in chunks.remainder() {
-        for (a, v) in acc[0].iter_mut().zip(f(i)) {
-            *a += v;
+    for i in whole..n {
+        for (s, v) in acc[0].iter_mut().zip(f(i)) {
+            *s += v;
         }
     }
     std::array::from_fn(|k| (acc[0][k] + acc[1][k]) + (acc[2][k] + acc[3][k]))
@@ -121,6 +148,20 @@ mod tests {
             assert_eq!(lo, v.iter().copied().fold(f64::INFINITY, f64::min));
             assert_eq!(hi, v.iter().copied().fold(f64::NEG_INFINITY, f64::max));
         }
+    }
+
+    #[test]
+    fn exp_without_a_library_call_matches_exp() {
+        let mut worst = 0.0f64;
+        for k in 0..=349_000 {
+            let x = -87.0 + k as f32 * 0.0005;
+            let (fast, exact) = (f64::from(exp_f32(x)), f64::from(x).exp());
+            worst = worst.max((fast / exact - 1.0).abs());
+        }
+        assert!(worst < 3e-7, "largest relative error {worst}");
+        assert!(exp_f32(-1e30) > 0.0 && exp_f32(-1e30) < 1e-37);
+        assert!(exp_f32(f32::NEG_INFINITY) < 1e-37);
+        assert!((exp_f32(0.0) - 1.0).abs() < 1e-7);
     }
 
     #[test]

@@ -28,15 +28,97 @@ const QUARTERS_MEAN: f64 = 131_070.0;
 
 /// Process noise of zero mean and unit variance from one 64-bit word: the sum of its
 /// four 16-bit quarters (Irwin–Hall with n = 4, density within 0.015 of the normal's,
-/// bounded at ±2√3 ≈ 3.46). The filters' random walk and roughening add it to every
-/// particle every update, thousands of draws per frame; this is one word and a few
-/// integer operations against the ziggurat's word, table lookups and branch, and a
-/// sum of many such steps is normal anyway.
+/// bounded at ±2√3 ≈ 3.46). The ball model's random walk and roughening add it to
+/// every particle every update, thousands of draws per frame; this is one word and a
+/// few integer operations against the ziggurat's word, table lookups and branch, and
+/// a sum of many such steps is normal anyway. (MCL takes `fill_normals`: with this
+/// noise a walking robot's belief ended wider than with true normals.)
 #[inline(always)]
 pub(crate) fn process_noise(rng: &mut impl RngCore) -> f64 {
     let w = rng.next_u64();
     let quarters = (w & 0xffff) + ((w >> 16) & 0xffff) + ((w >> 32) & 0xffff) + (w >> 48);
     (quarters as f64 - QUARTERS_MEAN) * QUARTERS_SCALE
+}
+
+/// Words per `box_muller` call in `fill_normals` (two normals each).
+const NORMAL_WORDS: usize = 64;
+
+/// Fills `out` with standard normal draws for MCL's motion noise and roughening (six
+/// per particle per frame): Box–Muller, two normals per 64-bit word, in
+/// f32 lanes (`box_muller`), against the ziggurat's word, table lookups and branch
+/// per draw. The draws are normals to f32 rounding (tails cut at 5.8σ, the 24-bit
+/// uniform's smallest value), which a particle's noise cannot tell from f64. A
+/// partial last block discards its unused draws.
+pub(crate) fn fill_normals(rng: &mut impl RngCore, out: &mut [f64]) {
+    let mut words = [0u64; NORMAL_WORDS];
+    let mut block = [0.0f32; 2 * NORMAL_WORDS];
+    for chunk in out.chunks_mut(2 * NORMAL_WORDS) {
+        let used = chunk.len().div_ceil(2);
+        for w in &mut words[..used] {
+            *w = rng.next_u64();
+        }
+        box_muller(&words[..used], &mut block[..2 * used]);
+        for (o, &z) in chunk.iter_mut().zip(&block) {
+            *o = f64::from(z);
+        }
+    }
+}
+
+/// Box–Muller on each word's two 24-bit uniforms: `out[i]` = r cos φ and
+/// `out[words.len() + i]` = r sin φ with r = √(−2 ln u₁), φ = 2π u₂ − π. ln and
+/// sin/cos are polynomials (`lanes::ln_f32`, `sin_cos_pi`), so the loop vectorizes;
+/// multiversioned like the filters' kernels.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn box_muller(words: &[u64], out: &mut [f32]) {
+    const UNIT: f32 = 1.0 / (1u32 << 24) as f32;
+    let n = words.len();
+    let (cosines, sines) = out.split_at_mut(n);
+    let sines = &mut sines[..n];
+    for i in 0..n {
+        let w = words[i];
+        // (0, 1] for the radius (ln 0 is not), [−1, 1) for the angle over π.
+        let u = ((w >> 40) as i32 + 1) as f32 * UNIT;
+        let x = ((w >> 8) as i32 & 0x00ff_ffff) as f32 * (2.0 * UNIT) - 1.0;
+        let radius = (-2.0 * lanes::ln_f32(u)).sqrt();
+        let (s, c) = sin_cos_pi(x);
+        cosines[i] = radius * c;
+        sines[i] = radius * s;
+    }
+}
+
+/// sin(πx) and cos(πx) for x in [−1, 1], branch-free: reduced to y in [−½, ½]
+/// (sin and cos change sign over half a turn), then their Taylor series to y¹¹ and
+/// y¹² (error below 1e-6).
+#[inline(always)]
+fn sin_cos_pi(x: f32) -> (f32, f32) {
+    use std::f32::consts::PI;
+    let far = x.abs() > 0.5;
+    let y = if far { x - 1.0f32.copysign(x) } else { x };
+    let sign = if far { -1.0 } else { 1.0 };
+    let a = PI * y;
+    let a2 = a * a;
+    let sin = a
+        * (1.0
+            - a2 * (1.0 / 6.0)
+                * (1.0
+                    - a2 * (1.0 / 20.0)
+                        * (1.0
+                            - a2 * (1.0 / 42.0)
+                                * (1.0 - a2 * (1.0 / 72.0) * (1.0 - a2 * (1.0 / 110.0))))));
+    let cos = 1.0
+        - a2 * 0.5
+            * (1.0
+                - a2 * (1.0 / 12.0)
+                    * (1.0
+                        - a2 * (1.0 / 30.0)
+                            * (1.0
+                                - a2 * (1.0 / 56.0)
+                                    * (1.0 - a2 * (1.0 / 90.0) * (1.0 - a2 * (1.0 / 132.0))))));
+    (sign * sin, sign * cos)
 }
 
 #[cfg(test)]
@@ -49,6 +131,65 @@ mod tests {
     /// error (kurtosis 3 − 0.3: Irwin–Hall's with four terms), its bounds, and
     /// the normal's share within 1σ and 2σ to within 0.02 (0.669 and 0.957
     /// against 0.683 and 0.954).
+    /// Moments, tails and the shares within 1σ, 2σ and 3σ of `fill_normals`' draws
+    /// against the standard normal's, to within their sampling error; odd lengths
+    /// (a partial batch) included.
+    #[test]
+    fn fill_normals_draws_standard_normals() {
+        let mut rng = SmallRng::seed_from_u64(9);
+        let mut draws = Vec::new();
+        let mut buf = [0.0; 37];
+        while draws.len() < 400_000 {
+            fill_normals(&mut rng, &mut buf);
+            draws.extend_from_slice(&buf);
+        }
+        let n = draws.len() as f64;
+        let mean = draws.iter().sum::<f64>() / n;
+        let var = draws.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n;
+        let skew = draws.iter().map(|d| (d - mean).powi(3)).sum::<f64>() / n;
+        let kurt = draws.iter().map(|d| (d - mean).powi(4)).sum::<f64>() / n / (var * var);
+        assert!(mean.abs() < 0.005, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.01, "variance {var}");
+        assert!(skew.abs() < 0.02, "skewness {skew}");
+        assert!((kurt - 3.0).abs() < 0.05, "kurtosis {kurt}");
+        let share = |k: f64| draws.iter().filter(|d| d.abs() <= k).count() as f64 / n;
+        for (k, normal) in [(1.0, 0.6827), (2.0, 0.9545), (3.0, 0.9973)] {
+            assert!(
+                (share(k) - normal).abs() < 0.003,
+                "within {k}σ: {}",
+                share(k)
+            );
+        }
+        assert!(draws.iter().all(|d| d.is_finite() && d.abs() < 6.0));
+        // Consecutive draws are uncorrelated (the pair of one word too).
+        let lag1 = draws.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / n;
+        let mut block = [0.0; 2 * NORMAL_WORDS];
+        let mut pair = 0.0;
+        for _ in 0..20_000 {
+            fill_normals(&mut rng, &mut block);
+            pair += block[0] * block[NORMAL_WORDS] / 20_000.0;
+        }
+        assert!(
+            lag1.abs() < 0.01 && pair.abs() < 0.02,
+            "lag1 {lag1}, pair {pair}"
+        );
+    }
+
+    /// The polynomial sin/cos of the Box–Muller angle agree with libm's over the
+    /// whole range, the reduction's seams at ±½ included.
+    #[test]
+    fn sin_cos_pi_matches_libm() {
+        let worst = (0..=200_000)
+            .map(|k| -1.0 + k as f64 / 100_000.0)
+            .map(|x: f64| {
+                let (s, c) = sin_cos_pi(x as f32);
+                let (es, ec) = (std::f64::consts::PI * x).sin_cos();
+                (f64::from(s) - es).abs().max((f64::from(c) - ec).abs())
+            })
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-6, "largest error {worst}");
+    }
+
     #[test]
     fn process_noise_is_close_to_a_standard_normal() {
         let mut rng = SmallRng::seed_from_u64(5);

@@ -3,8 +3,15 @@
 use crate::particles::lanes;
 use rand::Rng;
 
-/// Indices of `n` draws from `weights` (not necessarily normalized) with one random
-/// offset: each particle is kept ⌊n·w⌋ or ⌈n·w⌉ times.
+/// Copies of a particle `systematic` writes without a branch (more take a loop).
+const COPIES_WRITTEN: usize = 4;
+
+/// Indices of `n` draws from `weights` (not necessarily normalized, not negative)
+/// with one random offset u₀: the draws are u₀ + j·step, and particle i is picked
+/// for those in (C_{i−1}, C_i] of the cumulative weights, so it is kept ⌊n·w⌋ or
+/// ⌈n·w⌉ times. Its copies are counted from C_i (no data-dependent branch per draw:
+/// the walk over the draws mispredicted most of its steps) and written
+/// `COPIES_WRITTEN` at a time; the surplus is overwritten by the next particle's.
 pub fn systematic(weights: &[f64], n: usize, rng: &mut impl Rng, out: &mut Vec<usize>) {
     out.clear();
     let total = lanes::sum(weights);
@@ -12,18 +19,32 @@ pub fn systematic(weights: &[f64], n: usize, rng: &mut impl Rng, out: &mut Vec<u
         out.extend((0..n).map(|i| i % weights.len().max(1)));
         return;
     }
-    let step = total / n as f64;
-    let mut u = rng.random::<f64>() * step;
-    let mut cumulative = weights[0];
-    let mut i = 0;
-    for _ in 0..n {
-        while u > cumulative && i + 1 < weights.len() {
-            i += 1;
-            cumulative += weights[i];
+    let u0 = rng.random::<f64>() * (total / n as f64);
+    let per_weight = n as f64 / total;
+    out.resize(n + COPIES_WRITTEN, 0);
+    let last = weights.len() - 1;
+    let (mut cumulative, mut start) = (0.0, 0);
+    for (i, &w) in weights[..last].iter().enumerate() {
+        cumulative += w;
+        // Draws at or below C_i: ⌊(C_i − u₀) / step⌋ + 1, within [start, n] (the
+        // cast truncates, which is ⌊·⌋ for x ≥ 0; `floor` is a library call on the
+        // baseline x86-64).
+        let x = (cumulative - u0) * per_weight;
+        let end = if x >= 0.0 {
+            (x as usize).saturating_add(1).min(n)
+        } else {
+            0
+        };
+        let end = end.max(start);
+        out[start..start + COPIES_WRITTEN].fill(i);
+        if end - start > COPIES_WRITTEN {
+            out[start + COPIES_WRITTEN..end].fill(i);
         }
-        out.push(i);
-        u += step;
+        start = end;
     }
+    // The last particle takes the rest (rounding may leave C_last a hair below).
+    out[start..n].fill(last);
+    out.truncate(n);
 }
 
 /// Reorders `values` by `picks` (the output of `systematic`), reusing `scratch` so a
@@ -44,58 +65,55 @@ const NEGLIGIBLE_LOG_RATIO: f64 = -60.0;
 pub fn reweight(ws: &mut [f64], log_w: &[f64], measurements: usize) -> f64 {
     let n = ws.len();
     let (_, max) = lanes::min_max(log_w);
-    let per = measurements.max(1);
-    let inv_per = 1.0 / per as f64;
-    // exp(lw − max) = exp(lw / per)^per · exp(−max): one exp per particle instead of
-    // two, where that stays accurate: few measurements, and every factor that counts
-    // (within e^−60 of the best) has its per-measurement likelihood within the range
-    // of the f32 exp (above e^−80).
-    let scale = (-max).exp();
-    let one_exp = per <= MAX_POWER_MEASUREMENTS
-        && (max + NEGLIGIBLE_LOG_RATIO) * inv_per >= -80.0
-        && scale.is_finite();
-    let mut sum_likelihood = 0.0;
-    let mut total = 0.0;
-    // The per-measurement likelihoods eight at a time in f32 (`wide`'s vector exp:
-    // its 1e-7 relative error is nothing to a particle weight).
-    for (w8, lw8) in ws
-        .chunks_mut(lanes::VECTOR_WIDTH)
-        .zip(log_w.chunks(lanes::VECTOR_WIDTH))
-    {
-        let mut scaled = [0.0f32; lanes::VECTOR_WIDTH];
-        for (s, &lw) in scaled.iter_mut().zip(lw8) {
-            *s = (lw * inv_per) as f32;
-        }
-        let likelihoods = lanes::exp8(scaled);
-        for ((w, &lw), &l) in w8.iter_mut().zip(lw8).zip(&likelihoods) {
-            let per_measurement = f64::from(l);
-            sum_likelihood += per_measurement;
-            let d = lw - max;
-            // Far below the best particle the factor is nil; skipping exp there
-            // avoids libm's slow underflow path.
-            *w *= if d <= NEGLIGIBLE_LOG_RATIO {
-                0.0
-            } else if one_exp {
-                // Repeated multiplication: `powi` with a run-time exponent is a
-                // library call per particle here.
-                (1..per).fold(per_measurement, |acc, _| acc * per_measurement) * scale
-            } else {
-                d.exp()
-            };
-            total += *w;
-        }
-    }
+    let inv_per = 1.0 / measurements.max(1) as f64;
+    let (sum_likelihood, total) = scale_by_likelihoods(ws, log_w, max, inv_per);
     if total > 0.0 && total.is_finite() {
-        ws.iter_mut().for_each(|w| *w /= total);
+        let inv = 1.0 / total;
+        ws.iter_mut().for_each(|w| *w *= inv);
     } else {
         ws.iter_mut().for_each(|w| *w = 1.0 / n as f64);
     }
     sum_likelihood / n.max(1) as f64
 }
 
-/// Most measurements per update for which `reweight` raises the per-measurement
-/// likelihood to a power rather than calling exp again.
-const MAX_POWER_MEASUREMENTS: usize = 8;
+/// `reweight`'s pass: multiplies each weight by its ratio to the best likelihood,
+/// exp(lw − `max`) (0 below e^−60), and returns the sums of the per-measurement
+/// likelihoods exp(lw · `inv_per`) and of the new weights. Both exps in f32
+/// (`lanes::exp_f32`: 3e-7 relative is nothing to a particle weight), the sums in
+/// independent lanes, multiversioned so it runs on the widest vectors.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn scale_by_likelihoods(ws: &mut [f64], log_w: &[f64], max: f64, inv_per: f64) -> (f64, f64) {
+    const W: usize = lanes::VECTOR_WIDTH;
+    let n = ws.len().min(log_w.len());
+    let mut likelihood = [0.0; W];
+    let mut total = [0.0; W];
+    let mut scale = |k: usize, w: &mut f64, lw: f64| {
+        likelihood[k] += f64::from(lanes::exp_f32((lw * inv_per) as f32));
+        // NaN (a −∞ best) falls below the cut too.
+        let d = lw - max;
+        let keep = d > NEGLIGIBLE_LOG_RATIO;
+        let ratio = f64::from(lanes::exp_f32(if keep { d as f32 } else { 0.0 }));
+        *w *= if keep { ratio } else { 0.0 };
+        total[k] += *w;
+    };
+    let whole = n - n % W;
+    for (w8, lw8) in ws[..whole]
+        .chunks_exact_mut(W)
+        .zip(log_w[..whole].chunks_exact(W))
+    {
+        for k in 0..W {
+            scale(k, &mut w8[k], lw8[k]);
+        }
+    }
+    for (w, &lw) in ws[whole..n].iter_mut().zip(&log_w[whole..n]) {
+        scale(0, w, lw);
+    }
+    (likelihood.iter().sum(), total.iter().sum())
+}
 
 /// Short- and long-term averages of the likelihood (w_fast, w_slow) that drive sensor
 /// resetting: a filter whose recent likelihood falls below its long-term level has
@@ -168,6 +186,55 @@ mod tests {
         assert!((effective_sample_size(&[1.0; 4]) - 4.0).abs() < 1e-12);
     }
 
+    /// On random weights (zeros and a few heavy particles among them), every draw
+    /// count matches the definition: particle i is picked once for each u₀ + j·step
+    /// in (C_{i−1}, C_i], counted here independently by walking the draws.
+    #[test]
+    fn picks_are_the_draws_within_each_cumulative_interval() {
+        let mut rng = StdRng::seed_from_u64(11);
+        let mut out = Vec::new();
+        for trial in 0..300 {
+            let len = 1 + trial % 97;
+            let n = 1 + (trial * 7) % 130;
+            let w: Vec<f64> = (0..len)
+                .map(|k| match (k + trial) % 9 {
+                    0 => 0.0,
+                    1 => 20.0 * rng.random::<f64>(),
+                    _ => rng.random::<f64>(),
+                })
+                .collect();
+            let total = lanes::sum(&w);
+            if total == 0.0 {
+                continue;
+            }
+            let mut replay = rng.clone();
+            systematic(&w, n, &mut rng, &mut out);
+            let step = total / n as f64;
+            let u0 = replay.random::<f64>() * step;
+            assert_eq!(out.len(), n);
+            assert!(out.windows(2).all(|p| p[0] <= p[1]), "ordered");
+            let mut cumulative = 0.0;
+            for (i, &wi) in w.iter().enumerate() {
+                let below = cumulative;
+                cumulative += wi;
+                let copies = out.iter().filter(|&&j| j == i).count();
+                if wi == 0.0 {
+                    assert_eq!(copies, 0, "trial {trial}: zero weight {i} picked");
+                    continue;
+                }
+                let expected = (0..n)
+                    .map(|j| u0 + j as f64 * step)
+                    .filter(|&u| u > below && (u <= cumulative || i == len - 1))
+                    .count();
+                // Rounding of C_i against a draw may move one copy to a neighbour.
+                assert!(
+                    copies.abs_diff(expected) <= 1,
+                    "trial {trial}, particle {i}: {copies} copies, {expected} draws"
+                );
+            }
+        }
+    }
+
     #[test]
     fn reweight_normalizes_and_averages_per_measurement() {
         let mut ws = vec![0.25; 4];
@@ -184,14 +251,14 @@ mod tests {
     #[test]
     fn reweight_keeps_ratios_far_below_zero_and_with_many_measurements() {
         // A best log-likelihood of −1000 (no single exp of it exists in f64), and
-        // twenty measurements: both take the direct exp(lw − max).
+        // twenty measurements: the ratios to the best hold (to f32's exp, 1e-7).
         for (log_w, m) in [
             ([-1000.0, -1010.0, -1100.0], 1),
             ([-3.0, -13.0, -103.0], 20),
         ] {
             let mut ws = vec![1.0 / 3.0; 3];
             reweight(&mut ws, &log_w, m);
-            assert!((ws[0] / ws[1] / 10f64.exp() - 1.0).abs() < 1e-12, "{ws:?}");
+            assert!((ws[0] / ws[1] / 10f64.exp() - 1.0).abs() < 1e-6, "{ws:?}");
             assert_eq!(ws[2], 0.0, "beyond e^-60 of the best");
         }
     }

@@ -371,17 +371,13 @@ pub fn weighted_covariance(xs: &[f64], ys: &[f64], ws: &[f64]) -> Option<Matrix2
     if total <= 0.0 || !total.is_finite() {
         return None;
     }
-    let mean = Vec2::new(
-        xs.iter().zip(ws).map(|(x, w)| x * w).sum::<f64>() / total,
-        ys.iter().zip(ws).map(|(y, w)| y * w).sum::<f64>() / total,
-    );
-    let (mut cxx, mut cxy, mut cyy) = (0.0, 0.0, 0.0);
-    for ((&x, &y), &w) in xs.iter().zip(ys).zip(ws) {
-        let (dx, dy) = (x - mean.x, y - mean.y);
-        cxx += w * dx * dx;
-        cxy += w * dx * dy;
-        cyy += w * dy * dy;
-    }
+    let n = xs.len().min(ys.len()).min(ws.len());
+    let [wx, wy] = lanes::sum_range(n, |i| [ws[i] * xs[i], ws[i] * ys[i]]);
+    let (mx, my) = (wx / total, wy / total);
+    let [cxx, cxy, cyy] = lanes::sum_range(n, |i| {
+        let (dx, dy) = (xs[i] - mx, ys[i] - my);
+        [ws[i] * dx * dx, ws[i] * dx * dy, ws[i] * dy * dy]
+    });
     Some(Matrix2::new(cxx, cxy, cxy, cyy) / total)
 }
 
