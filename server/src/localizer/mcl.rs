@@ -238,13 +238,14 @@ impl BearingCue {
             sin_b,
             sigma_b,
         } = *self;
+        let inv_sigma_b = 1.0 / sigma_b;
         for ((lw, (&x, &y)), (&c, &s)) in
             out.iter_mut().zip(xs.iter().zip(ys)).zip(cs.iter().zip(ss))
         {
             let (fx, fy) = (target.x - x, target.y - y);
             let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
             let r = (rx * rx + ry * ry).sqrt();
-            let za = angle_error(cos_b, sin_b, rx, ry, r) / sigma_b;
+            let za = angle_error(cos_b, sin_b, rx, ry, r) * inv_sigma_b;
             let zd = zd(r);
             *lw -= robust_cost_z2(za * za) + robust_cost_z2(zd * zd);
         }
@@ -372,12 +373,13 @@ fn observation_costs(
                 sin_g,
                 sigma,
             } => {
+                let inv_sigma = 1.0 / sigma;
                 for (lw, (x, y, _, _)) in out.iter_mut().zip(particles()) {
                     let (lx, ly) = (left.x - x, left.y - y);
                     let (qx, qy) = (right.x - x, right.y - y);
                     let (dot, cross) = (qx * lx + qy * ly, qx * ly - qy * lx);
                     let norm = (dot * dot + cross * cross).sqrt();
-                    let z = angle_error(cos_g, sin_g, dot, cross, norm) / sigma;
+                    let z = angle_error(cos_g, sin_g, dot, cross, norm) * inv_sigma;
                     *lw -= robust_cost_z2(z * z);
                 }
             }

@@ -50,39 +50,45 @@ const NORMAL_WORDS: usize = 64;
 /// uniform's smallest value), which a particle's noise cannot tell from f64. A
 /// partial last block discards its unused draws.
 pub(crate) fn fill_normals(rng: &mut impl RngCore, out: &mut [f64]) {
-    let mut words = [0u64; NORMAL_WORDS];
+    let mut radius_bits = [0u32; NORMAL_WORDS];
+    let mut angle_bits = [0u32; NORMAL_WORDS];
     let mut block = [0.0f32; 2 * NORMAL_WORDS];
     for chunk in out.chunks_mut(2 * NORMAL_WORDS) {
         let used = chunk.len().div_ceil(2);
-        for w in &mut words[..used] {
-            *w = rng.next_u64();
+        for (r, a) in radius_bits[..used].iter_mut().zip(&mut angle_bits[..used]) {
+            let w = rng.next_u64();
+            (*r, *a) = ((w >> 32) as u32, w as u32);
         }
-        box_muller(&words[..used], &mut block[..2 * used]);
+        box_muller(
+            &radius_bits[..used],
+            &angle_bits[..used],
+            &mut block[..2 * used],
+        );
         for (o, &z) in chunk.iter_mut().zip(&block) {
             *o = f64::from(z);
         }
     }
 }
 
-/// Box–Muller on each word's two 24-bit uniforms: `out[i]` = r cos φ and
-/// `out[words.len() + i]` = r sin φ with r = √(−2 ln u₁), φ = 2π u₂ − π. ln and
-/// sin/cos are polynomials (`lanes::ln_f32`, `sin_cos_pi`), so the loop vectorizes;
+/// Box–Muller on the top 24 bits of each word's halves, u₁ from `radius_bits[i]` and
+/// u₂ from `angle_bits[i]`: `out[i]` = r cos φ and `out[n + i]` = r sin φ with
+/// r = √(−2 ln u₁), φ = 2π u₂ − π. ln and sin/cos are polynomials (`lanes::ln_f32`,
+/// `sin_cos_pi`) and the words 32-bit (eight to a vector), so the loop vectorizes;
 /// multiversioned like the filters' kernels.
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512vl+avx2+fma",
     "x86_64+avx2+fma",
     "aarch64+neon"
 ))]
-fn box_muller(words: &[u64], out: &mut [f32]) {
+fn box_muller(radius_bits: &[u32], angle_bits: &[u32], out: &mut [f32]) {
     const UNIT: f32 = 1.0 / (1u32 << 24) as f32;
-    let n = words.len();
+    let n = radius_bits.len().min(angle_bits.len()).min(out.len() / 2);
     let (cosines, sines) = out.split_at_mut(n);
-    let sines = &mut sines[..n];
+    let (sines, radius_bits, angle_bits) = (&mut sines[..n], &radius_bits[..n], &angle_bits[..n]);
     for i in 0..n {
-        let w = words[i];
         // (0, 1] for the radius (ln 0 is not), [−1, 1) for the angle over π.
-        let u = ((w >> 40) as i32 + 1) as f32 * UNIT;
-        let x = ((w >> 8) as i32 & 0x00ff_ffff) as f32 * (2.0 * UNIT) - 1.0;
+        let u = ((radius_bits[i] >> 8) as i32 + 1) as f32 * UNIT;
+        let x = ((angle_bits[i] >> 8) as i32) as f32 * (2.0 * UNIT) - 1.0;
         let radius = (-2.0 * lanes::ln_f32(u)).sqrt();
         let (s, c) = sin_cos_pi(x);
         cosines[i] = radius * c;
