@@ -66,7 +66,12 @@ async fn walking_robot_localizes_within_10cm_and_5deg() {
         .await
         .unwrap();
     let mut s = c.open_frame_stream().await.unwrap();
-    let mut rng = StdRng::seed_from_u64(41);
+    // LOCUS_SEED overrides the fixed seed, for sweeping many seeds by hand.
+    let seed = std::env::var("LOCUS_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(41);
+    let mut rng = StdRng::seed_from_u64(seed);
     let (mut sq_pos, mut sq_theta, mut n) = (0.0, 0.0, 0);
     let mut seen = 0usize;
     let mut prev = walk(0.0).0;
