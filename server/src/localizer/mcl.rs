@@ -12,14 +12,14 @@ use crate::frame::Frame;
 use crate::particles::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
 use crate::particles::kld::{kld_particle_count, occupied_pose_cells};
 use crate::particles::lanes;
-use crate::particles::likelihood::robust_cost_z2;
+use crate::particles::likelihood::robust_cost_z2_f32;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
 };
 use crate::particles::summary::{
     find_modes, mean_shift, pose_entropy_bits, strided, weighted_covariance,
 };
-use crate::particles::{fill_normals, gauss};
+use crate::particles::{LaneRng, fill_normals, gauss};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
 use locus_field::map::FieldMap;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
@@ -156,12 +156,12 @@ impl MclParams {
 /// direction `(c, s)` and a vector `r`: 2·tan(e/2) equals e to 0.3 % for |e| < 0.2 rad
 /// and grows without bound toward e = ±π, so no atan2 is needed per particle.
 #[inline]
-fn angle_error(c: f64, s: f64, rx: f64, ry: f64, r_norm: f64) -> f64 {
+fn angle_error(c: f32, s: f32, rx: f32, ry: f32, r_norm: f32) -> f32 {
     let cross = c * ry - s * rx;
     let dot = c * rx + s * ry;
     let den = r_norm + dot;
     // A select rather than an early return, so loops over particles vectorize.
-    let e = 2.0 * cross / den.max(1e-300);
+    let e = 2.0 * cross / den.max(1e-30);
     if den <= 1e-12 { 1e6 } else { e }
 }
 
@@ -194,7 +194,7 @@ enum DistanceCue {
 /// ln(r / d) as 2·atanh(u), u = (r − d)/(r + d): within the outlier gate (|u| < 0.3)
 /// the series to u⁵ is good to 1e-4, and it needs no libm call per particle.
 #[inline(always)]
-fn log_ratio(r: f64, d: f64) -> f64 {
+fn log_ratio(r: f32, d: f32) -> f32 {
     let u = (r - d) / (r + d).max(1e-9);
     let u2 = u * u;
     2.0 * u * (1.0 + u2 * (1.0 / 3.0 + u2 * 0.2))
@@ -203,7 +203,7 @@ fn log_ratio(r: f64, d: f64) -> f64 {
 /// The angular width 2·asin(R / r) of a cylinder of radius R at distance r; for
 /// q = R/r ≤ 0.2 the series to q⁵ is good to 1e-6 rad (nearer: clamped at q = 1).
 #[inline(always)]
-fn angular_width(radius: f64, r: f64) -> f64 {
+fn angular_width(radius: f32, r: f32) -> f32 {
     let q = radius / r.max(radius);
     let q2 = q * q;
     2.0 * q * (1.0 + q2 * (1.0 / 6.0 + q2 * 0.075))
@@ -219,35 +219,22 @@ struct BearingCue {
 }
 
 impl BearingCue {
-    /// Subtracts from `out[i]` the cost of the bearing and of the distance error `zd(r)`
-    /// for every pose (`xs`, `ys`, heading cos/sin `cs`, `ss`); generic in `zd`, so
-    /// every kind of distance cue gets its own loop.
+    /// Adds to `cost[i]` the cost of the bearing and of the distance error `zd(r)` for
+    /// every pose of a block (`PoseBlock`); generic in `zd`, so every kind of distance
+    /// cue gets its own loop.
     #[inline(always)]
-    fn weigh(
-        &self,
-        xs: &[f64],
-        ys: &[f64],
-        cs: &[f64],
-        ss: &[f64],
-        out: &mut [f64],
-        zd: impl Fn(f64) -> f64,
-    ) {
-        let Self {
-            target,
-            cos_b,
-            sin_b,
-            sigma_b,
-        } = *self;
-        let inv_sigma_b = 1.0 / sigma_b;
-        for ((lw, (&x, &y)), (&c, &s)) in
-            out.iter_mut().zip(xs.iter().zip(ys)).zip(cs.iter().zip(ss))
-        {
-            let (fx, fy) = (target.x - x, target.y - y);
+    fn weigh(&self, poses: &PoseBlock, cost: &mut [f32], zd: impl Fn(f32) -> f32) {
+        let (tx, ty) = (self.target.x as f32, self.target.y as f32);
+        let (cos_b, sin_b) = (self.cos_b as f32, self.sin_b as f32);
+        let inv_sigma_b = (1.0 / self.sigma_b) as f32;
+        for (i, cost) in cost.iter_mut().enumerate().take(poses.len) {
+            let (fx, fy) = (tx - poses.x[i], ty - poses.y[i]);
+            let (c, s) = (poses.c[i], poses.s[i]);
             let (rx, ry) = (c * fx + s * fy, -s * fx + c * fy);
             let r = (rx * rx + ry * ry).sqrt();
             let za = angle_error(cos_b, sin_b, rx, ry, r) * inv_sigma_b;
             let zd = zd(r);
-            *lw -= robust_cost_z2(za * za) + robust_cost_z2(zd * zd);
+            *cost += robust_cost_z2_f32(za * za) + robust_cost_z2_f32(zd * zd);
         }
     }
 }
@@ -327,63 +314,135 @@ fn observation_costs(
     ss: &[f64],
     out: &mut [f64],
 ) {
-    let particles = || {
-        xs.iter()
-            .zip(ys)
-            .zip(cs.iter().zip(ss))
-            .map(|((&x, &y), (&c, &s))| (x, y, c, s))
-    };
-    for o in observations {
-        match *o {
-            Observation::Point {
-                target,
-                cos_b,
-                sin_b,
-                sigma_b,
-                distance,
-            } => {
-                // One tight loop per kind of distance cue, so each vectorizes.
-                let bearing = BearingCue {
+    let n = out
+        .len()
+        .min(xs.len())
+        .min(ys.len())
+        .min(cs.len())
+        .min(ss.len());
+    let mut poses = PoseBlock::default();
+    for start in (0..n).step_by(COST_BLOCK) {
+        let end = (start + COST_BLOCK).min(n);
+        poses.load(
+            &xs[start..end],
+            &ys[start..end],
+            &cs[start..end],
+            &ss[start..end],
+        );
+        let mut cost = [0.0f32; COST_BLOCK];
+        let cost = &mut cost[..end - start];
+        for o in observations {
+            match *o {
+                Observation::Point {
                     target,
                     cos_b,
                     sin_b,
                     sigma_b,
-                };
-                match distance {
-                    DistanceCue::None => bearing.weigh(xs, ys, cs, ss, out, |_| 0.0),
-                    DistanceCue::Absolute { d, inv_sigma } => {
-                        bearing.weigh(xs, ys, cs, ss, out, |r| (r - d) * inv_sigma)
+                    distance,
+                } => {
+                    // One tight loop per kind of distance cue, so each vectorizes.
+                    let bearing = BearingCue {
+                        target,
+                        cos_b,
+                        sin_b,
+                        sigma_b,
+                    };
+                    match distance {
+                        DistanceCue::None => bearing.weigh(&poses, cost, |_| 0.0),
+                        DistanceCue::Absolute { d, inv_sigma } => {
+                            let (d, inv_sigma) = (d as f32, inv_sigma as f32);
+                            bearing.weigh(&poses, cost, |r| (r - d) * inv_sigma)
+                        }
+                        DistanceCue::Relative { d, inv_rel } => {
+                            let (d, inv_rel) = (d as f32, inv_rel as f32);
+                            bearing.weigh(&poses, cost, |r| log_ratio(r, d) * inv_rel)
+                        }
+                        DistanceCue::Width {
+                            width,
+                            radius,
+                            inv_sigma_w,
+                        } => {
+                            let (width, radius) = (width as f32, radius as f32);
+                            let inv_sigma_w = inv_sigma_w as f32;
+                            bearing.weigh(&poses, cost, |r| {
+                                (angular_width(radius, r) - width) * inv_sigma_w
+                            })
+                        }
                     }
-                    DistanceCue::Relative { d, inv_rel } => {
-                        bearing.weigh(xs, ys, cs, ss, out, |r| log_ratio(r, d) * inv_rel)
-                    }
-                    DistanceCue::Width {
-                        width,
-                        radius,
-                        inv_sigma_w,
-                    } => bearing.weigh(xs, ys, cs, ss, out, |r| {
-                        (angular_width(radius, r) - width) * inv_sigma_w
-                    }),
                 }
-            }
-            Observation::Inscribed {
-                left,
-                right,
-                cos_g,
-                sin_g,
-                sigma,
-            } => {
-                let inv_sigma = 1.0 / sigma;
-                for (lw, (x, y, _, _)) in out.iter_mut().zip(particles()) {
-                    let (lx, ly) = (left.x - x, left.y - y);
-                    let (qx, qy) = (right.x - x, right.y - y);
-                    let (dot, cross) = (qx * lx + qy * ly, qx * ly - qy * lx);
-                    let norm = (dot * dot + cross * cross).sqrt();
-                    let z = angle_error(cos_g, sin_g, dot, cross, norm) * inv_sigma;
-                    *lw -= robust_cost_z2(z * z);
+                Observation::Inscribed {
+                    left,
+                    right,
+                    cos_g,
+                    sin_g,
+                    sigma,
+                } => {
+                    let (lx0, ly0) = (left.x as f32, left.y as f32);
+                    let (rx0, ry0) = (right.x as f32, right.y as f32);
+                    let (cos_g, sin_g) = (cos_g as f32, sin_g as f32);
+                    let inv_sigma = (1.0 / sigma) as f32;
+                    for (i, c) in cost.iter_mut().enumerate() {
+                        let (x, y) = (poses.x[i], poses.y[i]);
+                        let (lx, ly) = (lx0 - x, ly0 - y);
+                        let (qx, qy) = (rx0 - x, ry0 - y);
+                        let (dot, cross) = (qx * lx + qy * ly, qx * ly - qy * lx);
+                        let norm = (dot * dot + cross * cross).sqrt();
+                        let z = angle_error(cos_g, sin_g, dot, cross, norm) * inv_sigma;
+                        *c += robust_cost_z2_f32(z * z);
+                    }
                 }
             }
         }
+        for (o, &c) in out[start..end].iter_mut().zip(cost.iter()) {
+            *o -= f64::from(c);
+        }
+    }
+}
+
+/// Particles per block of `observation_costs`.
+const COST_BLOCK: usize = 64;
+
+/// A block of poses in f32 for `observation_costs`: the costs need no more (an f32
+/// position is good to 0.5 µm on the field, a z-score to 1e-7), and f32 lanes hold
+/// twice the particles, and divide and take roots several times as fast, as f64's
+/// (the division and square root per observation and particle were most of the
+/// sensor update).
+struct PoseBlock {
+    x: [f32; COST_BLOCK],
+    y: [f32; COST_BLOCK],
+    c: [f32; COST_BLOCK],
+    s: [f32; COST_BLOCK],
+    len: usize,
+}
+
+impl Default for PoseBlock {
+    fn default() -> Self {
+        Self {
+            x: [0.0; COST_BLOCK],
+            y: [0.0; COST_BLOCK],
+            c: [1.0; COST_BLOCK],
+            s: [0.0; COST_BLOCK],
+            len: 0,
+        }
+    }
+}
+
+impl PoseBlock {
+    /// Takes up to `COST_BLOCK` poses (x, y, cos θ, sin θ).
+    #[inline(always)]
+    fn load(&mut self, xs: &[f64], ys: &[f64], cs: &[f64], ss: &[f64]) {
+        let n = COST_BLOCK
+            .min(xs.len())
+            .min(ys.len())
+            .min(cs.len())
+            .min(ss.len());
+        for i in 0..n {
+            self.x[i] = xs[i] as f32;
+            self.y[i] = ys[i] as f32;
+            self.c[i] = cs[i] as f32;
+            self.s[i] = ss[i] as f32;
+        }
+        self.len = n;
     }
 }
 
@@ -401,6 +460,8 @@ pub struct Mcl {
     ws: Vec<f64>,
     averages: LikelihoodAverages,
     rng: SmallRng,
+    /// The motion noise's and roughening's generator (`fill_normals`).
+    noise_rng: LaneRng,
     estimate: PoseEstimate,
     observations: Vec<Observation>,
     picks: Vec<usize>,
@@ -458,6 +519,8 @@ impl Mcl {
         initial: Option<PoseBelief>,
     ) -> Self {
         let n = params.particles;
+        let mut rng = SmallRng::seed_from_u64(seed);
+        let noise_rng = LaneRng::from_rng(&mut rng);
         let mut m = Self {
             params,
             noise,
@@ -469,7 +532,8 @@ impl Mcl {
             ss: vec![0.0; n],
             ws: vec![1.0 / n as f64; n],
             averages: LikelihoodAverages::default(),
-            rng: SmallRng::seed_from_u64(seed),
+            rng,
+            noise_rng,
             estimate: PoseEstimate {
                 pose: Pose2::default(),
                 covariance: Matrix3::identity(),
@@ -529,7 +593,7 @@ impl Mcl {
         let mut turns = [0.0; NOISE_CHUNK];
         for start in (0..n).step_by(NOISE_CHUNK) {
             let len = NOISE_CHUNK.min(n - start);
-            fill_normals(&mut self.rng, &mut draws[..3 * len]);
+            fill_normals(&mut self.noise_rng, &mut draws[..3 * len]);
             for (k, g) in draws[..3 * len].chunks_exact(3).enumerate() {
                 let i = start + k;
                 let (x, y, turn) = step(self, i, g);
@@ -1193,8 +1257,14 @@ mod tests {
             let b = 0.7;
             let r = 2.5;
             let (rx, ry) = (r * (b + e).cos(), r * (b + e).sin());
-            let got = angle_error(b.cos(), b.sin(), rx, ry, r);
-            assert!((got - e).abs() <= 0.004 * e.abs() + 1e-12, "{e}: {got}");
+            let got = f64::from(angle_error(
+                b.cos() as f32,
+                b.sin() as f32,
+                rx as f32,
+                ry as f32,
+                r as f32,
+            ));
+            assert!((got - e).abs() <= 0.004 * e.abs() + 1e-6, "{e}: {got}");
         }
         // Behind the robot the error is huge, not small.
         assert!(angle_error(1.0, 0.0, -1.0, 1e-9, 1.0).abs() > 100.0);
@@ -1417,11 +1487,13 @@ mod tests {
     fn cheap_distance_cues_match_the_exact_formulas() {
         for (r, d) in [(2.0f64, 2.0f64), (2.4, 2.0), (1.5, 2.0), (3.0, 4.0)] {
             let exact: f64 = (r / d).ln();
-            assert!((log_ratio(r, d) - exact).abs() < 2e-4, "{r} {d}");
+            let got = f64::from(log_ratio(r as f32, d as f32));
+            assert!((got - exact).abs() < 2e-4, "{r} {d}");
         }
         for r in [0.3, 0.5, 1.0, 4.0] {
             let exact = 2.0 * (0.05f64 / r).asin();
-            assert!((angular_width(0.05, r) - exact).abs() < 1e-6, "{r}");
+            let got = f64::from(angular_width(0.05, r as f32));
+            assert!((got - exact).abs() < 1e-6, "{r}");
         }
     }
 }

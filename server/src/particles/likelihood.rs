@@ -11,3 +11,9 @@ pub const OUTLIER_Z2: f64 = 16.0;
 pub fn robust_cost_z2(z2: f64) -> f64 {
     0.5 * z2.min(OUTLIER_Z2)
 }
+
+/// `robust_cost_z2` in f32, for the f32 lanes of MCL's sensor update.
+#[inline(always)]
+pub fn robust_cost_z2_f32(z2: f32) -> f32 {
+    0.5 * z2.min(OUTLIER_Z2 as f32)
+}
