@@ -14,11 +14,11 @@ use crate::estimate::BallEstimate;
 use crate::particles::entropy::BALL_CELL_XY;
 use crate::particles::kld::{kld_particle_count, occupied_cells};
 use crate::particles::likelihood::robust_cost_z2;
+use crate::particles::process_noise;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
 };
 use crate::particles::summary::{ball_estimate, strided};
-use crate::particles::{LaneRng, fill_normals};
 use locus_field::geometry::{Rect, Vec2};
 use locus_field::motion::roll;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
@@ -211,8 +211,6 @@ pub struct BallModel {
     last_update_us: u64,
     averages: LikelihoodAverages,
     rng: SmallRng,
-    /// The random walk's and roughening's generator (`jitter`).
-    noise_rng: LaneRng,
     // Scratch buffers, kept to avoid allocating per update.
     log_w: Vec<f64>,
     late_xs: Vec<f64>,
@@ -259,8 +257,6 @@ fn bounce_into(p: &mut [f64], v: &mut [f64], lo: f64, hi: f64) {
 impl BallModel {
     pub fn new(params: BallModelParams, carpet: Rect, seed: u64) -> Self {
         let n = params.particles;
-        let mut rng = SmallRng::seed_from_u64(seed);
-        let noise_rng = LaneRng::from_rng(&mut rng);
         let mut m = Self {
             params,
             carpet,
@@ -272,8 +268,7 @@ impl BallModel {
             time_us: None,
             last_update_us: 0,
             averages: LikelihoodAverages::default(),
-            rng,
-            noise_rng,
+            rng: SmallRng::seed_from_u64(seed),
             log_w: Vec::with_capacity(n),
             late_xs: Vec::with_capacity(n),
             late_ys: Vec::with_capacity(n),
@@ -428,35 +423,24 @@ impl BallModel {
             self.params.velocity_noise * sq,
         );
         self.information.predict(sp * sp);
+        // The generator in a local (its state stays in registers; the same draws in
+        // the same order).
+        let mut rng = self.rng.clone();
         let (xs, ys, vxs, vys) = (&mut self.xs, &mut self.ys, &mut self.vxs, &mut self.vys);
         for i in 0..xs.len() {
-            (xs[i], ys[i], vxs[i], vys[i]) = roll(xs[i], ys[i], vxs[i], vys[i], dt, a);
-        }
-        self.jitter(sp, sv);
-        self.keep_on_carpet();
-    }
-
-    /// Adds `sp`·N(0, 1) to every particle's position and `sv`·N(0, 1) to every
-    /// moving particle's velocity (a still ball stays still; a rolling one wanders in
-    /// velocity): the random walk and the roughening, four normals per particle from
-    /// `fill_normals` a block at a time.
-    fn jitter(&mut self, sp: f64, sv: f64) {
-        const BLOCK: usize = 64;
-        let mut draws = [0.0; 4 * BLOCK];
-        let n = self.xs.len();
-        for start in (0..n).step_by(BLOCK) {
-            let len = BLOCK.min(n - start);
-            fill_normals(&mut self.noise_rng, &mut draws[..4 * len]);
-            for (i, g) in (start..).zip(draws[..4 * len].chunks_exact(4)) {
-                self.xs[i] += sp * g[0];
-                self.ys[i] += sp * g[1];
-                let moving = self.vxs[i] != 0.0 || self.vys[i] != 0.0;
-                if moving {
-                    self.vxs[i] += sv * g[2];
-                    self.vys[i] += sv * g[3];
-                }
+            let (x, y, vx, vy) = roll(xs[i], ys[i], vxs[i], vys[i], dt, a);
+            let (n1, n2) = (process_noise(&mut rng), process_noise(&mut rng));
+            xs[i] = x + sp * n1;
+            ys[i] = y + sp * n2;
+            // A still ball stays still; a rolling one wanders in velocity.
+            if vx != 0.0 || vy != 0.0 {
+                let (n3, n4) = (process_noise(&mut rng), process_noise(&mut rng));
+                vxs[i] = vx + sv * n3;
+                vys[i] = vy + sv * n4;
             }
         }
+        self.rng = rng;
+        self.keep_on_carpet();
     }
 
     /// Puts particles that left the carpet back on its edge, bouncing their velocity
@@ -484,7 +468,19 @@ impl BallModel {
         self.ws.resize(n, 1.0 / n as f64);
         let (rm, rv) = (self.params.roughening_m, self.params.roughening_mps);
         self.information.predict(rm * rm);
-        self.jitter(rm, rv);
+        let mut rng = self.rng.clone();
+        let (xs, ys, vxs, vys) = (&mut self.xs, &mut self.ys, &mut self.vxs, &mut self.vys);
+        for i in 0..n {
+            let (n1, n2) = (process_noise(&mut rng), process_noise(&mut rng));
+            xs[i] += rm * n1;
+            ys[i] += rm * n2;
+            if vxs[i] != 0.0 || vys[i] != 0.0 {
+                let (n3, n4) = (process_noise(&mut rng), process_noise(&mut rng));
+                vxs[i] += rv * n3;
+                vys[i] += rv * n4;
+            }
+        }
+        self.rng = rng;
         self.keep_on_carpet();
     }
 

@@ -19,6 +19,27 @@ pub(crate) fn gauss(rng: &mut impl Rng) -> f64 {
     StandardNormal.sample(rng)
 }
 
+/// 1 / the standard deviation of the sum of four independent uniforms on
+/// {0, …, 65535}: √(12 / (4 · (65536² − 1))).
+const QUARTERS_SCALE: f64 = 2.642_899_792_130_301_8e-5;
+
+/// Mean of that sum, 4 · 65535 / 2.
+const QUARTERS_MEAN: f64 = 131_070.0;
+
+/// Process noise of zero mean and unit variance from one 64-bit word: the sum of its
+/// four 16-bit quarters (Irwin–Hall with n = 4, density within 0.015 of the normal's,
+/// bounded at ±2√3 ≈ 3.46). The ball model's random walk and roughening add it to
+/// every particle every update, thousands of draws per frame; this is one word and a
+/// few integer operations against the ziggurat's word, table lookups and branch, and
+/// a sum of many such steps is normal anyway. (MCL takes `fill_normals`: with this
+/// noise a walking robot's belief ended wider than with true normals.)
+#[inline(always)]
+pub(crate) fn process_noise(rng: &mut impl RngCore) -> f64 {
+    let w = rng.next_u64();
+    let quarters = (w & 0xffff) + ((w >> 16) & 0xffff) + ((w >> 32) & 0xffff) + (w >> 48);
+    (quarters as f64 - QUARTERS_MEAN) * QUARTERS_SCALE
+}
+
 /// Generator lanes of `LaneRng`.
 const RNG_LANES: usize = 8;
 
@@ -98,9 +119,8 @@ fn xoshiro_step(s: &mut [[u32; RNG_LANES]; 4]) -> [u32; RNG_LANES] {
 /// Words per `box_muller` call in `fill_normals` (two normals each).
 const NORMAL_WORDS: usize = 64;
 
-/// Fills `out` with standard normal draws for the filters' process noise (MCL's
-/// motion noise and roughening, six per particle per frame; the ball's random walk and
-/// roughening, four): Box–Muller, two normals per two 32-bit words of `LaneRng`, in
+/// Fills `out` with standard normal draws for MCL's motion noise and roughening (six
+/// per particle per frame): Box–Muller, two normals per two 32-bit words of `LaneRng`, in
 /// f32 lanes (`box_muller`), against the ziggurat's 64-bit word, table lookups and
 /// branch per draw. The draws are normals to f32 rounding (tails cut at 5.8σ, the 24-bit
 /// uniform's smallest value), which a particle's noise cannot tell from f64. A
@@ -268,5 +288,97 @@ mod tests {
             })
             .fold(0.0, f64::max);
         assert!(worst < 1e-6, "largest error {worst}");
+    }
+
+    /// The process noise has the normal's first four moments to within its sampling
+    /// error (kurtosis 3 − 0.3: Irwin–Hall's with four terms), its bounds, and
+    /// the normal's share within 1σ and 2σ to within 0.02 (0.669 and 0.957
+    /// against 0.683 and 0.954).
+    /// Moments, tails and the shares within 1σ, 2σ and 3σ of `fill_normals`' draws
+    /// against the standard normal's, to within their sampling error; odd lengths
+    /// (a partial batch) included.
+    #[test]
+    fn fill_normals_draws_standard_normals() {
+        let mut rng = SmallRng::seed_from_u64(9);
+        let mut draws = Vec::new();
+        let mut buf = [0.0; 37];
+        while draws.len() < 400_000 {
+            fill_normals(&mut rng, &mut buf);
+            draws.extend_from_slice(&buf);
+        }
+        let n = draws.len() as f64;
+        let mean = draws.iter().sum::<f64>() / n;
+        let var = draws.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n;
+        let skew = draws.iter().map(|d| (d - mean).powi(3)).sum::<f64>() / n;
+        let kurt = draws.iter().map(|d| (d - mean).powi(4)).sum::<f64>() / n / (var * var);
+        assert!(mean.abs() < 0.005, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.01, "variance {var}");
+        assert!(skew.abs() < 0.02, "skewness {skew}");
+        assert!((kurt - 3.0).abs() < 0.05, "kurtosis {kurt}");
+        let share = |k: f64| draws.iter().filter(|d| d.abs() <= k).count() as f64 / n;
+        for (k, normal) in [(1.0, 0.6827), (2.0, 0.9545), (3.0, 0.9973)] {
+            assert!(
+                (share(k) - normal).abs() < 0.003,
+                "within {k}σ: {}",
+                share(k)
+            );
+        }
+        assert!(draws.iter().all(|d| d.is_finite() && d.abs() < 6.0));
+        // Consecutive draws are uncorrelated (the pair of one word too).
+        let lag1 = draws.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / n;
+        let mut block = [0.0; 2 * NORMAL_WORDS];
+        let mut pair = 0.0;
+        for _ in 0..20_000 {
+            fill_normals(&mut rng, &mut block);
+            pair += block[0] * block[NORMAL_WORDS] / 20_000.0;
+        }
+        assert!(
+            lag1.abs() < 0.01 && pair.abs() < 0.02,
+            "lag1 {lag1}, pair {pair}"
+        );
+    }
+
+    /// The polynomial sin/cos of the Box–Muller angle agree with libm's over the
+    /// whole range, the reduction's seams at ±½ included.
+    #[test]
+    fn sin_cos_pi_matches_libm() {
+        let worst = (0..=200_000)
+            .map(|k| -1.0 + k as f64 / 100_000.0)
+            .map(|x: f64| {
+                let (s, c) = sin_cos_pi(x as f32);
+                let (es, ec) = (std::f64::consts::PI * x).sin_cos();
+                (f64::from(s) - es).abs().max((f64::from(c) - ec).abs())
+            })
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-6, "largest error {worst}");
+    }
+
+    #[test]
+    fn process_noise_is_close_to_a_standard_normal() {
+        let mut rng = SmallRng::seed_from_u64(5);
+        let n = 400_000;
+        let draws: Vec<f64> = (0..n).map(|_| process_noise(&mut rng)).collect();
+        let mean = draws.iter().sum::<f64>() / n as f64;
+        let var = draws.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n as f64;
+        let skew = draws.iter().map(|d| (d - mean).powi(3)).sum::<f64>() / n as f64;
+        let kurt = draws.iter().map(|d| (d - mean).powi(4)).sum::<f64>() / n as f64 / (var * var);
+        assert!(mean.abs() < 0.005, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.01, "variance {var}");
+        assert!(skew.abs() < 0.01, "skewness {skew}");
+        assert!((kurt - 2.7).abs() < 0.03, "kurtosis {kurt}");
+        let bound = 2.0 * 3f64.sqrt();
+        assert!(draws.iter().all(|d| d.abs() <= bound + 1e-9));
+        let share = |k: f64| draws.iter().filter(|d| d.abs() <= k).count() as f64 / n as f64;
+        // Standard normal: 0.6827 within 1σ, 0.9545 within 2σ.
+        assert!(
+            (share(1.0) - 0.6827).abs() < 0.02,
+            "within 1σ {}",
+            share(1.0)
+        );
+        assert!(
+            (share(2.0) - 0.9545).abs() < 0.02,
+            "within 2σ {}",
+            share(2.0)
+        );
     }
 }
