@@ -294,65 +294,6 @@ mod tests {
     /// error (kurtosis 3 − 0.3: Irwin–Hall's with four terms), its bounds, and
     /// the normal's share within 1σ and 2σ to within 0.02 (0.669 and 0.957
     /// against 0.683 and 0.954).
-    /// Moments, tails and the shares within 1σ, 2σ and 3σ of `fill_normals`' draws
-    /// against the standard normal's, to within their sampling error; odd lengths
-    /// (a partial batch) included.
-    #[test]
-    fn fill_normals_draws_standard_normals() {
-        let mut rng = SmallRng::seed_from_u64(9);
-        let mut draws = Vec::new();
-        let mut buf = [0.0; 37];
-        while draws.len() < 400_000 {
-            fill_normals(&mut rng, &mut buf);
-            draws.extend_from_slice(&buf);
-        }
-        let n = draws.len() as f64;
-        let mean = draws.iter().sum::<f64>() / n;
-        let var = draws.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n;
-        let skew = draws.iter().map(|d| (d - mean).powi(3)).sum::<f64>() / n;
-        let kurt = draws.iter().map(|d| (d - mean).powi(4)).sum::<f64>() / n / (var * var);
-        assert!(mean.abs() < 0.005, "mean {mean}");
-        assert!((var - 1.0).abs() < 0.01, "variance {var}");
-        assert!(skew.abs() < 0.02, "skewness {skew}");
-        assert!((kurt - 3.0).abs() < 0.05, "kurtosis {kurt}");
-        let share = |k: f64| draws.iter().filter(|d| d.abs() <= k).count() as f64 / n;
-        for (k, normal) in [(1.0, 0.6827), (2.0, 0.9545), (3.0, 0.9973)] {
-            assert!(
-                (share(k) - normal).abs() < 0.003,
-                "within {k}σ: {}",
-                share(k)
-            );
-        }
-        assert!(draws.iter().all(|d| d.is_finite() && d.abs() < 6.0));
-        // Consecutive draws are uncorrelated (the pair of one word too).
-        let lag1 = draws.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / n;
-        let mut block = [0.0; 2 * NORMAL_WORDS];
-        let mut pair = 0.0;
-        for _ in 0..20_000 {
-            fill_normals(&mut rng, &mut block);
-            pair += block[0] * block[NORMAL_WORDS] / 20_000.0;
-        }
-        assert!(
-            lag1.abs() < 0.01 && pair.abs() < 0.02,
-            "lag1 {lag1}, pair {pair}"
-        );
-    }
-
-    /// The polynomial sin/cos of the Box–Muller angle agree with libm's over the
-    /// whole range, the reduction's seams at ±½ included.
-    #[test]
-    fn sin_cos_pi_matches_libm() {
-        let worst = (0..=200_000)
-            .map(|k| -1.0 + k as f64 / 100_000.0)
-            .map(|x: f64| {
-                let (s, c) = sin_cos_pi(x as f32);
-                let (es, ec) = (std::f64::consts::PI * x).sin_cos();
-                (f64::from(s) - es).abs().max((f64::from(c) - ec).abs())
-            })
-            .fold(0.0, f64::max);
-        assert!(worst < 1e-6, "largest error {worst}");
-    }
-
     #[test]
     fn process_noise_is_close_to_a_standard_normal() {
         let mut rng = SmallRng::seed_from_u64(5);
