@@ -14,11 +14,11 @@ use crate::estimate::BallEstimate;
 use crate::particles::entropy::BALL_CELL_XY;
 use crate::particles::kld::{kld_particle_count, occupied_cells};
 use crate::particles::likelihood::robust_cost_z2;
-use crate::particles::process_noise;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
 };
 use crate::particles::summary::{ball_estimate, strided};
+use crate::particles::{process_noise, scratch};
 use locus_field::geometry::{Rect, Vec2};
 use locus_field::motion::roll;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
@@ -211,12 +211,6 @@ pub struct BallModel {
     last_update_us: u64,
     averages: LikelihoodAverages,
     rng: SmallRng,
-    // Scratch buffers, kept to avoid allocating per update.
-    log_w: Vec<f64>,
-    late_xs: Vec<f64>,
-    late_ys: Vec<f64>,
-    picks: Vec<usize>,
-    scratch: Vec<f64>,
     /// Relations applied so far.
     relations_applied: u64,
     /// The estimate after the last applied update.
@@ -269,11 +263,6 @@ impl BallModel {
             last_update_us: 0,
             averages: LikelihoodAverages::default(),
             rng: SmallRng::seed_from_u64(seed),
-            log_w: Vec::with_capacity(n),
-            late_xs: Vec::with_capacity(n),
-            late_ys: Vec::with_capacity(n),
-            picks: Vec::with_capacity(n),
-            scratch: Vec::with_capacity(n),
             relations_applied: 0,
             current: BallEstimate::unavailable(),
             track: BallTrack::default(),
@@ -456,13 +445,14 @@ impl BallModel {
     /// roughening so copies spread out.
     fn resample(&mut self) {
         let most = self.params.particles;
-        systematic(&self.ws, most, &mut self.rng, &mut self.picks);
-        let n = self.kld_count();
-        if n < self.picks.len() {
-            systematic(&self.ws, n, &mut self.rng, &mut self.picks);
+        let (mut picks, mut spare) = (scratch::borrow(), scratch::borrow());
+        systematic(&self.ws, most, &mut self.rng, &mut picks);
+        let n = self.kld_count(&picks);
+        if n < picks.len() {
+            systematic(&self.ws, n, &mut self.rng, &mut picks);
         }
         for v in [&mut self.xs, &mut self.ys, &mut self.vxs, &mut self.vys] {
-            gather(v, &self.picks, &mut self.scratch);
+            gather(v, &picks, &mut spare);
         }
         self.ws.clear();
         self.ws.resize(n, 1.0 / n as f64);
@@ -485,13 +475,13 @@ impl BallModel {
     }
 
     /// The particles KLD-sampling asks for, from the ball cells the resampled set
-    /// `self.picks` (drawn at the largest count) occupies.
-    fn kld_count(&self) -> usize {
+    /// `picks` (drawn at the largest count) occupies.
+    fn kld_count(&self, picks: &[usize]) -> usize {
         let p = &self.params;
         if p.kld_epsilon <= 0.0 {
             return p.particles;
         }
-        let cells = occupied_cells(&self.xs, &self.ys, &self.picks, BALL_CELL_XY);
+        let cells = occupied_cells(&self.xs, &self.ys, picks, BALL_CELL_XY);
         kld_particle_count(cells, p.kld_epsilon, p.kld_z, p.min_particles, p.particles)
     }
 
@@ -579,26 +569,27 @@ impl BallModel {
             .map(|f| (f, time.saturating_sub(f.capture_us) as f64 * 1e-6))
             .filter(|(_, age)| *age <= self.params.max_frame_age_s)
             .collect();
-        self.log_w.clear();
-        self.log_w.resize(n, 0.0);
+        let mut log_w = scratch::borrow();
+        log_w.resize(n, 0.0);
+        let (mut late_xs, mut late_ys) = (scratch::borrow(), scratch::borrow());
         let mut relation_count = 0;
         for (frame, age) in &frames {
             // A late frame weighs the ball positions retrodicted to its capture time.
             let (px, py) = if *age > 0.0 {
-                self.late_xs.clear();
-                self.late_ys.clear();
+                late_xs.clear();
+                late_ys.clear();
                 for i in 0..n {
                     let (x, y, _, _) =
                         roll(self.xs[i], self.ys[i], self.vxs[i], self.vys[i], -age, a);
-                    self.late_xs.push(x);
-                    self.late_ys.push(y);
+                    late_xs.push(x);
+                    late_ys.push(y);
                 }
-                (&self.late_xs, &self.late_ys)
+                (&late_xs[..], &late_ys[..])
             } else {
-                (&self.xs, &self.ys)
+                (&self.xs[..], &self.ys[..])
             };
             for r in frame.relations {
-                r.subtract_costs(px, py, &mut self.log_w);
+                r.subtract_costs(px, py, &mut log_w);
             }
             relation_count += frame.relations.len();
         }
@@ -607,7 +598,8 @@ impl BallModel {
             .flat_map(|(f, _)| f.relations.iter())
             .collect();
         let receive_us = frames.iter().map(|(f, _)| f.receive_us).max().unwrap_or(0);
-        let w_avg = reweight(&mut self.ws, &self.log_w, relation_count);
+        let w_avg = reweight(&mut self.ws, &log_w, relation_count);
+        drop((log_w, late_xs, late_ys));
         let p = &self.params;
         self.averages
             .update(w_avg, p.alpha_fast, p.alpha_slow, p.expected_likelihood);

@@ -19,7 +19,7 @@ use crate::particles::resampling::{
 use crate::particles::summary::{
     find_modes, mean_shift, pose_entropy_bits, strided, weighted_covariance,
 };
-use crate::particles::{LaneRng, fill_normals, gauss};
+use crate::particles::{LaneRng, fill_normals, gauss, scratch};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
 use locus_field::map::FieldMap;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
@@ -464,10 +464,6 @@ pub struct Mcl {
     noise_rng: LaneRng,
     estimate: PoseEstimate,
     observations: Vec<Observation>,
-    picks: Vec<usize>,
-    /// Scratch buffers reused by every update.
-    log_w: Vec<f64>,
-    scratch: Vec<f64>,
     /// Sensor-reset candidates: pose and cumulative weight.
     candidates: Vec<(Pose2, f64)>,
     /// Updates since the last sensor reset.
@@ -485,8 +481,6 @@ pub struct Mcl {
     /// seen (kept only while `ball_max_sigma_vs_pose` is on).
     frames: u64,
     landmarks_seen: Vec<(Seen, u64)>,
-    /// The dominant cluster's particles (scratch of `summarize`).
-    members: Vec<usize>,
 }
 
 /// The warm-started cluster must hold this share of the weight to be taken.
@@ -541,9 +535,6 @@ impl Mcl {
                 quality: Quality::Unknown,
             },
             observations: Vec::new(),
-            picks: Vec::with_capacity(n),
-            log_w: Vec::with_capacity(n),
-            scratch: Vec::with_capacity(n),
             candidates: Vec::new(),
             since_reset: RECOVERY_UPDATES,
             started_localized: false,
@@ -552,7 +543,6 @@ impl Mcl {
             contradicted_at: None,
             frames: 0,
             landmarks_seen: Vec::new(),
-            members: Vec::with_capacity(n),
         };
         m.reset(initial);
         m
@@ -806,10 +796,11 @@ impl Mcl {
     /// roughening.
     fn resample(&mut self) {
         let most = self.params.particles;
-        systematic(&self.ws, most, &mut self.rng, &mut self.picks);
-        let n = self.kld_count();
-        if n < self.picks.len() {
-            systematic(&self.ws, n, &mut self.rng, &mut self.picks);
+        let (mut picks, mut spare) = (scratch::borrow(), scratch::borrow());
+        systematic(&self.ws, most, &mut self.rng, &mut picks);
+        let n = self.kld_count(&picks);
+        if n < picks.len() {
+            systematic(&self.ws, n, &mut self.rng, &mut picks);
         }
         for v in [
             &mut self.xs,
@@ -818,7 +809,7 @@ impl Mcl {
             &mut self.cs,
             &mut self.ss,
         ] {
-            gather(v, &self.picks, &mut self.scratch);
+            gather(v, &picks, &mut spare);
         }
         let (rm, rr) = (self.params.roughening_m, self.params.roughening_rad);
         self.move_with_noise(|m, i, g| (m.xs[i] + rm * g[0], m.ys[i] + rm * g[1], rr * g[2]));
@@ -827,8 +818,8 @@ impl Mcl {
     }
 
     /// The particles KLD-sampling asks for, from the pose cells the resampled set
-    /// `self.picks` (drawn at the largest count) occupies.
-    fn kld_count(&self) -> usize {
+    /// `picks` (drawn at the largest count) occupies.
+    fn kld_count(&self, picks: &[usize]) -> usize {
         let p = &self.params;
         if p.kld_epsilon <= 0.0 {
             return p.particles;
@@ -837,7 +828,7 @@ impl Mcl {
             &self.xs,
             &self.ys,
             &self.ts,
-            &self.picks,
+            picks,
             POSE_CELL_XY,
             POSE_CELL_THETA,
         );
@@ -849,7 +840,7 @@ impl Mcl {
         let total: f64 = self.ws.iter().sum::<f64>().max(1e-300);
         // A tracking filter's cluster is where it was: mean shift from the last
         // estimate, and the full mode search only when that holds too little weight.
-        let mut members = std::mem::take(&mut self.members);
+        let mut members = scratch::borrow();
         let warm = self.estimate.quality != Quality::Unknown && {
             let start = self.estimate.pose.position();
             let (_, weight) = mean_shift(
@@ -916,7 +907,6 @@ impl Mcl {
             entropy_bits: self.entropy_bits(),
             quality,
         };
-        self.members = members;
     }
 
     fn entropy_bits(&self) -> f64 {
@@ -1088,16 +1078,16 @@ impl SelfLocalizer for Mcl {
         self.observations(frame, ctx.map, ctx.sensor_model, ctx.ball);
         if !self.observations.is_empty() {
             let n = self.xs.len();
-            let mut log_w = std::mem::take(&mut self.log_w);
+            let mut log_w = scratch::borrow();
             self.frame_costs(&mut log_w);
             if self.observations.is_empty() {
                 // Only the modeled ball, and the robot knows more than it.
-                self.log_w = log_w;
+                drop(log_w);
                 self.summarize();
                 return;
             }
             let w_avg = reweight(&mut self.ws, &log_w, self.observations.len());
-            self.log_w = log_w;
+            drop(log_w);
             let p = &self.params;
             // A filter started at a given pose is not lost: its long-term average
             // starts at what it measures, not at the converged level.

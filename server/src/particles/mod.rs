@@ -7,6 +7,7 @@ pub(crate) mod kld;
 pub(crate) mod lanes;
 pub(crate) mod likelihood;
 pub(crate) mod resampling;
+pub(crate) mod scratch;
 pub(crate) mod summary;
 
 use rand::{Rng, RngCore};
