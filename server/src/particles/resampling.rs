@@ -47,12 +47,16 @@ pub fn systematic(weights: &[f64], n: usize, rng: &mut impl Rng, out: &mut Vec<u
     out.truncate(n);
 }
 
-/// Reorders `values` by `picks` (the output of `systematic`), reusing `scratch` so a
-/// resampling allocates nothing.
+/// Reorders `values` by `picks` (the output of `systematic`), with `scratch` as working
+/// space so a resampling allocates nothing. The result is copied back, not swapped in:
+/// `values` keeps its own allocation, as `scratch` is lent from a pool that all filters
+/// of a thread share (`particles::scratch`), and a swap would hand a 300-particle robot the
+/// 1000-particle buffer a ball filled, its memory growing with every resampling.
 pub fn gather(values: &mut Vec<f64>, picks: &[usize], scratch: &mut Vec<f64>) {
     scratch.clear();
     scratch.extend(picks.iter().map(|&j| values[j]));
-    std::mem::swap(values, scratch);
+    values.clear();
+    values.extend_from_slice(scratch);
 }
 
 /// Likelihood ratios below e^this (≈ 1e-26) to the best particle count as zero.
@@ -232,6 +236,21 @@ mod tests {
                     "trial {trial}, particle {i}: {copies} copies, {expected} draws"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn gather_reorders_in_the_values_own_buffer() {
+        let mut values: Vec<f64> = (0..300).map(f64::from).collect();
+        let own = values.as_ptr();
+        // Working space as a pool lends it: another filter's, larger.
+        let mut scratch = vec![7.0; 1000];
+        let picks: Vec<usize> = (0..300).map(|k| (k * 7) % 300).collect();
+        gather(&mut values, &picks, &mut scratch);
+        assert_eq!(values.as_ptr(), own);
+        assert_eq!(values.capacity(), 300);
+        for (v, &j) in values.iter().zip(&picks) {
+            assert_eq!(*v, j as f64);
         }
     }
 
