@@ -48,10 +48,9 @@ pub fn systematic(weights: &[f64], n: usize, rng: &mut impl Rng, out: &mut Vec<u
 }
 
 /// Reorders `values` by `picks` (the output of `systematic`), with `scratch` as working
-/// space so a resampling allocates nothing. The result is copied back, not swapped in:
-/// `values` keeps its own allocation, as `scratch` is lent from a pool that all filters
-/// of a thread share (`particles::scratch`), and a swap would hand a 300-particle robot the
-/// 1000-particle buffer a ball filled, its memory growing with every resampling.
+/// space. Copied back, not swapped in: `scratch` comes from a pool all filters of a
+/// thread share (`particles::scratch`), and a swap would grow a robot's buffers to a
+/// ball's.
 pub fn gather(values: &mut Vec<f64>, picks: &[usize], scratch: &mut Vec<f64>) {
     scratch.clear();
     scratch.extend(picks.iter().map(|&j| values[j]));

@@ -1,8 +1,8 @@
 //! Buffers an update needs only while it runs (log-weights, resampling picks, gather
-//! space, retrodicted positions), lent from a pool per thread instead of kept in every
-//! filter. A server holds thousands of filters but runs at most one update per compute
-//! thread at a time, and per-filter scratch was a large part of a robot's resident
-//! memory (issue 12 asks for ≤ 64 KiB per robot).
+//! space, retrodicted positions, cluster members), lent from a pool per thread instead
+//! of kept in every filter. A server holds thousands of filters but runs at most one
+//! update per compute thread at a time, and per-filter scratch was a large part of a
+//! robot's resident memory (issue 12 asks for ≤ 64 KiB per robot).
 
 use std::cell::RefCell;
 use std::ops::{Deref, DerefMut};
