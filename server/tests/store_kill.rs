@@ -13,16 +13,38 @@ use tonic::transport::Channel;
 
 const ROBOTS: usize = 8;
 const INTERVAL_S: f64 = 0.5;
-const STEP_M: f64 = 0.001;
-const START_X: f64 = -1.0;
+/// Half a millimetre per frame from 0.5 m inside the carpet's left edge: 11,000 frames
+/// (3,300 per second for the 3.3 s of load) before a robot could reach the far edge,
+/// where its pose would stop at the carpet and no longer follow the odometry.
+const STEP_M: f64 = 0.0005;
+const START_X: f64 = -2.5;
 
 fn free_port() -> u16 {
     let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
     l.local_addr().expect("addr").port()
 }
 
-fn start(addr: &str, config: &std::path::Path, data: &std::path::Path) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_locus-server"))
+/// The server process, killed when dropped: a failing assertion leaves no server behind.
+struct Server(Child);
+
+impl Server {
+    fn kill(&mut self) -> std::io::Result<()> {
+        self.0.kill()
+    }
+    fn wait(&mut self) -> std::io::Result<std::process::ExitStatus> {
+        self.0.wait()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn start(addr: &str, config: &std::path::Path, data: &std::path::Path) -> Server {
+    let child = Command::new(env!("CARGO_BIN_EXE_locus-server"))
         // No HTTP side: it would take the fixed default port 8080.
         .args(["--listen", addr, "--http", "none", "--config"])
         .arg(config)
@@ -32,7 +54,8 @@ fn start(addr: &str, config: &std::path::Path, data: &std::path::Path) -> Child 
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
-        .expect("start locus-server")
+        .expect("start locus-server");
+    Server(child)
 }
 
 /// A client once the server answers ListFields (it restores before serving).
@@ -170,8 +193,10 @@ async fn sigkill_under_load_loses_at_most_one_snapshot_interval() {
     // One interval, plus the time a snapshot takes under this load: up to a second on
     // a shared two-core host running a debug build (with 0.5 s, a CI run lost 1.01 s of
     // frames once). Still far below the 3.3 s a store that kept nothing would lose.
-    let allowed = ((INTERVAL_S + 1.0) * rate).ceil() as u64;
-    let mut worst_lost = 0u64;
+    // Counted in each robot's own frames per second: the robots share two cores
+    // unevenly, and a robot faster than the average loses more frames in the same time.
+    let allowed_s = INTERVAL_S + 1.0;
+    let mut worst_lost_s = 0f64;
     for (i, r) in world.robots.iter().enumerate() {
         assert_eq!(r.robot_id, robot_id(i));
         assert_eq!(r.team, "blue");
@@ -184,21 +209,30 @@ async fn sigkill_under_load_loses_at_most_one_snapshot_interval() {
             at_kill[i]
         );
         let lost = at_kill[i] - r.last_sequence;
+        let own_rate = at_kill[i] as f64 / elapsed;
+        let lost_s = lost as f64 / own_rate.max(1e-9);
         assert!(
-            lost <= allowed,
-            "robot {i}: lost {lost} frames, more than {allowed}"
+            lost_s <= allowed_s,
+            "robot {i}: lost {lost} frames = {lost_s:.2} s at its {own_rate:.0} frames/s, \
+             more than {allowed_s} s"
         );
-        worst_lost = worst_lost.max(lost);
+        worst_lost_s = worst_lost_s.max(lost_s);
         // The pose is the one after the restored frames (1 mm each from the start).
         let p = r.pose.unwrap().pose.unwrap();
         let x = START_X + STEP_M * r.last_sequence as f64;
+        let carpet = locus_field::presets::four_legged_2005().carpet;
+        assert!(
+            x < carpet.x_max - 0.1,
+            "robot {i}: the truth x {x} left the carpet (to {}): more frames than the test \
+             allows for",
+            carpet.x_max
+        );
         assert!((p.x - x).abs() < 0.05, "robot {i}: x {} vs {x}", p.x);
         assert!((p.y - 0.1 * i as f64).abs() < 0.05, "robot {i}: y {}", p.y);
     }
     println!(
-        "SIGKILL after {elapsed:.1} s at {rate:.0} frames/s per robot: at most {worst_lost} frames \
-         ({:.2} s) lost, snapshot interval {INTERVAL_S} s",
-        worst_lost as f64 / rate
+        "SIGKILL after {elapsed:.1} s at {rate:.0} frames/s per robot: at most {worst_lost_s:.2} s \
+         of a robot's frames lost, snapshot interval {INTERVAL_S} s"
     );
     // The robots go on where the store left them.
     let next = proto::Frame {
