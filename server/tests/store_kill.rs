@@ -9,6 +9,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
+use tonic::Code;
 use tonic::transport::Channel;
 
 const ROBOTS: usize = 8;
@@ -85,9 +86,15 @@ async fn sigkill_under_load_loses_at_most_one_snapshot_interval() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let config = dir.join("server.toml");
+    // The per-peer rate limit lifted: eight robots back to back from one address pass
+    // the default 2,000 requests/s, and refused frames would end the load long before
+    // the kill (the test then passed without a frame after the last snapshot).
     std::fs::write(
         &config,
-        format!("[store]\nsnapshot_interval_s = {INTERVAL_S}\n"),
+        format!(
+            "[store]\nsnapshot_interval_s = {INTERVAL_S}\n\n[limits]\n\
+             requests_per_s_per_peer = 1000000.0\nrequest_burst_per_peer = 1000000\n"
+        ),
     )
     .unwrap();
     let data = dir.join("data");
@@ -148,12 +155,24 @@ async fn sigkill_under_load_loses_at_most_one_snapshot_interval() {
                     }),
                     ..Default::default()
                 };
-                if c.push_frame(frame).await.is_err() {
-                    break; // the server is gone
+                match c.push_frame(frame).await {
+                    Ok(_) => {}
+                    // The server is gone (killed): the connection breaks.
+                    Err(e)
+                        if matches!(
+                            e.code(),
+                            Code::Unavailable | Code::Unknown | Code::Cancelled
+                        ) =>
+                    {
+                        return None;
+                    }
+                    // Anything else would end the load before the kill unseen.
+                    Err(e) => return Some(format!("robot {i}, frame {}: {e}", seq + 1)),
                 }
                 seq += 1;
                 accepted[i].store(seq, Ordering::Relaxed);
             }
+            None
         }));
     }
     // Not a multiple of the interval, so the kill falls between two snapshots.
@@ -163,7 +182,9 @@ async fn sigkill_under_load_loses_at_most_one_snapshot_interval() {
     server.wait().ok();
     running.store(false, Ordering::Relaxed);
     for t in tasks {
-        t.await.unwrap();
+        if let Some(refused) = t.await.unwrap() {
+            panic!("a frame was refused under load: {refused}");
+        }
     }
     let at_kill: Vec<u64> = accepted.iter().map(|a| a.load(Ordering::Relaxed)).collect();
     let rate = at_kill.iter().sum::<u64>() as f64 / ROBOTS as f64 / elapsed;
