@@ -18,7 +18,13 @@ fn config(server: String, frames: u64) -> FuzzConfig {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_hundred_thousand_fuzzed_frames_get_only_documented_answers() {
-    let server = TestServer::start(ServerConfig::default()).await;
+    // The per-peer rate limit lifted: the one-off PushFrame calls all come from
+    // 127.0.0.1, and on a fast host its default would refuse them as RESOURCE_EXHAUSTED
+    // (a documented status, so they would pass unseen without reaching validation).
+    let mut unlimited = ServerConfig::default();
+    unlimited.limits.requests_per_s_per_peer = 1e6;
+    unlimited.limits.request_burst_per_peer = 1_000_000;
+    let server = TestServer::start(unlimited).await;
     let report = run_fuzz(&config(server.url(), 100_000)).await.unwrap();
     println!(
         "{} frames in {:.1} s: {:?}",

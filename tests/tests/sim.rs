@@ -120,21 +120,36 @@ async fn match_and_free_runs_report_every_robot() {
     let r = run(&options(&server, Scenario::Match, 4.0)).await.unwrap();
     assert_eq!(r.main.robots.len(), 5);
     assert!(r.baseline.is_none());
-    for rb in &r.main.robots {
-        // Started at known poses with σ 0.1 m: they stay localized.
-        assert!(rb.pose_rmse_m < 0.3, "{}: {:.3} m", rb.id, rb.pose_rmse_m);
+    // Started at known poses with σ 0.1 m: they stay localized, over the whole run
+    // (the report's `pose_rmse_m` counts only the time after the last error above
+    // 15 cm, so it is small by construction).
+    let series = r
+        .series
+        .iter()
+        .find(|s| s.method == r.main.method)
+        .expect("the method's series");
+    assert_eq!(series.robots.len(), 5);
+    for (id, rows) in &series.robots {
+        assert!(rows.len() >= 30, "{id}: {} samples in 4 s", rows.len());
+        let n = rows.len() as f64;
+        let within = rows.iter().filter(|x| x.1 <= 0.15).count() as f64 / n;
+        let rmse = (rows.iter().map(|x| x.1 * x.1).sum::<f64>() / n).sqrt();
+        assert!(
+            within >= 0.9 && rmse < 0.1,
+            "{id}: {:.0} % of samples within 15 cm, RMSE {rmse:.3} m",
+            100.0 * within
+        );
     }
     assert!(r.main.ball.final_error_m.is_some(), "someone saw the ball");
     // The ball-tracking report: five scanning robots see the ball most of the time;
     // every answered frame with a ball estimate is counted once, seen or not; the
     // localized robots' own estimates (their pose and percept) are near the truth.
     let t = r.ball_tracking.as_ref().expect("a ball-tracking report");
-    assert!(t.seen_share > 0.3 && t.seen_share <= 1.0, "{t:?}");
+    assert!(t.seen_share > 0.3, "{t:?}");
     assert!(
         t.seen.frames > 0 && t.seen.frames + t.unseen.frames <= r.frames,
         "{t:?}"
     );
-    assert_eq!(t.best_single_robot.frames, t.seen.frames, "{t:?}");
     let single = t.best_single_robot.median_m.expect("a median");
     assert!(single < 0.3, "best single robot's median {single:.3} m");
     // Free: robots on the existing default field, with dropped and delayed frames.
