@@ -14,11 +14,12 @@ use crate::estimate::BallEstimate;
 use crate::particles::entropy::BALL_CELL_XY;
 use crate::particles::kld::{kld_particle_count, occupied_cells};
 use crate::particles::likelihood::robust_cost_z2;
+use crate::particles::noise::process_noise;
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
 };
+use crate::particles::scratch;
 use crate::particles::summary::{ball_estimate, strided};
-use crate::particles::{process_noise, scratch};
 use locus_field::geometry::{Rect, Vec2};
 use locus_field::motion::roll;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
@@ -332,7 +333,7 @@ impl BallModel {
 
     #[inline(always)]
     fn gauss(&mut self) -> f64 {
-        crate::particles::gauss(&mut self.rng)
+        crate::particles::noise::gauss(&mut self.rng)
     }
 
     /// Particle `i` drawn from a relation's locus, σ-blurred (a Gaussian locus: from

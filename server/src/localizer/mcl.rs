@@ -13,13 +13,14 @@ use crate::particles::entropy::{POSE_CELL_THETA, POSE_CELL_XY};
 use crate::particles::kld::{kld_particle_count, occupied_pose_cells};
 use crate::particles::lanes;
 use crate::particles::likelihood::robust_cost_z2_f32;
+use crate::particles::noise::{LaneRng, fill_normals, gauss};
 use crate::particles::resampling::{
     LikelihoodAverages, effective_sample_size, gather, reweight, systematic,
 };
+use crate::particles::scratch;
 use crate::particles::summary::{
     find_modes, mean_shift, pose_entropy_bits, strided, weighted_covariance,
 };
-use crate::particles::{LaneRng, fill_normals, gauss, scratch};
 use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle, wrap_once};
 use locus_field::map::FieldMap;
 use locus_field::params::{check_non_negative, check_particles, check_unit_interval};
@@ -28,7 +29,7 @@ use nalgebra::{Matrix3, Vector3};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::PI;
 
 /// MCL settings (`[mcl]` in the server config).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -286,21 +287,19 @@ fn turn_small(ts: &mut [f64], cs: &mut [f64], ss: &mut [f64], dts: &[f64]) {
         let (c2, s2) = (c * cd - s * sd, s * cd + c * sd);
         // One Newton step back onto the unit circle keeps rounding from piling up.
         let k = 1.5 - 0.5 * (c2 * c2 + s2 * s2);
-        // θ is in (−π, π] and the turn small: one wrap at most (`wrap_once`, as
-        // selects).
-        let raw = t + dt;
-        let wrap = if raw > PI { -TAU } else { 0.0 } + if raw <= -PI { TAU } else { 0.0 };
+        // θ is in (−π, π] and the turn small: one wrap at most.
+        let wrapped = wrap_once(t + dt);
         let small = dt.abs() < SMALL_TURN_RAD;
         cs[i] = if small { c2 * k } else { c };
         ss[i] = if small { s2 * k } else { s };
-        ts[i] = if small { raw + wrap } else { t };
+        ts[i] = if small { wrapped } else { t };
     }
 }
 
 /// Subtracts every observation's cost from `out[i]` for every pose (`xs`, `ys`,
-/// heading cos/sin `cs`, `ss`), compiled for AVX-512, AVX2 or the baseline, whichever
-/// the CPU has (the loops are f64 without fused operations: the same bits in every
-/// version).
+/// heading cos/sin `cs`, `ss`), in f32 blocks of `COST_BLOCK` poses (`PoseBlock`),
+/// compiled for AVX-512, AVX2 or the baseline, whichever the CPU has (no fused
+/// operations: the same bits in every version).
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512vl+avx2+fma",
     "x86_64+avx2+fma",
@@ -945,26 +944,42 @@ pub fn ball_is_confident(ball: &BallEstimate, params: &MclParams) -> bool {
 /// squared z-score as the whole belief predicts it.
 fn predictive_z2(ws: &[f64], log_l: &[f64]) -> f64 {
     let (_, best) = lanes::min_max(log_l);
-    let (mut sum, mut total) = (0.0, 0.0);
-    // Eight at a time in f32 (`wide`'s vector exp; 1e-7 relative is plenty for a
-    // threshold), particles far below the best (e^−60) counted as 0.
-    for (w8, l8) in ws
-        .chunks(lanes::VECTOR_WIDTH)
-        .zip(log_l.chunks(lanes::VECTOR_WIDTH))
-    {
-        let mut scaled = [-80.0f32; lanes::VECTOR_WIDTH];
-        for (s, &l) in scaled.iter_mut().zip(l8) {
-            *s = (l - best).max(-60.0) as f32;
-        }
-        for (&w, &e) in w8.iter().zip(&lanes::exp8(scaled)) {
-            sum += w * f64::from(e);
-            total += w;
-        }
-    }
+    let [sum, total] = weighted_likelihood_sums(ws, log_l, best);
     if !(sum > 0.0 && total > 0.0) {
         return f64::INFINITY;
     }
     -2.0 * (best + (sum / total).ln())
+}
+
+/// Σ wᵢ·exp(lᵢ − `best`) and Σ wᵢ for `predictive_z2`: the exp in f32
+/// (`lanes::exp_f32`; 3e-7 relative is plenty for a threshold), particles far below
+/// the best (e^−60) as good as 0; multiversioned so the exps run in vector lanes.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn weighted_likelihood_sums(ws: &[f64], log_l: &[f64], best: f64) -> [f64; 2] {
+    const W: usize = lanes::VECTOR_WIDTH;
+    let n = ws.len().min(log_l.len());
+    let (mut sum, mut total) = ([0.0; W], [0.0; W]);
+    let mut add = |k: usize, w: f64, l: f64| {
+        sum[k] += w * f64::from(lanes::exp_f32((l - best).max(-60.0) as f32));
+        total[k] += w;
+    };
+    let whole = n - n % W;
+    for (w8, l8) in ws[..whole]
+        .chunks_exact(W)
+        .zip(log_l[..whole].chunks_exact(W))
+    {
+        for k in 0..W {
+            add(k, w8[k], l8[k]);
+        }
+    }
+    for (&w, &l) in ws[whole..n].iter().zip(&log_l[whole..n]) {
+        add(0, w, l);
+    }
+    [sum.iter().sum(), total.iter().sum()]
 }
 
 /// A frame's landmarks agree with the particles while their predictive z² per

@@ -2,20 +2,15 @@
 //! running min/max is one dependency chain (the compiler may not reorder it), so its
 //! speed is one addition's latency per element; four partial results in turn run
 //! four times as fast and vectorize. Results agree with the serial ones to rounding.
-//! Also the vector exp and log the filters weigh particles with.
+//! Also the exp, log and sin/cos polynomials the filters' vector loops use (no
+//! library call, so those loops vectorize).
 
 /// Partial results per reduction.
 pub const LANES: usize = 4;
 
-/// Particles per call of the vector transcendental functions.
+/// Independent sums per pass of a multiversioned kernel (`reweight`'s): eight f64,
+/// one AVX-512 vector.
 pub const VECTOR_WIDTH: usize = 8;
-
-/// e^x for eight values at once in f32 (`wide`'s vector exp, relative error ~1e-7:
-/// nothing to a particle weight; one libm call per value otherwise).
-#[inline]
-pub fn exp8(x: [f32; VECTOR_WIDTH]) -> [f32; VECTOR_WIDTH] {
-    wide::f32x8::new(x).exp().to_array()
-}
 
 /// e^x for f32 without a library call, so a loop of it vectorizes (in a
 /// multiversioned kernel, on the CPU's widest lanes): x = n·ln 2 + r with |r| ≤ ½ ln 2
@@ -134,6 +129,37 @@ pub fn min_max(v: &[f64]) -> (f64, f64) {
     )
 }
 
+/// sin(πx) and cos(πx) for x in [−1, 1], branch-free: reduced to y in [−½, ½]
+/// (sin and cos change sign over half a turn), then their Taylor series to y¹¹ and
+/// y¹² (error below 1e-6).
+#[inline(always)]
+pub fn sin_cos_pi(x: f32) -> (f32, f32) {
+    use std::f32::consts::PI;
+    let far = x.abs() > 0.5;
+    let y = if far { x - 1.0f32.copysign(x) } else { x };
+    let sign = if far { -1.0 } else { 1.0 };
+    let a = PI * y;
+    let a2 = a * a;
+    let sin = a
+        * (1.0
+            - a2 * (1.0 / 6.0)
+                * (1.0
+                    - a2 * (1.0 / 20.0)
+                        * (1.0
+                            - a2 * (1.0 / 42.0)
+                                * (1.0 - a2 * (1.0 / 72.0) * (1.0 - a2 * (1.0 / 110.0))))));
+    let cos = 1.0
+        - a2 * 0.5
+            * (1.0
+                - a2 * (1.0 / 12.0)
+                    * (1.0
+                        - a2 * (1.0 / 30.0)
+                            * (1.0
+                                - a2 * (1.0 / 56.0)
+                                    * (1.0 - a2 * (1.0 / 90.0) * (1.0 - a2 * (1.0 / 132.0))))));
+    (sign * sin, sign * cos)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -169,6 +195,21 @@ mod tests {
         assert!(exp_f32(-1e30) > 0.0 && exp_f32(-1e30) < 1e-37);
         assert!(exp_f32(f32::NEG_INFINITY) < 1e-37);
         assert!((exp_f32(0.0) - 1.0).abs() < 1e-7);
+    }
+
+    /// The polynomial sin/cos of the Box–Muller angle agree with libm's over the
+    /// whole range, the reduction's seams at ±½ included.
+    #[test]
+    fn sin_cos_pi_matches_libm() {
+        let worst = (0..=200_000)
+            .map(|k| -1.0 + k as f64 / 100_000.0)
+            .map(|x: f64| {
+                let (s, c) = sin_cos_pi(x as f32);
+                let (es, ec) = (std::f64::consts::PI * x).sin_cos();
+                (f64::from(s) - es).abs().max((f64::from(c) - ec).abs())
+            })
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-6, "largest error {worst}");
     }
 
     #[test]
