@@ -1,6 +1,7 @@
 //! Server configuration (TOML): fields to create at start, sensor model, limits.
 
 use crate::auth::AuthConfig;
+use crate::ball::batch_fix::BatchFixParams;
 use crate::ball::fusion::BallFusionMode;
 use crate::ball::model::BallModelParams;
 use crate::localizer::border_kalman::BorderKalmanParams;
@@ -339,6 +340,8 @@ pub struct ServerConfig {
     pub sensor_model: SensorModel,
     pub motion_noise: MotionNoise,
     pub ball_model: BallModelParams,
+    /// The batch fix that refines the ball's modes over a window of images.
+    pub ball_fix: BatchFixParams,
     pub mcl: MclParams,
     pub border_kalman: BorderKalmanParams,
     pub http: HttpSettings,
@@ -361,6 +364,7 @@ impl Default for ServerConfig {
             sensor_model: SensorModel::default(),
             motion_noise: MotionNoise::default(),
             ball_model: BallModelParams::default(),
+            ball_fix: BatchFixParams::default(),
             mcl: MclParams::default(),
             border_kalman: BorderKalmanParams::default(),
             http: HttpSettings::default(),
@@ -414,6 +418,7 @@ impl ServerConfig {
         self.sensor_model.validate()?;
         self.motion_noise.validate()?;
         self.ball_model.validate()?;
+        self.ball_fix.validate()?;
         self.mcl.validate()?;
         self.border_kalman.validate()?;
         self.store.validate()?;

@@ -49,6 +49,7 @@ pub use server::{run, run_with_http, shutdown_signal};
 /// The filters as the benchmarks (`benches/filters.rs`) time them: the ball model with
 /// its relations, MCL and the border-line filter on validated frames.
 pub mod filters {
+    pub use crate::ball::batch_fix::{BallFix, BatchFixParams, FixImage, FixProblem, FixRobot};
     pub use crate::ball::model::{BallModel, BallModelParams, FrameRelations};
     pub use crate::ball::relations::{
         Locus, Relation, flag_ball_relation, goal_ball_relation, own_ball_relation,

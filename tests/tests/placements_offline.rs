@@ -1,7 +1,8 @@
 //! Diagnostic (ignored; run by hand): `locus sim placements` without gRPC — the ball
 //! model fed the relations of the simulated frames directly, beside the grid optimum
 //! of the same relations' costs, the batch ML (robots keep their pose over the frames)
-//! and, with `PER_FRAME_ML=1`, the batch ML that gives every image its own pose (the
+//! the server's batch fix of the same images (`ball::batch_fix`, from the filter's
+//! estimate and from the true ball) and, with `PER_FRAME_ML=1`, the batch ML that gives every image its own pose (the
 //! best any estimator that eliminates the pose per image could do). Deterministic, so
 //! two estimator versions can be compared on the very same frames:
 //!
@@ -18,8 +19,8 @@ use locus_field::observation::{AiboCamera, distance_from_width};
 use locus_field::sensor_model::SensorModel;
 use locus_proto::convert;
 use locus_server::filters::{
-    BallModel, BallModelParams, BallPercept, FlagPercept, GoalPercept, Locus, Relation,
-    flag_ball_relation, goal_ball_relation,
+    BallModel, BallModelParams, BallPercept, BatchFixParams, FixImage, FixProblem, FixRobot,
+    FlagPercept, GoalPercept, Locus, Relation, flag_ball_relation, goal_ball_relation,
 };
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -93,10 +94,21 @@ fn placements_offline() {
     let (mut filter, mut grid, mut ml_all, mut ml_frames) = (vec![], vec![], vec![], vec![]);
     // z² of every relation at the true ball, by locus: calibrated σ give χ²₁.
     let (mut z2_circle, mut z2_goal) = (vec![], vec![]);
+    let (mut fix_all, mut fix_truth, mut fix_time_s) = (vec![], vec![], 0.0);
     for i in 0..trials {
         let p = placement(&map, &camera, i, &mut rng);
         let mut model = BallModel::new(BallModelParams::default(), fmap.carpet, 1000 + i as u64);
         let mut relations = Vec::new();
+        // Still robots: every image at offset identity, no pose prior (not localized).
+        let mut fix_robots: Vec<FixRobot> = p
+            .robots
+            .iter()
+            .map(|_| FixRobot {
+                images: vec![],
+                prior: None,
+                start: None,
+            })
+            .collect();
         let mut ml: Vec<MlRobot> = p.robots.iter().map(|_| MlRobot::default()).collect();
         let poses: Vec<_> = p.robots.iter().map(|r| r.pose).collect();
         for k in 0..30 {
@@ -121,38 +133,50 @@ fn placements_offline() {
                     flags: flags.clone(),
                     goals: goals.clone(),
                 });
-                let Some(b) = ball else { continue };
-                let ball = BallPercept {
+                let flags: Vec<FlagPercept> = flags
+                    .iter()
+                    .filter_map(|f| {
+                        let landmark = fmap.landmark_index(&f.landmark_id)?;
+                        let width = normalize_angle(f.left_bearing - f.right_bearing);
+                        Some(FlagPercept {
+                            landmark,
+                            left_bearing: f.left_bearing,
+                            right_bearing: f.right_bearing,
+                            distance: f.distance.unwrap_or_else(|| {
+                                distance_from_width(fmap.landmarks[landmark].radius, width)
+                            }),
+                            width_derived: f.distance.is_none(),
+                        })
+                    })
+                    .collect();
+                let goals: Vec<GoalPercept> = goals
+                    .iter()
+                    .filter_map(|g| {
+                        Some(GoalPercept {
+                            goal: fmap.goal_index(&g.goal_id)?,
+                            left_post_bearing: g.left_post_bearing,
+                            right_post_bearing: g.right_post_bearing,
+                        })
+                    })
+                    .collect();
+                let ball = ball.map(|b| BallPercept {
                     bearing: b.bearing,
                     distance: b.distance,
-                };
-                let mut frame_relations = Vec::new();
-                for f in &flags {
-                    let Some(landmark) = fmap.landmark_index(&f.landmark_id) else {
-                        continue;
-                    };
-                    let width = normalize_angle(f.left_bearing - f.right_bearing);
-                    let flag = FlagPercept {
-                        landmark,
-                        left_bearing: f.left_bearing,
-                        right_bearing: f.right_bearing,
-                        distance: f.distance.unwrap_or_else(|| {
-                            distance_from_width(fmap.landmarks[landmark].radius, width)
-                        }),
-                        width_derived: f.distance.is_none(),
-                    };
-                    frame_relations.push(flag_ball_relation(&fmap, &flag, &ball, &sensors));
-                }
+                });
+                fix_robots[r].images.push(FixImage {
+                    capture_us: t_us,
+                    offset: Default::default(),
+                    ball,
+                    flags: flags.clone(),
+                    goals: goals.clone(),
+                });
+                let Some(ball) = ball else { continue };
+                let mut frame_relations: Vec<Relation> = flags
+                    .iter()
+                    .map(|f| flag_ball_relation(&fmap, f, &ball, &sensors))
+                    .collect();
                 for g in &goals {
-                    let Some(goal) = fmap.goal_index(&g.goal_id) else {
-                        continue;
-                    };
-                    let percept = GoalPercept {
-                        goal,
-                        left_post_bearing: g.left_post_bearing,
-                        right_post_bearing: g.right_post_bearing,
-                    };
-                    frame_relations.extend(goal_ball_relation(&fmap, &percept, &ball, &sensors));
+                    frame_relations.extend(goal_ball_relation(&fmap, g, &ball, &sensors));
                 }
                 model.update(&frame_relations, t_us, t_us);
                 relations.extend(frame_relations);
@@ -181,6 +205,32 @@ fn placements_offline() {
             continue;
         }
         let e_ml = error(best, truth);
+        // The server's batch fix over the same images, started at the filter's
+        // estimate (as the server does) and at the true ball (its own optimum).
+        let fe = model.estimate().position;
+        let t_end = fix_robots
+            .iter()
+            .flat_map(|r| r.images.iter().map(|i| i.capture_us))
+            .max()
+            .unwrap_or(0);
+        let fix = FixProblem::new(
+            &fmap,
+            &sensors,
+            BatchFixParams::default(),
+            &fix_robots,
+            t_end,
+            BallModelParams::default().deceleration_mps2,
+        );
+        let started = std::time::Instant::now();
+        let e_fix = fix
+            .solve(fe, Vec2::zeros())
+            .map_or(f64::NAN, |f| (f.position - truth).norm());
+        fix_time_s += started.elapsed().as_secs_f64();
+        let e_fix_truth = fix
+            .solve(truth, Vec2::zeros())
+            .map_or(f64::NAN, |f| (f.position - truth).norm());
+        fix_all.push(e_fix);
+        fix_truth.push(e_fix_truth);
         let e_filter = (model.estimate().position - truth).norm();
         let e_grid = (grid_optimum(&relations, fmap.carpet) - truth).norm();
         let e_frames = per_frame_ml.then(|| {
@@ -197,7 +247,7 @@ fn placements_offline() {
             s.first().map_or(f64::NAN, |b| error(b, truth))
         });
         println!(
-            "trial {i:3} {:?}: filter {e_filter:.3} relations' optimum {e_grid:.3} ML {e_ml:.3} per-image-pose ML {:.3}",
+            "trial {i:3} {:?}: filter {e_filter:.3} batch fix {e_fix:.3} relations' optimum {e_grid:.3} ML {e_ml:.3} per-image-pose ML {:.3}",
             p.robots
                 .iter()
                 .map(|r| r.landmark.as_str())
@@ -221,6 +271,14 @@ fn placements_offline() {
         q(&ml_all, 0.9),
         q(&ml_frames, 0.5),
         q(&ml_frames, 0.9),
+    );
+    println!(
+        "batch fix: from the filter {:.3} / {:.3}, from the true ball {:.3} / {:.3}, {:.2} ms per fix",
+        q(&fix_all, 0.5),
+        q(&fix_all, 0.9),
+        q(&fix_truth, 0.5),
+        q(&fix_truth, 0.9),
+        1e3 * fix_time_s / fix_all.len().max(1) as f64
     );
     for (name, z2) in [("flag circles", &z2_circle), ("goal loci", &z2_goal)] {
         let beyond = z2.iter().filter(|z| **z > 9.0).count() as f64 / z2.len().max(1) as f64;

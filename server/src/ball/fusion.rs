@@ -3,6 +3,8 @@
 //! was created with — percept relations into the particle ball model, or the paper's
 //! belief-merge baseline over every robot's egocentric ball.
 
+use crate::ball::batch_fix::{BatchFixParams, FixProblem};
+use crate::ball::fix_window::FixWindow;
 use crate::ball::merge::merged_estimate;
 use crate::ball::model::{BallModel, BallModelParams, FrameRelations, UpdateOutcome};
 use crate::ball::relations::{Relation, flag_ball_relation, goal_ball_relation, own_ball_relation};
@@ -60,25 +62,35 @@ pub(crate) fn frame_relations(
             .iter()
             .filter_map(|g| goal_ball_relation(map, g, ball, sm)),
     );
+    if own_pose_trusted(p, frame, pose, own_ball) {
+        out.push(own_ball_relation(&pose.pose, &pose.covariance, ball, sm));
+    }
+    out
+}
+
+/// Whether the robot's pose after `frame` may say where its ball is (and, for the
+/// batch fix, be a prior of its pose): confident, not recovering, and not leaning on
+/// the modeled ball unless this image's two landmarks pin the pose by themselves — a
+/// pose that leaned on the modeled ball would feed the ball its own output.
+pub(crate) fn own_pose_trusted(
+    p: &BallModelParams,
+    frame: &Frame,
+    pose: &PoseEstimate,
+    own_ball: OwnBall,
+) -> bool {
     let (sigma_xy, sigma_theta) = pose_sigmas(&pose.covariance);
-    // A pose that leaned on the modeled ball would feed the ball model its own
-    // output, unless this image's two landmarks pin the pose by themselves.
     let landmarks = frame.flags.len()
         + frame
             .goals
             .iter()
             .filter(|g| g.left_post_bearing.is_some() && g.right_post_bearing.is_some())
             .count();
-    if (landmarks >= 2 || !own_ball.leaned_on_ball)
+    (landmarks >= 2 || !own_ball.leaned_on_ball)
         && !own_ball.recovering
         && pose.quality >= Quality::Ok
         && sigma_xy <= p.own_ball_max_sigma_xy
         && sigma_theta <= p.own_ball_max_sigma_theta
         && pose.covariance.iter().all(|c| c.is_finite())
-    {
-        out.push(own_ball_relation(&pose.pose, &pose.covariance, ball, sm));
-    }
-    out
 }
 
 /// The field's ball belief: the percept-relation filter or the merged baseline.
@@ -87,11 +99,27 @@ enum Belief {
     Merged(Vec<(Vec2, f64)>),
 }
 
+/// The last batch fix of the dominant mode: when (capture time), where the filter's
+/// mode was, and what the fix made of it.
+#[derive(Debug, Clone, Copy)]
+struct LastFix {
+    time_us: u64,
+    filter_position: Vec2,
+    position: Vec2,
+    covariance: nalgebra::Matrix2<f64>,
+}
+
 /// The field's shared ball: its belief and the estimate after the last frame.
 pub(crate) struct SharedBall {
     belief: Belief,
     estimate: BallEstimate,
     params: BallModelParams,
+    /// The robots' recent images, for the batch fix.
+    window: FixWindow,
+    last_fix: Option<LastFix>,
+    /// Since when (capture time) the filter's ball has been slow enough to fix: the
+    /// fix holds the ball still, so it takes no image from before.
+    slow_since_us: Option<u64>,
 }
 
 impl SharedBall {
@@ -106,6 +134,117 @@ impl SharedBall {
             belief,
             estimate: BallEstimate::unavailable(),
             params,
+            window: FixWindow::default(),
+            last_fix: None,
+            slow_since_us: None,
+        }
+    }
+
+    /// Keeps robot `robot_id`'s accepted frame for the batch fix (PERCEPT_RELATIONS
+    /// with the fix on), with its pose as a prior when `trusted`.
+    pub fn observe_image(
+        &mut self,
+        robot_id: &str,
+        frame: &Frame,
+        pose: &PoseEstimate,
+        trusted: bool,
+        fix: &BatchFixParams,
+    ) {
+        if fix.enabled && matches!(self.belief, Belief::Relations(_)) {
+            let prior = trusted.then_some((pose.pose, pose.covariance));
+            self.window
+                .push(robot_id, frame, prior, fix.max_images_per_robot);
+        }
+    }
+
+    /// Forgets a robot's images (unregistered, or reset).
+    pub fn forget_robot(&mut self, robot_id: &str) {
+        self.window.forget(robot_id);
+    }
+
+    /// Refines the estimate's modes by the batch fix of the window's images, at most
+    /// every `interval_s`; in between, the last fix of the dominant mode stands while
+    /// the filter's mode stays near where it was fixed. Only a slow ball is fixed
+    /// (`max_speed_mps`): the fix holds the ball still over its window.
+    pub fn refine(&mut self, map: &FieldMap, sm: &SensorModel, fix: &BatchFixParams) {
+        if !fix.enabled || !self.estimate.available {
+            return;
+        }
+        let Some(now) = self.estimate.observed_at_us else {
+            return;
+        };
+        if self.estimate.velocity.norm() > fix.max_speed_mps {
+            self.slow_since_us = None;
+            self.last_fix = None;
+            return;
+        }
+        let slow_since = *self.slow_since_us.get_or_insert(now);
+        let near = |a: Vec2, b: Vec2, cov: &nalgebra::Matrix2<f64>| {
+            let spread = 3.0 * cov.trace().max(0.0).sqrt();
+            (a - b).norm() <= fix.max_shift_m + spread
+        };
+        if let Some(last) = self.last_fix
+            && now >= last.time_us
+            && now - last.time_us < (fix.interval_s * 1e6) as u64
+        {
+            if near(
+                self.estimate.position,
+                last.filter_position,
+                &self.estimate.covariance,
+            ) {
+                self.estimate.position = last.position;
+                self.estimate.covariance = last.covariance;
+                if let Some(m) = self.estimate.modes.first_mut() {
+                    m.position = self.estimate.position;
+                    m.covariance = last.covariance;
+                }
+            }
+            return;
+        }
+        self.last_fix = None;
+        let from = now
+            .saturating_sub((fix.window_s * 1e6) as u64)
+            .max(slow_since.min(now));
+        let (ids, robots) = self.window.robots(from, now);
+        if robots.is_empty() {
+            return;
+        }
+        let problem = FixProblem::new(map, sm, *fix, &robots, now, self.params.deceleration_mps2);
+        let dominant = self.estimate.position;
+        let velocity = self.estimate.velocity;
+        let mut refined_dominant = None;
+        for (k, mode) in self.estimate.modes.iter_mut().enumerate().take(3) {
+            let Some(f) = problem.solve(mode.position, velocity) else {
+                continue;
+            };
+            let per_dof = f.chi2 / f.dof.max(1) as f64;
+            if per_dof > fix.max_chi2_per_dof
+                || !near(f.position, mode.position, &mode.covariance)
+                || !map.carpet.contains(f.position)
+            {
+                continue;
+            }
+            // Data that disagree with the model widen the fix (the Birge ratio), and
+            // the ball's random walk over the window (the filter's `position_noise`,
+            // which the fix leaves out by holding the ball still) is its floor.
+            let walk = self.params.position_noise.powi(2) * (now - from) as f64 * 1e-6 / 3.0;
+            let covariance = f.covariance * per_dof.max(1.0) + nalgebra::Matrix2::identity() * walk;
+            if k == 0 {
+                self.window.set_starts(&ids, &f.poses);
+                refined_dominant = Some(LastFix {
+                    time_us: now,
+                    filter_position: dominant,
+                    position: f.position,
+                    covariance,
+                });
+            }
+            mode.position = f.position;
+            mode.covariance = covariance;
+        }
+        if let Some(last) = refined_dominant {
+            self.estimate.position = last.position;
+            self.estimate.covariance = last.covariance;
+            self.last_fix = Some(last);
         }
     }
 

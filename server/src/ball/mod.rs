@@ -3,6 +3,8 @@
 //! its Kalman track, the belief-merge baseline, and the fusion policy that turns one
 //! frame into relations and picks the method the field was created with.
 
+pub mod batch_fix;
+pub(crate) mod fix_window;
 pub(crate) mod fusion;
 pub(crate) mod laplace;
 pub(crate) mod locus_metric;

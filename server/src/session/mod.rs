@@ -13,7 +13,7 @@ pub(crate) mod registry;
 pub(crate) mod robot;
 pub(crate) mod settings;
 
-use crate::ball::fusion::{BallFusionMode, OwnBall, SharedBall, frame_relations};
+use crate::ball::fusion::{BallFusionMode, OwnBall, SharedBall, frame_relations, own_pose_trusted};
 use crate::ball::merge::field_points;
 use crate::ball::relations::Relation;
 use crate::error::LocusError;
@@ -191,8 +191,9 @@ impl FieldSession {
         if let Some(p) = &pose {
             validate_pose("pose", p, &self.map)?;
         }
+        self.robot_mut(robot_id)?.localizer.reset(pose);
+        self.ball.forget_robot(robot_id);
         let robot = self.robot_mut(robot_id)?;
-        robot.localizer.reset(pose);
         // The robot may restart its sequence and clock after a reset.
         robot.order = FrameOrder::default();
         Ok(robot.snapshot(robot_id, 0))
@@ -200,6 +201,7 @@ impl FieldSession {
 
     pub fn unregister(&mut self, robot_id: &str) -> Result<(), LocusError> {
         check_robot_id(robot_id)?;
+        self.ball.forget_robot(robot_id);
         self.robots
             .remove(robot_id)
             .map(|_| ())
@@ -302,6 +304,9 @@ impl FieldSession {
             recovering: robot.localizer.recovering(),
             leaned_on_ball: robot.localizer.leans_on_modeled_ball(),
         };
+        let trusted = own_pose_trusted(&self.settings.ball_model, &frame, &pose, own_ball);
+        self.ball
+            .observe_image(robot_id, &frame, &pose, trusted, &self.settings.ball_fix);
         let relations = match self.ball.mode() {
             BallFusionMode::PerceptRelations => {
                 frame_relations(map, sm, &self.settings.ball_model, &frame, &pose, own_ball)
@@ -326,6 +331,11 @@ impl FieldSession {
                     return;
                 }
                 self.ball.apply_relations_batch(&batch);
+                self.ball.refine(
+                    &self.map,
+                    &self.settings.sensor_model,
+                    &self.settings.ball_fix,
+                );
             }
             BallFusionMode::BeliefMerge => {
                 // The merge reads every robot's current ball, so once after the last

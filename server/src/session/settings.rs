@@ -1,5 +1,6 @@
 //! What a field session takes from the server configuration.
 
+use crate::ball::batch_fix::BatchFixParams;
 use crate::ball::model::BallModelParams;
 use crate::config::ServerConfig;
 use crate::localizer::LocalizerSettings;
@@ -10,6 +11,7 @@ use locus_field::sensor_model::SensorModel;
 pub(crate) struct SessionSettings {
     pub sensor_model: SensorModel,
     pub ball_model: BallModelParams,
+    pub ball_fix: BatchFixParams,
     pub localizers: LocalizerSettings,
     /// Seeds every random generator of the session (with the field and robot ids).
     pub seed: u64,
@@ -36,6 +38,7 @@ impl SessionSettings {
         Self {
             sensor_model: config.sensor_model,
             ball_model: config.ball_model,
+            ball_fix: config.ball_fix,
             localizers: LocalizerSettings {
                 motion_noise: config.motion_noise,
                 mcl: config.mcl,
