@@ -11,8 +11,9 @@
 //! covariance is the inverse Gauss–Newton Hessian, long along loci that meet at a
 //! shallow angle.
 //!
-//! The ball is held still over the window (the session fixes only a slow ball, and a
-//! ball that rolled shows in the χ², which the session checks). The noise model is the
+//! The ball lies still over the window or rolls to a stop at the ball model's
+//! deceleration, whichever the images support (the session fixes only a ball the
+//! filter has slow, and a bad fit shows in the χ², which the session checks). The noise model is the
 //! server's `[sensor_model]`: an edge's own σ is the camera's edge σ, the rest of a
 //! kind's bearing σ (Table 1's) the image's common offset, and the image's distances
 //! share one scale; residuals are whitened per image with D + g·gᵀ. A distance's σ is
@@ -55,6 +56,9 @@ pub struct BatchFixParams {
     /// track did better there (rolling-ball test, 1.1–1.6 m/s: 0.042 m with the fix
     /// against 0.022 m without).
     pub max_speed_mps: f64,
+    /// Most robots in one fix (those that saw the ball last): the solve's cost grows
+    /// with the cube of the unknowns.
+    pub max_robots: usize,
 }
 
 impl Default for BatchFixParams {
@@ -68,6 +72,7 @@ impl Default for BatchFixParams {
             max_chi2_per_dof: 4.0,
             max_shift_m: 0.3,
             max_speed_mps: 1.0,
+            max_robots: 8,
         }
     }
 }
@@ -85,6 +90,9 @@ impl BatchFixParams {
                 ("max_speed_mps", self.max_speed_mps),
             ],
         )?;
+        if self.max_robots == 0 || self.max_robots > 64 {
+            return Err("ball_fix.max_robots must be in 1..=64".into());
+        }
         if self.max_images_per_robot == 0 || self.max_images_per_robot > 1000 {
             return Err("ball_fix.max_images_per_robot must be in 1..=1000".into());
         }
@@ -122,6 +130,10 @@ pub struct BallFix {
     pub dof: usize,
     pub poses: Vec<Pose2>,
 }
+
+/// Most Gauss–Newton iterations of one solve (a start 10–30 cm off converges in
+/// tens; a cap of 30 left some 0.4 m off on the offline placements).
+const MAX_ITERATIONS: usize = 100;
 
 /// Unknowns of the ball: where it stops (or lies), the direction it rolls in, and
 /// when it stops (s after the newest image; ≤ 0: it lay still from then on).
@@ -263,8 +275,9 @@ struct RobotMeas {
     /// The prior's mean and the Cholesky factor of its inverse covariance (upper).
     prior: Option<(Pose2, Matrix3<f64>)>,
     start: Option<Pose2>,
-    /// The newest ball percept (the start poses put the ball where it was seen).
-    newest_ball: Option<BallPercept>,
+    /// The newest ball percept, with its image's offset and time (the start poses
+    /// put the ball where it was seen).
+    newest_ball: Option<(BallPercept, Pose2, f64)>,
 }
 
 /// The problem: the robots' measurements and what the map and sensor model give them.
@@ -300,9 +313,9 @@ fn whiten(r: &[f64], sigma: &[f64], gain: &[f64], out: &mut Vec<f64>) {
 }
 
 impl<'a> FixProblem<'a> {
-    /// The measurements of `robots`' images; `time_us` is the newest image's capture
-    /// time (images within `POOL_SPAN_S` of each other may be pooled), `deceleration`
-    /// the rolling ball's.
+    /// The measurements of `robots`' images; `time_us` is the time the ball is solved
+    /// for (the ball clock; images within `POOL_SPAN_S` of each other may be pooled),
+    /// `deceleration` the rolling ball's.
     pub fn new(
         map: &'a FieldMap,
         sm: &'a SensorModel,
@@ -402,7 +415,10 @@ impl<'a> FixProblem<'a> {
                     images,
                     prior,
                     start: r.start,
-                    newest_ball: r.images.iter().rev().find_map(|im| im.ball),
+                    newest_ball: r.images.iter().rev().find_map(|im| {
+                        im.ball
+                            .map(|b| (b, im.offset, (im.capture_us as f64 - time_us as f64) * 1e-6))
+                    }),
                 }
             })
             .collect();
@@ -460,7 +476,7 @@ impl<'a> FixProblem<'a> {
     }
 
     /// Appends robot `r`'s whitened residuals at its newest pose `pose` and the ball
-    /// `ball`.
+    /// on `path`.
     fn robot_residuals(&self, r: usize, pose: &Pose2, path: &BallPath, out: &mut Vec<f64>) {
         let robot = &self.robots[r];
         let (mut res, mut sig, mut gain) = (Vec::new(), Vec::new(), Vec::new());
@@ -530,16 +546,20 @@ impl<'a> FixProblem<'a> {
     /// saw it — whichever costs least over the robot's images.
     fn start_pose(&self, r: usize, path: &BallPath, buf: &mut Vec<f64>) -> Pose2 {
         let robot = &self.robots[r];
-        let ball = path.at(0.0);
         let mut best = robot.start.map(|p| (self.robot_cost(r, &p, path, buf), p));
-        if let Some(b) = robot.newest_ball {
-            // The newest image is at offset identity: the ball at (bearing, distance).
+        if let Some((b, offset, dt_s)) = robot.newest_ball {
+            // Turns about where the ball was then that put it at (bearing, distance)
+            // of that image; the newest pose is that image's pose less its offset.
             let q = Vec2::new(b.bearing.cos(), b.bearing.sin()) * b.distance;
+            let seen = path.at(dt_s);
+            let back = offset.to_robot(Vec2::zeros());
             for k in 0..72 {
                 let theta = normalize_angle(f64::from(k) * std::f64::consts::PI / 36.0);
                 let (s, c) = theta.sin_cos();
-                let at = ball - Vec2::new(c * q.x - s * q.y, s * q.x + c * q.y);
-                let p = Pose2::new(at.x, at.y, theta);
+                let at = seen - Vec2::new(c * q.x - s * q.y, s * q.x + c * q.y);
+                let image = Pose2::new(at.x, at.y, theta);
+                let newest = image.to_field(back);
+                let p = Pose2::new(newest.x, newest.y, normalize_angle(theta - offset.theta));
                 let cost = self.robot_cost(r, &p, path, buf);
                 if best.is_none_or(|(c0, _)| cost < c0) {
                     best = Some((cost, p));
@@ -604,7 +624,7 @@ impl<'a> FixProblem<'a> {
         let mut lambda = 1e-3;
         let mut hessian = DMatrix::zeros(n, n);
         let (mut base, mut bumped) = (Vec::new(), Vec::new());
-        for _ in 0..300 {
+        for _ in 0..MAX_ITERATIONS {
             hessian.fill(0.0);
             let mut gradient = DVector::zeros(n);
             let path = BallPath::from_unknowns(&x, self.deceleration, rolling);

@@ -73,12 +73,37 @@ impl FixWindow {
     }
 
     /// The robots that saw the ball between `from_us` and `newest_us` (capture
-    /// times), with their images then, and their ids.
-    pub fn robots(&self, from_us: u64, newest_us: u64) -> (Vec<String>, Vec<FixRobot>) {
+    /// times), at most `max_robots` (those that saw it last), with their images
+    /// then, and their ids.
+    pub fn robots(
+        &self,
+        from_us: u64,
+        newest_us: u64,
+        max_robots: usize,
+    ) -> (Vec<String>, Vec<FixRobot>) {
         let from = from_us;
+        let mut last_seen: Vec<(u64, &String)> = self
+            .robots
+            .iter()
+            .filter_map(|(id, r)| {
+                r.images
+                    .iter()
+                    .rev()
+                    .find(|im| {
+                        im.ball.is_some() && im.capture_us >= from && im.capture_us <= newest_us
+                    })
+                    .map(|im| (im.capture_us, id))
+            })
+            .collect();
+        last_seen.sort_by_key(|(t, _)| std::cmp::Reverse(*t));
+        let chosen: std::collections::BTreeSet<&String> = last_seen
+            .iter()
+            .take(max_robots)
+            .map(|(_, id)| *id)
+            .collect();
         let mut ids = Vec::new();
         let mut robots = Vec::new();
-        for (id, r) in &self.robots {
+        for (id, r) in self.robots.iter().filter(|(id, _)| chosen.contains(id)) {
             let images: Vec<FixImage> = r
                 .images
                 .iter()
@@ -158,7 +183,7 @@ mod tests {
         w.push("b", &frame(50_000, ball), None, 3);
         w.push("c", &frame(400_000, None), None, 3);
         // At most three images of a; b's image is older than the window; c saw no ball.
-        let (ids, robots) = w.robots(150_000, 400_000);
+        let (ids, robots) = w.robots(150_000, 400_000, 8);
         assert_eq!(ids, ["a"]);
         assert_eq!(
             robots[0]
@@ -168,7 +193,13 @@ mod tests {
                 .collect::<Vec<_>>(),
             [200_000, 300_000, 400_000]
         );
+        // With room for one robot, the one that saw the ball last.
+        w.push("d", &frame(350_000, ball), None, 3);
+        assert_eq!(w.robots(150_000, 400_000, 1).0, ["a"]);
+        assert_eq!(w.robots(150_000, 340_000, 1).0, ["a"]);
+        assert_eq!(w.robots(150_000, 360_000, 1).0, ["d"]);
+        w.forget("d");
         w.forget("a");
-        assert!(w.robots(150_000, 400_000).0.is_empty());
+        assert!(w.robots(150_000, 400_000, 8).0.is_empty());
     }
 }

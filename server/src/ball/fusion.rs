@@ -117,8 +117,10 @@ pub(crate) struct SharedBall {
     /// The robots' recent images, for the batch fix.
     window: FixWindow,
     last_fix: Option<LastFix>,
+    /// When (ball clock) the fix was last tried.
+    last_attempt_us: Option<u64>,
     /// Since when (capture time) the filter's ball has been slow enough to fix: the
-    /// fix holds the ball still, so it takes no image from before.
+    /// fix takes no image from before (a kick, a fast roll).
     slow_since_us: Option<u64>,
 }
 
@@ -136,6 +138,7 @@ impl SharedBall {
             params,
             window: FixWindow::default(),
             last_fix: None,
+            last_attempt_us: None,
             slow_since_us: None,
         }
     }
@@ -163,9 +166,10 @@ impl SharedBall {
     }
 
     /// Refines the estimate's modes by the batch fix of the window's images, at most
-    /// every `interval_s`; in between, the last fix of the dominant mode stands while
-    /// the filter's mode stays near where it was fixed. Only a slow ball is fixed
-    /// (`max_speed_mps`): the fix holds the ball still over its window.
+    /// every `interval_s` (whatever came of the last attempt); in between, the last
+    /// fix of the dominant mode stands while the filter's mode stays near where it was
+    /// fixed. Only a ball the filter has at most `max_speed_mps` fast is fixed, from
+    /// the images since it became that slow.
     pub fn refine(&mut self, map: &FieldMap, sm: &SensorModel, fix: &BatchFixParams) {
         if !fix.enabled || !self.estimate.available {
             return;
@@ -178,34 +182,54 @@ impl SharedBall {
             self.last_fix = None;
             return;
         }
-        let slow_since = *self.slow_since_us.get_or_insert(now);
+        // A ball clock that went back (it restarted) starts everything anew.
+        let slow_since = match self.slow_since_us {
+            Some(t) if t <= now => t,
+            _ => {
+                self.last_fix = None;
+                self.last_attempt_us = None;
+                now
+            }
+        };
+        self.slow_since_us = Some(slow_since);
         let near = |a: Vec2, b: Vec2, cov: &nalgebra::Matrix2<f64>| {
             let spread = 3.0 * cov.trace().max(0.0).sqrt();
             (a - b).norm() <= fix.max_shift_m + spread
         };
-        if let Some(last) = self.last_fix
-            && now >= last.time_us
-            && now - last.time_us < (fix.interval_s * 1e6) as u64
+        // The ball's random walk over `span_us` (the filter's `position_noise`,
+        // which the fix leaves out).
+        let walk = |span_us: u64| {
+            nalgebra::Matrix2::identity()
+                * (self.params.position_noise.powi(2) * span_us as f64 * 1e-6 / 3.0)
+        };
+        let interval_us = (fix.interval_s * 1e6) as u64;
+        if self
+            .last_attempt_us
+            .is_some_and(|t| t <= now && now - t < interval_us)
         {
-            if near(
-                self.estimate.position,
-                last.filter_position,
-                &self.estimate.covariance,
-            ) {
+            if let Some(last) = self.last_fix
+                && near(
+                    self.estimate.position,
+                    last.filter_position,
+                    &self.estimate.covariance,
+                )
+            {
+                let covariance = last.covariance + walk(now.saturating_sub(last.time_us));
                 self.estimate.position = last.position;
-                self.estimate.covariance = last.covariance;
+                self.estimate.covariance = covariance;
                 if let Some(m) = self.estimate.modes.first_mut() {
-                    m.position = self.estimate.position;
-                    m.covariance = last.covariance;
+                    m.position = last.position;
+                    m.covariance = covariance;
                 }
             }
             return;
         }
+        self.last_attempt_us = Some(now);
         self.last_fix = None;
         let from = now
             .saturating_sub((fix.window_s * 1e6) as u64)
-            .max(slow_since.min(now));
-        let (ids, robots) = self.window.robots(from, now);
+            .max(slow_since);
+        let (ids, robots) = self.window.robots(from, now, fix.max_robots);
         if robots.is_empty() {
             return;
         }
@@ -218,17 +242,19 @@ impl SharedBall {
                 continue;
             };
             let per_dof = f.chi2 / f.dof.max(1) as f64;
+            // A fix that fits badly, jumped to another mode, left the carpet, or is
+            // wider than the shift it may make (the images leave the ball free along
+            // a direction) is not used.
             if per_dof > fix.max_chi2_per_dof
                 || !near(f.position, mode.position, &mode.covariance)
                 || !map.carpet.contains(f.position)
+                || f.covariance.trace() > fix.max_shift_m.powi(2)
             {
                 continue;
             }
             // Data that disagree with the model widen the fix (the Birge ratio), and
-            // the ball's random walk over the window (the filter's `position_noise`,
-            // which the fix leaves out by holding the ball still) is its floor.
-            let walk = self.params.position_noise.powi(2) * (now - from) as f64 * 1e-6 / 3.0;
-            let covariance = f.covariance * per_dof.max(1.0) + nalgebra::Matrix2::identity() * walk;
+            // the ball's random walk over the window is its floor.
+            let covariance = f.covariance * per_dof.max(1.0) + walk(now - from);
             if k == 0 {
                 self.window.set_starts(&ids, &f.poses);
                 refined_dominant = Some(LastFix {

@@ -273,6 +273,8 @@ impl FieldSession {
             }
         };
         if continuity != Continuity::InOrder {
+            // Its clock or odometry broke: earlier images no longer chain to this one.
+            self.ball.forget_robot(robot_id);
             debug!(
                 robot_id,
                 ?continuity,
