@@ -1,7 +1,9 @@
 //! Filter update costs: the ball model (1000 particles, KLD-sampled and not) with one
 //! flag + one goal relation, the cost per 1000 particles of each kind of relation (flag, goal, a
 //! localized robot's own ball percept), and MCL (300 particles,
-//! and KLD-sampled) with four landmark observations and the modeled ball.
+//! and KLD-sampled) with four landmark observations and the modeled ball, and the
+//! ball's batch fix over a second of images of still robots (three robots, 30 images
+//! each; and the same robots walking, so no image pools with another).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use locus_field::geometry::{Odometry, Pose2, Vec2};
@@ -11,6 +13,7 @@ use locus_server::filters::MotionNoise;
 use locus_server::filters::{BallEstimate, BallMode};
 use locus_server::filters::{BallModel, BallModelParams, FrameRelations};
 use locus_server::filters::{BallPercept, FlagPercept, Frame, GoalPercept, LineSegment};
+use locus_server::filters::{BatchFixParams, FixImage, FixProblem, FixRobot};
 use locus_server::filters::{BorderKalman, BorderKalmanParams, BorderUpdate};
 use locus_server::filters::{FrameContext, PoseBelief, SelfLocalizer};
 use locus_server::filters::{Mcl, MclParams};
@@ -269,10 +272,77 @@ fn border_kalman(c: &mut Criterion) {
     }
 }
 
+/// Three robots, each seeing the ball and one landmark in 30 images over a second,
+/// standing (`walking = false`) or each image 1 cm further on (no two pool).
+fn fix_robots(map: &locus_field::map::FieldMap, ball: Vec2, walking: bool) -> Vec<FixRobot> {
+    let stands = [
+        (Pose2::new(-0.8, 0.9, 0.0), 0),
+        (Pose2::new(1.8, 0.8, 0.0), 3),
+        (Pose2::new(-0.5, -1.2, 0.0), 1),
+    ];
+    stands
+        .iter()
+        .map(|(p, landmark)| {
+            let images = (0..30u32)
+                .map(|k| {
+                    let step = if walking {
+                        0.01 * f64::from(29 - k)
+                    } else {
+                        0.0
+                    };
+                    let mut pose = *p;
+                    pose.x -= step;
+                    let d = ball - pose.position();
+                    pose.theta = d.y.atan2(d.x);
+                    FixImage {
+                        capture_us: u64::from(k) * 33_333,
+                        // Where this image's pose stands in the newest one's frame.
+                        offset: Pose2::new(-step, 0.0, 0.0),
+                        ball: Some(ball_percept(&pose, ball)),
+                        flags: vec![flag(map, &pose, *landmark)],
+                        goals: vec![],
+                    }
+                })
+                .collect();
+            FixRobot {
+                images,
+                prior: None,
+                start: None,
+            }
+        })
+        .collect()
+}
+
+fn batch_fix(c: &mut Criterion) {
+    let map = four_legged_2005();
+    let sm = SensorModel::default();
+    let ball = Vec2::new(0.7, -0.4);
+    for (name, walking) in [("standing", false), ("walking", true)] {
+        let robots = fix_robots(&map, ball, walking);
+        let decel = BallModelParams::default().deceleration_mps2;
+        c.bench_function(
+            &format!("ball batch fix, 3 {name} robots x 30 images"),
+            |b| {
+                b.iter(|| {
+                    let problem = FixProblem::new(
+                        &map,
+                        &sm,
+                        BatchFixParams::default(),
+                        black_box(&robots),
+                        29 * 33_333,
+                        decel,
+                    );
+                    black_box(problem.solve(ball + Vec2::new(0.1, 0.05), Vec2::zeros()))
+                });
+            },
+        );
+    }
+}
+
 criterion_group! {
     name = benches;
     // Numbers only: the HTML plots need fonts a bare machine may lack.
     config = Criterion::default().without_plots();
-    targets = ball_model, mcl, border_kalman
+    targets = ball_model, mcl, border_kalman, batch_fix
 }
 criterion_main!(benches);
