@@ -134,3 +134,39 @@ async fn the_dominant_mode_covariance_covers_most_unique_trials() {
         assert!(within >= min_within, "{noise:?}: {within:.2} within 3σ");
     }
 }
+
+/// With the batch fix on (`[ball_fix] enabled = true`) and the noise tiny, the ball is
+/// where the images put it: the fix solves them and the robots' poses together, while
+/// the particle filter alone does not get there (measured: median 0.0004 m with the
+/// fix, 0.055 m without, over the 15 unique trials of seed 7's first 20).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_batch_fix_solves_nearly_exact_images_to_millimetres() {
+    let mut medians = Vec::new();
+    for enabled in [false, true] {
+        let mut config = ServerConfig::default();
+        config.ball_fix.enabled = enabled;
+        let server = TestServer::start(config).await;
+        let r = run(&options(&server, NoiseKind::Camera, 0.01, 20))
+            .await
+            .unwrap();
+        let p = placements(&r);
+        check_harness(p, 20);
+        let errors: Vec<f64> = p
+            .rows
+            .iter()
+            .filter(|x| !x.ambiguous)
+            .filter_map(|x| x.relations.dominant_error_m)
+            .collect();
+        let median = quantile(&errors, 0.5).expect("unique trials");
+        println!(
+            "batch fix {enabled}: unique trials' median {median:.4} m over {}",
+            errors.len()
+        );
+        medians.push(median);
+    }
+    assert!(medians[1] < 0.005, "with the fix: {medians:?}");
+    assert!(
+        medians[1] < 0.5 * medians[0],
+        "the fix is no better: {medians:?}"
+    );
+}
