@@ -572,19 +572,6 @@ impl<'a> FixProblem<'a> {
         best.map_or(Pose2::default(), |(_, p)| p)
     }
 
-    /// The cost (χ²) of a still ball at `ball` with the robots' newest poses `poses`.
-    pub fn cost_at(&self, ball: Vec2, poses: &[Pose2]) -> f64 {
-        let mut x = DVector::zeros(self.unknowns());
-        x[0] = ball.x;
-        x[1] = ball.y;
-        for (r, p) in poses.iter().enumerate().take(self.robots.len()) {
-            x[BALL + 3 * r] = p.x;
-            x[BALL + 1 + 3 * r] = p.y;
-            x[BALL + 2 + 3 * r] = p.theta;
-        }
-        self.cost(&x, false, &mut Vec::new())
-    }
-
     /// Solves from the ball at `start` (moving at `velocity`, the filter's) twice —
     /// the ball lying still, and rolling to a stop — and keeps the rolling one only
     /// when it fits better than its two more unknowns would by chance (Δχ² beyond

@@ -5,21 +5,25 @@
 
 use crate::ball::batch_fix::{FixImage, FixRobot};
 use crate::frame::Frame;
-use locus_field::geometry::{Odometry, Pose2, Vec2, normalize_angle};
+use locus_field::geometry::{Odometry, Pose2};
 use nalgebra::Matrix3;
 use std::collections::{BTreeMap, VecDeque};
 
-/// `a ∘ b`: the pose `b` (in `a`'s frame) in `a`'s parent frame.
+/// `a ∘ b`: the pose `b` (in `a`'s frame) in `a`'s parent frame — `Pose2::moved`
+/// by `b` read as an odometry step.
 fn compose(a: &Pose2, b: &Pose2) -> Pose2 {
-    let p = a.to_field(b.position());
-    Pose2::new(p.x, p.y, normalize_angle(a.theta + b.theta))
+    a.moved(&Odometry {
+        dx: b.x,
+        dy: b.y,
+        dtheta: b.theta,
+    })
 }
 
-/// The inverse of an odometry step, as a pose in the new robot frame.
+/// The inverse of an odometry step, as a pose in the new robot frame: the step that
+/// takes its end back to its start (`Pose2::odometry_to`).
 fn inverse(o: &Odometry) -> Pose2 {
-    let step = Pose2::new(o.dx, o.dy, o.dtheta);
-    let back = step.to_robot(Vec2::zeros());
-    Pose2::new(back.x, back.y, -o.dtheta)
+    let back = Pose2::new(o.dx, o.dy, o.dtheta).odometry_to(&Pose2::default());
+    Pose2::new(back.dx, back.dy, back.dtheta)
 }
 
 #[derive(Default)]
@@ -162,7 +166,7 @@ mod tests {
         let back = compose(&pose, &offset);
         assert!((back.x - start.x).abs() < 1e-12, "{back:?}");
         assert!((back.y - start.y).abs() < 1e-12, "{back:?}");
-        assert!(normalize_angle(back.theta - start.theta).abs() < 1e-12);
+        assert!(locus_field::geometry::normalize_angle(back.theta - start.theta).abs() < 1e-12);
     }
 
     #[test]
