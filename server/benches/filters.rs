@@ -273,16 +273,19 @@ fn border_kalman(c: &mut Criterion) {
 }
 
 /// Three robots, each seeing the ball and one landmark in 30 images over a second,
-/// standing (`walking = false`) or each image 1 cm further on (no two pool).
+/// standing (`walking = false`) or walking towards the ball 1 cm per image (no two
+/// pool).
 fn fix_robots(map: &locus_field::map::FieldMap, ball: Vec2, walking: bool) -> Vec<FixRobot> {
     let stands = [
-        (Pose2::new(-0.8, 0.9, 0.0), 0),
-        (Pose2::new(1.8, 0.8, 0.0), 3),
-        (Pose2::new(-0.5, -1.2, 0.0), 1),
+        (Vec2::new(-0.8, 0.9), 0),
+        (Vec2::new(1.8, 0.8), 3),
+        (Vec2::new(-0.5, -1.2), 1),
     ];
     stands
         .iter()
-        .map(|(p, landmark)| {
+        .map(|(at, landmark)| {
+            let d = ball - at;
+            let newest = Pose2::new(at.x, at.y, d.y.atan2(d.x));
             let images = (0..30u32)
                 .map(|k| {
                     let step = if walking {
@@ -290,10 +293,8 @@ fn fix_robots(map: &locus_field::map::FieldMap, ball: Vec2, walking: bool) -> Ve
                     } else {
                         0.0
                     };
-                    let mut pose = *p;
-                    pose.x -= step;
-                    let d = ball - pose.position();
-                    pose.theta = d.y.atan2(d.x);
+                    let back = newest.to_field(Vec2::new(-step, 0.0));
+                    let pose = Pose2::new(back.x, back.y, newest.theta);
                     FixImage {
                         capture_us: u64::from(k) * 33_333,
                         // Where this image's pose stands in the newest one's frame.

@@ -132,6 +132,14 @@ pub struct BallFix {
     pub chi2: f64,
     pub dof: usize,
     pub poses: Vec<Pose2>,
+    path: BallPath,
+}
+
+impl BallFix {
+    /// The ball's path as solved (its position at any time after the fix).
+    pub(crate) fn path(&self) -> BallPath {
+        self.path
+    }
 }
 
 /// Most Gauss–Newton iterations of one solve (a start 10–30 cm off converges in
@@ -145,8 +153,8 @@ const BALL: usize = 4;
 /// The ball over the window: lying still, or rolling at a constant deceleration to
 /// a stop (and lying there after it). C¹ in its unknowns, so the solver can move a
 /// rolling ball to a stopped one.
-#[derive(Debug, Clone, Copy)]
-struct BallPath {
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct BallPath {
     stop: Vec2,
     heading: f64,
     stop_in_s: f64,
@@ -165,14 +173,30 @@ impl BallPath {
         }
     }
 
-    /// Where the ball was `dt_s` after the newest image.
-    fn at(&self, dt_s: f64) -> Vec2 {
+    /// Where the ball was (is) `dt_s` after the time the fix was solved for.
+    pub(crate) fn at(&self, dt_s: f64) -> Vec2 {
         if !self.rolling {
             return self.stop;
         }
         let r = (self.stop_in_s - dt_s).max(0.0);
         let (s, c) = self.heading.sin_cos();
         self.stop - Vec2::new(c, s) * (0.5 * self.deceleration * r * r)
+    }
+
+    /// ∂ of `at(dt_s)` by the stop point's x and y, the heading and the stop time.
+    fn at_by_unknowns(&self, dt_s: f64) -> [Vec2; BALL] {
+        let r = (self.stop_in_s - dt_s).max(0.0);
+        if !self.rolling || r == 0.0 {
+            return [Vec2::x(), Vec2::y(), Vec2::zeros(), Vec2::zeros()];
+        }
+        let (s, c) = self.heading.sin_cos();
+        let k = 0.5 * self.deceleration;
+        [
+            Vec2::x(),
+            Vec2::y(),
+            Vec2::new(s, -c) * (k * r * r),
+            -Vec2::new(c, s) * (2.0 * k * r),
+        ]
     }
 }
 
@@ -205,6 +229,8 @@ enum DistanceKind {
 struct Distance {
     kind: DistanceKind,
     z: f64,
+    /// Own σ of the relative residual, at the measured distance.
+    sigma: f64,
 }
 
 /// One image's measurements, or the mean of `count` images taken from one place
@@ -284,44 +310,148 @@ struct RobotMeas {
 }
 
 /// The problem: the robots' measurements and what the map and sensor model give them.
-pub struct FixProblem<'a> {
+pub struct FixProblem {
     /// Beacons (centre, radius) and goals (left post, right post), in map order.
     flags: Vec<(Vec2, f64)>,
     posts: Vec<(Vec2, Vec2)>,
-    sm: &'a SensorModel,
     params: BatchFixParams,
     robots: Vec<RobotMeas>,
     /// The rolling ball's deceleration (`[ball_model]`), m/s².
     deceleration: f64,
 }
 
-/// Appends `r` whitened by the covariance diag(σ²) + g·gᵀ: D^{-1/2}r − β(uᵀD^{-1/2}r)u
+/// One residual row: its derivatives by the unknowns it depends on (the ball's
+/// `BALL`, then its robot's x, y, θ) and, last, the residual itself.
+type Row = [f64; ROW];
+const ROW: usize = BALL + 4;
+const RESIDUAL: usize = ROW - 1;
+
+/// Appends `raw` whitened by the covariance diag(σ²) + g·gᵀ: D^{-1/2}r − β(uᵀD^{-1/2}r)u
 /// with u = D^{-1/2}g and β = (1 − 1/√(1+|u|²))/|u|², whose square is its inverse.
-fn whiten(r: &[f64], sigma: &[f64], gain: &[f64], out: &mut Vec<f64>) {
+/// Linear, so each derivative column is whitened like the residual; columns before
+/// `first` are left zero (a cost needs only the residual's).
+fn whiten_rows(raw: &[Row], sigma: &[f64], gain: &[f64], first: usize, out: &mut Vec<Row>) {
     let a: f64 = gain.iter().zip(sigma).map(|(g, s)| (g / s).powi(2)).sum();
-    let dot: f64 = r
-        .iter()
-        .zip(gain)
-        .zip(sigma)
-        .map(|((r, g), s)| r * g / (s * s))
-        .sum();
     let beta = if a > 1e-12 {
         (1.0 - 1.0 / (1.0 + a).sqrt()) / a
     } else {
         0.0
     };
-    for ((r, g), s) in r.iter().zip(gain).zip(sigma) {
-        out.push(r / s - beta * dot * g / s);
+    let mut dot = [0.0; ROW];
+    for ((row, g), s) in raw.iter().zip(gain).zip(sigma) {
+        let w = g / (s * s);
+        for (d, v) in dot.iter_mut().zip(row).skip(first) {
+            *d += v * w;
+        }
+    }
+    for ((row, g), s) in raw.iter().zip(gain).zip(sigma) {
+        let mut w = [0.0; ROW];
+        for ((o, v), d) in w.iter_mut().zip(row).zip(&dot).skip(first) {
+            *o = v / s - beta * d * g / s;
+        }
+        out.push(w);
     }
 }
 
-impl<'a> FixProblem<'a> {
+/// σ of a relative distance residual (z/h − 1) measured at `z`, without the image's
+/// common scale.
+fn distance_own_sigma(
+    sm: &SensorModel,
+    params: &BatchFixParams,
+    kind: DistanceKind,
+    z: f64,
+) -> f64 {
+    let s = match kind {
+        DistanceKind::Ball => sm.ball_distance_sigma(z),
+        DistanceKind::Flag(_) => sm.flag.distance_sigma(z),
+    } / z.max(1e-3);
+    let common = params.distance_common_sigma;
+    (s * s - common * common)
+        .max((MIN_DISTANCE_SIGMA / z.max(1e-3)).powi(2))
+        .sqrt()
+}
+
+/// Where one image was taken and where the ball was then, with their derivatives.
+struct ImageGeometry {
+    at: Vec2,
+    theta: f64,
+    /// ∂ of the image's position by the robot's heading.
+    at_by_theta: Vec2,
+    ball: Vec2,
+    /// ∂ of the ball's position by the ball's unknowns.
+    ball_by: [Vec2; BALL],
+}
+
+impl ImageGeometry {
+    /// A raw row from a residual's gradient by the image's position (`by_at`), by
+    /// the ball's position when it depends on it (`by_ball`), and by the image's
+    /// heading.
+    fn row(&self, residual: f64, by_at: Vec2, by_ball: Vec2, by_theta: f64) -> Row {
+        let mut row = [0.0; ROW];
+        for (k, d) in self.ball_by.iter().enumerate() {
+            row[k] = by_ball.dot(d);
+        }
+        row[BALL] = by_at.x;
+        row[BALL + 1] = by_at.y;
+        row[BALL + 2] = by_at.dot(&self.at_by_theta) + by_theta;
+        row[RESIDUAL] = residual;
+        row
+    }
+}
+
+/// Which of a robot's rows to take: every `stride`-th image from the newest, with
+/// or without the ball's, with or without their derivatives.
+#[derive(Debug, Clone, Copy)]
+struct Selection {
+    stride: usize,
+    ball: bool,
+    derivatives: bool,
+}
+
+impl Selection {
+    /// Every row with its derivatives, for a Gauss–Newton step.
+    const STEP: Self = Self {
+        stride: 1,
+        ball: true,
+        derivatives: true,
+    };
+    /// Every row's residual, for a cost.
+    const COST: Self = Self {
+        stride: 1,
+        ball: true,
+        derivatives: false,
+    };
+}
+
+/// Scratch space of one image's raw rows and their σ.
+#[derive(Default)]
+struct Scratch {
+    raw: Vec<Row>,
+    sigma: Vec<f64>,
+    gain: Vec<f64>,
+}
+
+impl Scratch {
+    fn clear(&mut self) {
+        self.raw.clear();
+        self.sigma.clear();
+        self.gain.clear();
+    }
+
+    fn push(&mut self, row: Row, sigma: f64, gain: f64) {
+        self.raw.push(row);
+        self.sigma.push(sigma);
+        self.gain.push(gain);
+    }
+}
+
+impl FixProblem {
     /// The measurements of `robots`' images; `time_us` is the time the ball is solved
     /// for (the ball clock; images within `POOL_SPAN_S` of each other may be pooled),
     /// `deceleration` the rolling ball's.
     pub fn new(
-        map: &'a FieldMap,
-        sm: &'a SensorModel,
+        map: &FieldMap,
+        sm: &SensorModel,
         params: BatchFixParams,
         robots: &[FixRobot],
         time_us: u64,
@@ -352,6 +482,12 @@ impl<'a> FixProblem<'a> {
                             distances.push(Distance {
                                 kind: DistanceKind::Ball,
                                 z: b.distance,
+                                sigma: distance_own_sigma(
+                                    sm,
+                                    &params,
+                                    DistanceKind::Ball,
+                                    b.distance,
+                                ),
                             });
                         }
                         for f in &im.flags {
@@ -376,9 +512,11 @@ impl<'a> FixProblem<'a> {
                                     sigma: centre,
                                     gain: gain(s, centre),
                                 });
+                                let kind = DistanceKind::Flag(f.landmark);
                                 distances.push(Distance {
-                                    kind: DistanceKind::Flag(f.landmark),
+                                    kind,
                                     z: f.distance,
+                                    sigma: distance_own_sigma(sm, &params, kind, f.distance),
                                 });
                             }
                         }
@@ -436,7 +574,6 @@ impl<'a> FixProblem<'a> {
                 .iter()
                 .map(|g| (Vec2::from(g.left_post), Vec2::from(g.right_post)))
                 .collect(),
-            sm,
             params,
             robots,
             deceleration,
@@ -447,74 +584,121 @@ impl<'a> FixProblem<'a> {
         BALL + 3 * self.robots.len()
     }
 
-    /// Where a post, a flag or the ball stands, and a beacon's radius.
-    fn bearing_prediction(&self, t: Target, pose: &Pose2, ball: Vec2) -> f64 {
-        match t {
-            Target::Ball => pose.bearing_to(ball),
-            Target::FlagCentre(i) => pose.bearing_to(self.flags[i].0),
+    /// The raw row of bearing `m`'s residual in an image taken at `g`.
+    fn bearing_row(&self, m: &Bearing, g: &ImageGeometry) -> Row {
+        // Bearing to q from a: atan2(q − a) − θ; ∂ by a is (dy, −dx)/|d|², by q the
+        // opposite, by θ −1. The residual z − prediction has the opposite signs.
+        let towards = |q: Vec2| {
+            let d = q - g.at;
+            let d2 = d.norm_squared().max(1e-12);
+            let by_a = Vec2::new(d.y, -d.x) / d2;
+            (normalize_angle(d.y.atan2(d.x) - g.theta), by_a, d)
+        };
+        let (prediction, by_at, by_ball) = match m.target {
+            Target::Ball => {
+                let (b, by_a, _) = towards(g.ball);
+                (b, by_a, -by_a)
+            }
+            Target::FlagCentre(i) => {
+                let (b, by_a, _) = towards(self.flags[i].0);
+                (b, by_a, Vec2::zeros())
+            }
             Target::FlagEdge(i, left) => {
                 let (centre, radius) = self.flags[i];
-                let (b, d) = pose.observe(centre);
-                let half = (radius / d.max(1e-6)).min(0.999).asin();
-                if left { b + half } else { b - half }
+                let (b, by_a, d) = towards(centre);
+                let dist = d.norm().max(1e-6);
+                let rho = radius / dist;
+                // Half the beacon's angular width, asin(r/D): ∂ by a is
+                // r·d / (D³·√(1 − ρ²)) (none where it is clamped).
+                let (half, half_by_a) = if rho < 0.999 {
+                    (
+                        rho.asin(),
+                        d * (radius / (dist.powi(3) * (1.0 - rho * rho).sqrt())),
+                    )
+                } else {
+                    (0.999f64.asin(), Vec2::zeros())
+                };
+                if left {
+                    (b + half, by_a + half_by_a, Vec2::zeros())
+                } else {
+                    (b - half, by_a - half_by_a, Vec2::zeros())
+                }
             }
-            Target::Post(g, left) => {
-                let (l, r) = self.posts[g];
-                pose.bearing_to(if left { l } else { r })
+            Target::Post(goal, left) => {
+                let (l, r) = self.posts[goal];
+                let (b, by_a, _) = towards(if left { l } else { r });
+                (b, by_a, Vec2::zeros())
             }
-        }
+        };
+        g.row(normalize_angle(m.z - prediction), -by_at, -by_ball, 1.0)
     }
 
-    /// σ of a relative distance residual (z/h − 1) at the predicted distance `h`,
-    /// without the image's common scale.
-    fn distance_own_sigma(&self, kind: DistanceKind, h: f64) -> f64 {
-        let s = match kind {
-            DistanceKind::Ball => self.sm.ball_distance_sigma(h),
-            DistanceKind::Flag(_) => self.sm.flag.distance_sigma(h),
-        } / h.max(1e-3);
-        let common = self.params.distance_common_sigma;
-        (s * s - common * common)
-            .max((MIN_DISTANCE_SIGMA / h.max(1e-3)).powi(2))
-            .sqrt()
+    /// The raw row of distance `m`'s relative residual z/h − 1 in an image taken at
+    /// `g`: ∂ by a is z·d/h³, by the ball's position the opposite.
+    fn distance_row(&self, m: &Distance, g: &ImageGeometry) -> Row {
+        let (q, ball) = match m.kind {
+            DistanceKind::Ball => (g.ball, true),
+            DistanceKind::Flag(i) => (self.flags[i].0, false),
+        };
+        let d = q - g.at;
+        let n = d.norm();
+        let h = n.max(1e-3);
+        let by_at = if n > 1e-3 {
+            d * (m.z / h.powi(3))
+        } else {
+            Vec2::zeros()
+        };
+        let by_ball = if ball { -by_at } else { Vec2::zeros() };
+        g.row(m.z / h - 1.0, by_at, by_ball, 0.0)
     }
 
-    /// Appends robot `r`'s whitened residuals at its newest pose `pose` and the ball
-    /// on `path`.
-    fn robot_residuals(&self, r: usize, pose: &Pose2, path: &BallPath, out: &mut Vec<f64>) {
+    /// Appends robot `r`'s whitened rows at its newest pose `pose` and the ball on
+    /// `path`, of the images and measurements `select` takes.
+    fn robot_rows(
+        &self,
+        r: usize,
+        pose: &Pose2,
+        path: &BallPath,
+        select: Selection,
+        scratch: &mut Scratch,
+        out: &mut Vec<Row>,
+    ) {
         let robot = &self.robots[r];
-        let (mut res, mut sig, mut gain) = (Vec::new(), Vec::new(), Vec::new());
-        for im in &robot.images {
-            let at = pose.to_field(im.offset.position());
-            let p = Pose2::new(at.x, at.y, normalize_angle(pose.theta + im.offset.theta));
-            let ball = path.at(im.dt_s);
-            res.clear();
-            sig.clear();
-            gain.clear();
+        let first = if select.derivatives { 0 } else { RESIDUAL };
+        let (s, c) = pose.theta.sin_cos();
+        for im in robot.images.iter().rev().step_by(select.stride.max(1)) {
+            let o = im.offset.position();
+            let g = ImageGeometry {
+                at: pose.to_field(o),
+                theta: pose.theta + im.offset.theta,
+                at_by_theta: Vec2::new(-s * o.x - c * o.y, c * o.x - s * o.y),
+                ball: path.at(im.dt_s),
+                ball_by: path.at_by_unknowns(im.dt_s),
+            };
             // A pool of n images: its mean's σ are 1/√n of one image's.
             let own = 1.0 / im.count.sqrt();
-            let common = own;
-            for m in &im.bearings {
-                res.push(normalize_angle(
-                    m.z - self.bearing_prediction(m.target, &p, ball),
-                ));
-                sig.push(m.sigma * own);
-                gain.push(m.gain * common);
+            scratch.clear();
+            for m in im
+                .bearings
+                .iter()
+                .filter(|m| select.ball || m.target != Target::Ball)
+            {
+                scratch.push(self.bearing_row(m, &g), m.sigma * own, m.gain * own);
             }
-            whiten(&res, &sig, &gain, out);
-            res.clear();
-            sig.clear();
-            gain.clear();
-            for m in &im.distances {
-                let h = match m.kind {
-                    DistanceKind::Ball => (ball - p.position()).norm(),
-                    DistanceKind::Flag(i) => (self.flags[i].0 - p.position()).norm(),
-                }
-                .max(1e-3);
-                res.push(m.z / h - 1.0);
-                sig.push(self.distance_own_sigma(m.kind, m.z) * own);
-                gain.push(self.params.distance_common_sigma * common);
+            whiten_rows(&scratch.raw, &scratch.sigma, &scratch.gain, first, out);
+            scratch.clear();
+            for m in im
+                .distances
+                .iter()
+                .filter(|m| select.ball || m.kind != DistanceKind::Ball)
+            {
+                scratch.push(
+                    self.distance_row(m, &g),
+                    m.sigma * own,
+                    self.params.distance_common_sigma * own,
+                );
             }
-            whiten(&res, &sig, &gain, out);
+            whiten_rows(&scratch.raw, &scratch.sigma, &scratch.gain, first, out);
         }
         if let Some((p0, u)) = &robot.prior {
             let d = nalgebra::Vector3::new(
@@ -523,39 +707,104 @@ impl<'a> FixProblem<'a> {
                 normalize_angle(pose.theta - p0.theta),
             );
             let w = u * d;
-            out.extend(w.iter());
+            for i in 0..3 {
+                let mut row = [0.0; ROW];
+                for j in 0..3 {
+                    row[BALL + j] = u[(i, j)];
+                }
+                row[RESIDUAL] = w[i];
+                out.push(row);
+            }
         }
     }
 
-    fn robot_cost(&self, r: usize, pose: &Pose2, path: &BallPath, buf: &mut Vec<f64>) -> f64 {
+    /// Robot `r`'s χ² over the rows `select` takes, and their number.
+    fn robot_cost(
+        &self,
+        r: usize,
+        pose: &Pose2,
+        path: &BallPath,
+        select: Selection,
+        scratch: &mut Scratch,
+        buf: &mut Vec<Row>,
+    ) -> (f64, usize) {
         buf.clear();
-        self.robot_residuals(r, pose, path, buf);
-        buf.iter().map(|v| v * v).sum()
+        self.robot_rows(r, pose, path, select, scratch, buf);
+        (buf.iter().map(|row| row[RESIDUAL].powi(2)).sum(), buf.len())
     }
 
     fn pose_of(x: &DVector<f64>, r: usize) -> Pose2 {
         Pose2::new(x[BALL + 3 * r], x[BALL + 1 + 3 * r], x[BALL + 2 + 3 * r])
     }
 
-    fn cost(&self, x: &DVector<f64>, rolling: bool, buf: &mut Vec<f64>) -> f64 {
+    fn cost(
+        &self,
+        x: &DVector<f64>,
+        rolling: bool,
+        scratch: &mut Scratch,
+        buf: &mut Vec<Row>,
+    ) -> f64 {
         let path = BallPath::from_unknowns(x, self.deceleration, rolling);
         (0..self.robots.len())
-            .map(|r| self.robot_cost(r, &Self::pose_of(x, r), &path, buf))
+            .map(|r| {
+                self.robot_cost(
+                    r,
+                    &Self::pose_of(x, r),
+                    &path,
+                    Selection::COST,
+                    scratch,
+                    buf,
+                )
+                .0
+            })
             .sum()
     }
 
-    /// A start pose for robot `r` with the ball on `path`: the warm start or the
-    /// localizer's pose, or a turn about the ball that puts it where the newest image
-    /// saw it — whichever costs least over the robot's images.
-    fn start_pose(&self, r: usize, path: &BallPath, buf: &mut Vec<f64>) -> Pose2 {
+    /// A start pose for robot `r` with the ball on `path`: the first of `warm` (the
+    /// still fix's, for the rolling one), the last fix's pose moved by odometry and
+    /// the localizer's whose landmarks (and prior) fit within `max_chi2_per_dof` —
+    /// the ball's rows are left out of that test, as the ball may start cm off.
+    /// When none fits, the least costly over the robot's images of those and of the
+    /// turns about the ball that put it where the newest image saw it (scored on
+    /// three of the images).
+    fn start_pose(
+        &self,
+        r: usize,
+        path: &BallPath,
+        warm: Option<Pose2>,
+        scratch: &mut Scratch,
+        buf: &mut Vec<Row>,
+    ) -> Pose2 {
         let robot = &self.robots[r];
-        let mut best = robot.start.map(|p| (self.robot_cost(r, &p, path, buf), p));
+        let landmarks = Selection {
+            ball: false,
+            ..Selection::COST
+        };
+        let candidates = [warm, robot.start, robot.prior.map(|(p, _)| p)];
+        for p in candidates.iter().flatten() {
+            let (landmark_cost, rows) = self.robot_cost(r, p, path, landmarks, scratch, buf);
+            if rows > 0 && landmark_cost <= self.params.max_chi2_per_dof * rows as f64 {
+                return *p;
+            }
+        }
+        let mut best: Option<(f64, Pose2)> = None;
+        for p in candidates.iter().flatten() {
+            let (cost, _) = self.robot_cost(r, p, path, Selection::COST, scratch, buf);
+            if best.is_none_or(|(c0, _)| cost < c0) {
+                best = Some((cost, *p));
+            }
+        }
         if let Some((b, offset, dt_s)) = robot.newest_ball {
             // Turns about where the ball was then that put it at (bearing, distance)
             // of that image; the newest pose is that image's pose less its offset.
             let q = Vec2::new(b.bearing.cos(), b.bearing.sin()) * b.distance;
             let seen = path.at(dt_s);
             let back = offset.to_robot(Vec2::zeros());
+            let sampled = Selection {
+                stride: robot.images.len().div_ceil(3),
+                ..Selection::COST
+            };
+            let mut turn: Option<(f64, Pose2)> = None;
             for k in 0..72 {
                 let theta = normalize_angle(f64::from(k) * std::f64::consts::PI / 36.0);
                 let (s, c) = theta.sin_cos();
@@ -563,7 +812,13 @@ impl<'a> FixProblem<'a> {
                 let image = Pose2::new(at.x, at.y, theta);
                 let newest = image.to_field(back);
                 let p = Pose2::new(newest.x, newest.y, normalize_angle(theta - offset.theta));
-                let cost = self.robot_cost(r, &p, path, buf);
+                let (cost, _) = self.robot_cost(r, &p, path, sampled, scratch, buf);
+                if turn.is_none_or(|(c0, _)| cost < c0) {
+                    turn = Some((cost, p));
+                }
+            }
+            if let Some((_, p)) = turn {
+                let (cost, _) = self.robot_cost(r, &p, path, Selection::COST, scratch, buf);
                 if best.is_none_or(|(c0, _)| cost < c0) {
                     best = Some((cost, p));
                 }
@@ -572,22 +827,49 @@ impl<'a> FixProblem<'a> {
         best.map_or(Pose2::default(), |(_, p)| p)
     }
 
-    /// Solves from the ball at `start` (moving at `velocity`, the filter's) twice —
-    /// the ball lying still, and rolling to a stop — and keeps the rolling one only
-    /// when it fits better than its two more unknowns would by chance (Δχ² beyond
-    /// χ²₂'s 99 % quantile). `None` when neither converges to a finite fix.
+    /// Solves from the ball at `start` (moving at `velocity`, the filter's) as lying
+    /// still and, when that may not be all, as rolling to a stop (from the still
+    /// fix's poses); the rolling one is kept only when it fits better than its two
+    /// more unknowns would by chance (Δχ² beyond χ²₂'s 99 % quantile). The rolling
+    /// model is tried when the still one failed, when the ball the filter has would
+    /// roll further than the still fix's σ before it stops, or when the still fit's
+    /// χ² lies beyond 3σ of its χ² distribution; otherwise it could not change the
+    /// fix by more than its σ and costs as much again. `None` when neither converges
+    /// to a finite fix.
     pub fn solve(&self, start: Vec2, velocity: Vec2) -> Option<BallFix> {
-        let still = self.solve_with(start, velocity, false);
-        let rolling = self.solve_with(start, velocity, true);
+        let still = self.solve_with(start, velocity, false, None);
+        if let Some(f) = &still {
+            let dof = f.dof as f64;
+            let roll = if self.deceleration > 0.0 {
+                velocity.norm_squared() / (2.0 * self.deceleration)
+            } else {
+                f64::INFINITY
+            };
+            if roll <= f.covariance.trace().sqrt() && f.chi2 <= dof + 3.0 * (2.0 * dof).sqrt() {
+                return still;
+            }
+        }
+        let rolling = self.solve_with(
+            start,
+            velocity,
+            true,
+            still.as_ref().map(|f| f.poses.as_slice()),
+        );
         match (still, rolling) {
             (Some(a), Some(b)) => Some(if a.chi2 - b.chi2 > 9.21 { b } else { a }),
             (a, b) => a.or(b),
         }
     }
 
-    fn solve_with(&self, start: Vec2, velocity: Vec2, rolling: bool) -> Option<BallFix> {
+    fn solve_with(
+        &self,
+        start: Vec2,
+        velocity: Vec2,
+        rolling: bool,
+        warm: Option<&[Pose2]>,
+    ) -> Option<BallFix> {
         let n = self.unknowns();
-        let mut buf = Vec::new();
+        let (mut scratch, mut buf) = (Scratch::default(), Vec::new());
         let mut x = DVector::zeros(n);
         // Rolling: it stops after speed / deceleration, that far on along its way.
         let speed = velocity.norm();
@@ -605,54 +887,48 @@ impl<'a> FixProblem<'a> {
         x[3] = stop_in;
         let path = BallPath::from_unknowns(&x, self.deceleration, rolling);
         for r in 0..self.robots.len() {
-            let p = self.start_pose(r, &path, &mut buf);
+            let warm = warm.and_then(|w| w.get(r).copied());
+            let p = self.start_pose(r, &path, warm, &mut scratch, &mut buf);
             x[BALL + 3 * r] = p.x;
             x[BALL + 1 + 3 * r] = p.y;
             x[BALL + 2 + 3 * r] = p.theta;
         }
-        let mut cost = self.cost(&x, rolling, &mut buf);
+        let mut cost = self.cost(&x, rolling, &mut scratch, &mut buf);
         let mut lambda = 1e-3;
         let mut hessian = DMatrix::zeros(n, n);
-        let (mut base, mut bumped) = (Vec::new(), Vec::new());
         for _ in 0..MAX_ITERATIONS {
             hessian.fill(0.0);
             let mut gradient = DVector::zeros(n);
             let path = BallPath::from_unknowns(&x, self.deceleration, rolling);
             for r in 0..self.robots.len() {
-                let pose = Self::pose_of(&x, r);
-                base.clear();
-                self.robot_residuals(r, &pose, &path, &mut base);
-                let m = base.len();
-                let idx = [0, 1, 2, 3, BALL + 3 * r, BALL + 1 + 3 * r, BALL + 2 + 3 * r];
-                let mut jac = [const { Vec::new() }; 7];
-                for (k, col) in jac.iter_mut().enumerate() {
-                    if !rolling && (k == 2 || k == 3) {
-                        col.resize(m, 0.0);
-                        continue;
+                buf.clear();
+                self.robot_rows(
+                    r,
+                    &Self::pose_of(&x, r),
+                    &path,
+                    Selection::STEP,
+                    &mut scratch,
+                    &mut buf,
+                );
+                // This robot's block of JᵀJ and Jᵀe, over the ball's and its unknowns.
+                let mut block = [[0.0; RESIDUAL]; RESIDUAL];
+                let mut g = [0.0; RESIDUAL];
+                for row in &buf {
+                    for a in 0..RESIDUAL {
+                        g[a] += row[a] * row[RESIDUAL];
+                        for b in a..RESIDUAL {
+                            block[a][b] += row[a] * row[b];
+                        }
                     }
-                    let h = 1e-6;
-                    let (mut q, mut p2) = (path, pose);
-                    match k {
-                        0 => q.stop.x += h,
-                        1 => q.stop.y += h,
-                        2 => q.heading += h,
-                        3 => q.stop_in_s += h,
-                        4 => p2.x += h,
-                        5 => p2.y += h,
-                        _ => p2.theta += h,
-                    }
-                    bumped.clear();
-                    self.robot_residuals(r, &p2, &q, &mut bumped);
-                    if bumped.len() != m {
-                        return None;
-                    }
-                    col.extend(bumped.iter().zip(&base).map(|(a, b)| (a - b) / h));
                 }
-                for a in 0..7 {
-                    gradient[idx[a]] += jac[a].iter().zip(&base).map(|(j, e)| j * e).sum::<f64>();
-                    for b in 0..7 {
-                        hessian[(idx[a], idx[b])] +=
-                            jac[a].iter().zip(&jac[b]).map(|(p, q)| p * q).sum::<f64>();
+                let idx = [0, 1, 2, 3, BALL + 3 * r, BALL + 1 + 3 * r, BALL + 2 + 3 * r];
+                for a in 0..RESIDUAL {
+                    gradient[idx[a]] += g[a];
+                    for b in a..RESIDUAL {
+                        hessian[(idx[a], idx[b])] += block[a][b];
+                        if a != b {
+                            hessian[(idx[b], idx[a])] += block[a][b];
+                        }
                     }
                 }
             }
@@ -673,7 +949,7 @@ impl<'a> FixProblem<'a> {
                     continue;
                 };
                 let candidate = &x + &step;
-                let c = self.cost(&candidate, rolling, &mut buf);
+                let c = self.cost(&candidate, rolling, &mut scratch, &mut buf);
                 if c.is_finite() && c < cost {
                     decrease = cost - c;
                     x = candidate;
@@ -684,7 +960,9 @@ impl<'a> FixProblem<'a> {
                 }
                 lambda *= 10.0;
             }
-            if !improved || decrease < 1e-6 * cost.max(1.0) {
+            // Converged when χ² falls by less than 0.001 (the fix then moves by
+            // a few hundredths of its σ).
+            if !improved || decrease < (1e-6 * cost).max(1e-3) {
                 break;
             }
         }
@@ -736,6 +1014,7 @@ impl<'a> FixProblem<'a> {
             poses: (0..self.robots.len())
                 .map(|r| Self::pose_of(&x, r))
                 .collect(),
+            path,
         })
     }
 }
@@ -774,6 +1053,88 @@ mod tests {
                 })
                 .into_iter()
                 .collect(),
+        }
+    }
+
+    #[test]
+    fn the_rows_derivatives_are_the_residuals_slopes() {
+        // Every kind of row (ball, beacon edges and centre with its distance, goal
+        // posts, a prior), images taken from odometry offsets, a rolling ball: each
+        // derivative column matches the central difference of the residuals.
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let pose = Pose2::new(-0.4, 0.6, -0.7);
+        let ball = Vec2::new(0.5, -0.3);
+        let mut images = Vec::new();
+        for k in 0..4u32 {
+            let offset = Pose2::new(
+                -0.05 * f64::from(k),
+                0.02 * f64::from(k),
+                0.1 * f64::from(k),
+            );
+            let from = pose.moved(&locus_field::geometry::Odometry {
+                dx: offset.x,
+                dy: offset.y,
+                dtheta: offset.theta,
+            });
+            let mut im = image(&map, &from, ball, Some(k as usize % 2), Some(1));
+            im.capture_us = u64::from(k) * 40_000;
+            im.offset = offset;
+            if k == 1 {
+                im.flags[0].width_derived = false;
+            }
+            images.push(im);
+        }
+        let robots = [FixRobot {
+            images,
+            prior: Some((
+                pose,
+                Matrix3::from_diagonal(&nalgebra::Vector3::new(0.01, 0.02, 0.03)),
+            )),
+            start: None,
+        }];
+        let problem = FixProblem::new(&map, &sm, BatchFixParams::default(), &robots, 200_000, 0.4);
+        let path = BallPath {
+            stop: ball + Vec2::new(0.1, 0.05),
+            heading: 0.4,
+            stop_in_s: 0.5,
+            deceleration: 0.4,
+            rolling: true,
+        };
+        let at = Pose2::new(pose.x + 0.03, pose.y - 0.02, pose.theta + 0.05);
+        let mut scratch = Scratch::default();
+        let rows = |path: &BallPath, at: &Pose2, scratch: &mut Scratch| {
+            let mut out = Vec::new();
+            problem.robot_rows(0, at, path, Selection::STEP, scratch, &mut out);
+            out
+        };
+        let base = rows(&path, &at, &mut scratch);
+        assert!(base.len() > 20, "{}", base.len());
+        let h = 1e-6;
+        for k in 0..RESIDUAL {
+            let bumped = |sign: f64, scratch: &mut Scratch| {
+                let (mut q, mut p) = (path, at);
+                let d = sign * h;
+                match k {
+                    0 => q.stop.x += d,
+                    1 => q.stop.y += d,
+                    2 => q.heading += d,
+                    3 => q.stop_in_s += d,
+                    4 => p.x += d,
+                    5 => p.y += d,
+                    _ => p.theta += d,
+                }
+                rows(&q, &p, scratch)
+            };
+            let (plus, minus) = (bumped(1.0, &mut scratch), bumped(-1.0, &mut scratch));
+            for (i, row) in base.iter().enumerate() {
+                let slope = (plus[i][RESIDUAL] - minus[i][RESIDUAL]) / (2.0 * h);
+                assert!(
+                    (row[k] - slope).abs() <= 1e-4 * slope.abs().max(1.0),
+                    "row {i} column {k}: {} against {slope}",
+                    row[k]
+                );
+            }
         }
     }
 
@@ -873,7 +1234,7 @@ mod tests {
         // Held still, the rolling ball's images do not fit.
         let problem = FixProblem::new(&map, &sm, params, &rolling, now, decel);
         let still_fit = problem
-            .solve_with(rolled(end), Vec2::zeros(), false)
+            .solve_with(rolled(end), Vec2::zeros(), false, None)
             .expect("a fix");
         assert!(
             still_fit.chi2 / (still_fit.dof as f64) > params.max_chi2_per_dof,

@@ -3,7 +3,7 @@
 //! was created with — percept relations into the particle ball model, or the paper's
 //! belief-merge baseline over every robot's egocentric ball.
 
-use crate::ball::batch_fix::{BatchFixParams, FixProblem};
+use crate::ball::batch_fix::{BallPath, BatchFixParams, FixProblem};
 use crate::ball::fix_window::FixWindow;
 use crate::ball::merge::merged_estimate;
 use crate::ball::model::{BallModel, BallModelParams, FrameRelations, UpdateOutcome};
@@ -105,7 +105,8 @@ enum Belief {
 struct LastFix {
     time_us: u64,
     filter_position: Vec2,
-    position: Vec2,
+    /// The ball's path from the fix on: a rolling ball is carried along it.
+    path: BallPath,
     covariance: nalgebra::Matrix2<f64>,
 }
 
@@ -214,18 +215,20 @@ impl SharedBall {
                     &self.estimate.covariance,
                 )
             {
-                let covariance = last.covariance + walk(now.saturating_sub(last.time_us));
-                self.estimate.position = last.position;
+                let since_us = now.saturating_sub(last.time_us);
+                let covariance = last.covariance + walk(since_us);
+                let position = last.path.at(since_us as f64 * 1e-6);
+                self.estimate.position = position;
                 self.estimate.covariance = covariance;
                 if let Some(m) = self.estimate.modes.first_mut() {
-                    m.position = last.position;
+                    m.position = position;
                     m.covariance = covariance;
                 }
             }
             return;
         }
         self.last_attempt_us = Some(now);
-        self.last_fix = None;
+        let previous = self.last_fix.take();
         let from = now
             .saturating_sub((fix.window_s * 1e6) as u64)
             .max(slow_since);
@@ -238,7 +241,13 @@ impl SharedBall {
         let velocity = self.estimate.velocity;
         let mut refined_dominant = None;
         for (k, mode) in self.estimate.modes.iter_mut().enumerate().take(3) {
-            let Some(f) = problem.solve(mode.position, velocity) else {
+            // The dominant mode starts where the last fix carries the ball, when that
+            // is still this mode: fewer iterations than from the filter's mode.
+            let carried = previous
+                .filter(|_| k == 0)
+                .map(|last| last.path.at(now.saturating_sub(last.time_us) as f64 * 1e-6))
+                .filter(|p| near(*p, mode.position, &mode.covariance));
+            let Some(f) = problem.solve(carried.unwrap_or(mode.position), velocity) else {
                 continue;
             };
             let per_dof = f.chi2 / f.dof.max(1) as f64;
@@ -260,7 +269,7 @@ impl SharedBall {
                 refined_dominant = Some(LastFix {
                     time_us: now,
                     filter_position: dominant,
-                    position: f.position,
+                    path: f.path(),
                     covariance,
                 });
             }
@@ -268,7 +277,7 @@ impl SharedBall {
             mode.covariance = covariance;
         }
         if let Some(last) = refined_dominant {
-            self.estimate.position = last.position;
+            self.estimate.position = last.path.at(0.0);
             self.estimate.covariance = last.covariance;
             self.last_fix = Some(last);
         }
