@@ -135,7 +135,7 @@ async fn the_dominant_mode_covariance_covers_most_unique_trials() {
     }
 }
 
-/// With the batch fix on (`[ball_fix] enabled = true`) and the noise tiny, the ball is
+/// With the batch fix on (the default, `[ball_fix] enabled = true`) and the noise tiny, the ball is
 /// where the images put it: the fix solves them and the robots' poses together, while
 /// the particle filter alone does not get there (measured: median 0.0004 m with the
 /// fix, 0.055 m without, over the 15 unique trials of seed 7's first 20).

@@ -34,10 +34,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BatchFixParams {
-    /// On: the filter's modes are refined. Off by default: a fix costs 0.9 ms of
-    /// standing and 11 ms of walking robots (criterion, three robots × 30 images), and
-    /// 100 fields of five walking robots at 30 Hz then got 2.6k of 15k frames/s
-    /// through; on a match's field of a few robots it pays (README, "Placements").
+    /// On: the filter's modes are refined. A fix of three robots × 30 images costs
+    /// 0.14 ms standing, 0.28 ms walking (criterion); 100 fields of five walking
+    /// robots at 30 Hz pay about 10 µs of CPU per frame for it (README, "Placements").
     pub enabled: bool,
     /// Images up to this much older than the newest one take part, s.
     pub window_s: f64,
@@ -67,7 +66,7 @@ pub struct BatchFixParams {
 impl Default for BatchFixParams {
     fn default() -> Self {
         Self {
-            enabled: false,
+            enabled: true,
             window_s: 1.0,
             max_images_per_robot: 30,
             interval_s: 0.1,
