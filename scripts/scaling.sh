@@ -9,7 +9,7 @@
 # in the rows marked aligned (all send in the same instant: the worst burst); each row
 # is measured after a 2 s warm-up, whose own latency p99 has a column of its own.
 # Loopback only; each run lasts 2 + DURATION seconds (default 10) and stops by itself.
-# Usage: bash scripts/scaling.sh [DURATION]
+# Usage: bash scripts/scaling.sh [DURATION]  (SCALING_ROWS: see below)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck source=lib/server.sh
@@ -19,6 +19,10 @@ duration="${1:-10}"
 rows=("2 5 5 independent" "2 5 30 independent" "20 5 5 independent" "20 5 30 independent"
   "100 5 5 independent" "100 5 30 independent" "100 5 30 aligned" "200 5 5 independent"
   "200 5 30 independent" "1000 5 5 independent")
+# SCALING_ROWS="100 5 30 independent;1000 5 5 independent" measures only those rows.
+if [[ -n "${SCALING_ROWS:-}" ]]; then
+  IFS=';' read -ra rows <<<"$SCALING_ROWS"
+fi
 
 cargo build -q --release -p locus-server -p locus-client
 bin="${CARGO_TARGET_DIR:-target}/release"

@@ -50,7 +50,14 @@ impl FixWindow {
         prior: Option<(Pose2, Matrix3<f64>)>,
         max_images: usize,
     ) {
-        let robot = self.robots.entry(robot_id.to_string()).or_default();
+        // Looked up before it is inserted: no id copied per frame.
+        if !self.robots.contains_key(robot_id) {
+            self.robots
+                .insert(robot_id.to_string(), RobotImages::default());
+        }
+        let Some(robot) = self.robots.get_mut(robot_id) else {
+            return;
+        };
         let back = inverse(&frame.odometry);
         for im in &mut robot.images {
             im.offset = compose(&back, &im.offset);
