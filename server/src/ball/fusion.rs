@@ -243,27 +243,56 @@ impl SharedBall {
         for (k, mode) in self.estimate.modes.iter_mut().enumerate().take(3) {
             // The dominant mode starts where the last fix carries the ball, when that
             // is still this mode: fewer iterations than from the filter's mode.
-            let carried = previous
-                .filter(|_| k == 0)
-                .map(|last| last.path.at(now.saturating_sub(last.time_us) as f64 * 1e-6))
+            let carried = previous.filter(|_| k == 0).map(|last| {
+                let at = last.path.at(now.saturating_sub(last.time_us) as f64 * 1e-6);
+                (at, last.covariance)
+            });
+            let start = carried
+                .map(|(at, _)| at)
                 .filter(|p| near(*p, mode.position, &mode.covariance));
-            let Some(f) = problem.solve(carried.unwrap_or(mode.position), velocity) else {
+            let Some(f) = problem.solve(start.unwrap_or(mode.position), velocity) else {
+                debug!(mode = k, "ball fix did not converge");
                 continue;
             };
             let per_dof = f.chi2 / f.dof.max(1) as f64;
             // A fix that fits badly, jumped to another mode, left the carpet, or is
             // wider than the shift it may make (the images leave the ball free along
             // a direction) is not used.
-            if per_dof > fix.max_chi2_per_dof
-                || !near(f.position, mode.position, &mode.covariance)
-                || !map.carpet.contains(f.position)
-                || f.covariance.trace() > fix.max_shift_m.powi(2)
+            let rejected = if per_dof > fix.max_chi2_per_dof {
+                Some("fits badly")
+            } else if !near(f.position, mode.position, &mode.covariance)
+                // A fix that stays with the last one (the filter's mode lagging behind
+                // what the images say) is the same ball's.
+                && !carried.is_some_and(|(at, cov)| near(f.position, at, &cov))
             {
+                Some("far from its mode")
+            } else if !map.carpet.contains(f.position) {
+                Some("off the carpet")
+            } else if f.covariance.trace() > fix.max_shift_m.powi(2) {
+                Some("too wide")
+            } else {
+                None
+            };
+            if let Some(why) = rejected {
+                debug!(
+                    mode = k,
+                    chi2_per_dof = per_dof,
+                    shift_m = (f.position - mode.position).norm(),
+                    "ball fix not used: {why}"
+                );
                 continue;
             }
             // Data that disagree with the model widen the fix (the Birge ratio), and
             // the ball's random walk over the window is its floor.
             let covariance = f.covariance * per_dof.max(1.0) + walk(now - from);
+            debug!(
+                mode = k,
+                chi2_per_dof = per_dof,
+                shift_m = (f.position - mode.position).norm(),
+                sigma_m = covariance.trace().sqrt(),
+                robots = robots.len(),
+                "ball fix used"
+            );
             if k == 0 {
                 self.window.set_starts(&ids, &f.poses);
                 refined_dominant = Some(LastFix {

@@ -111,7 +111,11 @@ impl FieldHandle {
                     .iter()
                     .map(|j| (j.robot_id.as_str(), &j.input, j.receive_time_us))
                     .collect();
-                let outcomes = session.apply_frames(&frames);
+                let outcomes = {
+                    // The field's id on what the filters log while they work on it.
+                    let _field = tracing::debug_span!("fusion", field = %self.id).entered();
+                    session.apply_frames(&frames)
+                };
                 crate::metrics::fusion_pass();
                 for (job, outcome) in jobs.into_iter().zip(outcomes) {
                     (job.done)(outcome);
