@@ -118,6 +118,10 @@ pub(crate) struct SharedBall {
     /// The robots' recent images, for the batch fix.
     window: FixWindow,
     last_fix: Option<LastFix>,
+    /// The last attempt's dominant fix when it was too wide to use: the images pin
+    /// the ball less than the filter's mode claims, so the mode is reported at
+    /// least this wide until the next attempt.
+    wide_floor: Option<nalgebra::Matrix2<f64>>,
     /// When (ball clock) the fix was last tried.
     last_attempt_us: Option<u64>,
     /// Since when (capture time) the filter's ball has been slow enough to fix: the
@@ -139,6 +143,7 @@ impl SharedBall {
             params,
             window: FixWindow::default(),
             last_fix: None,
+            wide_floor: None,
             last_attempt_us: None,
             slow_since_us: None,
         }
@@ -181,6 +186,7 @@ impl SharedBall {
         if self.estimate.velocity.norm() > fix.max_speed_mps {
             self.slow_since_us = None;
             self.last_fix = None;
+            self.wide_floor = None;
             return;
         }
         // A ball clock that went back (it restarted) starts everything anew.
@@ -188,6 +194,7 @@ impl SharedBall {
             Some(t) if t <= now => t,
             _ => {
                 self.last_fix = None;
+                self.wide_floor = None;
                 self.last_attempt_us = None;
                 now
             }
@@ -225,9 +232,11 @@ impl SharedBall {
                     m.covariance = covariance;
                 }
             }
+            self.widen_dominant();
             return;
         }
         self.last_attempt_us = Some(now);
+        self.wide_floor = None;
         let previous = self.last_fix.take();
         let from = now
             .saturating_sub((fix.window_s * 1e6) as u64)
@@ -280,6 +289,14 @@ impl SharedBall {
                     shift_m = (f.position - mode.position).norm(),
                     "ball fix not used: {why}"
                 );
+                if k == 0 && why == "too wide" {
+                    // No direction wider than the carpet (one the images leave free).
+                    let cap = map.carpet.width().powi(2) + map.carpet.height().powi(2);
+                    let mut eigen = (f.covariance * per_dof.max(1.0)).symmetric_eigen();
+                    eigen.eigenvalues = eigen.eigenvalues.map(|v| v.clamp(0.0, cap));
+                    let wide = eigen.recompose();
+                    self.wide_floor = wide.iter().all(|v| v.is_finite()).then_some(wide);
+                }
                 continue;
             }
             // Data that disagree with the model widen the fix (the Birge ratio), and
@@ -309,6 +326,20 @@ impl SharedBall {
             self.estimate.position = last.path.at(0.0);
             self.estimate.covariance = last.covariance;
             self.last_fix = Some(last);
+        }
+        self.widen_dominant();
+    }
+
+    /// The dominant mode widened by the last too-wide fix (the sum is at least as
+    /// wide as either in every direction).
+    fn widen_dominant(&mut self) {
+        let Some(wide) = self.wide_floor else {
+            return;
+        };
+        let covariance = self.estimate.covariance + wide;
+        self.estimate.covariance = covariance;
+        if let Some(m) = self.estimate.modes.first_mut() {
+            m.covariance = covariance;
         }
     }
 
