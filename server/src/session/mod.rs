@@ -421,6 +421,43 @@ mod tests {
     }
 
     #[test]
+    fn a_ball_the_images_leave_free_is_not_reported_tight() {
+        // One robot that does not know where it stands sees the ball and one beacon for
+        // a second: every place on a curve fits those images, so the ball's reported σ
+        // along its widest direction must be tens of cm, not a few.
+        let map = four_legged_2005();
+        let mut s = session();
+        s.register("a", "", RobotSetup::new(LocalizerKind::Mcl, None))
+            .unwrap();
+        let pose = Pose2::new(-0.5, 0.4, -0.3);
+        let ball = Vec2::new(0.6, 0.1);
+        let (bearing, distance) = pose.observe(ball);
+        let view = locus_field::observation::flag_view(&pose, &map.landmarks[0]).unwrap();
+        for k in 0..30u64 {
+            let frame = FrameInput {
+                sequence: k + 1,
+                capture_time_us: k * 33_333,
+                ball: Some(crate::frame::BallPercept { bearing, distance }),
+                flags: vec![crate::frame::FlagPerceptInput {
+                    landmark_id: map.landmarks[0].id.clone(),
+                    left_bearing: view.left_bearing,
+                    right_bearing: view.right_bearing,
+                    distance: None,
+                }],
+                ..Default::default()
+            };
+            s.apply_frame("a", &frame, k * 33_333).unwrap();
+        }
+        let ball_estimate = s.ball();
+        let widest = ball_estimate
+            .covariance
+            .symmetric_eigenvalues()
+            .max()
+            .sqrt();
+        assert!(widest > 0.2, "{ball_estimate:?}");
+    }
+
+    #[test]
     fn frames_move_the_robot_and_list_teammates() {
         let mut s = session();
         s.register("a", "blue", RobotSetup::new(LocalizerKind::Mcl, start()))
