@@ -80,6 +80,11 @@ impl Default for BatchFixParams {
 }
 
 impl BatchFixParams {
+    /// `window_s` in µs of capture time.
+    pub(crate) fn window_us(&self) -> u64 {
+        (self.window_s * 1e6) as u64
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         check_non_negative(
             "ball_fix",

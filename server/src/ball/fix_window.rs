@@ -41,14 +41,17 @@ pub(crate) struct FixWindow {
 
 impl FixWindow {
     /// Takes robot `robot_id`'s accepted frame: earlier images move back by its
-    /// odometry; an image with percepts is kept (at most `max_images`), and the prior
-    /// is the localizer's pose after this frame when it may be trusted.
+    /// odometry; an image with percepts is kept (at most `max_images`, none more
+    /// than `window_us` older than this frame: no fix reaches further back, and a
+    /// robot sending at 5 Hz would otherwise carry six seconds of them), and the
+    /// prior is the localizer's pose after this frame when it may be trusted.
     pub fn push(
         &mut self,
         robot_id: &str,
         frame: &Frame,
         prior: Option<(Pose2, Matrix3<f64>)>,
         max_images: usize,
+        window_us: u64,
     ) {
         // Looked up before it is inserted: no id copied per frame.
         if !self.robots.contains_key(robot_id) {
@@ -73,7 +76,13 @@ impl FixWindow {
                 goals: frame.goals.clone(),
             });
         }
-        while robot.images.len() > max_images {
+        let oldest = frame.capture_time_us.saturating_sub(window_us);
+        while robot.images.len() > max_images
+            || robot
+                .images
+                .front()
+                .is_some_and(|im| im.capture_us < oldest)
+        {
             robot.images.pop_front();
         }
     }
@@ -189,10 +198,10 @@ mod tests {
         };
         let mut w = FixWindow::default();
         for k in 0..5 {
-            w.push("a", &frame(100_000 * k, ball), None, 3);
+            w.push("a", &frame(100_000 * k, ball), None, 3, 1_000_000);
         }
-        w.push("b", &frame(50_000, ball), None, 3);
-        w.push("c", &frame(400_000, None), None, 3);
+        w.push("b", &frame(50_000, ball), None, 3, 1_000_000);
+        w.push("c", &frame(400_000, None), None, 3, 1_000_000);
         // At most three images of a; b's image is older than the window; c saw no ball.
         let (ids, robots) = w.robots(150_000, 400_000, 8);
         assert_eq!(ids, ["a"]);
@@ -205,10 +214,20 @@ mod tests {
             [200_000, 300_000, 400_000]
         );
         // With room for one robot, the one that saw the ball last.
-        w.push("d", &frame(350_000, ball), None, 3);
+        w.push("d", &frame(350_000, ball), None, 3, 1_000_000);
         assert_eq!(w.robots(150_000, 400_000, 1).0, ["a"]);
         assert_eq!(w.robots(150_000, 340_000, 1).0, ["a"]);
         assert_eq!(w.robots(150_000, 360_000, 1).0, ["d"]);
+        // A frame 1.2 s on drops what lies more than the window (1 s) before it.
+        w.push("a", &frame(1_600_000, ball), None, 3, 1_000_000);
+        assert_eq!(
+            w.robots(0, 1_600_000, 8).1[0]
+                .images
+                .iter()
+                .map(|i| i.capture_us)
+                .collect::<Vec<_>>(),
+            [1_600_000]
+        );
         w.forget("d");
         w.forget("a");
         assert!(w.robots(150_000, 400_000, 8).0.is_empty());

@@ -161,8 +161,13 @@ impl SharedBall {
     ) {
         if fix.enabled && matches!(self.belief, Belief::Relations(_)) {
             let prior = trusted.then_some((pose.pose, pose.covariance));
-            self.window
-                .push(robot_id, frame, prior, fix.max_images_per_robot);
+            self.window.push(
+                robot_id,
+                frame,
+                prior,
+                fix.max_images_per_robot,
+                fix.window_us(),
+            );
         }
     }
 
@@ -238,9 +243,7 @@ impl SharedBall {
         self.last_attempt_us = Some(now);
         self.wide_floor = None;
         let previous = self.last_fix.take();
-        let from = now
-            .saturating_sub((fix.window_s * 1e6) as u64)
-            .max(slow_since);
+        let from = now.saturating_sub(fix.window_us()).max(slow_since);
         let (ids, robots) = self.window.robots(from, now, fix.max_robots);
         if robots.is_empty() {
             return;
