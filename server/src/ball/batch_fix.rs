@@ -51,7 +51,8 @@ pub struct BatchFixParams {
     /// a kidnapped robot: the window no longer holds one ball and fixed poses).
     pub max_chi2_per_dof: f64,
     /// A fix further than this from the mode it started at (beyond the mode's 3σ) is
-    /// another mode's, not this one's, m.
+    /// another mode's, not this one's — unless it is as near the last fix, which the
+    /// filter's mode lags behind — m; and a fix wider than this is not used.
     pub max_shift_m: f64,
     /// The fix refines a ball the filter has at most this fast, m/s: a fast ball's
     /// window spans a kick and few images of it in one place, and the filter's Kalman
@@ -964,8 +965,8 @@ impl FixProblem {
                 }
                 lambda *= 10.0;
             }
-            // Converged when χ² falls by less than 0.001 (the fix then moves by
-            // a few hundredths of its σ).
+            // Converged when χ² falls by less than 0.001 (or a millionth of it; the
+            // fix then moves by a few hundredths of its σ).
             if !improved || decrease < (1e-6 * cost).max(1e-3) {
                 break;
             }

@@ -122,6 +122,9 @@ pub(crate) struct SharedBall {
     /// the ball less than the filter's mode claims, so the mode is reported at
     /// least this wide until the next attempt.
     wide_floor: Option<nalgebra::Matrix2<f64>>,
+    /// The covariance the widening last wrote: a pass that left the estimate as it
+    /// was (no frame with ball relations) must not widen it again.
+    widened: Option<nalgebra::Matrix2<f64>>,
     /// When (ball clock) the fix was last tried.
     last_attempt_us: Option<u64>,
     /// Since when (capture time) the filter's ball has been slow enough to fix: the
@@ -144,6 +147,7 @@ impl SharedBall {
             window: FixWindow::default(),
             last_fix: None,
             wide_floor: None,
+            widened: None,
             last_attempt_us: None,
             slow_since_us: None,
         }
@@ -178,9 +182,10 @@ impl SharedBall {
 
     /// Refines the estimate's modes by the batch fix of the window's images, at most
     /// every `interval_s` (whatever came of the last attempt); in between, the last
-    /// fix of the dominant mode stands while the filter's mode stays near where it was
-    /// fixed. Only a ball the filter has at most `max_speed_mps` fast is fixed, from
-    /// the images since it became that slow.
+    /// fix of the dominant mode stands, carried along its path, while the filter's
+    /// mode stays near where it was fixed, and a dominant fix too wide to use widens
+    /// the mode. Only a ball the filter has at most `max_speed_mps` fast is fixed,
+    /// from the images since it became that slow.
     pub fn refine(&mut self, map: &FieldMap, sm: &SensorModel, fix: &BatchFixParams) {
         if !fix.enabled || !self.estimate.available {
             return;
@@ -242,7 +247,15 @@ impl SharedBall {
         }
         self.last_attempt_us = Some(now);
         self.wide_floor = None;
-        let previous = self.last_fix.take();
+        // The last fix chains to this attempt only while the filter's mode is still
+        // the one it was made for.
+        let previous = self.last_fix.take().filter(|last| {
+            near(
+                self.estimate.position,
+                last.filter_position,
+                &self.estimate.covariance,
+            )
+        });
         let from = now.saturating_sub(fix.window_us()).max(slow_since);
         let (ids, robots) = self.window.robots(from, now, fix.max_robots);
         if robots.is_empty() {
@@ -334,12 +347,16 @@ impl SharedBall {
     }
 
     /// The dominant mode widened by the last too-wide fix (the sum is at least as
-    /// wide as either in every direction).
+    /// wide as either in every direction), once per estimate the filter made.
     fn widen_dominant(&mut self) {
         let Some(wide) = self.wide_floor else {
             return;
         };
+        if self.widened == Some(self.estimate.covariance) {
+            return;
+        }
         let covariance = self.estimate.covariance + wide;
+        self.widened = Some(covariance);
         self.estimate.covariance = covariance;
         if let Some(m) = self.estimate.modes.first_mut() {
             m.covariance = covariance;
