@@ -247,15 +247,7 @@ impl SharedBall {
         }
         self.last_attempt_us = Some(now);
         self.wide_floor = None;
-        // The last fix chains to this attempt only while the filter's mode is still
-        // the one it was made for.
-        let previous = self.last_fix.take().filter(|last| {
-            near(
-                self.estimate.position,
-                last.filter_position,
-                &self.estimate.covariance,
-            )
-        });
+        let previous = self.last_fix.take();
         let from = now.saturating_sub(fix.window_us()).max(slow_since);
         let (ids, robots) = self.window.robots(from, now, fix.max_robots);
         if robots.is_empty() {
