@@ -110,6 +110,15 @@ struct LastFix {
     covariance: nalgebra::Matrix2<f64>,
 }
 
+/// Why a batch fix was not used (logged).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Unused {
+    FitsBadly,
+    FarFromItsMode,
+    OffTheCarpet,
+    TooWide,
+}
+
 /// The field's shared ball: its belief and the estimate after the last frame.
 pub(crate) struct SharedBall {
     belief: Belief,
@@ -275,18 +284,20 @@ impl SharedBall {
             // A fix that fits badly, jumped to another mode, left the carpet, or is
             // wider than the shift it may make (the images leave the ball free along
             // a direction) is not used.
+            // Data that disagree with the model widen the fix (the Birge ratio).
+            let scaled = f.covariance * per_dof.max(1.0);
             let rejected = if per_dof > fix.max_chi2_per_dof {
-                Some("fits badly")
+                Some(Unused::FitsBadly)
             } else if !near(f.position, mode.position, &mode.covariance)
                 // A fix that stays with the last one (the filter's mode lagging behind
                 // what the images say) is the same ball's.
                 && !carried.is_some_and(|(at, cov)| near(f.position, at, &cov))
             {
-                Some("far from its mode")
+                Some(Unused::FarFromItsMode)
             } else if !map.carpet.contains(f.position) {
-                Some("off the carpet")
+                Some(Unused::OffTheCarpet)
             } else if f.covariance.trace() > fix.max_shift_m.powi(2) {
-                Some("too wide")
+                Some(Unused::TooWide)
             } else {
                 None
             };
@@ -295,21 +306,20 @@ impl SharedBall {
                     mode = k,
                     chi2_per_dof = per_dof,
                     shift_m = (f.position - mode.position).norm(),
-                    "ball fix not used: {why}"
+                    "ball fix not used: {why:?}"
                 );
-                if k == 0 && why == "too wide" {
+                if k == 0 && why == Unused::TooWide {
                     // No direction wider than the carpet (one the images leave free).
                     let cap = map.carpet.width().powi(2) + map.carpet.height().powi(2);
-                    let mut eigen = (f.covariance * per_dof.max(1.0)).symmetric_eigen();
+                    let mut eigen = scaled.symmetric_eigen();
                     eigen.eigenvalues = eigen.eigenvalues.map(|v| v.clamp(0.0, cap));
                     let wide = eigen.recompose();
                     self.wide_floor = wide.iter().all(|v| v.is_finite()).then_some(wide);
                 }
                 continue;
             }
-            // Data that disagree with the model widen the fix (the Birge ratio), and
-            // the ball's random walk over the window is its floor.
-            let covariance = f.covariance * per_dof.max(1.0) + walk(now - from);
+            // The ball's random walk over the window is the fix's floor.
+            let covariance = scaled + walk(now - from);
             debug!(
                 mode = k,
                 chi2_per_dof = per_dof,
