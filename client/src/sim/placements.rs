@@ -106,6 +106,9 @@ pub struct ModeResult {
     pub sigma_major_m: Option<f64>,
     #[serde(default)]
     pub sigma_minor_m: Option<f64>,
+    /// Where the dominant mode is, m.
+    #[serde(default)]
+    pub dominant: Option<(f64, f64)>,
 }
 
 /// One trial.
@@ -118,6 +121,9 @@ pub struct TrialRow {
     pub ball: (f64, f64),
     /// Error of the ML's best minimum, m (None: no minimum found).
     pub ml_error_m: Option<f64>,
+    /// The ML's best minimum's ball, m.
+    #[serde(default)]
+    pub ml_ball: Option<(f64, f64)>,
     /// Error of the ML minimum nearest the truth, m.
     pub ml_nearest_error_m: Option<f64>,
     /// Distinct ML minima within the cost margin.
@@ -358,6 +364,7 @@ fn mode_result(ball: Option<&proto::BallEstimate>, truth: (f64, f64)) -> ModeRes
         ratio_to_ml: None,
         sigma_major_m: axes.map(|a| a.0),
         sigma_minor_m: axes.map(|a| a.1),
+        dominant: pos.map(|p| (p.x, p.y)),
     }
 }
 
@@ -549,6 +556,7 @@ pub async fn run_placements(
             landmarks: p.robots.iter().map(|r| r.landmark.clone()).collect(),
             ball: p.ball,
             ml_error_m,
+            ml_ball: solutions.first().map(|s| s.ball),
             ml_nearest_error_m,
             ml_solutions: solutions.len(),
             ambiguous,

@@ -2,6 +2,11 @@
 //! stood at each relative to its newest image (the odometry in between composed), a
 //! pose prior when its localizer may be trusted, and the pose of the last fix to
 //! start the next one from.
+//!
+//! The prior is what the localizer knew *before* the window's first image, carried
+//! to the newest pose along the odometry: its pose after an image already holds that
+//! image's landmarks, and the fix counts them again from their rows (a localized
+//! robot's fix twice as sure of its landmark as the data allow).
 
 use crate::ball::batch_fix::{FixImage, FixRobot};
 use crate::frame::Frame;
@@ -26,11 +31,49 @@ fn inverse(o: &Odometry) -> Pose2 {
     Pose2::new(back.dx, back.dy, back.dtheta)
 }
 
+/// A pose and its covariance (x, y, θ).
+pub(crate) type PosePrior = (Pose2, Matrix3<f64>);
+
+/// A kept image and the localizer's pose before it (when trusted), in the world.
+struct WindowImage {
+    image: FixImage,
+    prior_before: Option<PosePrior>,
+}
+
 #[derive(Default)]
 struct RobotImages {
-    images: VecDeque<FixImage>,
-    prior: Option<(Pose2, Matrix3<f64>)>,
+    images: VecDeque<WindowImage>,
     start: Option<Pose2>,
+}
+
+/// `prior` on a pose carried to the pose `step` further on (in the pose's frame),
+/// the step taken as exact (the fix takes the odometry between images as exact):
+/// mean `p ∘ step`, covariance `J Σ Jᵀ`.
+fn carried(prior: &PosePrior, step: &Pose2) -> PosePrior {
+    let (p, cov) = prior;
+    let mean = compose(p, step);
+    let (s, c) = p.theta.sin_cos();
+    let j = Matrix3::new(
+        1.0,
+        0.0,
+        -s * step.x - c * step.y,
+        0.0,
+        1.0,
+        c * step.x - s * step.y,
+        0.0,
+        0.0,
+        1.0,
+    );
+    (mean, j * cov * j.transpose())
+}
+
+/// The inverse of a pose: the pose of the parent frame's origin in its frame.
+fn inverse_pose(p: &Pose2) -> Pose2 {
+    inverse(&Odometry {
+        dx: p.x,
+        dy: p.y,
+        dtheta: p.theta,
+    })
 }
 
 /// Every robot's recent images, by robot id.
@@ -43,13 +86,14 @@ impl FixWindow {
     /// Takes robot `robot_id`'s accepted frame: earlier images move back by its
     /// odometry; an image with percepts is kept (at most `max_images`, none more
     /// than `window_us` older than this frame: no fix reaches further back, and a
-    /// robot sending at 5 Hz would otherwise carry six seconds of them), and the
-    /// prior is the localizer's pose after this frame when it may be trusted.
+    /// robot sending at 5 Hz would otherwise carry six seconds of them), with
+    /// `prior_before`: the localizer's pose before it took this frame's percepts
+    /// (moved by its odometry), when it may be trusted.
     pub fn push(
         &mut self,
         robot_id: &str,
         frame: &Frame,
-        prior: Option<(Pose2, Matrix3<f64>)>,
+        prior_before: Option<PosePrior>,
         max_images: usize,
         window_us: u64,
     ) {
@@ -63,17 +107,19 @@ impl FixWindow {
         };
         let back = inverse(&frame.odometry);
         for im in &mut robot.images {
-            im.offset = compose(&back, &im.offset);
+            im.image.offset = compose(&back, &im.image.offset);
         }
         robot.start = robot.start.map(|p| p.moved(&frame.odometry));
-        robot.prior = prior;
         if frame.ball.is_some() || !frame.flags.is_empty() || !frame.goals.is_empty() {
-            robot.images.push_back(FixImage {
-                capture_us: frame.capture_time_us,
-                offset: Pose2::default(),
-                ball: frame.ball,
-                flags: frame.flags.clone(),
-                goals: frame.goals.clone(),
+            robot.images.push_back(WindowImage {
+                image: FixImage {
+                    capture_us: frame.capture_time_us,
+                    offset: Pose2::default(),
+                    ball: frame.ball,
+                    flags: frame.flags.clone(),
+                    goals: frame.goals.clone(),
+                },
+                prior_before,
             });
         }
         let oldest = frame.capture_time_us.saturating_sub(window_us);
@@ -81,7 +127,7 @@ impl FixWindow {
             || robot
                 .images
                 .front()
-                .is_some_and(|im| im.capture_us < oldest)
+                .is_some_and(|im| im.image.capture_us < oldest)
         {
             robot.images.pop_front();
         }
@@ -94,7 +140,8 @@ impl FixWindow {
 
     /// The robots that saw the ball between `from_us` and `newest_us` (capture
     /// times), at most `max_robots` (those that saw it last), with their images
-    /// then, and their ids.
+    /// then, and their ids. A robot's prior is its localizer's pose before the first
+    /// of those images that had one, carried to its newest image.
     pub fn robots(
         &self,
         from_us: u64,
@@ -108,6 +155,7 @@ impl FixWindow {
             .filter_map(|(id, r)| {
                 r.images
                     .iter()
+                    .map(|im| &im.image)
                     .rev()
                     .find(|im| {
                         im.ball.is_some() && im.capture_us >= from && im.capture_us <= newest_us
@@ -124,17 +172,24 @@ impl FixWindow {
         let mut ids = Vec::new();
         let mut robots = Vec::new();
         for (id, r) in self.robots.iter().filter(|(id, _)| chosen.contains(id)) {
-            let images: Vec<FixImage> = r
-                .images
-                .iter()
-                .filter(|im| im.capture_us >= from && im.capture_us <= newest_us)
-                .cloned()
-                .collect();
+            let within = || {
+                r.images
+                    .iter()
+                    .filter(|im| im.image.capture_us >= from && im.image.capture_us <= newest_us)
+            };
+            let images: Vec<FixImage> = within().map(|im| im.image.clone()).collect();
             if images.iter().any(|im| im.ball.is_some()) {
+                // The image's offset is where it was taken seen from the newest one:
+                // the newest pose is that pose moved by the offset's inverse.
+                let prior = within().find_map(|im| {
+                    im.prior_before
+                        .as_ref()
+                        .map(|p| carried(p, &inverse_pose(&im.image.offset)))
+                });
                 ids.push(id.clone());
                 robots.push(FixRobot {
                     images,
-                    prior: r.prior,
+                    prior,
                     start: r.start,
                 });
             }
@@ -231,5 +286,47 @@ mod tests {
         w.forget("d");
         w.forget("a");
         assert!(w.robots(150_000, 400_000, 8).0.is_empty());
+    }
+
+    #[test]
+    fn the_prior_is_the_pose_before_the_window_carried_to_the_newest_image() {
+        // A robot believed at the origin (σθ = 0.1 rad, x and y exact) before its
+        // first image walks 1 m forward, turns left by 90°, walks 1 m: it stands at
+        // (1, 1) facing +y, and a heading error at the start moves it sideways by
+        // 1 m per rad over the first metre (y) and the second (x, backwards).
+        let ball = Some(crate::frame::BallPercept {
+            bearing: 0.0,
+            distance: 1.0,
+        });
+        let frame = |t: u64, dx: f64, dtheta: f64| Frame {
+            capture_time_us: t,
+            ball,
+            odometry: Odometry { dx, dy: 0.0, dtheta },
+            ..Default::default()
+        };
+        let before = (
+            Pose2::default(),
+            Matrix3::from_diagonal(&nalgebra::Vector3::new(0.0, 0.0, 0.01)),
+        );
+        let mut w = FixWindow::default();
+        w.push("a", &frame(0, 0.0, 0.0), Some(before), 10, 1_000_000);
+        // Later priors (which already hold the first image) are not the window's.
+        let later = Some((Pose2::new(5.0, 5.0, 0.0), Matrix3::identity()));
+        w.push("a", &frame(100_000, 1.0, std::f64::consts::FRAC_PI_2), later, 10, 1_000_000);
+        w.push("a", &frame(200_000, 1.0, 0.0), later, 10, 1_000_000);
+        let (_, robots) = w.robots(0, 200_000, 8);
+        let (mean, cov) = robots[0].prior.expect("a prior");
+        assert!((mean.x - 1.0).abs() < 1e-9 && (mean.y - 1.0).abs() < 1e-9, "{mean:?}");
+        assert!((mean.theta - std::f64::consts::FRAC_PI_2).abs() < 1e-9, "{mean:?}");
+        // x moves by −1 m per rad (the second metre), y by +1 (the first).
+        let expected = [[0.01, -0.01, -0.01], [-0.01, 0.01, 0.01], [-0.01, 0.01, 0.01]];
+        for (i, row) in expected.iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
+                assert!((cov[(i, j)] - v).abs() < 1e-9, "{cov}");
+            }
+        }
+        // Once the first image left the window, the prior is the one before the next.
+        let (_, robots) = w.robots(50_000, 200_000, 8);
+        assert_eq!(robots[0].prior.map(|p| p.0.x), Some(6.0));
     }
 }

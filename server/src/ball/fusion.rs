@@ -4,7 +4,7 @@
 //! belief-merge baseline over every robot's egocentric ball.
 
 use crate::ball::batch_fix::{BallPath, BatchFixParams, FixProblem};
-use crate::ball::fix_window::FixWindow;
+use crate::ball::fix_window::{FixWindow, PosePrior};
 use crate::ball::merge::merged_estimate;
 use crate::ball::model::{BallModel, BallModelParams, FrameRelations, UpdateOutcome};
 use crate::ball::relations::{Relation, flag_ball_relation, goal_ball_relation, own_ball_relation};
@@ -163,21 +163,20 @@ impl SharedBall {
     }
 
     /// Keeps robot `robot_id`'s accepted frame for the batch fix (PERCEPT_RELATIONS
-    /// with the fix on), with its pose as a prior when `trusted`.
+    /// with the fix on), with `prior_before`: its localizer's pose before this
+    /// frame's percepts, when that may be trusted.
     pub fn observe_image(
         &mut self,
         robot_id: &str,
         frame: &Frame,
-        pose: &PoseEstimate,
-        trusted: bool,
+        prior_before: Option<PosePrior>,
         fix: &BatchFixParams,
     ) {
         if fix.enabled && matches!(self.belief, Belief::Relations(_)) {
-            let prior = trusted.then_some((pose.pose, pose.covariance));
             self.window.push(
                 robot_id,
                 frame,
-                prior,
+                prior_before,
                 fix.max_images_per_robot,
                 fix.window_us(),
             );

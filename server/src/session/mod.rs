@@ -290,6 +290,16 @@ impl FieldSession {
             sensor_model: sm,
             ball: self.ball.estimate(),
         };
+        // What the localizer knew before this frame's percepts: the batch fix's
+        // prior for a window starting here (its pose after them already holds
+        // them, and the fix counts them from their own rows).
+        let before = robot.localizer.estimate();
+        let before_own = OwnBall {
+            recovering: robot.localizer.recovering(),
+            leaned_on_ball: robot.localizer.leans_on_modeled_ball(),
+        };
+        let prior_before = own_pose_trusted(&self.settings.ball_model, &frame, &before, before_own)
+            .then(|| (before.pose.moved(&frame.odometry), before.covariance));
         let started = Instant::now();
         robot.localizer.apply(&frame, &ctx);
         crate::metrics::filter_update(filter_name(robot.kind), started.elapsed());
@@ -306,9 +316,8 @@ impl FieldSession {
             recovering: robot.localizer.recovering(),
             leaned_on_ball: robot.localizer.leans_on_modeled_ball(),
         };
-        let trusted = own_pose_trusted(&self.settings.ball_model, &frame, &pose, own_ball);
         self.ball
-            .observe_image(robot_id, &frame, &pose, trusted, &self.settings.ball_fix);
+            .observe_image(robot_id, &frame, prior_before, &self.settings.ball_fix);
         let relations = match self.ball.mode() {
             BallFusionMode::PerceptRelations => {
                 frame_relations(map, sm, &self.settings.ball_model, &frame, &pose, own_ball)
