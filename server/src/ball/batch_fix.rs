@@ -23,7 +23,7 @@
 //! 0.12 against 0.06 m).
 
 use crate::frame::{BallPercept, FlagPercept, GoalPercept};
-use locus_field::geometry::{Pose2, Vec2, normalize_angle};
+use locus_field::geometry::{Pose2, Rect, Vec2, normalize_angle};
 use locus_field::map::FieldMap;
 use locus_field::params::check_non_negative;
 use locus_field::sensor_model::{MIN_DISTANCE_SIGMA, SensorModel};
@@ -62,6 +62,15 @@ pub struct BatchFixParams {
     /// Most robots in one fix (those that saw the ball last): the solve's cost grows
     /// with the cube of the unknowns.
     pub max_robots: usize,
+    /// The fix also starts from a grid over the carpet at most this often (capture
+    /// time), s, when a robot in it has no pose prior: two robots' loci that cross
+    /// twice leave two balls, and the filter may hold only one. Minima it lacks become
+    /// modes, each mode weighted by its fix's evidence. 0: never.
+    pub search_interval_s: f64,
+    /// A mode whose fix was used (or found by the search) is reported down to this
+    /// weight (its share of the evidence): 0.01 is a minimum 9.2 in χ² above the
+    /// best, the margin within which the data leave two balls.
+    pub min_mode_weight: f64,
 }
 
 impl Default for BatchFixParams {
@@ -76,6 +85,8 @@ impl Default for BatchFixParams {
             max_shift_m: 0.3,
             max_speed_mps: 1.0,
             max_robots: 8,
+            search_interval_s: 1.0,
+            min_mode_weight: 0.01,
         }
     }
 }
@@ -96,6 +107,8 @@ impl BatchFixParams {
                 ("max_chi2_per_dof", self.max_chi2_per_dof),
                 ("max_shift_m", self.max_shift_m),
                 ("max_speed_mps", self.max_speed_mps),
+                ("search_interval_s", self.search_interval_s),
+                ("min_mode_weight", self.min_mode_weight),
             ],
         )?;
         if self.max_robots == 0 || self.max_robots > 64 {
@@ -137,6 +150,10 @@ pub struct BallFix {
     pub chi2: f64,
     pub dof: usize,
     pub poses: Vec<Pose2>,
+    /// ln of the fix's Laplace evidence, −χ²/2 − ½ ln det H (H the Gauss–Newton
+    /// Hessian of the ball's position and the poses), up to a constant the fixes of
+    /// one problem share: the relative weight of two of its minima.
+    pub log_evidence: f64,
     path: BallPath,
 }
 
@@ -146,6 +163,14 @@ impl BallFix {
         self.path
     }
 }
+
+/// Ball starts of `FixProblem::search` along the carpet's length and width (cells
+/// about 1 m wide on the 4-legged field: the loci's crossings lie further apart).
+const SEARCH_GRID: (usize, usize) = (6, 4);
+
+/// How far (plus 15 % of the ball's distance) a start pose may put the ball it saw
+/// last from where the solve starts the ball, m.
+const START_BALL_TOLERANCE_M: f64 = 0.25;
 
 /// Most Gauss–Newton iterations of one solve (a start 10–30 cm off converges in
 /// tens; a cap of 30 left some 0.4 m off on the offline placements).
@@ -589,6 +614,41 @@ impl FixProblem {
         BALL + 3 * self.robots.len()
     }
 
+    /// Whether some robot has no pose prior: its pose comes from its landmarks
+    /// alone, and its locus may cross another's twice.
+    pub fn has_robot_without_prior(&self) -> bool {
+        self.robots.iter().any(|r| r.prior.is_none())
+    }
+
+    /// The still ball solved from the centres of a `SEARCH_GRID` over `carpet`: the
+    /// distinct minima (further apart than `separation_m`, the better kept), best
+    /// first.
+    pub fn search(&self, carpet: &Rect, separation_m: f64) -> Vec<BallFix> {
+        let (nx, ny) = SEARCH_GRID;
+        let mut found: Vec<BallFix> = Vec::new();
+        for i in 0..nx {
+            for j in 0..ny {
+                let start = Vec2::new(
+                    carpet.x_min + (i as f64 + 0.5) / nx as f64 * carpet.width(),
+                    carpet.y_min + (j as f64 + 0.5) / ny as f64 * carpet.height(),
+                );
+                let Some(f) = self.solve_with(start, Vec2::zeros(), false, None) else {
+                    continue;
+                };
+                match found
+                    .iter_mut()
+                    .find(|g| (g.position - f.position).norm() < separation_m)
+                {
+                    Some(g) if g.chi2 > f.chi2 => *g = f,
+                    Some(_) => {}
+                    None => found.push(f),
+                }
+            }
+        }
+        found.sort_by(|a, b| a.chi2.total_cmp(&b.chi2));
+        found
+    }
+
     /// The raw row of bearing `m`'s residual in an image taken at `g`.
     fn bearing_row(&self, m: &Bearing, g: &ImageGeometry) -> Row {
         // Bearing to q from a: atan2(q − a) − θ; ∂ by a is (dy, −dx)/|d|², by q the
@@ -786,9 +846,26 @@ impl FixProblem {
             ..Selection::COST
         };
         let candidates = [warm, robot.start, robot.prior.map(|(p, _)| p)];
+        // A pose from which the newest ball percept lands far from the ball's start
+        // belongs to another minimum (two loci crossing twice): the solve would run
+        // there from it.
+        let sees_the_start = |p: &Pose2| {
+            robot.newest_ball.is_none_or(|(b, offset, dt_s)| {
+                let image = p.moved(&locus_field::geometry::Odometry {
+                    dx: offset.x,
+                    dy: offset.y,
+                    dtheta: offset.theta,
+                });
+                let seen = image.to_field(Vec2::new(b.bearing.cos(), b.bearing.sin()) * b.distance);
+                (seen - path.at(dt_s)).norm() <= START_BALL_TOLERANCE_M + 0.15 * b.distance
+            })
+        };
         for p in candidates.iter().flatten() {
             let (landmark_cost, rows) = self.robot_cost(r, p, path, landmarks, scratch, buf);
-            if rows > 0 && landmark_cost <= self.params.max_chi2_per_dof * rows as f64 {
+            if rows > 0
+                && landmark_cost <= self.params.max_chi2_per_dof * rows as f64
+                && sees_the_start(p)
+            {
                 return *p;
             }
         }
@@ -989,6 +1066,20 @@ impl FixProblem {
         for i in 0..n {
             h[(i, i)] += 1e-9;
         }
+        // The evidence over the ball's position and the poses (a rolling ball's
+        // heading and stop time held): a weakly determined roll would otherwise
+        // make a poor fit look likely.
+        let mut held = h.clone();
+        for k in 2..BALL {
+            for i in 0..n {
+                held[(k, i)] = 0.0;
+                held[(i, k)] = 0.0;
+            }
+            held[(k, k)] = 1.0;
+        }
+        let log_det = held.cholesky().map_or(f64::INFINITY, |c| {
+            2.0 * c.l().diagonal().iter().map(|d| d.ln()).sum::<f64>()
+        });
         let inv = h.try_inverse()?;
         let path = BallPath::from_unknowns(&x, self.deceleration, rolling);
         let position = path.at(0.0);
@@ -1016,6 +1107,7 @@ impl FixProblem {
             covariance,
             chi2: cost,
             dof,
+            log_evidence: -0.5 * cost - 0.5 * log_det,
             poses: (0..self.robots.len())
                 .map(|r| Self::pose_of(&x, r))
                 .collect(),

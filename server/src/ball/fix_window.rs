@@ -301,7 +301,11 @@ mod tests {
         let frame = |t: u64, dx: f64, dtheta: f64| Frame {
             capture_time_us: t,
             ball,
-            odometry: Odometry { dx, dy: 0.0, dtheta },
+            odometry: Odometry {
+                dx,
+                dy: 0.0,
+                dtheta,
+            },
             ..Default::default()
         };
         let before = (
@@ -312,14 +316,30 @@ mod tests {
         w.push("a", &frame(0, 0.0, 0.0), Some(before), 10, 1_000_000);
         // Later priors (which already hold the first image) are not the window's.
         let later = Some((Pose2::new(5.0, 5.0, 0.0), Matrix3::identity()));
-        w.push("a", &frame(100_000, 1.0, std::f64::consts::FRAC_PI_2), later, 10, 1_000_000);
+        w.push(
+            "a",
+            &frame(100_000, 1.0, std::f64::consts::FRAC_PI_2),
+            later,
+            10,
+            1_000_000,
+        );
         w.push("a", &frame(200_000, 1.0, 0.0), later, 10, 1_000_000);
         let (_, robots) = w.robots(0, 200_000, 8);
         let (mean, cov) = robots[0].prior.expect("a prior");
-        assert!((mean.x - 1.0).abs() < 1e-9 && (mean.y - 1.0).abs() < 1e-9, "{mean:?}");
-        assert!((mean.theta - std::f64::consts::FRAC_PI_2).abs() < 1e-9, "{mean:?}");
+        assert!(
+            (mean.x - 1.0).abs() < 1e-9 && (mean.y - 1.0).abs() < 1e-9,
+            "{mean:?}"
+        );
+        assert!(
+            (mean.theta - std::f64::consts::FRAC_PI_2).abs() < 1e-9,
+            "{mean:?}"
+        );
         // x moves by −1 m per rad (the second metre), y by +1 (the first).
-        let expected = [[0.01, -0.01, -0.01], [-0.01, 0.01, 0.01], [-0.01, 0.01, 0.01]];
+        let expected = [
+            [0.01, -0.01, -0.01],
+            [-0.01, 0.01, 0.01],
+            [-0.01, 0.01, 0.01],
+        ];
         for (i, row) in expected.iter().enumerate() {
             for (j, v) in row.iter().enumerate() {
                 assert!((cov[(i, j)] - v).abs() < 1e-9, "{cov}");

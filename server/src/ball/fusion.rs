@@ -3,12 +3,12 @@
 //! was created with — percept relations into the particle ball model, or the paper's
 //! belief-merge baseline over every robot's egocentric ball.
 
-use crate::ball::batch_fix::{BallPath, BatchFixParams, FixProblem};
+use crate::ball::batch_fix::{BallFix, BallPath, BatchFixParams, FixProblem};
 use crate::ball::fix_window::{FixWindow, PosePrior};
 use crate::ball::merge::merged_estimate;
 use crate::ball::model::{BallModel, BallModelParams, FrameRelations, UpdateOutcome};
 use crate::ball::relations::{Relation, flag_ball_relation, goal_ball_relation, own_ball_relation};
-use crate::estimate::{BallEstimate, PoseEstimate, Quality, pose_sigmas};
+use crate::estimate::{BallEstimate, BallMode, PoseEstimate, Quality, pose_sigmas};
 use crate::frame::Frame;
 use crate::particles::summary::strided;
 use locus_field::geometry::{Rect, Vec2};
@@ -99,16 +99,34 @@ enum Belief {
     Merged(Vec<(Vec2, f64)>),
 }
 
-/// The last batch fix of the dominant mode: when (capture time), where the filter's
-/// mode was, and what the fix made of it.
-#[derive(Debug, Clone, Copy)]
-struct LastFix {
+/// What the last attempt at a batch fix reported: it stands until the next attempt
+/// while the filter's dominant mode stays where it was then.
+#[derive(Debug, Clone)]
+struct LastAttempt {
     time_us: u64,
-    filter_position: Vec2,
-    /// The ball's path from the fix on: a rolling ball is carried along it.
-    path: BallPath,
-    covariance: nalgebra::Matrix2<f64>,
+    /// The filter's modes then: while its dominant mode is near one of them, the
+    /// attempt stands (mode weights along a curve the images leave free swap the
+    /// dominant one from frame to frame).
+    filter_positions: Vec<Vec2>,
+    /// The reported dominant mode's fix, when it was one: the ball's path from then
+    /// on (a rolling ball is carried along it) and its covariance.
+    fix: Option<(BallPath, nalgebra::Matrix2<f64>)>,
+    /// The modes reported then, dominant first.
+    modes: Vec<BallMode>,
 }
+
+/// One mode of an attempt: a used fix, a too-wide one (reported at its filter mode,
+/// widened), or a minimum the search found; weighted by its Laplace evidence.
+struct Candidate<'a> {
+    filter_mode: Option<usize>,
+    mode: BallMode,
+    log_evidence: f64,
+    fix: Option<&'a BallFix>,
+}
+
+/// A searched minimum replaces a mode's fix beside it when its χ² is lower by this
+/// (χ²₂'s 63 % quantile: the poses and ball of the mode's fix did not reach it).
+const SEARCH_BETTER_CHI2: f64 = 2.0;
 
 /// Why a batch fix was not used (logged).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -126,7 +144,7 @@ pub(crate) struct SharedBall {
     params: BallModelParams,
     /// The robots' recent images, for the batch fix.
     window: FixWindow,
-    last_fix: Option<LastFix>,
+    last_attempt: Option<LastAttempt>,
     /// The last attempt's dominant fix when it was too wide to use: the images pin
     /// the ball less than the filter's mode claims, so the mode is reported at
     /// least this wide until the next attempt.
@@ -139,6 +157,10 @@ pub(crate) struct SharedBall {
     /// Since when (capture time) the filter's ball has been slow enough to fix: the
     /// fix takes no image from before (a kick, a fast roll).
     slow_since_us: Option<u64>,
+    /// When (ball clock) the fix last searched the carpet, and the minima it found:
+    /// each attempt until the next search starts from them too.
+    last_search_us: Option<u64>,
+    searched: Vec<Vec2>,
 }
 
 impl SharedBall {
@@ -154,11 +176,13 @@ impl SharedBall {
             estimate: BallEstimate::unavailable(),
             params,
             window: FixWindow::default(),
-            last_fix: None,
+            last_attempt: None,
             wide_floor: None,
             widened: None,
             last_attempt_us: None,
             slow_since_us: None,
+            last_search_us: None,
+            searched: Vec::new(),
         }
     }
 
@@ -203,17 +227,20 @@ impl SharedBall {
         };
         if self.estimate.velocity.norm() > fix.max_speed_mps {
             self.slow_since_us = None;
-            self.last_fix = None;
+            self.last_attempt = None;
             self.wide_floor = None;
+            self.searched.clear();
             return;
         }
         // A ball clock that went back (it restarted) starts everything anew.
         let slow_since = match self.slow_since_us {
             Some(t) if t <= now => t,
             _ => {
-                self.last_fix = None;
+                self.last_attempt = None;
                 self.wide_floor = None;
                 self.last_attempt_us = None;
+                self.last_search_us = None;
+                self.searched.clear();
                 now
             }
         };
@@ -233,44 +260,47 @@ impl SharedBall {
             .last_attempt_us
             .is_some_and(|t| t <= now && now - t < interval_us)
         {
-            if let Some(last) = self.last_fix
-                && near(
-                    self.estimate.position,
-                    last.filter_position,
-                    &self.estimate.covariance,
-                )
+            if let Some(last) = &self.last_attempt
+                && last
+                    .filter_positions
+                    .iter()
+                    .any(|p| near(self.estimate.position, *p, &self.estimate.covariance))
+                && !last.modes.is_empty()
             {
-                let since_us = now.saturating_sub(last.time_us);
-                let covariance = last.covariance + walk(since_us);
-                let position = last.path.at(since_us as f64 * 1e-6);
-                self.estimate.position = position;
-                self.estimate.covariance = covariance;
-                if let Some(m) = self.estimate.modes.first_mut() {
-                    m.position = position;
-                    m.covariance = covariance;
+                let mut modes = last.modes.clone();
+                if let Some((path, covariance)) = last.fix {
+                    let since_us = now.saturating_sub(last.time_us);
+                    modes[0].position = path.at(since_us as f64 * 1e-6);
+                    modes[0].covariance = covariance + walk(since_us);
                 }
+                self.estimate.position = modes[0].position;
+                self.estimate.covariance = modes[0].covariance;
+                self.estimate.modes = modes;
+            } else {
+                self.widen_dominant();
             }
-            self.widen_dominant();
             return;
         }
         self.last_attempt_us = Some(now);
         self.wide_floor = None;
-        let previous = self.last_fix.take();
+        let previous = self.last_attempt.take();
         let from = now.saturating_sub(fix.window_us()).max(slow_since);
         let (ids, robots) = self.window.robots(from, now, fix.max_robots);
         if robots.is_empty() {
             return;
         }
         let problem = FixProblem::new(map, sm, *fix, &robots, now, self.params.deceleration_mps2);
-        let dominant = self.estimate.position;
         let velocity = self.estimate.velocity;
-        let mut refined_dominant = None;
-        for (k, mode) in self.estimate.modes.iter_mut().enumerate().take(3) {
+        let radius = self.params.mode_radius_m;
+        // The filter's first modes' fixes: (mode, fix, its covariance if used).
+        let mut fixes: Vec<(usize, BallFix, Option<nalgebra::Matrix2<f64>>)> = Vec::new();
+        for (k, mode) in self.estimate.modes.iter().enumerate().take(3) {
             // The dominant mode starts where the last fix carries the ball, when that
             // is still this mode: fewer iterations than from the filter's mode.
-            let carried = previous.filter(|_| k == 0).map(|last| {
-                let at = last.path.at(now.saturating_sub(last.time_us) as f64 * 1e-6);
-                (at, last.covariance)
+            let carried = previous.as_ref().filter(|_| k == 0).and_then(|last| {
+                last.fix.map(|(path, cov)| {
+                    (path.at(now.saturating_sub(last.time_us) as f64 * 1e-6), cov)
+                })
             });
             let start = carried
                 .map(|(at, _)| at)
@@ -279,74 +309,277 @@ impl SharedBall {
                 debug!(mode = k, "ball fix did not converge");
                 continue;
             };
-            let per_dof = f.chi2 / f.dof.max(1) as f64;
-            // A fix that fits badly, jumped to another mode, left the carpet, or is
-            // wider than the shift it may make (the images leave the ball free along
-            // a direction) is not used.
-            // Data that disagree with the model widen the fix (the Birge ratio).
-            let scaled = f.covariance * per_dof.max(1.0);
-            let rejected = if per_dof > fix.max_chi2_per_dof {
-                Some(Unused::FitsBadly)
-            } else if !near(f.position, mode.position, &mode.covariance)
-                // A fix that stays with the last one (the filter's mode lagging behind
-                // what the images say) is the same ball's.
-                && !carried.is_some_and(|(at, cov)| near(f.position, at, &cov))
+            if fixes
+                .iter()
+                .any(|(_, g, _)| (g.position - f.position).norm() <= radius)
             {
-                Some(Unused::FarFromItsMode)
-            } else if !map.carpet.contains(f.position) {
-                Some(Unused::OffTheCarpet)
-            } else if f.covariance.trace() > fix.max_shift_m.powi(2) {
-                Some(Unused::TooWide)
-            } else {
-                None
+                // Another mode's start ran to the same minimum: one mode of it.
+                debug!(mode = k, "ball fix joins another mode's");
+                continue;
+            }
+            // A fix that stays with the last one (the filter's mode lagging behind
+            // what the images say) is the same ball's.
+            let with_its_mode = near(f.position, mode.position, &mode.covariance)
+                || carried.is_some_and(|(at, cov)| near(f.position, at, &cov));
+            let per_dof = f.chi2 / f.dof.max(1) as f64;
+            let shift_m = (f.position - mode.position).norm();
+            match judge(&f, with_its_mode, map, fix, walk(now - from)) {
+                Ok(covariance) => {
+                    debug!(
+                        mode = k,
+                        chi2_per_dof = per_dof,
+                        shift_m,
+                        sigma_m = covariance.trace().sqrt(),
+                        robots = robots.len(),
+                        "ball fix used"
+                    );
+                    fixes.push((k, f, Some(covariance)));
+                }
+                Err(why) => {
+                    debug!(
+                        mode = k,
+                        chi2_per_dof = per_dof,
+                        shift_m,
+                        "ball fix not used: {why:?}"
+                    );
+                    if why == Unused::TooWide {
+                        fixes.push((k, f, None));
+                    }
+                }
+            }
+        }
+        // Minima the filter lacks: found by the last search, solved again on this
+        // window (their evidence is only comparable within one problem).
+        let search_us = (fix.search_interval_s * 1e6) as u64;
+        if fix.search_interval_s > 0.0
+            && problem.has_robot_without_prior()
+            && self
+                .last_search_us
+                .is_none_or(|t| t > now || now - t >= search_us)
+        {
+            self.last_search_us = Some(now);
+            self.searched = problem
+                .search(&map.carpet, radius)
+                .into_iter()
+                .map(|f| f.position)
+                .collect();
+            debug!(minima = self.searched.len(), "ball fix searched the carpet");
+        }
+        if !problem.has_robot_without_prior() {
+            self.searched.clear();
+        }
+        let modes = &self.estimate.modes;
+        let mut found: Vec<(BallFix, nalgebra::Matrix2<f64>)> = Vec::new();
+        for start in &self.searched {
+            if found
+                .iter()
+                .any(|(f, _)| (f.position - *start).norm() <= radius)
+            {
+                continue;
+            }
+            let Some(f) = problem.solve(*start, Vec2::zeros()) else {
+                continue;
             };
-            if let Some(why) = rejected {
+            let Ok(covariance) = judge(&f, true, map, fix, walk(now - from)) else {
+                continue;
+            };
+            let per_dof = f.chi2 / f.dof.max(1) as f64;
+            let sigma_m = covariance.trace().sqrt();
+            if let Some(i) = fixes
+                .iter()
+                .position(|(_, g, _)| (g.position - f.position).norm() <= radius)
+            {
+                // Near a mode's fix: it replaces that fix when it fits clearly
+                // better (the mode's start ran into a poorer minimum beside it).
+                if f.chi2 + SEARCH_BETTER_CHI2 < fixes[i].1.chi2 {
+                    debug!(
+                        chi2_per_dof = per_dof,
+                        sigma_m, "ball fix: a searched minimum fits its mode better"
+                    );
+                    fixes[i] = (fixes[i].0, f, Some(covariance));
+                }
+            } else if let Some(k) = modes
+                .iter()
+                .take(3)
+                .position(|m| (m.position - f.position).norm() <= radius)
+                && !fixes.iter().any(|(j, _, _)| *j == k)
+            {
                 debug!(
                     mode = k,
                     chi2_per_dof = per_dof,
-                    shift_m = (f.position - mode.position).norm(),
-                    "ball fix not used: {why:?}"
+                    sigma_m,
+                    "ball fix: a searched minimum fixes its mode"
                 );
-                if k == 0 && why == Unused::TooWide {
-                    // No direction wider than the carpet (one the images leave free).
-                    let cap = map.carpet.width().powi(2) + map.carpet.height().powi(2);
-                    let mut eigen = scaled.symmetric_eigen();
-                    eigen.eigenvalues = eigen.eigenvalues.map(|v| v.clamp(0.0, cap));
-                    let wide = eigen.recompose();
-                    self.wide_floor = wide.iter().all(|v| v.is_finite()).then_some(wide);
-                }
-                continue;
+                fixes.push((k, f, Some(covariance)));
+            } else if modes
+                .iter()
+                .all(|m| (m.position - f.position).norm() > radius)
+                && found
+                    .iter()
+                    .all(|(g, _)| (g.position - f.position).norm() > radius)
+            {
+                debug!(
+                    chi2_per_dof = per_dof,
+                    sigma_m, "ball fix found a mode the filter lacks"
+                );
+                found.push((f, covariance));
             }
-            // The ball's random walk over the window is the fix's floor.
-            let covariance = scaled + walk(now - from);
-            debug!(
-                mode = k,
-                chi2_per_dof = per_dof,
-                shift_m = (f.position - mode.position).norm(),
-                sigma_m = covariance.trace().sqrt(),
-                robots = robots.len(),
-                "ball fix used"
-            );
-            if k == 0 {
-                self.window.set_starts(&ids, &f.poses);
-                refined_dominant = Some(LastFix {
-                    time_us: now,
-                    filter_position: dominant,
-                    path: f.path(),
-                    covariance,
+        }
+        let mut candidates: Vec<Candidate> = Vec::new();
+        for (k, f, covariance) in &fixes {
+            let mode = &modes[*k];
+            candidates.push(match covariance {
+                Some(c) => Candidate {
+                    filter_mode: Some(*k),
+                    mode: BallMode {
+                        position: f.position,
+                        covariance: *c,
+                        weight: 0.0,
+                    },
+                    log_evidence: f.log_evidence,
+                    fix: Some(f),
+                },
+                // Too wide: at the filter's mode, widened by the fix; its evidence
+                // with no direction wider than the carpet.
+                None => {
+                    let wide = wide_floor(f, map).unwrap_or_else(nalgebra::Matrix2::zeros);
+                    let capped = carpet_capped(&f.covariance, map);
+                    Candidate {
+                        filter_mode: Some(*k),
+                        mode: BallMode {
+                            position: mode.position,
+                            covariance: mode.covariance + wide,
+                            weight: 0.0,
+                        },
+                        log_evidence: f.log_evidence
+                            + 0.5
+                                * (capped.determinant().max(1e-300).ln()
+                                    - f.covariance.determinant().max(1e-300).ln()),
+                        fix: None,
+                    }
+                }
+            });
+        }
+        for (f, covariance) in &found {
+            candidates.push(Candidate {
+                filter_mode: None,
+                mode: BallMode {
+                    position: f.position,
+                    covariance: *covariance,
+                    weight: 0.0,
+                },
+                log_evidence: f.log_evidence,
+                fix: Some(f),
+            });
+        }
+        // The candidates take their filter modes' share of the belief between them,
+        // each in proportion to its evidence; the filter's other modes keep theirs.
+        let share: f64 = candidates
+            .iter()
+            .filter_map(|c| c.filter_mode.map(|k| modes[k].weight))
+            .sum();
+        let best = candidates
+            .iter()
+            .map(|c| c.log_evidence)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let total: f64 = candidates
+            .iter()
+            .map(|c| (c.log_evidence - best).exp())
+            .sum();
+        for c in &mut candidates {
+            c.mode.weight = share * (c.log_evidence - best).exp() / total.max(1e-300);
+        }
+        for (k, mode) in modes.iter().enumerate() {
+            if !candidates.iter().any(|c| c.filter_mode == Some(k)) {
+                candidates.push(Candidate {
+                    filter_mode: Some(k),
+                    mode: *mode,
+                    log_evidence: f64::NEG_INFINITY,
+                    fix: None,
                 });
             }
-            mode.position = f.position;
-            mode.covariance = covariance;
         }
-        if let Some(last) = refined_dominant {
-            self.estimate.position = last.path.at(0.0);
-            self.estimate.covariance = last.covariance;
-            self.last_fix = Some(last);
+        // Minima the images support are reported down to `min_mode_weight`; the
+        // filter's own modes at its threshold.
+        candidates.retain(|c| {
+            c.mode.weight
+                >= if c.log_evidence.is_finite() {
+                    fix.min_mode_weight
+                } else {
+                    self.params.mode_weight_threshold
+                }
+        });
+        candidates.sort_by(|a, b| b.mode.weight.total_cmp(&a.mode.weight));
+        let Some(first) = candidates.first() else {
+            return;
+        };
+        if let Some(f) = first.fix {
+            self.window.set_starts(&ids, &f.poses);
+        } else if first.filter_mode == Some(0) && first.log_evidence.is_finite() {
+            // The filter's dominant mode, too wide: widened until the next attempt.
+            self.wide_floor = fixes
+                .iter()
+                .find(|(k, _, c)| *k == 0 && c.is_none())
+                .and_then(|(_, f, _)| wide_floor(f, map));
         }
-        self.widen_dominant();
+        let attempt = LastAttempt {
+            time_us: now,
+            filter_positions: modes.iter().map(|m| m.position).collect(),
+            fix: first.fix.map(|f| (f.path(), first.mode.covariance)),
+            modes: candidates.iter().map(|c| c.mode).collect(),
+        };
+        self.estimate.position = first.mode.position;
+        self.estimate.covariance = first.mode.covariance;
+        self.estimate.modes = attempt.modes.clone();
+        // The widening is in the modes already.
+        self.widened = Some(self.estimate.covariance);
+        self.last_attempt = Some(attempt);
     }
+}
 
+/// Whether fix `f` may be used (`with_its_mode`: it stayed with the mode it started
+/// from), with its covariance (Birge-scaled, floored by the ball's random walk `walk`
+/// over the window); why not otherwise.
+fn judge(
+    f: &BallFix,
+    with_its_mode: bool,
+    map: &FieldMap,
+    fix: &BatchFixParams,
+    walk: nalgebra::Matrix2<f64>,
+) -> Result<nalgebra::Matrix2<f64>, Unused> {
+    let per_dof = f.chi2 / f.dof.max(1) as f64;
+    // Data that disagree with the model widen the fix (the Birge ratio).
+    let scaled = f.covariance * per_dof.max(1.0);
+    if per_dof > fix.max_chi2_per_dof {
+        Err(Unused::FitsBadly)
+    } else if !with_its_mode {
+        Err(Unused::FarFromItsMode)
+    } else if !map.carpet.contains(f.position) {
+        Err(Unused::OffTheCarpet)
+    } else if f.covariance.trace() > fix.max_shift_m.powi(2) {
+        Err(Unused::TooWide)
+    } else {
+        Ok(scaled + walk)
+    }
+}
+
+/// A too-wide fix's covariance (Birge-scaled) with no direction wider than the
+/// carpet (one the images leave free): what its mode is widened by.
+fn wide_floor(f: &BallFix, map: &FieldMap) -> Option<nalgebra::Matrix2<f64>> {
+    let scaled = f.covariance * (f.chi2 / f.dof.max(1) as f64).max(1.0);
+    let wide = carpet_capped(&scaled, map);
+    wide.iter().all(|v| v.is_finite()).then_some(wide)
+}
+
+/// `cov` with no σ² beyond the carpet's diagonal squared.
+fn carpet_capped(cov: &nalgebra::Matrix2<f64>, map: &FieldMap) -> nalgebra::Matrix2<f64> {
+    let cap = map.carpet.width().powi(2) + map.carpet.height().powi(2);
+    let mut eigen = cov.symmetric_eigen();
+    eigen.eigenvalues = eigen.eigenvalues.map(|v| v.clamp(0.0, cap));
+    eigen.recompose()
+}
+
+impl SharedBall {
     /// The dominant mode widened by the last too-wide fix (the sum is at least as
     /// wide as either in every direction), once per estimate the filter made.
     fn widen_dominant(&mut self) {
