@@ -61,10 +61,15 @@ pub struct CameraSigma {
     pub ball_distance_sigma_per_m2: f64,
 }
 
+/// The ERS-7's camera (208 px over 56.9°, edges blurred by 0.3 px) as `locus sim
+/// calibrate` measures it: an edge to 0.0021 rad (0.42 px). The ball's distance keeps
+/// Table 1's proportional σ (a client that sizes the ball by its width: calibrate
+/// measures 0.037·d² for the ERS-7; with it, the paper's Experiment B under Table-1
+/// noise lost its dominant mode in 9 of 100 seeds, against 2).
 impl Default for CameraSigma {
     fn default() -> Self {
         Self {
-            edge_sigma_rad: 0.003,
+            edge_sigma_rad: 0.0021,
             ball_distance_sigma_per_m2: 0.0,
         }
     }
@@ -94,7 +99,7 @@ const fn sigma(reference_mm: f64, distance_mm: f64, angle: f64) -> PerceptSigma 
 }
 
 impl Default for SensorModel {
-    /// Table 1 of the percept-relations paper.
+    /// Table 1 of the percept-relations paper, with the ERS-7's edge σ.
     fn default() -> Self {
         Self {
             ball: sigma(1500.0, 170.0, 0.015),
@@ -180,6 +185,17 @@ mod tests {
         let m = SensorModel::default();
         assert!((m.ball.distance_sigma(1.5) - 0.17).abs() < 1e-12);
         assert!((m.ball.distance_sigma(3.0) - 0.34).abs() < 1e-12);
+        // With a camera part, it grows with d² on top.
+        let camera = SensorModel {
+            camera: CameraSigma {
+                ball_distance_sigma_per_m2: 0.037,
+                ..m.camera
+            },
+            ..m
+        };
+        let (p1, q1) = camera.ball_distance_sigma_parts(1.5);
+        let (p2, q2) = camera.ball_distance_sigma_parts(3.0);
+        assert!((p2 / p1 - 2.0).abs() < 1e-12 && (q2 / q1 - 4.0).abs() < 1e-12);
         assert_eq!(m.ball.distance_sigma(0.01), MIN_DISTANCE_SIGMA);
         assert_eq!(m.goal_ball.angle_sigma_rad, 0.0054);
         assert!(m.validate().is_ok());
@@ -187,7 +203,7 @@ mod tests {
         // large at twice the distance.
         let (_, q1) = m.flag_distance_sigma_parts(1.5, 0.05, true);
         let (_, q2) = m.flag_distance_sigma_parts(3.0, 0.05, true);
-        assert!((q1 - 1.5f64.powi(2) * 2f64.sqrt() * 0.003 / 0.1).abs() < 1e-12);
+        assert!((q1 - 1.5f64.powi(2) * 2f64.sqrt() * m.camera.edge_sigma_rad / 0.1).abs() < 1e-12);
         assert!((q2 / q1 - 4.0).abs() < 1e-12);
         assert_eq!(m.flag_distance_sigma_parts(2.0, 0.05, false), (0.273, 0.0));
     }

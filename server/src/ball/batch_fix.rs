@@ -1284,6 +1284,48 @@ mod tests {
     }
 
     #[test]
+    fn the_search_finds_both_crossings_of_two_loci_with_like_evidence() {
+        // Two robots that do not know where they stand, each seeing the ball and one
+        // beacon: each puts the ball on a circle about its beacon, and the circles
+        // about the two beacons on x = −1.35 cross at the ball and at its mirror
+        // image across that line.
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let ball = Vec2::new(-0.6, 0.3);
+        let mirror = Vec2::new(-2.1, 0.3);
+        let robots: Vec<FixRobot> = [
+            (Pose2::new(-0.2, -0.6, 0.0), 1),
+            (Pose2::new(-0.3, 1.2, 0.0), 3),
+        ]
+        .iter()
+        .map(|(p, flag)| {
+            let mut p = *p;
+            p.theta = (ball - p.position()).y.atan2((ball - p.position()).x);
+            let im = image(&map, &p, ball, Some(*flag), None);
+            assert_eq!(im.flags.len(), 1, "the robot at {p:?} sees its beacon");
+            FixRobot {
+                images: vec![im; 5],
+                prior: None,
+                start: None,
+            }
+        })
+        .collect();
+        let problem = FixProblem::new(&map, &sm, BatchFixParams::default(), &robots, 0, 0.4);
+        assert!(problem.has_robot_without_prior());
+        let minima = problem.search(&map.carpet, 0.3);
+        let at = |p: Vec2| {
+            minima
+                .iter()
+                .find(|f| (f.position - p).norm() < 0.01)
+                .unwrap_or_else(|| panic!("no minimum at {p:?}: {minima:?}"))
+        };
+        let (a, b) = (at(ball), at(mirror));
+        assert!(a.chi2 < 1e-4 && b.chi2 < 1e-4, "{a:?} {b:?}");
+        // The loci cross at the same angle at both: neither is much more likely.
+        assert!((a.log_evidence - b.log_evidence).abs() < 1.0, "{a:?} {b:?}");
+    }
+
+    #[test]
     fn a_rolling_ball_is_fixed_where_it_is_now_and_a_still_one_where_it_lies() {
         let map = four_legged_2005();
         let sm = SensorModel::default();

@@ -110,6 +110,13 @@ impl FixWindow {
             im.image.offset = compose(&back, &im.image.offset);
         }
         robot.start = robot.start.map(|p| p.moved(&frame.odometry));
+        if prior_before.is_none() {
+            // A prior carried across a frame the localizer was not trusted on (it
+            // was contradicted: carried, kidnapped) may no longer be where it stands.
+            for im in &mut robot.images {
+                im.prior_before = None;
+            }
+        }
         if frame.ball.is_some() || !frame.flags.is_empty() || !frame.goals.is_empty() {
             robot.images.push_back(WindowImage {
                 image: FixImage {
