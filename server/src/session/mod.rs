@@ -467,6 +467,63 @@ mod tests {
     }
 
     #[test]
+    fn two_loci_that_cross_twice_leave_two_modes_of_like_weight() {
+        // Two robots that do not know where they stand, each seeing the ball and a
+        // beacon on x = −1.35: the ball lies on a circle about each beacon, and the
+        // circles cross at the ball and at its mirror image across that line. Both
+        // must be reported, neither as the ball.
+        let map = four_legged_2005();
+        let mut s = session();
+        let ball = Vec2::new(-0.6, 0.3);
+        let mirror = Vec2::new(-2.1, 0.3);
+        let robots = [
+            ("a", Pose2::new(-0.2, -0.6, 0.0), 1),
+            ("b", Pose2::new(-0.3, 1.2, 0.0), 3),
+        ];
+        for (id, _, _) in &robots {
+            s.register(id, "", RobotSetup::new(LocalizerKind::Mcl, None))
+                .unwrap();
+        }
+        for k in 0..30u64 {
+            for (r, (id, pose, flag)) in robots.iter().enumerate() {
+                let d = ball - pose.position();
+                let pose = Pose2::new(pose.x, pose.y, d.y.atan2(d.x));
+                let (bearing, distance) = pose.observe(ball);
+                let view =
+                    locus_field::observation::flag_view(&pose, &map.landmarks[*flag]).unwrap();
+                let t = k * 33_333 + r as u64 * 1_000;
+                let frame = FrameInput {
+                    sequence: k + 1,
+                    capture_time_us: t,
+                    ball: Some(crate::frame::BallPercept { bearing, distance }),
+                    flags: vec![crate::frame::FlagPerceptInput {
+                        landmark_id: map.landmarks[*flag].id.clone(),
+                        left_bearing: view.left_bearing,
+                        right_bearing: view.right_bearing,
+                        distance: None,
+                    }],
+                    ..Default::default()
+                };
+                s.apply_frame(id, &frame, t).unwrap();
+            }
+        }
+        let estimate = s.ball();
+        let weight_at = |p: Vec2| {
+            estimate
+                .modes
+                .iter()
+                .filter(|m| (m.position - p).norm() < 0.1)
+                .map(|m| m.weight)
+                .sum::<f64>()
+        };
+        let (w_ball, w_mirror) = (weight_at(ball), weight_at(mirror));
+        assert!(
+            w_ball > 0.2 && w_mirror > 0.2,
+            "{w_ball} {w_mirror}: {estimate:?}"
+        );
+    }
+
+    #[test]
     fn frames_move_the_robot_and_list_teammates() {
         let mut s = session();
         s.register("a", "blue", RobotSetup::new(LocalizerKind::Mcl, start()))
