@@ -113,7 +113,10 @@ impl FieldHandle {
                     .collect();
                 let outcomes = {
                     // The field's id on what the filters log while they work on it.
-                    let _field = tracing::debug_span!("fusion", field = %self.id).entered();
+                    // (The ball's target: `RUST_LOG=locus_server::ball=debug` shows it.)
+                    let _field =
+                        tracing::debug_span!(target: "locus_server::ball", "fusion", field = %self.id)
+                            .entered();
                     session.apply_frames(&frames)
                 };
                 crate::metrics::fusion_pass();
