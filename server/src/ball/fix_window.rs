@@ -88,12 +88,14 @@ impl FixWindow {
     /// than `window_us` older than this frame: no fix reaches further back, and a
     /// robot sending at 5 Hz would otherwise carry six seconds of them), with
     /// `prior_before`: the localizer's pose before it took this frame's percepts
-    /// (moved by its odometry), when it may be trusted.
+    /// (moved by its odometry), when it may be trusted; `contradicted`: the
+    /// localizer is recovering from a reset, and earlier priors are dropped.
     pub fn push(
         &mut self,
         robot_id: &str,
         frame: &Frame,
         prior_before: Option<PosePrior>,
+        contradicted: bool,
         max_images: usize,
         window_us: u64,
     ) {
@@ -110,9 +112,9 @@ impl FixWindow {
             im.image.offset = compose(&back, &im.image.offset);
         }
         robot.start = robot.start.map(|p| p.moved(&frame.odometry));
-        if prior_before.is_none() {
-            // A prior carried across a frame the localizer was not trusted on (it
-            // was contradicted: carried, kidnapped) may no longer be where it stands.
+        if contradicted {
+            // Its localizer reset (carried, kidnapped): a pose believed before no
+            // longer chains to where it stands.
             for im in &mut robot.images {
                 im.prior_before = None;
             }
@@ -260,10 +262,10 @@ mod tests {
         };
         let mut w = FixWindow::default();
         for k in 0..5 {
-            w.push("a", &frame(100_000 * k, ball), None, 3, 1_000_000);
+            w.push("a", &frame(100_000 * k, ball), None, false, 3, 1_000_000);
         }
-        w.push("b", &frame(50_000, ball), None, 3, 1_000_000);
-        w.push("c", &frame(400_000, None), None, 3, 1_000_000);
+        w.push("b", &frame(50_000, ball), None, false, 3, 1_000_000);
+        w.push("c", &frame(400_000, None), None, false, 3, 1_000_000);
         // At most three images of a; b's image is older than the window; c saw no ball.
         let (ids, robots) = w.robots(150_000, 400_000, 8);
         assert_eq!(ids, ["a"]);
@@ -276,12 +278,12 @@ mod tests {
             [200_000, 300_000, 400_000]
         );
         // With room for one robot, the one that saw the ball last.
-        w.push("d", &frame(350_000, ball), None, 3, 1_000_000);
+        w.push("d", &frame(350_000, ball), None, false, 3, 1_000_000);
         assert_eq!(w.robots(150_000, 400_000, 1).0, ["a"]);
         assert_eq!(w.robots(150_000, 340_000, 1).0, ["a"]);
         assert_eq!(w.robots(150_000, 360_000, 1).0, ["d"]);
         // A frame 1.2 s on drops what lies more than the window (1 s) before it.
-        w.push("a", &frame(1_600_000, ball), None, 3, 1_000_000);
+        w.push("a", &frame(1_600_000, ball), None, false, 3, 1_000_000);
         assert_eq!(
             w.robots(0, 1_600_000, 8).1[0]
                 .images
@@ -320,17 +322,18 @@ mod tests {
             Matrix3::from_diagonal(&nalgebra::Vector3::new(0.0, 0.0, 0.01)),
         );
         let mut w = FixWindow::default();
-        w.push("a", &frame(0, 0.0, 0.0), Some(before), 10, 1_000_000);
+        w.push("a", &frame(0, 0.0, 0.0), Some(before), false, 10, 1_000_000);
         // Later priors (which already hold the first image) are not the window's.
         let later = Some((Pose2::new(5.0, 5.0, 0.0), Matrix3::identity()));
         w.push(
             "a",
             &frame(100_000, 1.0, std::f64::consts::FRAC_PI_2),
             later,
+            false,
             10,
             1_000_000,
         );
-        w.push("a", &frame(200_000, 1.0, 0.0), later, 10, 1_000_000);
+        w.push("a", &frame(200_000, 1.0, 0.0), later, false, 10, 1_000_000);
         let (_, robots) = w.robots(0, 200_000, 8);
         let (mean, cov) = robots[0].prior.expect("a prior");
         assert!(
@@ -355,5 +358,9 @@ mod tests {
         // Once the first image left the window, the prior is the one before the next.
         let (_, robots) = w.robots(50_000, 200_000, 8);
         assert_eq!(robots[0].prior.map(|p| p.0.x), Some(6.0));
+        // A localizer that reset (the robot carried) drops the priors of before.
+        w.push("a", &frame(300_000, 0.0, 0.0), None, true, 10, 1_000_000);
+        let (_, robots) = w.robots(0, 300_000, 8);
+        assert_eq!(robots[0].prior, None);
     }
 }

@@ -188,12 +188,14 @@ impl SharedBall {
 
     /// Keeps robot `robot_id`'s accepted frame for the batch fix (PERCEPT_RELATIONS
     /// with the fix on), with `prior_before`: its localizer's pose before this
-    /// frame's percepts, when that may be trusted.
+    /// frame's percepts, when that may be trusted (`contradicted`: its localizer is
+    /// recovering from a reset).
     pub fn observe_image(
         &mut self,
         robot_id: &str,
         frame: &Frame,
         prior_before: Option<PosePrior>,
+        contradicted: bool,
         fix: &BatchFixParams,
     ) {
         if fix.enabled && matches!(self.belief, Belief::Relations(_)) {
@@ -201,6 +203,7 @@ impl SharedBall {
                 robot_id,
                 frame,
                 prior_before,
+                contradicted,
                 fix.max_images_per_robot,
                 fix.window_us(),
             );

@@ -316,8 +316,24 @@ impl FieldSession {
             recovering: robot.localizer.recovering(),
             leaned_on_ball: robot.localizer.leans_on_modeled_ball(),
         };
-        self.ball
-            .observe_image(robot_id, &frame, prior_before, &self.settings.ball_fix);
+        // Its pose lost (not only leaning on the ball): a prior believed before may
+        // no longer chain to where it stands (carried, kidnapped).
+        let lost = !own_pose_trusted(
+            &self.settings.ball_model,
+            &frame,
+            &pose,
+            OwnBall {
+                leaned_on_ball: false,
+                ..own_ball
+            },
+        );
+        self.ball.observe_image(
+            robot_id,
+            &frame,
+            prior_before,
+            lost,
+            &self.settings.ball_fix,
+        );
         let relations = match self.ball.mode() {
             BallFusionMode::PerceptRelations => {
                 frame_relations(map, sm, &self.settings.ball_model, &frame, &pose, own_ball)
