@@ -63,7 +63,7 @@ pub struct BatchFixParams {
     /// with the cube of the unknowns.
     pub max_robots: usize,
     /// The fix also starts from a grid over the carpet at most this often (capture
-    /// time), s, when a robot in it has no pose prior: two robots' loci that cross
+    /// time), s, when no robot in it has a pose prior: two robots' loci that cross
     /// twice leave two balls, and the filter may hold only one. Minima it lacks become
     /// modes, each mode weighted by its fix's evidence. 0: never.
     pub search_interval_s: f64,
@@ -614,10 +614,11 @@ impl FixProblem {
         BALL + 3 * self.robots.len()
     }
 
-    /// Whether some robot has no pose prior: its pose comes from its landmarks
-    /// alone, and its locus may cross another's twice.
-    pub fn has_robot_without_prior(&self) -> bool {
-        self.robots.iter().any(|r| r.prior.is_none())
+    /// Whether no robot has a pose prior: every pose comes from its landmarks alone,
+    /// and their loci may cross twice (one robot that knows where it stands and sees
+    /// the ball pins it).
+    pub fn has_no_prior(&self) -> bool {
+        self.robots.iter().all(|r| r.prior.is_none())
     }
 
     /// The still ball solved from the centres of a `SEARCH_GRID` over `carpet`: the
@@ -1311,7 +1312,7 @@ mod tests {
         })
         .collect();
         let problem = FixProblem::new(&map, &sm, BatchFixParams::default(), &robots, 0, 0.4);
-        assert!(problem.has_robot_without_prior());
+        assert!(problem.has_no_prior());
         let minima = problem.search(&map.carpet, 0.3);
         let at = |p: Vec2| {
             minima

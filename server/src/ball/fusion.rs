@@ -355,7 +355,7 @@ impl SharedBall {
         // window (their evidence is only comparable within one problem).
         let search_us = (fix.search_interval_s * 1e6) as u64;
         if fix.search_interval_s > 0.0
-            && problem.has_robot_without_prior()
+            && problem.has_no_prior()
             && self
                 .last_search_us
                 .is_none_or(|t| t > now || now - t >= search_us)
@@ -368,7 +368,7 @@ impl SharedBall {
                 .collect();
             debug!(minima = self.searched.len(), "ball fix searched the carpet");
         }
-        if !problem.has_robot_without_prior() {
+        if !problem.has_no_prior() {
             self.searched.clear();
         }
         let modes = &self.estimate.modes;
