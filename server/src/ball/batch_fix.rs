@@ -68,8 +68,9 @@ pub struct BatchFixParams {
     /// modes, each mode weighted by its fix's evidence. 0: never.
     pub search_interval_s: f64,
     /// A mode whose fix was used (or found by the search) is reported down to this
-    /// weight (its share of the evidence): 0.01 is a minimum 9.2 in χ² above the
-    /// best, the margin within which the data leave two balls.
+    /// weight (of the whole belief): 0.01 is, where the fixed modes hold all of it,
+    /// a minimum 9.2 in χ² above the best, the margin within which the data leave
+    /// two balls.
     pub min_mode_weight: f64,
 }
 
@@ -116,6 +117,9 @@ impl BatchFixParams {
         }
         if self.max_images_per_robot == 0 || self.max_images_per_robot > 1000 {
             return Err("ball_fix.max_images_per_robot must be in 1..=1000".into());
+        }
+        if self.min_mode_weight > 1.0 {
+            return Err("ball_fix.min_mode_weight must be in 0..=1".into());
         }
         Ok(())
     }

@@ -88,14 +88,15 @@ impl FixWindow {
     /// than `window_us` older than this frame: no fix reaches further back, and a
     /// robot sending at 5 Hz would otherwise carry six seconds of them), with
     /// `prior_before`: the localizer's pose before it took this frame's percepts
-    /// (moved by its odometry), when it may be trusted; `contradicted`: the
-    /// localizer is recovering from a reset, and earlier priors are dropped.
+    /// (moved by its odometry), when it may be trusted; `lost`: the localizer lost
+    /// its pose (recovering from a reset, poor or too wide), and no prior from
+    /// before is kept, this frame's either.
     pub fn push(
         &mut self,
         robot_id: &str,
         frame: &Frame,
         prior_before: Option<PosePrior>,
-        contradicted: bool,
+        lost: bool,
         max_images: usize,
         window_us: u64,
     ) {
@@ -112,13 +113,16 @@ impl FixWindow {
             im.image.offset = compose(&back, &im.image.offset);
         }
         robot.start = robot.start.map(|p| p.moved(&frame.odometry));
-        if contradicted {
-            // Its localizer reset (carried, kidnapped): a pose believed before no
-            // longer chains to where it stands.
+        let prior_before = if lost {
+            // Its localizer lost its pose (carried, kidnapped): a pose believed
+            // before no longer chains to where it stands.
             for im in &mut robot.images {
                 im.prior_before = None;
             }
-        }
+            None
+        } else {
+            prior_before
+        };
         if frame.ball.is_some() || !frame.flags.is_empty() || !frame.goals.is_empty() {
             robot.images.push_back(WindowImage {
                 image: FixImage {
@@ -150,7 +154,9 @@ impl FixWindow {
     /// The robots that saw the ball between `from_us` and `newest_us` (capture
     /// times), at most `max_robots` (those that saw it last), with their images
     /// then, and their ids. A robot's prior is its localizer's pose before the first
-    /// of those images that had one, carried to its newest image.
+    /// of those images that had one, carried to its newest image (when an earlier
+    /// image had none, that prior holds those earlier images already: a lesser
+    /// double count than the pose after the newest).
     pub fn robots(
         &self,
         from_us: u64,

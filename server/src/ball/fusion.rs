@@ -119,10 +119,16 @@ struct LastAttempt {
 /// widened), or a minimum the search found; weighted by its Laplace evidence.
 struct Candidate<'a> {
     filter_mode: Option<usize>,
+    /// Weighted by its evidence (a fix, a too-wide fix, a found minimum), not the
+    /// filter's own mode.
+    weighed: bool,
     mode: BallMode,
     log_evidence: f64,
     fix: Option<&'a BallFix>,
 }
+
+/// Most minima of a search (the best by χ²) that later attempts solve from again.
+const MAX_SEARCHED: usize = 8;
 
 /// A searched minimum replaces a mode's fix beside it when its χ² is lower by this
 /// (χ²₂'s 63 % quantile: the poses and ball of the mode's fix did not reach it).
@@ -188,14 +194,14 @@ impl SharedBall {
 
     /// Keeps robot `robot_id`'s accepted frame for the batch fix (PERCEPT_RELATIONS
     /// with the fix on), with `prior_before`: its localizer's pose before this
-    /// frame's percepts, when that may be trusted (`contradicted`: its localizer is
-    /// recovering from a reset).
+    /// frame's percepts, when that may be trusted (`lost`: its localizer lost its
+    /// pose; earlier priors are dropped).
     pub fn observe_image(
         &mut self,
         robot_id: &str,
         frame: &Frame,
         prior_before: Option<PosePrior>,
-        contradicted: bool,
+        lost: bool,
         fix: &BatchFixParams,
     ) {
         if fix.enabled && matches!(self.belief, Belief::Relations(_)) {
@@ -203,7 +209,7 @@ impl SharedBall {
                 robot_id,
                 frame,
                 prior_before,
-                contradicted,
+                lost,
                 fix.max_images_per_robot,
                 fix.window_us(),
             );
@@ -216,11 +222,12 @@ impl SharedBall {
     }
 
     /// Refines the estimate's modes by the batch fix of the window's images, at most
-    /// every `interval_s` (whatever came of the last attempt); in between, the last
-    /// fix of the dominant mode stands, carried along its path, while the filter's
-    /// mode stays near where it was fixed, and a dominant fix too wide to use widens
-    /// the mode. Only a ball the filter has at most `max_speed_mps` fast is fixed,
-    /// from the images since it became that slow.
+    /// every `interval_s` (whatever came of the last attempt); in between, the
+    /// attempt's modes stand (its dominant fix carried along its path) while the
+    /// filter's dominant mode stays near one of the modes the filter had then, and
+    /// otherwise a dominant fix too wide to use widens the filter's mode. Only a ball
+    /// the filter has at most `max_speed_mps` fast is fixed, from the images since it
+    /// became that slow.
     pub fn refine(&mut self, map: &FieldMap, sm: &SensorModel, fix: &BatchFixParams) {
         if !fix.enabled || !self.estimate.available {
             return;
@@ -358,12 +365,13 @@ impl SharedBall {
             && problem.has_no_prior()
             && self
                 .last_search_us
-                .is_none_or(|t| t > now || now - t >= search_us)
+                .is_none_or(|t| now >= t.saturating_add(search_us))
         {
             self.last_search_us = Some(now);
             self.searched = problem
                 .search(&map.carpet, radius)
                 .into_iter()
+                .take(MAX_SEARCHED)
                 .map(|f| f.position)
                 .collect();
             debug!(minima = self.searched.len(), "ball fix searched the carpet");
@@ -433,6 +441,7 @@ impl SharedBall {
             let mode = &modes[*k];
             candidates.push(match covariance {
                 Some(c) => Candidate {
+                    weighed: true,
                     filter_mode: Some(*k),
                     mode: BallMode {
                         position: f.position,
@@ -448,6 +457,7 @@ impl SharedBall {
                     let wide = wide_floor(f, map).unwrap_or_else(nalgebra::Matrix2::zeros);
                     let capped = carpet_capped(&f.covariance, map);
                     Candidate {
+                        weighed: true,
                         filter_mode: Some(*k),
                         mode: BallMode {
                             position: mode.position,
@@ -465,6 +475,7 @@ impl SharedBall {
         }
         for (f, covariance) in &found {
             candidates.push(Candidate {
+                weighed: true,
                 filter_mode: None,
                 mode: BallMode {
                     position: f.position,
@@ -490,12 +501,18 @@ impl SharedBall {
             .map(|c| (c.log_evidence - best).exp())
             .sum();
         for c in &mut candidates {
-            c.mode.weight = share * (c.log_evidence - best).exp() / total.max(1e-300);
+            c.mode.weight = if best.is_finite() {
+                share * (c.log_evidence - best).exp() / total.max(1e-300)
+            } else {
+                // No evidence to weigh by (a singular Hessian): the filter's weights.
+                c.filter_mode.map_or(0.0, |k| modes[k].weight)
+            };
         }
         for (k, mode) in modes.iter().enumerate() {
             if !candidates.iter().any(|c| c.filter_mode == Some(k)) {
                 candidates.push(Candidate {
                     filter_mode: Some(k),
+                    weighed: false,
                     mode: *mode,
                     log_evidence: f64::NEG_INFINITY,
                     fix: None,
@@ -506,7 +523,7 @@ impl SharedBall {
         // filter's own modes at its threshold.
         candidates.retain(|c| {
             c.mode.weight
-                >= if c.log_evidence.is_finite() {
+                >= if c.weighed {
                     fix.min_mode_weight
                 } else {
                     self.params.mode_weight_threshold
@@ -518,7 +535,7 @@ impl SharedBall {
         };
         if let Some(f) = first.fix {
             self.window.set_starts(&ids, &f.poses);
-        } else if first.filter_mode == Some(0) && first.log_evidence.is_finite() {
+        } else if first.filter_mode == Some(0) && first.weighed {
             // The filter's dominant mode, too wide: widened until the next attempt.
             self.wide_floor = fixes
                 .iter()
