@@ -10,6 +10,7 @@
 
 use crate::ball::batch_fix::{FixImage, FixRobot};
 use crate::frame::Frame;
+use crate::localizer::motion::moved_by_pose;
 use locus_field::geometry::{Odometry, Pose2};
 use nalgebra::Matrix3;
 use std::collections::{BTreeMap, VecDeque};
@@ -52,18 +53,7 @@ struct RobotImages {
 fn carried(prior: &PosePrior, step: &Pose2) -> PosePrior {
     let (p, cov) = prior;
     let mean = compose(p, step);
-    let (s, c) = p.theta.sin_cos();
-    let j = Matrix3::new(
-        1.0,
-        0.0,
-        -s * step.x - c * step.y,
-        0.0,
-        1.0,
-        c * step.x - s * step.y,
-        0.0,
-        0.0,
-        1.0,
-    );
+    let j = moved_by_pose(p.theta, step.x, step.y);
     (mean, j * cov * j.transpose())
 }
 

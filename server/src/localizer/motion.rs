@@ -62,6 +62,23 @@ impl MotionNoise {
     }
 }
 
+/// ∂ of `pose.moved(step)` by the pose (x, y, θ), for a pose heading `theta` and a
+/// step of (`dx`, `dy`) in its frame.
+pub(crate) fn moved_by_pose(theta: f64, dx: f64, dy: f64) -> Matrix3<f64> {
+    let (s, c) = theta.sin_cos();
+    Matrix3::new(
+        1.0,
+        0.0,
+        -s * dx - c * dy,
+        0.0,
+        1.0,
+        c * dx - s * dy,
+        0.0,
+        0.0,
+        1.0,
+    )
+}
+
 /// Pushes a Gaussian pose belief through one odometry step (EKF prediction): the
 /// motion model every localizer shares.
 pub fn predict_gaussian(
@@ -72,17 +89,7 @@ pub fn predict_gaussian(
 ) {
     let (s, c) = pose.theta.sin_cos();
     // Jacobians of pose.moved(odo) with respect to the pose and to the odometry.
-    let f = Matrix3::new(
-        1.0,
-        0.0,
-        -s * odo.dx - c * odo.dy,
-        0.0,
-        1.0,
-        c * odo.dx - s * odo.dy,
-        0.0,
-        0.0,
-        1.0,
-    );
+    let f = moved_by_pose(pose.theta, odo.dx, odo.dy);
     let g = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
     let (sigma_t, sigma_r) = noise.sigmas(odo);
     let q = Matrix3::from_diagonal(&Vector3::new(
