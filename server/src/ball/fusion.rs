@@ -196,6 +196,12 @@ impl SharedBall {
     /// with the fix on), with `prior_before`: its localizer's pose before this
     /// frame's percepts, when that may be trusted (`lost`: its localizer lost its
     /// pose; earlier priors are dropped).
+    /// Whether frames' images are kept for the batch fix (PERCEPT_RELATIONS with
+    /// the fix on): what a frame must hand `observe_image` is worth computing.
+    pub fn keeps_images(&self, fix: &BatchFixParams) -> bool {
+        fix.enabled && matches!(self.belief, Belief::Relations(_))
+    }
+
     pub fn observe_image(
         &mut self,
         robot_id: &str,
@@ -204,7 +210,7 @@ impl SharedBall {
         lost: bool,
         fix: &BatchFixParams,
     ) {
-        if fix.enabled && matches!(self.belief, Belief::Relations(_)) {
+        if self.keeps_images(fix) {
             self.window.push(
                 robot_id,
                 frame,

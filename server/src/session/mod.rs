@@ -293,13 +293,18 @@ impl FieldSession {
         // What the localizer knew before this frame's percepts: the batch fix's
         // prior for a window starting here (its pose after them already holds
         // them, and the fix counts them from their own rows).
-        let before = robot.localizer.estimate();
-        let before_own = OwnBall {
-            recovering: robot.localizer.recovering(),
-            leaned_on_ball: robot.localizer.leans_on_modeled_ball(),
-        };
-        let prior_before = own_pose_trusted(&self.settings.ball_model, &frame, &before, before_own)
-            .then(|| (before.pose.moved(&frame.odometry), before.covariance));
+        let keeps_images = self.ball.keeps_images(&self.settings.ball_fix);
+        let prior_before = keeps_images
+            .then(|| {
+                let before = robot.localizer.estimate();
+                let before_own = OwnBall {
+                    recovering: robot.localizer.recovering(),
+                    leaned_on_ball: robot.localizer.leans_on_modeled_ball(),
+                };
+                own_pose_trusted(&self.settings.ball_model, &frame, &before, before_own)
+                    .then(|| (before.pose.moved(&frame.odometry), before.covariance))
+            })
+            .flatten();
         let started = Instant::now();
         robot.localizer.apply(&frame, &ctx);
         crate::metrics::filter_update(filter_name(robot.kind), started.elapsed());
@@ -318,22 +323,24 @@ impl FieldSession {
         };
         // Its pose lost (not only leaning on the ball): a prior believed before may
         // no longer chain to where it stands (carried, kidnapped).
-        let lost = !own_pose_trusted(
-            &self.settings.ball_model,
-            &frame,
-            &pose,
-            OwnBall {
-                leaned_on_ball: false,
-                ..own_ball
-            },
-        );
-        self.ball.observe_image(
-            robot_id,
-            &frame,
-            prior_before,
-            lost,
-            &self.settings.ball_fix,
-        );
+        if keeps_images {
+            let lost = !own_pose_trusted(
+                &self.settings.ball_model,
+                &frame,
+                &pose,
+                OwnBall {
+                    leaned_on_ball: false,
+                    ..own_ball
+                },
+            );
+            self.ball.observe_image(
+                robot_id,
+                &frame,
+                prior_before,
+                lost,
+                &self.settings.ball_fix,
+            );
+        }
         let relations = match self.ball.mode() {
             BallFusionMode::PerceptRelations => {
                 frame_relations(map, sm, &self.settings.ball_model, &frame, &pose, own_ball)
