@@ -192,16 +192,16 @@ impl SharedBall {
         }
     }
 
-    /// Keeps robot `robot_id`'s accepted frame for the batch fix (PERCEPT_RELATIONS
-    /// with the fix on), with `prior_before`: its localizer's pose before this
-    /// frame's percepts, when that may be trusted (`lost`: its localizer lost its
-    /// pose; earlier priors are dropped).
     /// Whether frames' images are kept for the batch fix (PERCEPT_RELATIONS with
     /// the fix on): what a frame must hand `observe_image` is worth computing.
     pub fn keeps_images(&self, fix: &BatchFixParams) -> bool {
         fix.enabled && matches!(self.belief, Belief::Relations(_))
     }
 
+    /// Keeps robot `robot_id`'s accepted frame for the batch fix (PERCEPT_RELATIONS
+    /// with the fix on), with `prior_before`: its localizer's pose before this
+    /// frame's percepts, when that may be trusted (`lost`: its localizer lost its
+    /// pose; earlier priors are dropped).
     pub fn observe_image(
         &mut self,
         robot_id: &str,
@@ -241,7 +241,26 @@ impl SharedBall {
         let Some(now) = self.estimate.observed_at_us else {
             return;
         };
-        if self.estimate.velocity.norm() > fix.max_speed_mps {
+        let near = |a: Vec2, b: Vec2, cov: &nalgebra::Matrix2<f64>| {
+            let spread = 3.0 * cov.trace().max(0.0).sqrt();
+            (a - b).norm() <= fix.max_shift_m + spread
+        };
+        // A fast dominant mode is the ball rolling when it is where the ball was last
+        // reported (or nothing was): a rival cluster of the filter's far from it that
+        // moves (particles just placed with their random velocities) is not, and the
+        // attempt below weighs it against the others.
+        let reported_rolls = self
+            .last_attempt
+            .as_ref()
+            .and_then(|last| last.modes.first())
+            .is_none_or(|m| {
+                near(
+                    self.estimate.position,
+                    m.position,
+                    &(m.covariance + self.estimate.covariance),
+                )
+            });
+        if self.estimate.velocity.norm() > fix.max_speed_mps && reported_rolls {
             self.slow_since_us = None;
             self.last_attempt = None;
             self.wide_floor = None;
@@ -261,10 +280,6 @@ impl SharedBall {
             }
         };
         self.slow_since_us = Some(slow_since);
-        let near = |a: Vec2, b: Vec2, cov: &nalgebra::Matrix2<f64>| {
-            let spread = 3.0 * cov.trace().max(0.0).sqrt();
-            (a - b).norm() <= fix.max_shift_m + spread
-        };
         // The ball's random walk over `span_us` (the filter's `position_noise`,
         // which the fix leaves out).
         let walk = |span_us: u64| {
@@ -272,17 +287,22 @@ impl SharedBall {
                 * (self.params.position_noise.powi(2) * span_us as f64 * 1e-6 / 3.0)
         };
         let interval_us = (fix.interval_s * 1e6) as u64;
-        if self
-            .last_attempt_us
-            .is_some_and(|t| t <= now && now - t < interval_us)
-        {
-            if let Some(last) = &self.last_attempt
+        // The last attempt's modes stand while the filter's dominant mode is one the
+        // attempt saw; a dominant mode it never saw (the filter moved to another
+        // cluster) is fixed at once, on the next ball time, not left unrefined with
+        // a particle cluster's covariance until the interval is over.
+        let stands = self.last_attempt.as_ref().is_some_and(|last| {
+            !last.modes.is_empty()
                 && last
                     .filter_positions
                     .iter()
                     .any(|p| near(self.estimate.position, *p, &self.estimate.covariance))
-                && !last.modes.is_empty()
-            {
+        });
+        if self
+            .last_attempt_us
+            .is_some_and(|t| t <= now && now - t < interval_us && (stands || t == now))
+        {
+            if stands && let Some(last) = &self.last_attempt {
                 let mut modes = last.modes.clone();
                 if let Some((path, covariance)) = last.fix {
                     let since_us = now.saturating_sub(last.time_us);
@@ -386,6 +406,12 @@ impl SharedBall {
             self.searched.clear();
         }
         let modes = &self.estimate.modes;
+        // A filter mode with a fix is reported by its fix: a minimum beside the mode
+        // but away from its fix (the mode's start ran to another crossing) is
+        // another mode of the images, not the filter mode again.
+        let fixed = |fixes: &[(usize, BallFix, Option<nalgebra::Matrix2<f64>>)], k: usize| {
+            fixes.iter().any(|(j, _, _)| *j == k)
+        };
         let mut found: Vec<(BallFix, nalgebra::Matrix2<f64>)> = Vec::new();
         for start in &self.searched {
             if found
@@ -415,11 +441,8 @@ impl SharedBall {
                     );
                     fixes[i] = (fixes[i].0, f, Some(covariance));
                 }
-            } else if let Some(k) = modes
-                .iter()
-                .take(3)
-                .position(|m| (m.position - f.position).norm() <= radius)
-                && !fixes.iter().any(|(j, _, _)| *j == k)
+            } else if let Some(k) = (0..modes.len().min(3))
+                .find(|&k| (modes[k].position - f.position).norm() <= radius && !fixed(&fixes, k))
             {
                 debug!(
                     mode = k,
@@ -428,9 +451,8 @@ impl SharedBall {
                     "ball fix: a searched minimum fixes its mode"
                 );
                 fixes.push((k, f, Some(covariance)));
-            } else if modes
-                .iter()
-                .all(|m| (m.position - f.position).norm() > radius)
+            } else if (0..modes.len())
+                .all(|k| (modes[k].position - f.position).norm() > radius || fixed(&fixes, k))
                 && found
                     .iter()
                     .all(|(g, _)| (g.position - f.position).norm() > radius)
@@ -461,7 +483,6 @@ impl SharedBall {
                 // with no direction wider than the carpet.
                 None => {
                     let wide = wide_floor(f, map).unwrap_or_else(nalgebra::Matrix2::zeros);
-                    let capped = carpet_capped(&f.covariance, map);
                     Candidate {
                         weighed: true,
                         filter_mode: Some(*k),
@@ -470,10 +491,7 @@ impl SharedBall {
                             covariance: mode.covariance + wide,
                             weight: 0.0,
                         },
-                        log_evidence: f.log_evidence
-                            + 0.5
-                                * (capped.determinant().max(1e-300).ln()
-                                    - f.covariance.determinant().max(1e-300).ln()),
+                        log_evidence: capped_evidence(f, map),
                         fix: None,
                     }
                 }
@@ -597,6 +615,17 @@ fn wide_floor(f: &BallFix, map: &FieldMap) -> Option<nalgebra::Matrix2<f64>> {
     wide.iter().all(|v| v.is_finite()).then_some(wide)
 }
 
+/// Fix `f`'s evidence with no direction of its covariance wider than the carpet (the
+/// ball is on it): a minimum the images leave free along some direction gains no
+/// more from that freedom than the carpet allows. Equal to `f.log_evidence` for a
+/// fix narrower than the carpet.
+fn capped_evidence(f: &BallFix, map: &FieldMap) -> f64 {
+    let capped = carpet_capped(&f.covariance, map);
+    f.log_evidence
+        + 0.5
+            * (capped.determinant().max(1e-300).ln() - f.covariance.determinant().max(1e-300).ln())
+}
+
 /// `cov` with no σ² beyond the carpet's diagonal squared.
 fn carpet_capped(cov: &nalgebra::Matrix2<f64>, map: &FieldMap) -> nalgebra::Matrix2<f64> {
     let cap = map.carpet.width().powi(2) + map.carpet.height().powi(2);
@@ -691,5 +720,180 @@ impl SharedBall {
             Belief::Relations(model) => model.sample(n),
             Belief::Merged(points) => strided(points.len(), n).map(|i| points[i]).collect(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::{BallPercept, FlagPercept};
+    use locus_field::geometry::Pose2;
+    use locus_field::presets::four_legged_2005;
+    use locus_field::sensor_model::SensorModel;
+    use nalgebra::{Matrix2, Matrix3};
+
+    const FRAME_US: u64 = 33_333;
+
+    /// A shared ball whose window holds `frames` exact images of two robots, each
+    /// seeing `ball` and one beacon on x = −1.35 (known geometry: with their poses
+    /// known, the fix is the ball; without, the ball or its mirror across x = −1.35).
+    fn ball_with_images(ball: Vec2, frames: u64, localized: bool) -> (SharedBall, FieldMap) {
+        let map = four_legged_2005();
+        let mut shared = SharedBall::new(
+            BallFusionMode::PerceptRelations,
+            BallModelParams::default(),
+            map.carpet,
+            1,
+        );
+        let fix = BatchFixParams::default();
+        for k in 0..frames {
+            push_images(&mut shared, &map, ball, k * FRAME_US, localized, &fix);
+        }
+        (shared, map)
+    }
+
+    fn push_images(
+        shared: &mut SharedBall,
+        map: &FieldMap,
+        ball: Vec2,
+        t: u64,
+        localized: bool,
+        fix: &BatchFixParams,
+    ) {
+        for (id, at, flag) in [
+            ("a", Vec2::new(-0.2, -0.6), 1),
+            ("b", Vec2::new(-0.3, 1.2), 3),
+        ] {
+            let d = ball - at;
+            let pose = Pose2::new(at.x, at.y, d.y.atan2(d.x));
+            let (bearing, distance) = pose.observe(ball);
+            let view = locus_field::observation::flag_view(&pose, &map.landmarks[flag])
+                .expect("the robot sees its beacon");
+            let frame = Frame {
+                capture_time_us: t,
+                ball: Some(BallPercept { bearing, distance }),
+                flags: vec![FlagPercept {
+                    landmark: flag,
+                    left_bearing: view.left_bearing,
+                    right_bearing: view.right_bearing,
+                    distance: view.distance,
+                    width_derived: false,
+                }],
+                ..Default::default()
+            };
+            let prior: PosePrior = (
+                pose,
+                Matrix3::from_diagonal(&nalgebra::Vector3::new(0.01, 0.01, 0.003)),
+            );
+            shared.observe_image(id, &frame, localized.then_some(prior), false, fix);
+        }
+    }
+
+    /// What the particle filter would report: `modes` (position, weight), the first
+    /// dominant, moving at `velocity`.
+    fn filter_says(shared: &mut SharedBall, t: u64, modes: &[(Vec2, f64)], velocity: Vec2) {
+        let covariance = Matrix2::identity() * 0.02f64.powi(2);
+        shared.estimate = BallEstimate {
+            available: true,
+            position: modes[0].0,
+            velocity,
+            covariance,
+            modes: modes
+                .iter()
+                .map(|&(position, weight)| BallMode {
+                    position,
+                    covariance,
+                    weight,
+                })
+                .collect(),
+            entropy_bits: 1.0,
+            last_update_us: t,
+            observed_at_us: Some(t),
+        };
+    }
+
+    #[test]
+    fn a_fast_rival_cluster_does_not_discard_the_fix_but_a_rolling_ball_does() {
+        let ball = Vec2::new(-0.6, 0.3);
+        let (mut shared, map) = ball_with_images(ball, 10, true);
+        let (sm, fix) = (SensorModel::default(), BatchFixParams::default());
+        let t = 9 * FRAME_US;
+        filter_says(
+            &mut shared,
+            t,
+            &[(ball + Vec2::new(0.05, -0.04), 1.0)],
+            Vec2::zeros(),
+        );
+        shared.refine(&map, &sm, &fix);
+        assert!(
+            (shared.estimate().position - ball).norm() < 0.01,
+            "{:?}",
+            shared.estimate()
+        );
+
+        // The next frame: the filter's heaviest cluster is now one 1.5 m away whose
+        // particles move (just placed there); the ball's own cluster is second.
+        let rival = Vec2::new(0.9, -1.0);
+        let next = |shared: &mut SharedBall, k: u64, dominant: Vec2| {
+            let t = k * FRAME_US;
+            push_images(shared, &map, ball, t, true, &fix);
+            filter_says(
+                shared,
+                t,
+                &[(dominant, 0.55), (ball + Vec2::new(0.03, 0.0), 0.45)],
+                Vec2::new(1.4, 0.0),
+            );
+            shared.refine(&map, &sm, &fix);
+        };
+        next(&mut shared, 10, rival);
+        let e = shared.estimate();
+        assert!((e.position - ball).norm() < 0.01, "{e:?}");
+        assert!(
+            e.modes
+                .iter()
+                .all(|m| (m.position - rival).norm() > 0.3 || m.weight < 0.5),
+            "{e:?}"
+        );
+
+        // The ball's own cluster moving that fast is a kick: the fix waits for a
+        // slower ball and the filter's estimate stands.
+        let kicked = ball + Vec2::new(0.04, 0.0);
+        next(&mut shared, 11, kicked);
+        assert_eq!(shared.estimate().position, kicked);
+        assert!(shared.last_attempt.is_none());
+    }
+
+    #[test]
+    fn a_crossing_beside_a_fixed_mode_but_away_from_its_fix_is_reported() {
+        // Robots that do not know where they stand: the loci cross at the ball and at
+        // its mirror 0.44 m away. The filter's one mode lies between, nearer the ball:
+        // its fix runs to the ball, and the search's other minimum, within a mode
+        // radius of the filter's mode but not of its fix, is the mirror.
+        let ball = Vec2::new(-1.13, 0.3);
+        let mirror = Vec2::new(-1.57, 0.3);
+        let (mut shared, map) = ball_with_images(ball, 10, false);
+        // Crossings this near are wide along the line between them unless the
+        // distances are precise: a camera ten times as sharp.
+        let fix = BatchFixParams {
+            distance_common_sigma: 0.01,
+            ..BatchFixParams::default()
+        };
+        let mut sm = SensorModel::default();
+        for p in [&mut sm.ball, &mut sm.flag] {
+            p.distance_sigma_m *= 0.1;
+        }
+        let mode = Vec2::new(-1.30, 0.3);
+        assert!((mode - mirror).norm() < shared.params.mode_radius_m);
+        filter_says(&mut shared, 9 * FRAME_US, &[(mode, 1.0)], Vec2::zeros());
+        shared.refine(&map, &sm, &fix);
+        let e = shared.estimate();
+        let weight_at = |p: Vec2| {
+            e.modes
+                .iter()
+                .filter(|m| (m.position - p).norm() < 0.05)
+                .map(|m| m.weight)
+                .sum::<f64>()
+        };
+        assert!(weight_at(ball) > 0.2 && weight_at(mirror) > 0.2, "{e:?}");
     }
 }
