@@ -43,7 +43,7 @@ pub struct BatchFixParams {
     /// Most images kept per robot (the newest).
     pub max_images_per_robot: usize,
     /// A new fix at most this often (capture time), s; in between, the last one
-    /// stands.
+    /// stands, unless the filter's dominant mode moved to one it never saw.
     pub interval_s: f64,
     /// σ of the image's common relative distance scale.
     pub distance_common_sigma: f64,
@@ -54,7 +54,8 @@ pub struct BatchFixParams {
     /// another mode's, not this one's — unless it is as near the last fix, which the
     /// filter's mode lags behind — m; and a fix wider than this is not used.
     pub max_shift_m: f64,
-    /// The fix refines a ball the filter has at most this fast, m/s: a fast ball's
+    /// The fix refines a ball the filter has at most this fast, m/s (a fast rival
+    /// cluster away from where the ball was does not count): a fast ball's
     /// window spans a kick and few images of it in one place, and the filter's Kalman
     /// track did better there (rolling-ball test, 1.1–1.6 m/s: 0.042 m with the fix
     /// against 0.022 m without).

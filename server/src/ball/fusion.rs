@@ -167,6 +167,9 @@ pub(crate) struct SharedBall {
     /// each attempt until the next search starts from them too.
     last_search_us: Option<u64>,
     searched: Vec<Vec2>,
+    /// The filter made a new estimate since `refine` last ran: what `refine` refines
+    /// (without it the estimate is `refine`'s own output, not the filter's modes).
+    filter_updated: bool,
 }
 
 impl SharedBall {
@@ -189,6 +192,7 @@ impl SharedBall {
             slow_since_us: None,
             last_search_us: None,
             searched: Vec::new(),
+            filter_updated: false,
         }
     }
 
@@ -227,15 +231,16 @@ impl SharedBall {
         self.window.forget(robot_id);
     }
 
-    /// Refines the estimate's modes by the batch fix of the window's images, at most
-    /// every `interval_s` (whatever came of the last attempt); in between, the
-    /// attempt's modes stand (its dominant fix carried along its path) while the
-    /// filter's dominant mode stays near one of the modes the filter had then, and
-    /// otherwise a dominant fix too wide to use widens the filter's mode. Only a ball
-    /// the filter has at most `max_speed_mps` fast is fixed, from the images since it
-    /// became that slow.
+    /// Refines the filter's new estimate by the batch fix of the window's images, at
+    /// most every `interval_s` (whatever came of the last attempt) while the filter's
+    /// dominant mode stays near one of the modes the filter had then: in between, the
+    /// attempt's modes stand (its dominant fix carried along its path). A dominant
+    /// mode the last attempt never saw is fixed on the next ball time; at the same
+    /// ball time a dominant fix too wide to use widens the filter's mode. A ball that
+    /// rolls faster than `max_speed_mps` (the filter's fast dominant mode where the
+    /// ball was) is not fixed; it is fixed from the images since it became that slow.
     pub fn refine(&mut self, map: &FieldMap, sm: &SensorModel, fix: &BatchFixParams) {
-        if !fix.enabled || !self.estimate.available {
+        if !std::mem::take(&mut self.filter_updated) || !fix.enabled || !self.estimate.available {
             return;
         }
         let Some(now) = self.estimate.observed_at_us else {
@@ -246,21 +251,26 @@ impl SharedBall {
             (a - b).norm() <= fix.max_shift_m + spread
         };
         // A fast dominant mode is the ball rolling when it is where the ball was last
-        // reported (or nothing was): a rival cluster of the filter's far from it that
-        // moves (particles just placed with their random velocities) is not, and the
-        // attempt below weighs it against the others.
-        let reported_rolls = self
-            .last_attempt
-            .as_ref()
-            .and_then(|last| last.modes.first())
-            .is_none_or(|m| {
+        // reported or where the filter's dominant mode was then (or nothing was
+        // reported): a rival cluster far from both that moves (particles just placed
+        // with their random velocities) is not, and the attempt below weighs it
+        // against the others as a still ball.
+        let ball_rolls = self.last_attempt.as_ref().is_none_or(|last| {
+            let reported = last.modes.first().is_some_and(|m| {
                 near(
                     self.estimate.position,
                     m.position,
                     &(m.covariance + self.estimate.covariance),
                 )
             });
-        if self.estimate.velocity.norm() > fix.max_speed_mps && reported_rolls {
+            let filter_dominant = last
+                .filter_positions
+                .first()
+                .is_some_and(|p| near(self.estimate.position, *p, &self.estimate.covariance));
+            reported || filter_dominant
+        });
+        let fast = self.estimate.velocity.norm() > fix.max_speed_mps;
+        if fast && ball_rolls {
             self.slow_since_us = None;
             self.last_attempt = None;
             self.wide_floor = None;
@@ -326,7 +336,12 @@ impl SharedBall {
             return;
         }
         let problem = FixProblem::new(map, sm, *fix, &robots, now, self.params.deceleration_mps2);
-        let velocity = self.estimate.velocity;
+        // A fast rival's velocity is not the ball's.
+        let velocity = if fast {
+            Vec2::zeros()
+        } else {
+            self.estimate.velocity
+        };
         let radius = self.params.mode_radius_m;
         // The filter's first modes' fixes: (mode, fix, its covariance if used).
         let mut fixes: Vec<(usize, BallFix, Option<nalgebra::Matrix2<f64>>)> = Vec::new();
@@ -406,12 +421,14 @@ impl SharedBall {
             self.searched.clear();
         }
         let modes = &self.estimate.modes;
-        // A filter mode with a fix is reported by its fix: a minimum beside the mode
-        // but away from its fix (the mode's start ran to another crossing) is
-        // another mode of the images, not the filter mode again.
-        let fixed = |fixes: &[(usize, BallFix, Option<nalgebra::Matrix2<f64>>)], k: usize| {
-            fixes.iter().any(|(j, _, _)| *j == k)
-        };
+        // A filter mode with a used fix is reported at its fix: a minimum beside the
+        // mode but away from its fix (the mode's start ran to another crossing) is
+        // another mode of the images, not the filter mode again. One with a too-wide
+        // fix is reported at its own position, widened.
+        type Fixes = [(usize, BallFix, Option<nalgebra::Matrix2<f64>>)];
+        let has_fix = |fixes: &Fixes, k: usize| fixes.iter().any(|(j, _, _)| *j == k);
+        let at_its_fix =
+            |fixes: &Fixes, k: usize| fixes.iter().any(|(j, _, c)| *j == k && c.is_some());
         let mut found: Vec<(BallFix, nalgebra::Matrix2<f64>)> = Vec::new();
         for start in &self.searched {
             if found
@@ -442,7 +459,7 @@ impl SharedBall {
                     fixes[i] = (fixes[i].0, f, Some(covariance));
                 }
             } else if let Some(k) = (0..modes.len().min(3))
-                .find(|&k| (modes[k].position - f.position).norm() <= radius && !fixed(&fixes, k))
+                .find(|&k| (modes[k].position - f.position).norm() <= radius && !has_fix(&fixes, k))
             {
                 debug!(
                     mode = k,
@@ -452,7 +469,7 @@ impl SharedBall {
                 );
                 fixes.push((k, f, Some(covariance)));
             } else if (0..modes.len())
-                .all(|k| (modes[k].position - f.position).norm() > radius || fixed(&fixes, k))
+                .all(|k| (modes[k].position - f.position).norm() > radius || at_its_fix(&fixes, k))
                 && found
                     .iter()
                     .all(|(g, _)| (g.position - f.position).norm() > radius)
@@ -678,7 +695,10 @@ impl SharedBall {
             })
             .collect();
         match model.update_batch(&batch) {
-            UpdateOutcome::Applied => self.estimate = model.estimate(),
+            UpdateOutcome::Applied => {
+                self.estimate = model.estimate();
+                self.filter_updated = true;
+            }
             UpdateOutcome::TooOld => {
                 debug!(frames = frames.len(), "ball relations too old, not used")
             }
@@ -810,6 +830,7 @@ mod tests {
             last_update_us: t,
             observed_at_us: Some(t),
         };
+        shared.filter_updated = true;
     }
 
     #[test]
