@@ -238,7 +238,8 @@ impl SharedBall {
     /// mode the last attempt never saw is fixed on the next ball time; at the same
     /// ball time a dominant fix too wide to use widens the filter's mode. A ball that
     /// rolls faster than `max_speed_mps` (the filter's fast dominant mode where the
-    /// ball was) is not fixed; it is fixed from the images since it became that slow.
+    /// ball was reported) is not fixed; it is fixed from the images since it became
+    /// that slow.
     pub fn refine(&mut self, map: &FieldMap, sm: &SensorModel, fix: &BatchFixParams) {
         if !std::mem::take(&mut self.filter_updated) || !fix.enabled || !self.estimate.available {
             return;
@@ -251,24 +252,22 @@ impl SharedBall {
             (a - b).norm() <= fix.max_shift_m + spread
         };
         // A fast dominant mode is the ball rolling when it is where the ball was last
-        // reported or where the filter's dominant mode was then (or nothing was
-        // reported): a rival cluster far from both that moves (particles just placed
-        // with their random velocities) is not, and the attempt below weighs it
-        // against the others as a still ball.
-        let ball_rolls = self.last_attempt.as_ref().is_none_or(|last| {
-            let reported = last.modes.first().is_some_and(|m| {
+        // reported (or nothing was): a rival cluster far from it that moves (particles
+        // just placed with their random velocities) is not, and the attempt below
+        // weighs it against the others as a still ball. (Also taking the filter's
+        // dominant mode at the last attempt as the ball cost Experiment B with camera
+        // noise: one or two modes in 96 of 100 seeds, below its test's 97.)
+        let ball_rolls = self
+            .last_attempt
+            .as_ref()
+            .and_then(|last| last.modes.first())
+            .is_none_or(|m| {
                 near(
                     self.estimate.position,
                     m.position,
                     &(m.covariance + self.estimate.covariance),
                 )
             });
-            let filter_dominant = last
-                .filter_positions
-                .first()
-                .is_some_and(|p| near(self.estimate.position, *p, &self.estimate.covariance));
-            reported || filter_dominant
-        });
         let fast = self.estimate.velocity.norm() > fix.max_speed_mps;
         if fast && ball_rolls {
             self.slow_since_us = None;
