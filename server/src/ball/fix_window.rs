@@ -53,7 +53,7 @@ struct RobotImages {
 fn carried(prior: &PosePrior, step: &Pose2) -> PosePrior {
     let (p, cov) = prior;
     let mean = compose(p, step);
-    let j = moved_by_pose(p.theta, step.x, step.y);
+    let j = moved_by_pose(p.theta.sin_cos(), step.x, step.y);
     (mean, j * cov * j.transpose())
 }
 

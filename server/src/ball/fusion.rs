@@ -127,6 +127,10 @@ struct Candidate<'a> {
     fix: Option<&'a BallFix>,
 }
 
+/// A filter mode's fix in one attempt: the mode's index, the fix, and its covariance
+/// when used (None: too wide, reported at the mode widened).
+type ModeFix = (usize, BallFix, Option<nalgebra::Matrix2<f64>>);
+
 /// Most minima of a search (the best by χ²) that later attempts solve from again.
 const MAX_SEARCHED: usize = 8;
 
@@ -343,7 +347,7 @@ impl SharedBall {
         };
         let radius = self.params.mode_radius_m;
         // The filter's first modes' fixes: (mode, fix, its covariance if used).
-        let mut fixes: Vec<(usize, BallFix, Option<nalgebra::Matrix2<f64>>)> = Vec::new();
+        let mut fixes: Vec<ModeFix> = Vec::new();
         for (k, mode) in self.estimate.modes.iter().enumerate().take(3) {
             // The dominant mode starts where the last fix carries the ball, when that
             // is still this mode: fewer iterations than from the filter's mode.
@@ -401,8 +405,9 @@ impl SharedBall {
         // Minima the filter lacks: found by the last search, solved again on this
         // window (their evidence is only comparable within one problem).
         let search_us = (fix.search_interval_s * 1e6) as u64;
+        let no_prior = problem.has_no_prior();
         if fix.search_interval_s > 0.0
-            && problem.has_no_prior()
+            && no_prior
             && self
                 .last_search_us
                 .is_none_or(|t| now >= t.saturating_add(search_us))
@@ -416,7 +421,7 @@ impl SharedBall {
                 .collect();
             debug!(minima = self.searched.len(), "ball fix searched the carpet");
         }
-        if !problem.has_no_prior() {
+        if !no_prior {
             self.searched.clear();
         }
         let modes = &self.estimate.modes;
@@ -424,10 +429,9 @@ impl SharedBall {
         // mode but away from its fix (the mode's start ran to another crossing) is
         // another mode of the images, not the filter mode again. One with a too-wide
         // fix is reported at its own position, widened.
-        type Fixes = [(usize, BallFix, Option<nalgebra::Matrix2<f64>>)];
-        let has_fix = |fixes: &Fixes, k: usize| fixes.iter().any(|(j, _, _)| *j == k);
+        let has_fix = |fixes: &[ModeFix], k: usize| fixes.iter().any(|(j, _, _)| *j == k);
         let at_its_fix =
-            |fixes: &Fixes, k: usize| fixes.iter().any(|(j, _, c)| *j == k && c.is_some());
+            |fixes: &[ModeFix], k: usize| fixes.iter().any(|(j, _, c)| *j == k && c.is_some());
         let mut found: Vec<(BallFix, nalgebra::Matrix2<f64>)> = Vec::new();
         for start in &self.searched {
             if found

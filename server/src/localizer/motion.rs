@@ -62,10 +62,10 @@ impl MotionNoise {
     }
 }
 
-/// ∂ of `pose.moved(step)` by the pose (x, y, θ), for a pose heading `theta` and a
-/// step of (`dx`, `dy`) in its frame.
-pub(crate) fn moved_by_pose(theta: f64, dx: f64, dy: f64) -> Matrix3<f64> {
-    let (s, c) = theta.sin_cos();
+/// ∂ of `pose.moved(step)` by the pose (x, y, θ), for a pose heading θ (its sine and
+/// cosine `(s, c)`, which the caller has at hand) and a step of (`dx`, `dy`) in its
+/// frame.
+pub(crate) fn moved_by_pose((s, c): (f64, f64), dx: f64, dy: f64) -> Matrix3<f64> {
     Matrix3::new(
         1.0,
         0.0,
@@ -89,7 +89,7 @@ pub fn predict_gaussian(
 ) {
     let (s, c) = pose.theta.sin_cos();
     // Jacobians of pose.moved(odo) with respect to the pose and to the odometry.
-    let f = moved_by_pose(pose.theta, odo.dx, odo.dy);
+    let f = moved_by_pose((s, c), odo.dx, odo.dy);
     let g = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
     let (sigma_t, sigma_r) = noise.sigmas(odo);
     let q = Matrix3::from_diagonal(&Vector3::new(
