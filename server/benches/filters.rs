@@ -318,22 +318,34 @@ fn batch_fix(c: &mut Criterion) {
     let map = four_legged_2005();
     let sm = SensorModel::default();
     let ball = Vec2::new(0.7, -0.4);
+    let decel = BallModelParams::default().deceleration_mps2;
+    // The carpet search runs while no robot in the fix knows where it stands (no pose
+    // prior, one landmark per image), at most once a second per field.
+    let problem = |robots: &[FixRobot]| {
+        FixProblem::new(
+            &map,
+            &sm,
+            BatchFixParams::default(),
+            black_box(robots),
+            29 * 33_333,
+            decel,
+        )
+    };
+    let robots = fix_robots(&map, ball, true);
+    c.bench_function("ball batch fix search, 3 walking robots x 30 images", |b| {
+        b.iter(|| {
+            black_box(
+                problem(&robots).search(&map.carpet, BallModelParams::default().mode_radius_m),
+            )
+        });
+    });
     for (name, walking) in [("standing", false), ("walking", true)] {
         let robots = fix_robots(&map, ball, walking);
-        let decel = BallModelParams::default().deceleration_mps2;
         c.bench_function(
             &format!("ball batch fix, 3 {name} robots x 30 images"),
             |b| {
                 b.iter(|| {
-                    let problem = FixProblem::new(
-                        &map,
-                        &sm,
-                        BatchFixParams::default(),
-                        black_box(&robots),
-                        29 * 33_333,
-                        decel,
-                    );
-                    black_box(problem.solve(ball + Vec2::new(0.1, 0.05), Vec2::zeros()))
+                    black_box(problem(&robots).solve(ball + Vec2::new(0.1, 0.05), Vec2::zeros()))
                 });
             },
         );

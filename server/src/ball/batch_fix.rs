@@ -64,7 +64,8 @@ pub struct BatchFixParams {
     /// with the cube of the unknowns.
     pub max_robots: usize,
     /// The fix also starts from a grid over the carpet at most this often (capture
-    /// time), s, when no robot in it has a pose prior: two robots' loci that cross
+    /// time), s, when no robot in it knows where it stands by itself (a pose prior,
+    /// or an image with two landmarks): two robots' loci that cross
     /// twice leave two balls, and the filter may hold only one. Minima it lacks become
     /// modes, each mode weighted by its fix's evidence. 0: never.
     pub search_interval_s: f64,
@@ -173,6 +174,15 @@ impl BallFix {
 /// about 1 m wide on the 4-legged field: the loci's crossings lie further apart).
 const SEARCH_GRID: (usize, usize) = (6, 4);
 
+/// A searched minimum is kept up to this many times the χ² per degree of freedom a
+/// fix may have (`max_chi2_per_dof`): on fewer images its χ² is not yet the full
+/// window's.
+const SEARCH_CHI2_MARGIN: f64 = 2.0;
+
+/// Most images per robot the search solves on: its minima are only where later
+/// attempts start, and they solve there on every image.
+const SEARCH_IMAGES_PER_ROBOT: usize = 5;
+
 /// How far (plus 15 % of the ball's distance) a start pose may put the ball it saw
 /// last from where the solve starts the ball, m.
 const START_BALL_TOLERANCE_M: f64 = 0.25;
@@ -271,6 +281,7 @@ struct Distance {
 /// One image's measurements, or the mean of `count` images taken from one place
 /// within `POOL_SPAN_S` that saw the same things (a standing robot), with the σ of
 /// such a mean.
+#[derive(Clone)]
 struct ImageMeas {
     offset: Pose2,
     dt_s: f64,
@@ -342,6 +353,8 @@ struct RobotMeas {
     /// The newest ball percept, with its image's offset and time (the start poses
     /// put the ball where it was seen).
     newest_ball: Option<(BallPercept, Pose2, f64)>,
+    /// It has a prior or an image with two landmarks: it knows where it stands.
+    pinned: bool,
 }
 
 /// The problem: the robots' measurements and what the map and sensor model give them.
@@ -587,9 +600,14 @@ impl FixProblem {
                     let chol = info.cholesky()?;
                     Some((p, chol.l().transpose()))
                 });
+                let pinned = prior.is_some()
+                    || r.images
+                        .iter()
+                        .any(|im| crate::frame::pose_landmarks(&im.flags, &im.goals) >= 2);
                 RobotMeas {
                     images,
                     prior,
+                    pinned,
                     start: r.start,
                     newest_ball: r.images.iter().rev().find_map(|im| {
                         im.ball
@@ -619,17 +637,22 @@ impl FixProblem {
         BALL + 3 * self.robots.len()
     }
 
-    /// Whether no robot has a pose prior: every pose comes from its landmarks alone,
-    /// and their loci may cross twice (one robot that knows where it stands and sees
+    /// Whether no robot knows where it stands by itself (a pose prior, or an image
+    /// with two landmarks): every pose then comes from one landmark's locus, and two
+    /// robots' loci may cross twice (one robot that knows where it stands and sees
     /// the ball pins it).
-    pub fn has_no_prior(&self) -> bool {
-        self.robots.iter().all(|r| r.prior.is_none())
+    pub fn none_pinned(&self) -> bool {
+        self.robots.iter().all(|r| !r.pinned)
     }
 
-    /// The still ball solved from the centres of a `SEARCH_GRID` over `carpet`: the
-    /// distinct minima (further apart than `separation_m`, the better kept), best
-    /// first.
+    /// The still ball solved from the centres of a `SEARCH_GRID` over `carpet` (on
+    /// every k-th image, `SEARCH_IMAGES_PER_ROBOT`): the distinct minima (further
+    /// apart than `separation_m`, the better kept), best first. Minima no fix could
+    /// use — off the carpet, or fitting worse than `SEARCH_CHI2_MARGIN` times the χ²
+    /// per degree of freedom a fix may have — are dropped: poses in the wrong places
+    /// leave many such minima, and each would be solved again on every attempt.
     pub fn search(&self, carpet: &Rect, separation_m: f64) -> Vec<BallFix> {
+        let thin = self.thinned(SEARCH_IMAGES_PER_ROBOT);
         let (nx, ny) = SEARCH_GRID;
         let mut found: Vec<BallFix> = Vec::new();
         for i in 0..nx {
@@ -638,7 +661,7 @@ impl FixProblem {
                     carpet.x_min + (i as f64 + 0.5) / nx as f64 * carpet.width(),
                     carpet.y_min + (j as f64 + 0.5) / ny as f64 * carpet.height(),
                 );
-                let Some(f) = self.solve_with(start, Vec2::zeros(), false, None) else {
+                let Some(f) = thin.solve_with(start, Vec2::zeros(), false, None) else {
                     continue;
                 };
                 match found
@@ -651,8 +674,39 @@ impl FixProblem {
                 }
             }
         }
+        let most = SEARCH_CHI2_MARGIN * self.params.max_chi2_per_dof;
+        found.retain(|f| carpet.contains(f.position) && f.chi2 <= most * f.dof.max(1) as f64);
         found.sort_by(|a, b| a.chi2.total_cmp(&b.chi2));
         found
+    }
+
+    /// The problem on every k-th of each robot's images (the newest kept), at most
+    /// `most` of them: the same loci and minima, from fewer rows.
+    fn thinned(&self, most: usize) -> Self {
+        let robots = self
+            .robots
+            .iter()
+            .map(|r| {
+                let stride = r.images.len().div_ceil(most.max(1)).max(1);
+                let mut images: Vec<ImageMeas> =
+                    r.images.iter().rev().step_by(stride).cloned().collect();
+                images.reverse();
+                RobotMeas {
+                    images,
+                    prior: r.prior,
+                    pinned: r.pinned,
+                    start: r.start,
+                    newest_ball: r.newest_ball,
+                }
+            })
+            .collect();
+        Self {
+            flags: self.flags.clone(),
+            posts: self.posts.clone(),
+            params: self.params,
+            robots,
+            deceleration: self.deceleration,
+        }
     }
 
     /// The raw row of bearing `m`'s residual in an image taken at `g`.
@@ -1290,6 +1344,100 @@ mod tests {
     }
 
     #[test]
+    fn a_robot_with_two_landmarks_in_one_image_knows_where_it_stands() {
+        // One robot sees the ball and a beacon; the other the ball, a beacon and
+        // then also a goal with both posts: only the image with two landmarks pins it.
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let ball = Vec2::new(-0.6, 0.3);
+        let pose = |x: f64, y: f64| {
+            let d = ball - Vec2::new(x, y);
+            Pose2::new(x, y, d.y.atan2(d.x))
+        };
+        let one = image(&map, &pose(-0.2, -0.6), ball, Some(1), None);
+        let robot = |images: Vec<FixImage>| FixRobot {
+            images,
+            prior: None,
+            start: None,
+        };
+        let problem = |second: Vec<FixImage>| {
+            FixProblem::new(
+                &map,
+                &sm,
+                BatchFixParams::default(),
+                &[robot(vec![one.clone()]), robot(second)],
+                0,
+                0.4,
+            )
+        };
+        let p = pose(0.5, 0.2);
+        let beacon = image(&map, &p, ball, Some(3), None);
+        let with_goal = image(&map, &p, ball, Some(3), Some(0));
+        assert_eq!((beacon.flags.len(), with_goal.goals.len()), (1, 1));
+        assert!(problem(vec![beacon.clone(), beacon.clone()]).none_pinned());
+        assert!(!problem(vec![beacon, with_goal.clone()]).none_pinned());
+        // One post of the goal is a bearing, not a landmark that pins.
+        let mut one_post = with_goal;
+        one_post.goals[0].right_post_bearing = None;
+        assert!(problem(vec![one_post]).none_pinned());
+    }
+
+    #[test]
+    fn a_search_on_every_kth_image_of_walking_robots_finds_both_crossings() {
+        // The two loci of the test below, from robots that walk towards the ball
+        // (30 images each, 2 cm apart, no two alike): the search solves on five of
+        // each robot's images and still has a minimum at both crossings — exact
+        // images, so exactly there — and every minimum it keeps fits.
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let ball = Vec2::new(-0.6, 0.3);
+        let mirror = Vec2::new(-2.1, 0.3);
+        let robots: Vec<FixRobot> = [(Vec2::new(-0.2, -0.9), 1), (Vec2::new(-0.3, 1.4), 3)]
+            .iter()
+            .map(|(at, flag)| {
+                let d = ball - at;
+                let newest = Pose2::new(at.x, at.y, d.y.atan2(d.x));
+                let images = (0..30u32)
+                    .map(|k| {
+                        let back = 0.02 * f64::from(29 - k);
+                        let p = newest.moved(&locus_field::geometry::Odometry {
+                            dx: -back,
+                            dy: 0.0,
+                            dtheta: 0.0,
+                        });
+                        let mut im = image(&map, &p, ball, Some(*flag), None);
+                        im.capture_us = u64::from(k) * 33_333;
+                        im.offset = Pose2::new(-back, 0.0, 0.0);
+                        assert_eq!(im.flags.len(), 1, "the robot at {p:?} sees its beacon");
+                        im
+                    })
+                    .collect();
+                FixRobot {
+                    images,
+                    prior: None,
+                    start: None,
+                }
+            })
+            .collect();
+        let params = BatchFixParams::default();
+        let problem = FixProblem::new(&map, &sm, params, &robots, 29 * 33_333, 0.4);
+        let minima = problem.search(&map.carpet, 0.3);
+        for p in [ball, mirror] {
+            assert!(
+                minima.iter().any(|f| (f.position - p).norm() < 0.01),
+                "no minimum at {p:?}: {minima:?}"
+            );
+        }
+        for f in &minima {
+            assert!(map.carpet.contains(f.position), "{f:?}");
+            assert!(
+                f.chi2 <= SEARCH_CHI2_MARGIN * params.max_chi2_per_dof * f.dof.max(1) as f64,
+                "{f:?}"
+            );
+        }
+    }
+
+    #[test]
     fn the_search_finds_both_crossings_of_two_loci_with_like_evidence() {
         // Two robots that do not know where they stand, each seeing the ball and one
         // beacon: each puts the ball on a circle about its beacon, and the circles
@@ -1317,7 +1465,7 @@ mod tests {
         })
         .collect();
         let problem = FixProblem::new(&map, &sm, BatchFixParams::default(), &robots, 0, 0.4);
-        assert!(problem.has_no_prior());
+        assert!(problem.none_pinned());
         let minima = problem.search(&map.carpet, 0.3);
         let at = |p: Vec2| {
             minima

@@ -79,12 +79,7 @@ pub(crate) fn own_pose_trusted(
     own_ball: OwnBall,
 ) -> bool {
     let (sigma_xy, sigma_theta) = pose_sigmas(&pose.covariance);
-    let landmarks = frame.flags.len()
-        + frame
-            .goals
-            .iter()
-            .filter(|g| g.left_post_bearing.is_some() && g.right_post_bearing.is_some())
-            .count();
+    let landmarks = crate::frame::pose_landmarks(&frame.flags, &frame.goals);
     (landmarks >= 2 || !own_ball.leaned_on_ball)
         && !own_ball.recovering
         && pose.quality >= Quality::Ok
@@ -405,9 +400,9 @@ impl SharedBall {
         // Minima the filter lacks: found by the last search, solved again on this
         // window (their evidence is only comparable within one problem).
         let search_us = (fix.search_interval_s * 1e6) as u64;
-        let no_prior = problem.has_no_prior();
+        let none_pinned = problem.none_pinned();
         if fix.search_interval_s > 0.0
-            && no_prior
+            && none_pinned
             && self
                 .last_search_us
                 .is_none_or(|t| now >= t.saturating_add(search_us))
@@ -421,7 +416,7 @@ impl SharedBall {
                 .collect();
             debug!(minima = self.searched.len(), "ball fix searched the carpet");
         }
-        if !no_prior {
+        if !none_pinned {
             self.searched.clear();
         }
         let modes = &self.estimate.modes;

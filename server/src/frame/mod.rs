@@ -111,6 +111,16 @@ pub struct GoalPercept {
     pub right_post_bearing: Option<f64>,
 }
 
+/// The landmarks of one image that each fix a point of the robot's view: a beacon,
+/// or a goal with both posts. Two of them pin where the robot stands by themselves.
+pub(crate) fn pose_landmarks(flags: &[FlagPercept], goals: &[GoalPercept]) -> usize {
+    flags.len()
+        + goals
+            .iter()
+            .filter(|g| g.left_post_bearing.is_some() && g.right_post_bearing.is_some())
+            .count()
+}
+
 /// A validated goal sighting.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GoalSighting {
