@@ -1182,6 +1182,12 @@ mod tests {
     use locus_field::observation::goal_post_bearings;
     use locus_field::presets::four_legged_2005;
 
+    /// A robot at `at` facing `target`.
+    fn facing(at: Vec2, target: Vec2) -> Pose2 {
+        let d = target - at;
+        Pose2::new(at.x, at.y, d.y.atan2(d.x))
+    }
+
     /// The exact image of the ball and of beacon `flag` (or goal `goal`) from `pose`.
     fn image(
         map: &FieldMap,
@@ -1310,8 +1316,7 @@ mod tests {
         let robots: Vec<FixRobot> = poses
             .iter()
             .map(|(p, flag, goal)| {
-                let mut p = *p;
-                p.theta = (ball - p.position()).y.atan2((ball - p.position()).x);
+                let p = facing(p.position(), ball);
                 FixRobot {
                     images: vec![image(&map, &p, ball, *flag, *goal); 5],
                     prior: None,
@@ -1350,10 +1355,7 @@ mod tests {
         let map = four_legged_2005();
         let sm = SensorModel::default();
         let ball = Vec2::new(-0.6, 0.3);
-        let pose = |x: f64, y: f64| {
-            let d = ball - Vec2::new(x, y);
-            Pose2::new(x, y, d.y.atan2(d.x))
-        };
+        let pose = |x: f64, y: f64| facing(Vec2::new(x, y), ball);
         let one = image(&map, &pose(-0.2, -0.6), ball, Some(1), None);
         let robot = |images: Vec<FixImage>| FixRobot {
             images,
@@ -1395,8 +1397,7 @@ mod tests {
         let robots: Vec<FixRobot> = [(Vec2::new(-0.2, -0.9), 1), (Vec2::new(-0.3, 1.4), 3)]
             .iter()
             .map(|(at, flag)| {
-                let d = ball - at;
-                let newest = Pose2::new(at.x, at.y, d.y.atan2(d.x));
+                let newest = facing(*at, ball);
                 let images = (0..30u32)
                     .map(|k| {
                         let back = 0.02 * f64::from(29 - k);
@@ -1453,8 +1454,7 @@ mod tests {
         ]
         .iter()
         .map(|(p, flag)| {
-            let mut p = *p;
-            p.theta = (ball - p.position()).y.atan2((ball - p.position()).x);
+            let p = facing(p.position(), ball);
             let im = image(&map, &p, ball, Some(*flag), None);
             assert_eq!(im.flags.len(), 1, "the robot at {p:?} sees its beacon");
             FixRobot {
