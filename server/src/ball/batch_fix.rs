@@ -174,11 +174,6 @@ impl BallFix {
 /// about 1 m wide on the 4-legged field: the loci's crossings lie further apart).
 const SEARCH_GRID: (usize, usize) = (6, 4);
 
-/// A searched minimum is kept up to this many times the χ² per degree of freedom a
-/// fix may have (`max_chi2_per_dof`): on fewer images its χ² is not yet the full
-/// window's.
-const SEARCH_CHI2_MARGIN: f64 = 2.0;
-
 /// Most images per robot the search solves on: its minima are only where later
 /// attempts start, and they solve there on every image.
 const SEARCH_IMAGES_PER_ROBOT: usize = 5;
@@ -647,10 +642,10 @@ impl FixProblem {
 
     /// The still ball solved from the centres of a `SEARCH_GRID` over `carpet` (on
     /// every k-th image, `SEARCH_IMAGES_PER_ROBOT`): the distinct minima (further
-    /// apart than `separation_m`, the better kept), best first. Minima no fix could
-    /// use — off the carpet, or fitting worse than `SEARCH_CHI2_MARGIN` times the χ²
-    /// per degree of freedom a fix may have — are dropped: poses in the wrong places
-    /// leave many such minima, and each would be solved again on every attempt.
+    /// apart than `separation_m`, the better kept), best first. All are kept: a
+    /// minimum that fits badly on the thinned images may still start a solve on all
+    /// of them that runs into a good one (dropping those beyond twice
+    /// `max_chi2_per_dof` changed held-out placements, mostly for the worse).
     pub fn search(&self, carpet: &Rect, separation_m: f64) -> Vec<BallFix> {
         let thin = self.thinned(SEARCH_IMAGES_PER_ROBOT);
         let (nx, ny) = SEARCH_GRID;
@@ -674,8 +669,6 @@ impl FixProblem {
                 }
             }
         }
-        let most = SEARCH_CHI2_MARGIN * self.params.max_chi2_per_dof;
-        found.retain(|f| carpet.contains(f.position) && f.chi2 <= most * f.dof.max(1) as f64);
         found.sort_by(|a, b| a.chi2.total_cmp(&b.chi2));
         found
     }
@@ -1389,7 +1382,7 @@ mod tests {
         // The two loci of the test below, from robots that walk towards the ball
         // (30 images each, 2 cm apart, no two alike): the search solves on five of
         // each robot's images and still has a minimum at both crossings — exact
-        // images, so exactly there — and every minimum it keeps fits.
+        // images, so exactly there.
         let map = four_legged_2005();
         let sm = SensorModel::default();
         let ball = Vec2::new(-0.6, 0.3);
@@ -1420,20 +1413,19 @@ mod tests {
                 }
             })
             .collect();
-        let params = BatchFixParams::default();
-        let problem = FixProblem::new(&map, &sm, params, &robots, 29 * 33_333, 0.4);
+        let problem = FixProblem::new(
+            &map,
+            &sm,
+            BatchFixParams::default(),
+            &robots,
+            29 * 33_333,
+            0.4,
+        );
         let minima = problem.search(&map.carpet, 0.3);
         for p in [ball, mirror] {
             assert!(
                 minima.iter().any(|f| (f.position - p).norm() < 0.01),
                 "no minimum at {p:?}: {minima:?}"
-            );
-        }
-        for f in &minima {
-            assert!(map.carpet.contains(f.position), "{f:?}");
-            assert!(
-                f.chi2 <= SEARCH_CHI2_MARGIN * params.max_chi2_per_dof * f.dof.max(1) as f64,
-                "{f:?}"
             );
         }
     }
