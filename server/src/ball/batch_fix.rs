@@ -45,6 +45,14 @@ pub struct BatchFixParams {
     /// A new fix at most this often (capture time), s; in between, the last one
     /// stands, unless the filter's dominant mode moved to one it never saw.
     pub interval_s: f64,
+    /// While the window is full and each new fix lands within its 1σ of the last one
+    /// carried on, the interval doubles up to this, s: such a fix adds little the
+    /// last one lacked, and the steady fix cost ~20 µs of CPU per frame at 100
+    /// fields × 5 walking robots × 30 Hz. Any change (a mode moving away, a fix not
+    /// used or beyond 1σ, a kick) goes back to `interval_s`. 0.4 s cost the match's
+    /// p90 (0.28 → 0.31 m, README); at most `window_s`, so every image takes part in
+    /// some fix; at or below `interval_s`: never longer.
+    pub max_interval_s: f64,
     /// σ of the image's common relative distance scale.
     pub distance_common_sigma: f64,
     /// A fix whose χ² per degree of freedom exceeds this is not used (a kicked ball,
@@ -83,6 +91,7 @@ impl Default for BatchFixParams {
             window_s: 1.0,
             max_images_per_robot: 30,
             interval_s: 0.1,
+            max_interval_s: 0.2,
             distance_common_sigma: 0.10,
             max_chi2_per_dof: 4.0,
             max_shift_m: 0.3,
@@ -100,12 +109,20 @@ impl BatchFixParams {
         (self.window_s * 1e6) as u64
     }
 
+    /// The interval between attempts after `calm` agreeing fixes in a row, µs:
+    /// `interval_s` doubled `calm` times, at most `max_interval_s`.
+    pub(crate) fn interval_us(&self, calm: u32) -> u64 {
+        let grown = self.interval_s * f64::from(1u32 << calm.min(16));
+        (grown.min(self.max_interval_s.max(self.interval_s)) * 1e6) as u64
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         check_non_negative(
             "ball_fix",
             &[
                 ("window_s", self.window_s),
                 ("interval_s", self.interval_s),
+                ("max_interval_s", self.max_interval_s),
                 ("distance_common_sigma", self.distance_common_sigma),
                 ("max_chi2_per_dof", self.max_chi2_per_dof),
                 ("max_shift_m", self.max_shift_m),
@@ -114,6 +131,9 @@ impl BatchFixParams {
                 ("min_mode_weight", self.min_mode_weight),
             ],
         )?;
+        if self.max_interval_s > self.window_s.max(self.interval_s) {
+            return Err("ball_fix.max_interval_s must be at most window_s".into());
+        }
         if self.max_robots == 0 || self.max_robots > 64 {
             return Err("ball_fix.max_robots must be in 1..=64".into());
         }

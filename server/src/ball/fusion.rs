@@ -159,6 +159,9 @@ pub(crate) struct SharedBall {
     widened: Option<nalgebra::Matrix2<f64>>,
     /// When (ball clock) the fix was last tried.
     last_attempt_us: Option<u64>,
+    /// Attempts in a row whose dominant fix agreed with the last one (a full
+    /// window, within 1σ): the interval to the next one grows with it.
+    calm_attempts: u32,
     /// Since when (capture time) the filter's ball has been slow enough to fix: the
     /// fix takes no image from before (a kick, a fast roll).
     slow_since_us: Option<u64>,
@@ -188,6 +191,7 @@ impl SharedBall {
             wide_floor: None,
             widened: None,
             last_attempt_us: None,
+            calm_attempts: 0,
             slow_since_us: None,
             last_search_us: None,
             searched: Vec::new(),
@@ -271,6 +275,7 @@ impl SharedBall {
         if fast && ball_rolls {
             self.slow_since_us = None;
             self.last_attempt = None;
+            self.calm_attempts = 0;
             self.wide_floor = None;
             self.searched.clear();
             return;
@@ -280,6 +285,7 @@ impl SharedBall {
             Some(t) if t <= now => t,
             _ => {
                 self.last_attempt = None;
+                self.calm_attempts = 0;
                 self.wide_floor = None;
                 self.last_attempt_us = None;
                 self.last_search_us = None;
@@ -294,7 +300,7 @@ impl SharedBall {
             nalgebra::Matrix2::identity()
                 * (self.params.position_noise.powi(2) * span_us as f64 * 1e-6 / 3.0)
         };
-        let interval_us = (fix.interval_s * 1e6) as u64;
+        let interval_us = fix.interval_us(self.calm_attempts);
         // The last attempt's modes stand while the filter's dominant mode is one the
         // attempt saw; a dominant mode it never saw (the filter moved to another
         // cluster) is fixed at once, on the next ball time, not left unrefined with
@@ -328,6 +334,8 @@ impl SharedBall {
         self.last_attempt_us = Some(now);
         self.wide_floor = None;
         let previous = self.last_attempt.take();
+        // Not calm unless this attempt shows it (below).
+        let calm_before = std::mem::take(&mut self.calm_attempts);
         let from = now.saturating_sub(fix.window_us()).max(slow_since);
         let (ids, robots) = self.window.robots(from, now, fix.max_robots);
         if robots.is_empty() {
@@ -572,6 +580,21 @@ impl SharedBall {
         let Some(first) = candidates.first() else {
             return;
         };
+        // Calm: a full window, and the dominant fix within its 1σ of the last
+        // attempt's carried on, with as many modes as then.
+        let calm = first.fix.zip(previous.as_ref()).is_some_and(|(f, last)| {
+            let carried = last
+                .fix
+                .map(|(path, _)| path.at(now.saturating_sub(last.time_us) as f64 * 1e-6));
+            let d = carried.map(|at| f.position - at);
+            now.saturating_sub(slow_since) >= fix.window_us()
+                && last.modes.len() == candidates.len()
+                && d.zip(first.mode.covariance.try_inverse())
+                    .is_some_and(|(d, inv)| (d.transpose() * inv * d)[(0, 0)] <= 1.0)
+        });
+        if calm {
+            self.calm_attempts = calm_before.saturating_add(1);
+        }
         if let Some(f) = first.fix {
             self.window.set_starts(&ids, &f.poses);
         } else if first.filter_mode == Some(0) && first.weighed {
@@ -914,5 +937,59 @@ mod tests {
                 .sum::<f64>()
         };
         assert!(weight_at(ball) > 0.2 && weight_at(mirror) > 0.2, "{e:?}");
+    }
+
+    #[test]
+    fn fixes_come_less_often_while_they_agree_and_at_once_when_the_filter_moves() {
+        let ball = Vec2::new(-0.6, 0.3);
+        let map = four_legged_2005();
+        let mut shared = SharedBall::new(
+            BallFusionMode::PerceptRelations,
+            BallModelParams::default(),
+            map.carpet,
+            1,
+        );
+        let (sm, fix) = (SensorModel::default(), BatchFixParams::default());
+        // One frame of both robots; whether the fix was tried on it.
+        let frame = |shared: &mut SharedBall, k: u64, at: Vec2| {
+            let t = k * FRAME_US;
+            push_images(shared, &map, at, t, true, &fix);
+            filter_says(
+                shared,
+                t,
+                &[(at + Vec2::new(0.02, 0.0), 1.0)],
+                Vec2::zeros(),
+            );
+            shared.refine(&map, &sm, &fix);
+            (shared.last_attempt_us == Some(t)).then_some(t)
+        };
+        // Two seconds of a still ball.
+        let attempts: Vec<u64> = (0..60)
+            .filter_map(|k| frame(&mut shared, k, ball))
+            .collect();
+        let gaps: Vec<(u64, u64)> = attempts.windows(2).map(|w| (w[0], w[1] - w[0])).collect();
+        let (interval, most) = (fix.interval_us(0), fix.interval_us(u32::MAX));
+        // Until the window is full (1 s), every interval...
+        assert!(
+            gaps.iter()
+                .filter(|(t, _)| *t < fix.window_us())
+                .all(|(_, g)| *g <= interval + FRAME_US),
+            "{gaps:?}"
+        );
+        // ... then longer, up to max_interval_s.
+        let late: Vec<u64> = gaps
+            .iter()
+            .filter(|(t, _)| *t >= fix.window_us())
+            .map(|(_, g)| *g)
+            .collect();
+        assert!(late.iter().all(|g| *g <= most + FRAME_US), "{gaps:?}");
+        assert!(late.iter().any(|g| *g + FRAME_US > most), "{gaps:?}");
+        assert!((shared.estimate().position - ball).norm() < 0.01);
+
+        // The ball put 0.8 m away (slowly: no kick): the filter's mode there is one
+        // the last attempt never saw, fixed on the next frame, and calm no more.
+        let moved = ball + Vec2::new(0.0, -0.8);
+        assert!(frame(&mut shared, 60, moved).is_some(), "{attempts:?}");
+        assert_eq!(shared.calm_attempts, 0);
     }
 }
