@@ -446,6 +446,16 @@ struct ImageGeometry {
 }
 
 impl ImageGeometry {
+    /// Bearing to `q` from where the image was taken, its ∂ by that position, and
+    /// q − a. Bearing atan2(q − a) − θ: ∂ by a is (dy, −dx)/|d|², by q the opposite,
+    /// by θ −1 (the residual z − prediction has the opposite signs).
+    fn towards(&self, q: Vec2) -> (f64, Vec2, Vec2) {
+        let d = q - self.at;
+        let d2 = d.norm_squared().max(1e-12);
+        let by_a = Vec2::new(d.y, -d.x) / d2;
+        (normalize_angle(d.y.atan2(d.x) - self.theta), by_a, d)
+    }
+
     /// A raw row from a residual's gradient by the image's position (`by_at`), by
     /// the ball's position when it depends on it (`by_ball`), and by the image's
     /// heading.
@@ -460,6 +470,16 @@ impl ImageGeometry {
         row[RESIDUAL] = residual;
         row
     }
+}
+
+/// One beacon's centre bearing and half width in one image (`bearing_row`).
+#[derive(Debug, Clone, Copy)]
+struct BeaconEdges {
+    flag: usize,
+    centre: f64,
+    by_a: Vec2,
+    half: f64,
+    half_by_a: Vec2,
 }
 
 /// Which of a robot's rows to take: every `stride`-th image from the newest, with
@@ -723,52 +743,62 @@ impl FixProblem {
     }
 
     /// The raw row of bearing `m`'s residual in an image taken at `g`.
-    fn bearing_row(&self, m: &Bearing, g: &ImageGeometry) -> Row {
-        // Bearing to q from a: atan2(q − a) − θ; ∂ by a is (dy, −dx)/|d|², by q the
-        // opposite, by θ −1. The residual z − prediction has the opposite signs.
-        let towards = |q: Vec2| {
-            let d = q - g.at;
-            let d2 = d.norm_squared().max(1e-12);
-            let by_a = Vec2::new(d.y, -d.x) / d2;
-            (normalize_angle(d.y.atan2(d.x) - g.theta), by_a, d)
-        };
+    fn bearing_row(&self, m: &Bearing, g: &ImageGeometry, edges: &mut Option<BeaconEdges>) -> Row {
         let (prediction, by_at, by_ball) = match m.target {
             Target::Ball => {
-                let (b, by_a, _) = towards(g.ball);
+                let (b, by_a, _) = g.towards(g.ball);
                 (b, by_a, -by_a)
             }
             Target::FlagCentre(i) => {
-                let (b, by_a, _) = towards(self.flags[i].0);
+                let (b, by_a, _) = g.towards(self.flags[i].0);
                 (b, by_a, Vec2::zeros())
             }
             Target::FlagEdge(i, left) => {
-                let (centre, radius) = self.flags[i];
-                let (b, by_a, d) = towards(centre);
-                let dist = d.norm().max(1e-6);
-                let rho = radius / dist;
-                // Half the beacon's angular width, asin(r/D): ∂ by a is
-                // r·d / (D³·√(1 − ρ²)) (none where it is clamped).
-                let (half, half_by_a) = if rho < 0.999 {
-                    (
-                        rho.asin(),
-                        d * (radius / (dist.powi(3) * (1.0 - rho * rho).sqrt())),
-                    )
-                } else {
-                    (0.999f64.asin(), Vec2::zeros())
+                // A beacon's two edges come one after the other: its centre's
+                // bearing and half width once for both.
+                let e = match edges {
+                    Some(e) if e.flag == i => *e,
+                    _ => *edges.insert(self.beacon_edges(i, g)),
                 };
                 if left {
-                    (b + half, by_a + half_by_a, Vec2::zeros())
+                    (e.centre + e.half, e.by_a + e.half_by_a, Vec2::zeros())
                 } else {
-                    (b - half, by_a - half_by_a, Vec2::zeros())
+                    (e.centre - e.half, e.by_a - e.half_by_a, Vec2::zeros())
                 }
             }
             Target::Post(goal, left) => {
                 let (l, r) = self.posts[goal];
-                let (b, by_a, _) = towards(if left { l } else { r });
+                let (b, by_a, _) = g.towards(if left { l } else { r });
                 (b, by_a, Vec2::zeros())
             }
         };
         g.row(normalize_angle(m.z - prediction), -by_at, -by_ball, 1.0)
+    }
+
+    /// Beacon `i`'s centre bearing and half angular width seen from `g`, with their
+    /// derivatives by the image's position.
+    fn beacon_edges(&self, i: usize, g: &ImageGeometry) -> BeaconEdges {
+        let (centre, radius) = self.flags[i];
+        let (b, by_a, d) = g.towards(centre);
+        let dist = d.norm().max(1e-6);
+        let rho = radius / dist;
+        // Half the beacon's angular width, asin(r/D): ∂ by a is
+        // r·d / (D³·√(1 − ρ²)) (none where it is clamped).
+        let (half, half_by_a) = if rho < 0.999 {
+            (
+                rho.asin(),
+                d * (radius / (dist.powi(3) * (1.0 - rho * rho).sqrt())),
+            )
+        } else {
+            (0.999f64.asin(), Vec2::zeros())
+        };
+        BeaconEdges {
+            flag: i,
+            centre: b,
+            by_a,
+            half,
+            half_by_a,
+        }
     }
 
     /// The raw row of distance `m`'s relative residual z/h − 1 in an image taken at
@@ -816,12 +846,14 @@ impl FixProblem {
             // A pool of n images: its mean's σ are 1/√n of one image's.
             let own = 1.0 / im.count.sqrt();
             scratch.clear();
+            let mut edges = None;
             for m in im
                 .bearings
                 .iter()
                 .filter(|m| select.ball || m.target != Target::Ball)
             {
-                scratch.push(self.bearing_row(m, &g), m.sigma * own, m.gain * own);
+                let row = self.bearing_row(m, &g, &mut edges);
+                scratch.push(row, m.sigma * own, m.gain * own);
             }
             whiten_rows(&scratch.raw, &scratch.sigma, &scratch.gain, first, out);
             scratch.clear();
