@@ -7,8 +7,9 @@ use locus_server::telemetry::{self, ColorChoice, LogFormat};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-/// mimalloc rather than glibc's malloc: the per-frame buffers the I/O and compute
-/// threads allocate and free cost glibc ~9 % of the server's CPU under load.
+/// mimalloc (version 2, Cargo.toml) rather than glibc's malloc: the per-frame buffers
+/// the I/O and compute threads allocate and free cost glibc ~9 % of the server's CPU
+/// under load.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
