@@ -13,6 +13,21 @@ use std::path::PathBuf;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// mimalloc's options for a long-running server: arenas committed on demand and freed
+/// pages returned to the OS at once (its defaults keep ~10 KiB more resident per robot
+/// than glibc: 65 against 56 at 500 robots). Numbers of mimalloc 2's `mi_option_e`
+/// (`mi_option_arena_eager_commit`, `mi_option_purge_delay`), which the bindings do
+/// not name.
+fn tune_allocator() {
+    const ARENA_EAGER_COMMIT: libmimalloc_sys::mi_option_t = 4;
+    const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+    // SAFETY: mi_option_set only stores a value mimalloc reads when it next needs it.
+    unsafe {
+        libmimalloc_sys::mi_option_set(ARENA_EAGER_COMMIT, 0);
+        libmimalloc_sys::mi_option_set(PURGE_DELAY, 0);
+    }
+}
+
 /// Locus: a gRPC localization server for robot teams.
 ///
 /// Robots push camera frames (percepts and odometry); Locus answers with fused poses,
@@ -133,6 +148,7 @@ async fn bind(flag: &str, listen: &str) -> anyhow::Result<tokio::net::TcpListene
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
+    tune_allocator();
     let args = Args::parse();
     if let Some(Tool::HashToken) = args.command {
         return hash_token();
