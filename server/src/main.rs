@@ -13,18 +13,20 @@ use std::path::PathBuf;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-/// mimalloc's options for a long-running server: arenas committed on demand and freed
-/// pages returned to the OS at once (its defaults keep ~10 KiB more resident per robot
-/// than glibc: 65 against 56 at 500 robots). Numbers of mimalloc 2's `mi_option_e`
-/// (`mi_option_arena_eager_commit`, `mi_option_purge_delay`), which the bindings do
-/// not name.
+/// mimalloc's purge delay 0 for a long-running server: freed pages go back to the OS
+/// at once (version 2's 10 ms kept ~65 KiB resident per robot at 500 robots against
+/// glibc's 56–59). Unless `MIMALLOC_PURGE_DELAY` is set, which this would override.
+/// Called before any other thread exists.
 fn tune_allocator() {
-    const ARENA_EAGER_COMMIT: libmimalloc_sys::mi_option_t = 4;
-    const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
-    // SAFETY: mi_option_set only stores a value mimalloc reads when it next needs it.
-    unsafe {
-        libmimalloc_sys::mi_option_set(ARENA_EAGER_COMMIT, 0);
-        libmimalloc_sys::mi_option_set(PURGE_DELAY, 0);
+    // The bindings do not name `mi_option_purge_delay`: in mimalloc 2's `mi_option_e`
+    // it follows `mi_option_eager_commit_delay` (38 options in all, checked here).
+    const _: () = assert!(libmimalloc_sys::_mi_option_last == 38);
+    const PURGE_DELAY: libmimalloc_sys::mi_option_t =
+        libmimalloc_sys::mi_option_eager_commit_delay + 1;
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+        // SAFETY: no other thread runs yet; mi_option_set stores the value mimalloc
+        // reads when it next purges.
+        unsafe { libmimalloc_sys::mi_option_set(PURGE_DELAY, 0) };
     }
 }
 
@@ -146,9 +148,16 @@ async fn bind(flag: &str, listen: &str) -> anyhow::Result<tokio::net::TcpListene
         .context(format!("{flag} {listen}")))
 }
 
-#[tokio::main]
-async fn main() -> anyhow::Result<()> {
+fn main() -> anyhow::Result<()> {
     tune_allocator();
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the runtime")?
+        .block_on(run())
+}
+
+async fn run() -> anyhow::Result<()> {
     let args = Args::parse();
     if let Some(Tool::HashToken) = args.command {
         return hash_token();

@@ -45,8 +45,8 @@ pub struct BatchFixParams {
     /// A new fix at most this often (capture time), s; in between, the last one
     /// stands, unless the filter's dominant mode moved to one it never saw.
     pub interval_s: f64,
-    /// While the window is full and each new fix lands within its 1σ of the last one
-    /// carried on, the interval doubles up to this, s: such a fix adds little the
+    /// While the window is full and each new dominant fix lands within its 1σ of the
+    /// last one carried on, with as many modes, the interval doubles up to this, s: such a fix adds little the
     /// last one lacked, and the steady fix cost ~20 µs of CPU per frame at 100
     /// fields × 5 walking robots × 30 Hz. Any change (a mode moving away, a fix not
     /// used or beyond 1σ, a kick) goes back to `interval_s`. 0.4 s cost the match's
@@ -132,7 +132,7 @@ impl BatchFixParams {
             ],
         )?;
         if self.max_interval_s > self.window_s.max(self.interval_s) {
-            return Err("ball_fix.max_interval_s must be at most window_s".into());
+            return Err("ball_fix.max_interval_s must be at most window_s (or interval_s)".into());
         }
         if self.max_robots == 0 || self.max_robots > 64 {
             return Err("ball_fix.max_robots must be in 1..=64".into());

@@ -235,7 +235,8 @@ impl SharedBall {
     }
 
     /// Refines the filter's new estimate by the batch fix of the window's images, at
-    /// most every `interval_s` (whatever came of the last attempt) while the filter's
+    /// most every `interval_s` (whatever came of the last attempt; up to
+    /// `max_interval_s` while the attempts agree, `calm_attempts`) while the filter's
     /// dominant mode stays near one of the modes the filter had then: in between, the
     /// attempt's modes stand (its dominant fix carried along its path). A dominant
     /// mode the last attempt never saw is fixed on the next ball time; at the same
@@ -985,11 +986,23 @@ mod tests {
         assert!(late.iter().all(|g| *g <= most + FRAME_US), "{gaps:?}");
         assert!(late.iter().any(|g| *g + FRAME_US > most), "{gaps:?}");
         assert!((shared.estimate().position - ball).norm() < 0.01);
+        assert!(shared.calm_attempts > 0);
+
+        // The ball nudged 10 cm (the filter's mode near the last one: the attempt
+        // stands until its interval is over). The next fix, of images of two places,
+        // is not used: the one after it comes after interval_s.
+        let nudged = ball + Vec2::new(0.1, 0.0);
+        let after: Vec<u64> = (60..80)
+            .filter_map(|k| frame(&mut shared, k, nudged))
+            .collect();
+        assert!(after.len() >= 2, "{after:?}");
+        assert!(after[0] - 59 * FRAME_US <= most + FRAME_US, "{after:?}");
+        assert!(after[1] - after[0] <= interval + FRAME_US, "{after:?}");
 
         // The ball put 0.8 m away (slowly: no kick): the filter's mode there is one
         // the last attempt never saw, fixed on the next frame, and calm no more.
         let moved = ball + Vec2::new(0.0, -0.8);
-        assert!(frame(&mut shared, 60, moved).is_some(), "{attempts:?}");
+        assert!(frame(&mut shared, 80, moved).is_some(), "{attempts:?}");
         assert_eq!(shared.calm_attempts, 0);
     }
 }
