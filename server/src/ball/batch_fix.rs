@@ -46,9 +46,9 @@ pub struct BatchFixParams {
     /// stands, unless the filter's dominant mode moved to one it never saw.
     pub interval_s: f64,
     /// While the window is full and each new dominant fix lands within its 1σ of the
-    /// last one carried on, with as many modes, the interval doubles up to this, s: such a fix adds little the
-    /// last one lacked, and the steady fix cost ~20 µs of CPU per frame at 100
-    /// fields × 5 walking robots × 30 Hz. Any change (a mode moving away, a fix not
+    /// last one carried on, with as many modes, the interval doubles up to this, s:
+    /// such a fix adds little the last one lacked, and the steady fix cost ~20 µs of
+    /// CPU per frame at 100 fields × 5 walking robots × 30 Hz. Any change (a mode moving away, a fix not
     /// used or beyond 1σ, a kick) goes back to `interval_s`. 0.4 s cost the match's
     /// p90 (0.28 → 0.31 m, README); at most `window_s`, so every image takes part in
     /// some fix; at or below `interval_s`: never longer.

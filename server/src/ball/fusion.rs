@@ -110,6 +110,15 @@ struct LastAttempt {
     modes: Vec<BallMode>,
 }
 
+impl LastAttempt {
+    /// Its dominant fix's ball carried along its path to ball time `now`, with the
+    /// fix's covariance (no random walk added).
+    fn carried_to(&self, now: u64) -> Option<(Vec2, nalgebra::Matrix2<f64>)> {
+        let since_s = now.saturating_sub(self.time_us) as f64 * 1e-6;
+        self.fix.map(|(path, cov)| (path.at(since_s), cov))
+    }
+}
+
 /// One mode of an attempt: a used fix, a too-wide one (reported at its filter mode,
 /// widened), or a minimum the search found; weighted by its Laplace evidence.
 struct Candidate<'a> {
@@ -319,10 +328,9 @@ impl SharedBall {
         {
             if stands && let Some(last) = &self.last_attempt {
                 let mut modes = last.modes.clone();
-                if let Some((path, covariance)) = last.fix {
-                    let since_us = now.saturating_sub(last.time_us);
-                    modes[0].position = path.at(since_us as f64 * 1e-6);
-                    modes[0].covariance = covariance + walk(since_us);
+                if let Some((at, covariance)) = last.carried_to(now) {
+                    modes[0].position = at;
+                    modes[0].covariance = covariance + walk(now.saturating_sub(last.time_us));
                 }
                 self.estimate.position = modes[0].position;
                 self.estimate.covariance = modes[0].covariance;
@@ -355,11 +363,10 @@ impl SharedBall {
         for (k, mode) in self.estimate.modes.iter().enumerate().take(3) {
             // The dominant mode starts where the last fix carries the ball, when that
             // is still this mode: fewer iterations than from the filter's mode.
-            let carried = previous.as_ref().filter(|_| k == 0).and_then(|last| {
-                last.fix.map(|(path, cov)| {
-                    (path.at(now.saturating_sub(last.time_us) as f64 * 1e-6), cov)
-                })
-            });
+            let carried = previous
+                .as_ref()
+                .filter(|_| k == 0)
+                .and_then(|last| last.carried_to(now));
             let start = carried
                 .map(|(at, _)| at)
                 .filter(|p| near(*p, mode.position, &mode.covariance));
@@ -584,14 +591,15 @@ impl SharedBall {
         // Calm: a full window, and the dominant fix within its 1σ of the last
         // attempt's carried on, with as many modes as then.
         let calm = first.fix.zip(previous.as_ref()).is_some_and(|(f, last)| {
-            let carried = last
-                .fix
-                .map(|(path, _)| path.at(now.saturating_sub(last.time_us) as f64 * 1e-6));
-            let d = carried.map(|at| f.position - at);
             now.saturating_sub(slow_since) >= fix.window_us()
                 && last.modes.len() == candidates.len()
-                && d.zip(first.mode.covariance.try_inverse())
-                    .is_some_and(|(d, inv)| (d.transpose() * inv * d)[(0, 0)] <= 1.0)
+                && last
+                    .carried_to(now)
+                    .zip(first.mode.covariance.try_inverse())
+                    .is_some_and(|((at, _), inv)| {
+                        let d = f.position - at;
+                        (d.transpose() * inv * d)[(0, 0)] <= 1.0
+                    })
         });
         if calm {
             self.calm_attempts = calm_before.saturating_add(1);
