@@ -55,7 +55,11 @@ pub fn odometry_between(from: &Pose, to: &Pose) -> proto::Odometry {
 /// The exact ball percept of a ball at (x, y).
 pub fn ball_percept(pose: &Pose, x: f64, y: f64) -> proto::BallPercept {
     let (bearing, distance) = pose.observe(Vec2::new(x, y));
-    proto::BallPercept { bearing, distance }
+    proto::BallPercept {
+        bearing,
+        distance,
+        distance_from_width: false,
+    }
 }
 
 /// The exact flag percept (edge bearings) of a beacon; `None` from inside it.

@@ -185,6 +185,7 @@ fn fuzzed_frame(
         frame.ball = Some(proto::BallPercept {
             bearing: hostile_in(rng, -1.5..1.5),
             distance: hostile_in(rng, 0.1..5.0),
+            distance_from_width: rng.random_bool(0.5),
         });
     }
     for _ in 0..rng.random_range(0..4) {

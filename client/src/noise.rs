@@ -282,11 +282,13 @@ impl ImageNoise {
                 bearing: normalize_angle(r + 0.5 * w),
                 distance: distance_from_width(self.ball_radius, w)
                     * (1.0 + self.model.distance_common * self.distance).max(0.2),
+                distance_from_width: true,
             };
         }
         proto::BallPercept {
             bearing: normalize_angle(b + self.bearing_error(self.model.ball_bearing, rng)),
             distance: d * self.distance_factor(self.model.ball_distance, rng),
+            distance_from_width: false,
         }
     }
 

@@ -55,22 +55,25 @@ pub struct CameraSigma {
     /// A beacon distance the server derives from the width (a flag percept without
     /// `distance`) then has σ_d = d²·√2·edge_sigma_rad / (2r).
     pub edge_sigma_rad: f64,
-    /// Growth of the ball distance's σ with the square of the distance, 1/m (a client
-    /// that sizes the ball by its width: ≈ √2·edge σ / (2·ball radius)); added in
-    /// quadrature to `[sensor_model.ball]`'s proportional σ. 0: proportional only.
+    /// Growth with the square of the distance of the σ of a ball distance the client
+    /// read from the ball's width (`BallPercept.distance_from_width`), 1/m (≈ √2·edge
+    /// σ / (2·ball radius)). Such a distance keeps `[sensor_model.ball]`'s σ at its
+    /// reference distance: its proportional part is what this part leaves of it
+    /// there. A distance measured otherwise stays proportional. 0: proportional only.
     pub ball_distance_sigma_per_m2: f64,
 }
 
 /// The ERS-7's camera (208 px over 56.9°, edges blurred by 0.3 px) as `locus sim
-/// calibrate` measures it: an edge to 0.0021 rad (0.42 px). The ball's distance keeps
-/// Table 1's proportional σ (a client that sizes the ball by its width: calibrate
-/// measures 0.037·d² for the ERS-7; with it, the paper's Experiment B under Table-1
-/// noise lost its dominant mode in 9 of 100 seeds, against 2).
+/// calibrate` measures it: an edge to 0.0021 rad (0.42 px), a ball distance read from
+/// the width growing by 0.037·d² (calibrate's fit; √2·0.0021/(2·0.042) = 0.035).
+/// Applied to every ball, that growth cost the paper's Experiment B under Table-1
+/// noise (whose ball distances are proportional) its dominant mode in 9 of 100 seeds,
+/// against 2: hence only for percepts that say their distance came from the width.
 impl Default for CameraSigma {
     fn default() -> Self {
         Self {
             edge_sigma_rad: 0.0021,
-            ball_distance_sigma_per_m2: 0.0,
+            ball_distance_sigma_per_m2: 0.037,
         }
     }
 }
@@ -134,17 +137,29 @@ impl SensorModel {
     }
 
     /// The ball distance's σ at distance `d` as (proportional part, quadratic part);
-    /// σ² is their sum of squares.
-    pub fn ball_distance_sigma_parts(&self, d: f64) -> (f64, f64) {
-        (
-            self.ball.distance_sigma_m * d / self.ball.reference_distance_m,
-            self.camera.ball_distance_sigma_per_m2 * d * d,
-        )
+    /// σ² is their sum of squares. `width_derived`: the client read the distance from
+    /// the ball's width, so its σ grows with d² (`ball_distance_sigma_per_m2`) and is
+    /// `[sensor_model.ball]`'s at the reference distance; otherwise it is proportional.
+    pub fn ball_distance_sigma_parts(&self, d: f64, width_derived: bool) -> (f64, f64) {
+        if !width_derived {
+            return (
+                self.ball.distance_sigma_m * d / self.ball.reference_distance_m,
+                0.0,
+            );
+        }
+        let relative = self.ball.distance_sigma_m / self.ball.reference_distance_m;
+        let growth = self.camera.ball_distance_sigma_per_m2;
+        let at_reference = growth * self.ball.reference_distance_m;
+        let linear = (relative * relative - at_reference * at_reference)
+            .max(0.0)
+            .sqrt();
+        (linear * d, growth * d * d)
     }
 
-    /// σ of a ball distance `d` (with the floor `MIN_DISTANCE_SIGMA`).
-    pub fn ball_distance_sigma(&self, d: f64) -> f64 {
-        let (p, q) = self.ball_distance_sigma_parts(d);
+    /// σ of a ball distance `d` (with the floor `MIN_DISTANCE_SIGMA`); `width_derived`
+    /// as in `ball_distance_sigma_parts`.
+    pub fn ball_distance_sigma(&self, d: f64, width_derived: bool) -> f64 {
+        let (p, q) = self.ball_distance_sigma_parts(d, width_derived);
         p.hypot(q).max(MIN_DISTANCE_SIGMA)
     }
 
@@ -185,17 +200,15 @@ mod tests {
         let m = SensorModel::default();
         assert!((m.ball.distance_sigma(1.5) - 0.17).abs() < 1e-12);
         assert!((m.ball.distance_sigma(3.0) - 0.34).abs() < 1e-12);
-        // With a camera part, it grows with d² on top.
-        let camera = SensorModel {
-            camera: CameraSigma {
-                ball_distance_sigma_per_m2: 0.037,
-                ..m.camera
-            },
-            ..m
-        };
-        let (p1, q1) = camera.ball_distance_sigma_parts(1.5);
-        let (p2, q2) = camera.ball_distance_sigma_parts(3.0);
+        // A measured ball distance: proportional only.
+        assert_eq!(m.ball_distance_sigma_parts(3.0, false), (0.34, 0.0));
+        // One read from the width: Table 1's σ at its 1.5 m, growing with d² beyond.
+        let (p1, q1) = m.ball_distance_sigma_parts(1.5, true);
+        let (p2, q2) = m.ball_distance_sigma_parts(3.0, true);
         assert!((p2 / p1 - 2.0).abs() < 1e-12 && (q2 / q1 - 4.0).abs() < 1e-12);
+        assert!((m.ball_distance_sigma(1.5, true) - 0.17).abs() < 1e-12);
+        assert!((q1 - 0.037 * 1.5 * 1.5).abs() < 1e-12);
+        assert!(m.ball_distance_sigma(4.0, true) > 1.2 * m.ball_distance_sigma(4.0, false));
         assert_eq!(m.ball.distance_sigma(0.01), MIN_DISTANCE_SIGMA);
         assert_eq!(m.goal_ball.angle_sigma_rad, 0.0054);
         assert!(m.validate().is_ok());

@@ -30,6 +30,7 @@ fn ball_percept(pose: &Pose2, ball: Vec2) -> BallPercept {
     BallPercept {
         bearing: r.y.atan2(r.x),
         distance: r.norm(),
+        width_derived: false,
     }
 }
 

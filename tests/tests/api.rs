@@ -248,6 +248,7 @@ async fn every_validation_error_names_its_field_and_changes_nothing() {
         Some(proto::BallPercept {
             bearing: 0.1,
             distance: d,
+            distance_from_width: false,
         })
     };
     // Non-finite and out-of-range numbers.

@@ -162,6 +162,7 @@ fn placements_offline() {
                 let ball = ball.map(|b| BallPercept {
                     bearing: b.bearing,
                     distance: b.distance,
+                    width_derived: b.distance_from_width,
                 });
                 fix_robots[r].images.push(FixImage {
                     capture_us: t_us,

@@ -92,6 +92,7 @@ async fn refusals_are_logged_once_each_at_debug_and_summarized_at_info_at_most_o
     bad.ball = Some(proto::BallPercept {
         bearing: 0.1,
         distance: f64::NAN,
+        distance_from_width: false,
     });
     assert_eq!(code(c.push_frame(bad).await), Code::InvalidArgument);
     server.stop().await.unwrap();

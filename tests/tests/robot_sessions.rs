@@ -210,6 +210,7 @@ async fn a_stream_opened_to_answer_invalid_frames_goes_on_after_one() {
     bad.ball = Some(proto::BallPercept {
         bearing: 0.1,
         distance: f64::NAN,
+        distance_from_width: false,
     });
     tx.send(bad).await.unwrap();
     let refused = estimates.next().await.unwrap().unwrap();

@@ -157,10 +157,13 @@ pub fn calibrate(noise: NoiseModel, frames: usize, seed: u64) -> Calibration {
         },
         samples: a.len(),
     };
-    // The ball distance's σ as its proportional and d² parts, the form the server uses.
+    // The ball distance's σ as its proportional and d² parts, in the form the server
+    // uses: its σ at the reference distance, and the d² part's growth (which the server
+    // applies to distances read from the ball's width, as the camera model's are).
     let (ball_proportional, ball_quadratic) = fit_growth(&ball_growth);
     let mut ball = mk(1.5, &ball_d, &ball_a, true);
-    ball.sigma.distance_sigma_m = ball_proportional * ball.sigma.reference_distance_m;
+    let reference = ball.sigma.reference_distance_m;
+    ball.sigma.distance_sigma_m = ball_proportional.hypot(ball_quadratic * reference) * reference;
     let width_sigma = sd(&width_err);
     Calibration {
         ball,

@@ -417,15 +417,16 @@ fn whiten_rows(raw: &[Row], sigma: &[f64], gain: &[f64], first: usize, out: &mut
 }
 
 /// σ of a relative distance residual (z/h − 1) measured at `z`, without the image's
-/// common scale.
+/// common scale (`width_derived`: a ball distance read from the ball's width).
 fn distance_own_sigma(
     sm: &SensorModel,
     params: &BatchFixParams,
     kind: DistanceKind,
     z: f64,
+    width_derived: bool,
 ) -> f64 {
     let s = match kind {
-        DistanceKind::Ball => sm.ball_distance_sigma(z),
+        DistanceKind::Ball => sm.ball_distance_sigma(z, width_derived),
         DistanceKind::Flag(_) => sm.flag.distance_sigma(z),
     } / z.max(1e-3);
     let common = params.distance_common_sigma;
@@ -570,6 +571,7 @@ impl FixProblem {
                                     &params,
                                     DistanceKind::Ball,
                                     b.distance,
+                                    b.width_derived,
                                 ),
                             });
                         }
@@ -599,7 +601,7 @@ impl FixProblem {
                                 distances.push(Distance {
                                     kind,
                                     z: f.distance,
-                                    sigma: distance_own_sigma(sm, &params, kind, f.distance),
+                                    sigma: distance_own_sigma(sm, &params, kind, f.distance, false),
                                 });
                             }
                         }
@@ -1245,7 +1247,11 @@ mod tests {
         FixImage {
             capture_us: 0,
             offset: Pose2::default(),
-            ball: Some(BallPercept { bearing, distance }),
+            ball: Some(BallPercept {
+                bearing,
+                distance,
+                width_derived: false,
+            }),
             flags: flag
                 .and_then(|i| FlagPercept::seen_from(map, pose, i))
                 .into_iter()

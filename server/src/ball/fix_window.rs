@@ -250,6 +250,7 @@ mod tests {
         let ball = Some(crate::frame::BallPercept {
             bearing: 0.1,
             distance: 1.0,
+            width_derived: false,
         });
         let frame = |t: u64, ball| Frame {
             capture_time_us: t,
@@ -302,6 +303,7 @@ mod tests {
         let ball = Some(crate::frame::BallPercept {
             bearing: 0.0,
             distance: 1.0,
+            width_derived: false,
         });
         let frame = |t: u64, dx: f64, dtheta: f64| Frame {
             capture_time_us: t,

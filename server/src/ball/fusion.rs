@@ -821,7 +821,11 @@ mod tests {
                 .expect("the robot sees its beacon");
             let frame = Frame {
                 capture_time_us: t,
-                ball: Some(BallPercept { bearing, distance }),
+                ball: Some(BallPercept {
+                    bearing,
+                    distance,
+                    width_derived: false,
+                }),
                 flags: vec![FlagPercept {
                     landmark: flag,
                     left_bearing: view.left_bearing,

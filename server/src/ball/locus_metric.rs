@@ -555,6 +555,7 @@ mod tests {
         let seen = BallPercept {
             bearing: r.y.atan2(r.x),
             distance: r.norm(),
+            width_derived: false,
         };
         let relation = goal_ball_relation(map, &percept, &seen, &SensorModel::default());
         (relation, ball)

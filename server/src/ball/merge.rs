@@ -47,7 +47,7 @@ impl EgoBall {
     pub fn update(&mut self, percept: &BallPercept, sm: &SensorModel) {
         let (s, c) = percept.bearing.sin_cos();
         let z = Vec2::new(c, s) * percept.distance;
-        let radial = sm.ball_distance_sigma(percept.distance);
+        let radial = sm.ball_distance_sigma(percept.distance, percept.width_derived);
         let lateral = percept.distance * sm.ball.angle_sigma_rad;
         let rot = Matrix2::new(c, -s, s, c);
         let r = rot * Matrix2::new(radial * radial, 0.0, 0.0, lateral * lateral) * rot.transpose();
@@ -118,6 +118,7 @@ mod tests {
             &BallPercept {
                 bearing: 0.0,
                 distance: 1.0,
+                width_derived: false,
             },
             &sm,
         );

@@ -408,7 +408,7 @@ pub fn flag_ball_relation(
         (df - db * dbeta.cos()) / r,
         db * df * dbeta.sin() / r,
     );
-    let (ball_linear, ball_quadratic) = sensors.ball_distance_sigma_parts(db);
+    let (ball_linear, ball_quadratic) = sensors.ball_distance_sigma_parts(db, ball.width_derived);
     let (flag_linear, flag_quadratic) =
         sensors.flag_distance_sigma_parts(df, landmark.radius, flag.width_derived);
     let growth = SigmaGrowth {
@@ -581,7 +581,7 @@ pub fn goal_ball_relation(
         GOAL_ROBOT_MARGIN_M,
     );
     let sigmas = [
-        sensors.ball_distance_sigma(ball.distance),
+        sensors.ball_distance_sigma(ball.distance, ball.width_derived),
         sensors.goal_ball.angle_sigma_rad,
         sensors.edge_sigma(),
         sensors.edge_sigma(),
@@ -683,7 +683,7 @@ pub fn own_ball_relation(
     ));
     let (sin, cos) = (pose.theta + ball.bearing).sin_cos();
     let (u, n) = (Vec2::new(cos, sin), Vec2::new(-sin, cos));
-    let radial = sensors.ball_distance_sigma(ball.distance);
+    let radial = sensors.ball_distance_sigma(ball.distance, ball.width_derived);
     let lateral = ball.distance * sensors.ball.angle_sigma_rad;
     // ∂b/∂(x, y, θ) = [I | d·n].
     let jacobian = Matrix2x3::new(1.0, 0.0, ball.distance * n.x, 0.0, 1.0, ball.distance * n.y);
@@ -742,7 +742,7 @@ mod tests {
         let d = ray.norm();
         let u = ray / d;
         let normal = Vec2::new(-u.y, u.x);
-        let along = sm.ball_distance_sigma(d).hypot(sigma_xy);
+        let along = sm.ball_distance_sigma(d, false).hypot(sigma_xy);
         let across = (d * sm.ball.angle_sigma_rad.hypot(sigma_theta)).hypot(sigma_xy);
         assert!(across < 0.5 * along, "across {across} along {along}");
         let points = [
@@ -765,6 +765,31 @@ mod tests {
         }
     }
 
+    /// A ball distance read from the ball's width has Table 1's σ at 1.5 m and a far
+    /// larger one at 4 m (it grows with d²): the same miss along the ray costs less.
+    #[test]
+    fn a_ball_distance_read_from_the_width_counts_for_less_far_away() {
+        let sm = SensorModel::default();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let cov = Matrix3::from_diagonal_element(1e-6);
+        for d in [1.5, 4.0] {
+            let ball_at = Vec2::new(d, 0.0);
+            let measured = exact_ball(&pose, ball_at);
+            let from_width = BallPercept {
+                width_derived: true,
+                ..measured
+            };
+            let miss = ball_at + Vec2::new(0.2, 0.0);
+            let a = own_ball_relation(&pose, &cov, &measured, &sm).z2(miss);
+            let b = own_ball_relation(&pose, &cov, &from_width, &sm).z2(miss);
+            if d < 2.0 {
+                assert!((a - b).abs() < 1e-6 * a, "at {d} m: {a} vs {b}");
+            } else {
+                assert!(b < 0.5 * a, "at {d} m: {a} vs {b}");
+            }
+        }
+    }
+
     /// A pose known well across the view ray but not along the field's x axis: the
     /// relation's z² is the Mahalanobis distance under the propagated covariance
     /// (computed here by inverting it), axes not aligned with the ray.
@@ -781,7 +806,7 @@ mod tests {
         // b = p + d·u(θ): dx, dy move it as themselves, dθ by d along n.
         let j = Matrix2x3::new(1.0, 0.0, d * n.x, 0.0, 1.0, d * n.y);
         let cov = j * pose_cov * j.transpose()
-            + u * u.transpose() * sm.ball_distance_sigma(d).powi(2)
+            + u * u.transpose() * sm.ball_distance_sigma(d, false).powi(2)
             + n * n.transpose() * (d * sm.ball.angle_sigma_rad).powi(2);
         let info = cov.try_inverse().expect("positive definite");
         for offset in [
@@ -803,6 +828,7 @@ mod tests {
         BallPercept {
             bearing: r.y.atan2(r.x),
             distance: r.norm(),
+            width_derived: false,
         }
     }
 

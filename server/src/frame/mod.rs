@@ -9,10 +9,13 @@ pub(crate) mod validation;
 use locus_field::geometry::{Odometry, Vec2};
 
 /// The ball in one image.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct BallPercept {
     pub bearing: f64,
     pub distance: f64,
+    /// The distance was read from the ball's width: its σ grows with d²
+    /// (`SensorModel::ball_distance_sigma`).
+    pub width_derived: bool,
 }
 
 /// A beacon seen in one image: bearings of its left and right edge.

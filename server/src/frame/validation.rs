@@ -450,6 +450,7 @@ mod tests {
             ball: Some(BallPercept {
                 bearing: 0.1,
                 distance: 1.0,
+                width_derived: false,
             }),
             flags: vec![FlagPerceptInput {
                 landmark_id: "yellow-over-pink".into(),

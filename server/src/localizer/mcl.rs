@@ -694,7 +694,9 @@ impl Mcl {
             };
             let sigma_ball = largest_eigenvalue(&ball.covariance).max(0.0).sqrt();
             let d = percept.distance;
-            let sd = sm.ball_distance_sigma(d).hypot(sigma_ball);
+            let sd = sm
+                .ball_distance_sigma(d, percept.width_derived)
+                .hypot(sigma_ball);
             let sb = sm.ball.angle_sigma_rad.hypot(sigma_ball / d.max(0.1));
             self.observations.push(Observation::Point {
                 target: ball.position,
@@ -1330,6 +1332,7 @@ mod tests {
             ball: Some(crate::frame::BallPercept {
                 bearing: normalize_angle(rel.y.atan2(rel.x) - truth.theta),
                 distance: rel.norm(),
+                width_derived: false,
             }),
             ..Default::default()
         };

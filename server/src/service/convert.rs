@@ -93,6 +93,7 @@ pub fn frame_from_proto(f: &pb::Frame) -> Result<FrameInput, LocusError> {
         ball: f.ball.map(|b| BallPercept {
             bearing: b.bearing,
             distance: b.distance,
+            width_derived: b.distance_from_width,
         }),
         flags: f
             .flags

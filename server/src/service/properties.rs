@@ -64,9 +64,13 @@ fn frame() -> impl Strategy<Value = pb::Frame> {
         },
     );
     let line = (vec2(), vec2()).prop_map(|(start, end)| pb::LineSegment { start, end });
-    let ball = prop::option::of(
-        (number(), number()).prop_map(|(bearing, distance)| pb::BallPercept { bearing, distance }),
-    );
+    let ball = prop::option::of((number(), number(), any::<bool>()).prop_map(
+        |(bearing, distance, distance_from_width)| pb::BallPercept {
+            bearing,
+            distance,
+            distance_from_width,
+        },
+    ));
     let odometry = prop::option::of(
         (number(), number(), number()).prop_map(|(dx, dy, dtheta)| pb::Odometry { dx, dy, dtheta }),
     );

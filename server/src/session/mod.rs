@@ -469,7 +469,11 @@ mod tests {
             let frame = FrameInput {
                 sequence: k + 1,
                 capture_time_us: k * 33_333,
-                ball: Some(crate::frame::BallPercept { bearing, distance }),
+                ball: Some(crate::frame::BallPercept {
+                    bearing,
+                    distance,
+                    width_derived: false,
+                }),
                 flags: vec![crate::frame::FlagPerceptInput {
                     landmark_id: map.landmarks[0].id.clone(),
                     left_bearing: view.left_bearing,
@@ -518,7 +522,11 @@ mod tests {
                 let frame = FrameInput {
                     sequence: k + 1,
                     capture_time_us: t,
-                    ball: Some(crate::frame::BallPercept { bearing, distance }),
+                    ball: Some(crate::frame::BallPercept {
+                        bearing,
+                        distance,
+                        width_derived: false,
+                    }),
                     flags: vec![crate::frame::FlagPerceptInput {
                         landmark_id: map.landmarks[*flag].id.clone(),
                         left_bearing: view.left_bearing,
