@@ -73,6 +73,7 @@ fn frame(i: usize, k: u64) -> proto::Frame {
         ball: Some(proto::BallPercept {
             bearing: 0.1 + wobble,
             distance: 1.2 - 0.01 * k as f64,
+            distance_from_width: false,
         }),
         flags: vec![proto::FlagPercept {
             landmark_id: "sky-blue-over-pink".into(),
