@@ -457,6 +457,24 @@ mod tests {
         }
     }
 
+    /// The camera sizes the ball by its width and says so; Table 1's model measures.
+    #[test]
+    fn camera_balls_say_their_distance_came_from_the_width() {
+        let mut rng = StdRng::seed_from_u64(3);
+        let pose = Pose {
+            x: 0.0,
+            y: 0.0,
+            theta: 0.0,
+        };
+        for (model, sized) in [(NoiseModel::camera(), true), (NoiseModel::default(), false)] {
+            let img = ImageNoise::new(model, &mut rng);
+            assert_eq!(
+                img.ball(&pose, 2.0, 0.1, &mut rng).distance_from_width,
+                sized
+            );
+        }
+    }
+
     #[test]
     fn camera_edges_lie_on_pixel_centres_and_scaling_shrinks_the_pixels() {
         let c = CameraNoise::ers7();

@@ -133,7 +133,19 @@ impl SensorModel {
                 "ball_distance_sigma_per_m2",
                 self.camera.ball_distance_sigma_per_m2,
             )],
-        )
+        )?;
+        // A width-derived ball distance has `[sensor_model.ball]`'s σ at its reference
+        // distance: the d² part alone must not exceed it there.
+        let at_reference =
+            self.camera.ball_distance_sigma_per_m2 * self.ball.reference_distance_m.powi(2);
+        if at_reference > self.ball.distance_sigma_m * (1.0 + 1e-9) {
+            return Err(format!(
+                "sensor_model.camera.ball_distance_sigma_per_m2 gives {at_reference:.3} m at \
+                 sensor_model.ball.reference_distance_m, more than its distance_sigma_m {}",
+                self.ball.distance_sigma_m
+            ));
+        }
+        Ok(())
     }
 
     /// The ball distance's σ at distance `d` as (proportional part, quadratic part);
@@ -209,6 +221,16 @@ mod tests {
         assert!((m.ball_distance_sigma(1.5, true) - 0.17).abs() < 1e-12);
         assert!((q1 - 0.037 * 1.5 * 1.5).abs() < 1e-12);
         assert!(m.ball_distance_sigma(4.0, true) > 1.2 * m.ball_distance_sigma(4.0, false));
+        // A d² part that alone exceeds the reference σ is refused, not clamped.
+        let steep = SensorModel {
+            camera: CameraSigma {
+                ball_distance_sigma_per_m2: 0.1,
+                ..m.camera
+            },
+            ..m
+        };
+        let e = steep.validate().unwrap_err();
+        assert!(e.contains("ball_distance_sigma_per_m2"), "{e}");
         assert_eq!(m.ball.distance_sigma(0.01), MIN_DISTANCE_SIGMA);
         assert_eq!(m.goal_ball.angle_sigma_rad, 0.0054);
         assert!(m.validate().is_ok());

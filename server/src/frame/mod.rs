@@ -9,12 +9,14 @@ pub(crate) mod validation;
 use locus_field::geometry::{Odometry, Vec2};
 
 /// The ball in one image.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BallPercept {
     pub bearing: f64,
     pub distance: f64,
-    /// The distance was read from the ball's width: its σ grows with d²
-    /// (`SensorModel::ball_distance_sigma`).
+    /// The client read the distance from the ball's width (the proto's
+    /// `distance_from_width`): its σ grows with d² and is Table 1's at the reference
+    /// distance (`SensorModel::ball_distance_sigma`). Unlike a flag's `width_derived`,
+    /// which the server infers from a missing distance, the client says so.
     pub width_derived: bool,
 }
 

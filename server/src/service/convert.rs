@@ -258,4 +258,21 @@ mod tests {
         let e = frame_from_proto(&frame).unwrap_err();
         assert!(e.to_string().starts_with("border_lines[0].start:"), "{e}");
     }
+
+    /// How the client measured the ball distance reaches the filters (its σ follows).
+    #[test]
+    fn a_ball_sized_by_its_width_stays_so() {
+        for sized in [false, true] {
+            let frame = pb::Frame {
+                ball: Some(pb::BallPercept {
+                    bearing: 0.2,
+                    distance: 3.5,
+                    distance_from_width: sized,
+                }),
+                ..Default::default()
+            };
+            let ball = frame_from_proto(&frame).unwrap().ball.unwrap();
+            assert_eq!((ball.distance, ball.width_derived), (3.5, sized));
+        }
+    }
 }
