@@ -461,11 +461,7 @@ mod tests {
     #[test]
     fn camera_balls_say_their_distance_came_from_the_width() {
         let mut rng = StdRng::seed_from_u64(3);
-        let pose = Pose {
-            x: 0.0,
-            y: 0.0,
-            theta: 0.0,
-        };
+        let pose = Pose::new(0.0, 0.0, 0.0);
         for (model, sized) in [(NoiseModel::camera(), true), (NoiseModel::default(), false)] {
             let img = ImageNoise::new(model, &mut rng);
             assert_eq!(

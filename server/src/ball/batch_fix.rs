@@ -280,7 +280,8 @@ struct Bearing {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum DistanceKind {
-    Ball,
+    /// The ball's (`width_derived`: read from its width, so its σ grows with d²).
+    Ball { width_derived: bool },
     /// A client-measured beacon distance.
     Flag(usize),
 }
@@ -417,16 +418,15 @@ fn whiten_rows(raw: &[Row], sigma: &[f64], gain: &[f64], first: usize, out: &mut
 }
 
 /// σ of a relative distance residual (z/h − 1) measured at `z`, without the image's
-/// common scale (`width_derived`: a ball distance read from the ball's width).
+/// common scale.
 fn distance_own_sigma(
     sm: &SensorModel,
     params: &BatchFixParams,
     kind: DistanceKind,
     z: f64,
-    width_derived: bool,
 ) -> f64 {
     let s = match kind {
-        DistanceKind::Ball => sm.ball_distance_sigma(z, width_derived),
+        DistanceKind::Ball { width_derived } => sm.ball_distance_sigma(z, width_derived),
         DistanceKind::Flag(_) => sm.flag.distance_sigma(z),
     } / z.max(1e-3);
     let common = params.distance_common_sigma;
@@ -563,16 +563,13 @@ impl FixProblem {
                                 sigma: centre,
                                 gain: gain(sm.ball.angle_sigma_rad, centre),
                             });
+                            let kind = DistanceKind::Ball {
+                                width_derived: b.width_derived,
+                            };
                             distances.push(Distance {
-                                kind: DistanceKind::Ball,
+                                kind,
                                 z: b.distance,
-                                sigma: distance_own_sigma(
-                                    sm,
-                                    &params,
-                                    DistanceKind::Ball,
-                                    b.distance,
-                                    b.width_derived,
-                                ),
+                                sigma: distance_own_sigma(sm, &params, kind, b.distance),
                             });
                         }
                         for f in &im.flags {
@@ -601,7 +598,7 @@ impl FixProblem {
                                 distances.push(Distance {
                                     kind,
                                     z: f.distance,
-                                    sigma: distance_own_sigma(sm, &params, kind, f.distance, false),
+                                    sigma: distance_own_sigma(sm, &params, kind, f.distance),
                                 });
                             }
                         }
@@ -807,7 +804,7 @@ impl FixProblem {
     /// `g`: ∂ by a is z·d/h³, by the ball's position the opposite.
     fn distance_row(&self, m: &Distance, g: &ImageGeometry) -> Row {
         let (q, ball) = match m.kind {
-            DistanceKind::Ball => (g.ball, true),
+            DistanceKind::Ball { .. } => (g.ball, true),
             DistanceKind::Flag(i) => (self.flags[i].0, false),
         };
         let d = q - g.at;
@@ -862,7 +859,7 @@ impl FixProblem {
             for m in im
                 .distances
                 .iter()
-                .filter(|m| select.ball || m.kind != DistanceKind::Ball)
+                .filter(|m| select.ball || !matches!(m.kind, DistanceKind::Ball { .. }))
             {
                 scratch.push(
                     self.distance_row(m, &g),
