@@ -12,7 +12,12 @@
 //!   capture time (an oracle pick: no robot could know which one is best);
 //! - *recovery after a kick*: from the first frame after the kick in which a robot
 //!   sees the ball to the first answered frame whose ball error is at most
-//!   `RECOVERED_M` (None if that does not happen before the next kick or the end).
+//!   `RECOVERED_M` (None if that does not happen before the next kick or the end);
+//! - *after a kick*: the seen frames again, by the time since the last kick before
+//!   them (`KICK_PHASES_S`; frames before the first kick are in none), the fused ball
+//!   and the best single robot at the same frames. A kicked ball rolls on while the
+//!   filters take it for still, and a sighting counts for `SEEN_WINDOW_S` after it
+//!   while the ball rolls out of view: this is where the seen frames' tail is.
 
 use super::engine::Sample;
 use super::placements::{quantile, share};
@@ -20,6 +25,8 @@ use serde::Serialize;
 
 /// A sighting counts for this long, s.
 pub const SEEN_WINDOW_S: f64 = 0.5;
+/// Where the phases after a kick begin, s since the kick (the last one open-ended).
+pub const KICK_PHASES_S: [f64; 4] = [0.0, 0.5, 1.0, 2.0];
 /// The ball is back after a kick when its error is at most this, m.
 pub const RECOVERED_M: f64 = 0.2;
 
@@ -59,6 +66,28 @@ pub struct BallTracking {
     /// Per kick: seconds from the first sighting after it until the ball is back
     /// within `RECOVERED_M` (null: not back before the next kick or the end).
     pub recoveries_s: Vec<Option<f64>>,
+    /// The seen frames by the time since the last kick (empty without kicks).
+    pub after_kick: Vec<KickPhase>,
+}
+
+/// The seen frames from `from_s` to `to_s` (null: on) after the last kick.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct KickPhase {
+    pub from_s: f64,
+    pub to_s: Option<f64>,
+    pub fused: ErrorStats,
+    /// The best single robot's own estimate at those of the frames that have one.
+    pub best_single_robot: ErrorStats,
+}
+
+/// The phase after the last of `kicks` at or before `t` that `t` is in.
+fn kick_phase(kicks: &[f64], t: f64) -> Option<usize> {
+    let last = kicks
+        .iter()
+        .copied()
+        .filter(|&k| k <= t)
+        .max_by(f64::total_cmp)?;
+    KICK_PHASES_S.iter().rposition(|&from| t - last >= from)
 }
 
 /// The ball-tracking report of method `method` from the engine's samples; `kicks`:
@@ -80,6 +109,7 @@ pub fn ball_tracking(samples: &[Sample], method: usize, kicks: &[f64]) -> Option
     let mut single_errors = Vec::new();
     let (mut compared, mut fused_wins) = (0usize, 0usize);
     let mut seen_frames = 0usize;
+    let mut phases: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); KICK_PHASES_S.len()];
     for s in &mine {
         // The sightings in [t − window, t] (they are in time order).
         let from = sightings.partition_point(|w| w.0 < s.time_s - SEEN_WINDOW_S);
@@ -102,6 +132,11 @@ pub fn ball_tracking(samples: &[Sample], method: usize, kicks: &[f64]) -> Option
             continue;
         }
         seen_errors.push(e);
+        let phase = kick_phase(kicks, s.time_s).map(|k| &mut phases[k]);
+        if let Some((fused, single)) = phase {
+            fused.push(e);
+            single.extend(best_single);
+        }
         if let Some(b) = best_single {
             single_errors.push(b);
             compared += 1;
@@ -127,6 +162,20 @@ pub fn ball_tracking(samples: &[Sample], method: usize, kicks: &[f64]) -> Option
         best_single_robot: ErrorStats::of(&single_errors),
         fused_at_least_as_good: (compared > 0).then(|| fused_wins as f64 / compared as f64),
         recoveries_s,
+        after_kick: if kicks.is_empty() {
+            Vec::new()
+        } else {
+            phases
+                .iter()
+                .enumerate()
+                .map(|(k, (fused, single))| KickPhase {
+                    from_s: KICK_PHASES_S[k],
+                    to_s: KICK_PHASES_S.get(k + 1).copied(),
+                    fused: ErrorStats::of(fused),
+                    best_single_robot: ErrorStats::of(single),
+                })
+                .collect()
+        },
     })
 }
 
@@ -144,7 +193,20 @@ pub fn tracking_lines(t: &BallTracking) -> Vec<String> {
         )
     };
     let back: Vec<f64> = t.recoveries_s.iter().flatten().copied().collect();
-    vec![
+    let phases = t.after_kick.iter().map(|p| {
+        let span = p
+            .to_s
+            .map_or(format!("{:.1} s on", p.from_s), |to| format!("{:.1}–{to:.1} s", p.from_s));
+        format!(
+            "  seen {span} after a kick: {} frames, fused median {}, p90 {}; best single robot median {}, p90 {}",
+            p.fused.frames,
+            m(p.fused.median_m),
+            m(p.fused.p90_m),
+            m(p.best_single_robot.median_m),
+            m(p.best_single_robot.p90_m)
+        )
+    });
+    let mut lines = vec![
         format!(
             "ball tracking: seen (by some robot in the last {SEEN_WINDOW_S} s) at {:.0} % of the frames",
             100.0 * t.seen_share
@@ -166,7 +228,9 @@ pub fn tracking_lines(t: &BallTracking) -> Vec<String> {
             quantile(&back, 0.5).map_or("–".into(), |x| format!("{x:.2}")),
             back.iter().filter(|x| **x <= 0.5).count()
         ),
-    ]
+    ];
+    lines.extend(phases);
+    lines
 }
 
 #[cfg(test)]
@@ -222,6 +286,34 @@ mod tests {
         assert_eq!(t.recoveries_s.len(), 1);
         assert!((t.recoveries_s[0].expect("back") - 0.3).abs() < 1e-12);
         assert_eq!(t.seen.p90_m, Some(0.70));
+        // After the kick at 1.0: 1.2 (0.2 s, seen) and 1.5 (0.5 s, seen); the frames
+        // before it are in no phase.
+        let counts: Vec<usize> = t.after_kick.iter().map(|p| p.fused.frames).collect();
+        assert_eq!(counts, vec![1, 1, 0, 0]);
+        assert_eq!(t.after_kick[0].fused.median_m, Some(0.70));
+        assert_eq!(t.after_kick[1].fused.median_m, Some(0.15));
+        assert_eq!(t.after_kick[1].best_single_robot.median_m, Some(0.02));
+        assert_eq!((t.after_kick[3].from_s, t.after_kick[3].to_s), (2.0, None));
+    }
+
+    #[test]
+    fn frames_fall_in_the_phase_after_the_last_kick_before_them() {
+        let kicks = [1.0, 4.0];
+        assert_eq!(kick_phase(&kicks, 0.9), None);
+        assert_eq!(kick_phase(&kicks, 1.0), Some(0));
+        assert_eq!(kick_phase(&kicks, 1.49), Some(0));
+        assert_eq!(kick_phase(&kicks, 1.5), Some(1));
+        assert_eq!(kick_phase(&kicks, 2.2), Some(2));
+        assert_eq!(kick_phase(&kicks, 3.9), Some(3));
+        // The second kick starts the phases again.
+        assert_eq!(kick_phase(&kicks, 4.3), Some(0));
+        assert_eq!(kick_phase(&kicks, 9.0), Some(3));
+        assert!(
+            ball_tracking(&[sample(0.0, 0, 0.1, Some(0.1))], 0, &[])
+                .expect("a ball")
+                .after_kick
+                .is_empty()
+        );
     }
 
     #[test]
