@@ -13,8 +13,8 @@
 //! - *recovery after a kick*: from the first frame after the kick in which a robot
 //!   sees the ball to the first answered frame whose ball error is at most
 //!   `RECOVERED_M` (None if that does not happen before the next kick or the end);
-//! - *after a kick*: the seen frames again, by the time since the last kick before
-//!   them (`KICK_PHASES_S`; frames before the first kick are in none), the fused ball
+//! - *after a kick*: the seen frames again, by the time since the last kick at or
+//!   before them (`KICK_PHASES_S`; frames before the first kick are in none), the fused ball
 //!   and the best single robot at the same frames. A kicked ball rolls on while the
 //!   filters take it for still, and a sighting counts for `SEEN_WINDOW_S` after it
 //!   while the ball rolls out of view: this is where the seen frames' tail is.
@@ -26,7 +26,7 @@ use serde::Serialize;
 /// A sighting counts for this long, s.
 pub const SEEN_WINDOW_S: f64 = 0.5;
 /// Where the phases after a kick begin, s since the kick (the last one open-ended).
-pub const KICK_PHASES_S: [f64; 4] = [0.0, 0.5, 1.0, 2.0];
+pub(crate) const KICK_PHASES_S: [f64; 4] = [0.0, 0.5, 1.0, 2.0];
 /// The ball is back after a kick when its error is at most this, m.
 pub const RECOVERED_M: f64 = 0.2;
 
@@ -76,19 +76,26 @@ pub struct KickPhase {
     pub from_s: f64,
     pub to_s: Option<f64>,
     pub fused: ErrorStats,
-    /// The best single robot's own estimate at those of the frames that have one.
+    /// The best single robot's own estimate at the same frames (a seen frame always
+    /// has one: a sighting is an own ball percept).
     pub best_single_robot: ErrorStats,
 }
 
-/// The phase after the last of `kicks` at or before `t` that `t` is in.
+/// The phase after the last of `kicks` at or before `t` that `t` is in, with
+/// `PHASE_SLACK_S` at the phases' starts: 0.7 − 0.2 is 0.49999999999999994 in f64.
 fn kick_phase(kicks: &[f64], t: f64) -> Option<usize> {
     let last = kicks
         .iter()
         .copied()
         .filter(|&k| k <= t)
         .max_by(f64::total_cmp)?;
-    KICK_PHASES_S.iter().rposition(|&from| t - last >= from)
+    KICK_PHASES_S
+        .iter()
+        .rposition(|&from| t - last + PHASE_SLACK_S >= from)
 }
+
+/// Slack of a phase's start, s (far below a frame's period).
+const PHASE_SLACK_S: f64 = 1e-9;
 
 /// The ball-tracking report of method `method` from the engine's samples; `kicks`:
 /// the kick times, s.
@@ -293,7 +300,29 @@ mod tests {
         assert_eq!(t.after_kick[0].fused.median_m, Some(0.70));
         assert_eq!(t.after_kick[1].fused.median_m, Some(0.15));
         assert_eq!(t.after_kick[1].best_single_robot.median_m, Some(0.02));
-        assert_eq!((t.after_kick[3].from_s, t.after_kick[3].to_s), (2.0, None));
+        let spans: Vec<(f64, Option<f64>)> =
+            t.after_kick.iter().map(|p| (p.from_s, p.to_s)).collect();
+        assert_eq!(
+            spans,
+            vec![
+                (0.0, Some(0.5)),
+                (0.5, Some(1.0)),
+                (1.0, Some(2.0)),
+                (2.0, None)
+            ]
+        );
+        let lines = tracking_lines(&t);
+        assert!(
+            lines.iter().any(|l| l
+                == "  seen 0.5–1.0 s after a kick: 1 frames, fused median 0.150 m, p90 0.150 m; \
+                    best single robot median 0.020 m, p90 0.020 m"),
+            "{lines:#?}"
+        );
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.starts_with("  seen 2.0 s on after a kick: 0 frames"))
+        );
     }
 
     #[test]
@@ -305,9 +334,13 @@ mod tests {
         assert_eq!(kick_phase(&kicks, 1.5), Some(1));
         assert_eq!(kick_phase(&kicks, 2.2), Some(2));
         assert_eq!(kick_phase(&kicks, 3.9), Some(3));
-        // The second kick starts the phases again.
+        // The second kick starts the phases again, in whatever order the kicks come.
         assert_eq!(kick_phase(&kicks, 4.3), Some(0));
+        assert_eq!(kick_phase(&[4.0, 1.0], 4.3), Some(0));
         assert_eq!(kick_phase(&kicks, 9.0), Some(3));
+        // A start that f64 subtraction misses by an ulp.
+        assert_eq!(kick_phase(&[0.2], 0.7), Some(1));
+        assert_eq!(kick_phase(&kicks, f64::NAN), None);
         assert!(
             ball_tracking(&[sample(0.0, 0, 0.1, Some(0.1))], 0, &[])
                 .expect("a ball")
