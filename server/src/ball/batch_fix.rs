@@ -77,6 +77,12 @@ pub struct BatchFixParams {
     /// twice leave two balls, and the filter may hold only one. Minima it lacks become
     /// modes, each mode weighted by its fix's evidence. 0: never.
     pub search_interval_s: f64,
+    /// A window that spans a kick is also solved as a ball lying still until the
+    /// kick and rolling after it (the kick at several times), when the newest
+    /// percepts put the ball away from the still fix or the still fit is poor; the
+    /// kicked fix is taken when its χ² is clearly lower (`KICK_CHI2`). Without it a
+    /// kicked ball's window ties the fix to where the ball lay for up to a second.
+    pub kicks: bool,
     /// A mode whose fix was used (or found by the search) is reported down to this
     /// weight (of the whole belief): 0.01 is, where the fixed modes hold all of it,
     /// a minimum 9.2 in χ² above the best, the margin within which the data leave
@@ -99,6 +105,7 @@ impl Default for BatchFixParams {
             max_robots: 8,
             search_interval_s: 1.0,
             min_mode_weight: 0.01,
+            kicks: true,
         }
     }
 }
@@ -210,43 +217,78 @@ const MAX_ITERATIONS: usize = 100;
 /// when it stops (s after the newest image; ≤ 0: it lay still from then on).
 const BALL: usize = 4;
 
+/// How the ball moved over the window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Motion {
+    /// Lying still.
+    Still,
+    /// Rolling at a constant deceleration to a stop (and lying there after it).
+    Rolling,
+    /// Lying still until kicked this many seconds before the newest image, then
+    /// rolling like `Rolling`: a window that spans a kick holds both.
+    KickedBefore(f64),
+}
+
+impl Motion {
+    fn rolls(self) -> bool {
+        self != Motion::Still
+    }
+
+    /// The time the path is evaluated at for an image `dt_s` after the newest one:
+    /// a kicked ball lay where the kick found it before the kick.
+    fn moving_time(self, dt_s: f64) -> f64 {
+        match self {
+            Motion::KickedBefore(s) => dt_s.max(-s),
+            _ => dt_s,
+        }
+    }
+}
+
 /// The ball over the window: lying still, or rolling at a constant deceleration to
-/// a stop (and lying there after it). C¹ in its unknowns, so the solver can move a
-/// rolling ball to a stopped one.
+/// a stop (and lying there after it), from the start of the window or from a kick.
+/// C¹ in its unknowns, so the solver can move a rolling ball to a stopped one.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct BallPath {
     stop: Vec2,
     heading: f64,
     stop_in_s: f64,
     deceleration: f64,
-    rolling: bool,
+    motion: Motion,
 }
 
 impl BallPath {
-    fn from_unknowns(x: &DVector<f64>, deceleration: f64, rolling: bool) -> Self {
+    fn from_unknowns(x: &DVector<f64>, deceleration: f64, motion: Motion) -> Self {
         Self {
             stop: Vec2::new(x[0], x[1]),
             heading: x[2],
             stop_in_s: x[3],
             deceleration,
-            rolling,
+            motion,
         }
     }
 
     /// Where the ball was (is) `dt_s` after the time the fix was solved for.
     pub(crate) fn at(&self, dt_s: f64) -> Vec2 {
-        if !self.rolling {
+        if !self.motion.rolls() {
             return self.stop;
         }
-        let r = (self.stop_in_s - dt_s).max(0.0);
+        let r = (self.stop_in_s - self.motion.moving_time(dt_s)).max(0.0);
         let (s, c) = self.heading.sin_cos();
         self.stop - Vec2::new(c, s) * (0.5 * self.deceleration * r * r)
     }
 
+    /// Where a kicked ball lay before its kick.
+    pub(crate) fn kicked_from(&self) -> Option<Vec2> {
+        match self.motion {
+            Motion::KickedBefore(s) => Some(self.at(-s)),
+            _ => None,
+        }
+    }
+
     /// ∂ of `at(dt_s)` by the stop point's x and y, the heading and the stop time.
     fn at_by_unknowns(&self, dt_s: f64) -> [Vec2; BALL] {
-        let r = (self.stop_in_s - dt_s).max(0.0);
-        if !self.rolling || r == 0.0 {
+        let r = (self.stop_in_s - self.motion.moving_time(dt_s)).max(0.0);
+        if !self.motion.rolls() || r == 0.0 {
             return [Vec2::x(), Vec2::y(), Vec2::zeros(), Vec2::zeros()];
         }
         let (s, c) = self.heading.sin_cos();
@@ -259,6 +301,25 @@ impl BallPath {
         ]
     }
 }
+
+/// The times before the newest image a kick is tried at, s. None sooner: the few
+/// images after a kick 0.15 s back let its unknowns fit a per-image noise offset
+/// (Table-1 placements, seed 1: 12 trials changed, one 0.03 → 0.23 m), and a ball
+/// rolled for 0.15 s is rarely yet beyond its percepts' noise.
+const KICK_BEFORE_S: [f64; 4] = [0.25, 0.4, 0.55, 0.75];
+
+/// A kick is tried when the newest percepts put the ball this far from the still
+/// fix, and taken only when the kicked ball rolled this far since, m.
+const KICK_MIN_MOVE_M: f64 = 0.1;
+
+/// Degrees of freedom a still fit needs before a kick is tried: a few images
+/// leave a kick's four unknowns free to fit their noise.
+const KICK_MIN_DOF: usize = 10;
+
+/// A kicked fix is kept when its χ² is this much below the still or rolling one's:
+/// χ²₂'s 99.75 % quantile: its two more unknowns than the still ball's, at several
+/// kick times tried.
+const KICK_CHI2: f64 = 12.0;
 
 /// What a measurement predicts.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -695,7 +756,7 @@ impl FixProblem {
                     carpet.x_min + (i as f64 + 0.5) / nx as f64 * carpet.width(),
                     carpet.y_min + (j as f64 + 0.5) / ny as f64 * carpet.height(),
                 );
-                let Some(f) = thin.solve_with(start, Vec2::zeros(), false, None) else {
+                let Some(f) = thin.solve_with(start, Vec2::zeros(), Motion::Still, None) else {
                     continue;
                 };
                 match found
@@ -909,11 +970,11 @@ impl FixProblem {
     fn cost(
         &self,
         x: &DVector<f64>,
-        rolling: bool,
+        motion: Motion,
         scratch: &mut Scratch,
         buf: &mut Vec<Row>,
     ) -> f64 {
-        let path = BallPath::from_unknowns(x, self.deceleration, rolling);
+        let path = BallPath::from_unknowns(x, self.deceleration, motion);
         (0..self.robots.len())
             .map(|r| {
                 self.robot_cost(
@@ -1020,10 +1081,41 @@ impl FixProblem {
     /// model is tried when the still one failed, when the ball the filter has would
     /// roll further than the still fix's σ before it stops, or when the still fit's
     /// χ² lies beyond 3σ of its χ² distribution; otherwise it could not change the
-    /// fix by more than its σ and costs as much again. `None` when neither converges
-    /// to a finite fix.
+    /// fix by more than its σ and costs as much again. With `kicks`, a ball kicked
+    /// within the window replaces either when its χ², in units of its own χ² per
+    /// degree of freedom, is lower by more than `KICK_CHI2` (`solve_kicked`). `None`
+    /// when none converges to a finite fix.
     pub fn solve(&self, start: Vec2, velocity: Vec2) -> Option<BallFix> {
-        let still = self.solve_with(start, velocity, false, None);
+        let still = self.solve_with(start, velocity, Motion::Still, None);
+        let kicked = still
+            .as_ref()
+            .filter(|_| self.params.kicks)
+            .and_then(|f| self.solve_kicked(f));
+        let best = self.still_or_rolling(still, start, velocity);
+        match (best, kicked) {
+            (Some(a), Some(k)) => {
+                // Δχ² in units of the kicked fit's χ² per degree of freedom where
+                // that exceeds 1 (the Birge ratio: noise larger than the model's
+                // would otherwise make a kick out of it).
+                let birge = (k.chi2 / k.dof.max(1) as f64).max(1.0);
+                Some(if (a.chi2 - k.chi2) / birge > KICK_CHI2 {
+                    k
+                } else {
+                    a
+                })
+            }
+            (a, k) => a.or(k),
+        }
+    }
+
+    /// The still fix `still`, or the rolling one where that may fit better (see
+    /// `solve`).
+    fn still_or_rolling(
+        &self,
+        still: Option<BallFix>,
+        start: Vec2,
+        velocity: Vec2,
+    ) -> Option<BallFix> {
         if let Some(f) = &still {
             let dof = f.dof as f64;
             let roll = if self.deceleration > 0.0 {
@@ -1038,7 +1130,7 @@ impl FixProblem {
         let rolling = self.solve_with(
             start,
             velocity,
-            true,
+            Motion::Rolling,
             still.as_ref().map(|f| f.poses.as_slice()),
         );
         match (still, rolling) {
@@ -1047,13 +1139,88 @@ impl FixProblem {
         }
     }
 
+    /// The best fix of a ball kicked within the window (at one of `KICK_BEFORE_S`,
+    /// or between the best of them and its neighbours),
+    /// when the robots' newest percepts, seen from the still fix's poses, put the
+    /// ball more than `KICK_MIN_MOVE_M` from where the still fix has it, or the still
+    /// fit's χ² lies beyond 2σ of its distribution: it rolls from the still fix's
+    /// place to where they saw it.
+    fn solve_kicked(&self, still: &BallFix) -> Option<BallFix> {
+        let mut seen = Vec2::zeros();
+        let mut count = 0.0;
+        for (robot, pose) in self.robots.iter().zip(&still.poses) {
+            let Some((b, offset, _)) = robot.newest_ball else {
+                continue;
+            };
+            let image = pose.moved(&locus_field::geometry::Odometry {
+                dx: offset.x,
+                dy: offset.y,
+                dtheta: offset.theta,
+            });
+            seen += image.to_field(Vec2::new(b.bearing.cos(), b.bearing.sin()) * b.distance);
+            count += 1.0;
+        }
+        if count == 0.0 {
+            return None;
+        }
+        let now = seen / count;
+        let moved = now - still.position;
+        if still.dof < KICK_MIN_DOF {
+            return None;
+        }
+        let dof = still.dof as f64;
+        let fits = still.chi2 <= dof + 2.0 * (2.0 * dof).sqrt();
+        if moved.norm() < KICK_MIN_MOVE_M && fits {
+            return None;
+        }
+        let solve_at = |before_s: f64| {
+            self.solve_with(
+                now,
+                moved / before_s,
+                Motion::KickedBefore(before_s),
+                Some(&still.poses),
+            )
+        };
+        let tried: Vec<(f64, Option<BallFix>)> =
+            KICK_BEFORE_S.iter().map(|&t| (t, solve_at(t))).collect();
+        let chi2 = |k: usize| tried[k].1.as_ref().map_or(f64::INFINITY, |f| f.chi2);
+        let i = (0..tried.len()).min_by(|&a, &b| chi2(a).total_cmp(&chi2(b)))?;
+        let mut best = tried[i].1.clone()?;
+        // The kick between the times tried: at the vertex of the parabola through the
+        // best one and its neighbours.
+        if i > 0 && i + 1 < tried.len() && chi2(i - 1).is_finite() && chi2(i + 1).is_finite() {
+            let (t0, t1, t2) = (tried[i - 1].0, tried[i].0, tried[i + 1].0);
+            let (c0, c1, c2) = (chi2(i - 1), chi2(i), chi2(i + 1));
+            let den = (t1 - t0) * (c1 - c2) - (t1 - t2) * (c1 - c0);
+            if den.abs() > 1e-12 {
+                let t = t1
+                    - 0.5 * ((t1 - t0).powi(2) * (c1 - c2) - (t1 - t2).powi(2) * (c1 - c0)) / den;
+                if t > t0
+                    && t < t2
+                    && let Some(f) = solve_at(t)
+                    && f.chi2 < best.chi2
+                {
+                    best = f;
+                }
+            }
+        }
+        // A fix that lies still after the kick is a still ball's (found from
+        // another start), not a kick.
+        let rolled = best
+            .path
+            .kicked_from()
+            .is_some_and(|from| (best.position - from).norm() >= KICK_MIN_MOVE_M);
+        rolled.then_some(best)
+    }
+
     fn solve_with(
         &self,
         start: Vec2,
         velocity: Vec2,
-        rolling: bool,
+        motion: Motion,
         warm: Option<&[Pose2]>,
     ) -> Option<BallFix> {
+        let rolling = motion.rolls();
         let n = self.unknowns();
         let (mut scratch, mut buf) = (Scratch::default(), Vec::new());
         let mut x = DVector::zeros(n);
@@ -1071,7 +1238,7 @@ impl FixProblem {
         x[1] = start.y + ahead.y;
         x[2] = heading;
         x[3] = stop_in;
-        let path = BallPath::from_unknowns(&x, self.deceleration, rolling);
+        let path = BallPath::from_unknowns(&x, self.deceleration, motion);
         for r in 0..self.robots.len() {
             let warm = warm.and_then(|w| w.get(r).copied());
             let p = self.start_pose(r, &path, warm, &mut scratch, &mut buf);
@@ -1079,13 +1246,13 @@ impl FixProblem {
             x[BALL + 1 + 3 * r] = p.y;
             x[BALL + 2 + 3 * r] = p.theta;
         }
-        let mut cost = self.cost(&x, rolling, &mut scratch, &mut buf);
+        let mut cost = self.cost(&x, motion, &mut scratch, &mut buf);
         let mut lambda = 1e-3;
         let mut hessian = DMatrix::zeros(n, n);
         for _ in 0..MAX_ITERATIONS {
             hessian.fill(0.0);
             let mut gradient = DVector::zeros(n);
-            let path = BallPath::from_unknowns(&x, self.deceleration, rolling);
+            let path = BallPath::from_unknowns(&x, self.deceleration, motion);
             for r in 0..self.robots.len() {
                 buf.clear();
                 self.robot_rows(
@@ -1135,7 +1302,7 @@ impl FixProblem {
                     continue;
                 };
                 let candidate = &x + &step;
-                let c = self.cost(&candidate, rolling, &mut scratch, &mut buf);
+                let c = self.cost(&candidate, motion, &mut scratch, &mut buf);
                 if c.is_finite() && c < cost {
                     decrease = cost - c;
                     x = candidate;
@@ -1185,7 +1352,7 @@ impl FixProblem {
             2.0 * c.l().diagonal().iter().map(|d| d.ln()).sum::<f64>()
         });
         let inv = h.try_inverse()?;
-        let path = BallPath::from_unknowns(&x, self.deceleration, rolling);
+        let path = BallPath::from_unknowns(&x, self.deceleration, motion);
         let position = path.at(0.0);
         let mut jac = nalgebra::Matrix2x4::zeros();
         for k in 0..BALL {
@@ -1310,7 +1477,7 @@ mod tests {
             heading: 0.4,
             stop_in_s: 0.5,
             deceleration: 0.4,
-            rolling: true,
+            motion: Motion::Rolling,
         };
         let at = Pose2::new(pose.x + 0.03, pose.y - 0.02, pose.theta + 0.05);
         let mut scratch = Scratch::default();
@@ -1544,22 +1711,8 @@ mod tests {
         let frames = 18u32;
         let end = f64::from(frames - 1) / 30.0;
         let scene = |rolling: bool| -> Vec<FixRobot> {
-            poses
-                .iter()
-                .map(|(pose, flag)| FixRobot {
-                    images: (0..frames)
-                        .map(|k| {
-                            let t = f64::from(k) / 30.0;
-                            let b = if rolling { rolled(t) } else { p0 };
-                            let mut im = image(&map, pose, b, Some(*flag), None);
-                            im.capture_us = (t * 1e6) as u64;
-                            im
-                        })
-                        .collect(),
-                    prior: Some((*pose, Matrix3::from_diagonal_element(0.05f64.powi(2)))),
-                    start: None,
-                })
-                .collect()
+            let ball = |t: f64| if rolling { rolled(t) } else { p0 };
+            localized_scene(&map, &poses, &ball, frames, None)
         };
         let now = (end * 1e6) as u64;
         let params = BatchFixParams::default();
@@ -1574,7 +1727,7 @@ mod tests {
         // Held still, the rolling ball's images do not fit.
         let problem = FixProblem::new(&map, &sm, params, &rolling, now, decel);
         let still_fit = problem
-            .solve_with(rolled(end), Vec2::zeros(), false, None)
+            .solve_with(rolled(end), Vec2::zeros(), Motion::Still, None)
             .expect("a fix");
         assert!(
             still_fit.chi2 / (still_fit.dof as f64) > params.max_chi2_per_dof,
@@ -1586,5 +1739,169 @@ mod tests {
             .solve(p0 + Vec2::new(0.1, 0.1), Vec2::new(0.1, -0.05))
             .expect("a fix");
         assert!((fix.position - p0).norm() < 1e-3, "{fix:?}");
+    }
+
+    /// The two robots (pose, beacon) of the kick tests.
+    const KICK_ROBOTS: [(Pose2, usize); 2] = [
+        (
+            Pose2 {
+                x: -1.6,
+                y: -1.0,
+                theta: 0.5,
+            },
+            1,
+        ),
+        (
+            Pose2 {
+                x: 1.4,
+                y: 1.1,
+                theta: -2.6,
+            },
+            2,
+        ),
+    ];
+
+    /// Localized robots' images every 1/30 s for `frames` frames of the ball at
+    /// `ball(t)` and a beacon each (`robots`: pose and beacon), exact or with the
+    /// sensor model's noise on every bearing and distance (`noise`: the model and a
+    /// seed): what a fix of one window sees.
+    fn localized_scene(
+        map: &FieldMap,
+        robots: &[(Pose2, usize)],
+        ball: &dyn Fn(f64) -> Vec2,
+        frames: u32,
+        noise: Option<(&SensorModel, u64)>,
+    ) -> Vec<FixRobot> {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(noise.map_or(0, |(_, seed)| seed));
+        let unit = Normal::new(0.0, 1.0).expect("a unit normal");
+        robots
+            .iter()
+            .map(|(pose, flag)| FixRobot {
+                images: (0..frames)
+                    .map(|k| {
+                        let t = f64::from(k) / 30.0;
+                        let mut im = image(map, pose, ball(t), Some(*flag), None);
+                        im.capture_us = (t * 1e6) as u64;
+                        if let Some((sm, _)) = noise {
+                            let mut n = || unit.sample(&mut rng);
+                            if let Some(b) = &mut im.ball {
+                                b.bearing += sm.ball.angle_sigma_rad * n();
+                                b.distance += sm.ball_distance_sigma(b.distance, false) * n();
+                            }
+                            for f in &mut im.flags {
+                                let e = sm.edge_sigma();
+                                f.left_bearing += e * n();
+                                f.right_bearing += e * n();
+                                f.distance += sm.flag.distance_sigma(f.distance) * n();
+                            }
+                        }
+                        im
+                    })
+                    .collect(),
+                prior: Some((*pose, Matrix3::from_diagonal_element(0.05f64.powi(2)))),
+                start: None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn kicks_are_told_from_noise_over_twenty_windows() {
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let decel = 0.4;
+        let params = BatchFixParams::default();
+        let frames = 30u32;
+        let end = f64::from(frames - 1) / 30.0;
+        let now = (end * 1e6) as u64;
+        let p0 = Vec2::new(0.3, -0.4);
+        // A still ball: the fix stays still in (nearly) every window.
+        let mut kicked = 0;
+        for seed in 0..20 {
+            let robots = localized_scene(&map, &KICK_ROBOTS, &|_| p0, frames, Some((&sm, seed)));
+            let fix = FixProblem::new(&map, &sm, params, &robots, now, decel)
+                .solve(p0, Vec2::zeros())
+                .expect("a fix");
+            kicked += usize::from(fix.path().kicked_from().is_some());
+        }
+        assert!(
+            kicked <= 1,
+            "a still ball taken for kicked in {kicked} of 20 windows"
+        );
+        // Kicked 0.47 s before the newest image at 0.9 m/s: found, and nearer the
+        // ball than the still fix, in (nearly) every window, and by the median much
+        // nearer.
+        let u = Vec2::new(-0.5, 0.75);
+        let kick_s = end - 0.47;
+        let at = |t: f64| {
+            let r = (t - kick_s).max(0.0);
+            p0 + u * r - u / u.norm() * (0.5 * decel * r * r)
+        };
+        let (mut errors, mut still_errors) = (Vec::new(), Vec::new());
+        for seed in 0..20 {
+            let robots = localized_scene(&map, &KICK_ROBOTS, &at, frames, Some((&sm, 100 + seed)));
+            let problem = FixProblem::new(&map, &sm, params, &robots, now, decel);
+            let fix = problem.solve(p0, Vec2::zeros()).expect("a fix");
+            let still = problem
+                .solve_with(p0, Vec2::zeros(), Motion::Still, None)
+                .expect("a still fix");
+            let error = (fix.position - at(end)).norm();
+            let still_error = (still.position - at(end)).norm();
+            still_errors.push(still_error);
+            if fix.path().kicked_from().is_some() && error < still_error {
+                errors.push(error);
+            }
+        }
+        assert!(errors.len() >= 18, "kicks found in {} of 20", errors.len());
+        // The images after the kick pin its direction only so far (σ of a bearing
+        // 2 m away, over half a second): the fix is about half as far as the still
+        // one.
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let (kicked_median, still_median) = (median(&mut errors), median(&mut still_errors));
+        assert!(
+            kicked_median <= 0.6 * still_median,
+            "median {kicked_median:.3} m against the still fix's {still_median:.3} m"
+        );
+    }
+
+    #[test]
+    fn a_ball_kicked_within_the_window_is_fixed_where_it_rolled_to() {
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let decel = 0.4;
+        // Two localized robots see the ball and a beacon every 1/30 s for 0.9 s: it
+        // lies at p0 until 0.43 s (0.47 s before the newest image, between the kick
+        // times tried), then rolls off at 0.9 m/s. The filter still has it at p0.
+        let p0 = Vec2::new(0.3, -0.4);
+        let u = Vec2::new(-0.5, 0.75);
+        let kick_s = 0.9 - 0.47;
+        let at = |t: f64| {
+            let r = (t - kick_s).max(0.0);
+            p0 + u * r - u / u.norm() * (0.5 * decel * r * r)
+        };
+        let frames = 28u32;
+        let end = f64::from(frames - 1) / 30.0;
+        let robots = localized_scene(&map, &KICK_ROBOTS, &at, frames, None);
+        let now = (end * 1e6) as u64;
+        let problem = FixProblem::new(&map, &sm, BatchFixParams::default(), &robots, now, decel);
+        let fix = problem.solve(p0, Vec2::zeros()).expect("a fix");
+        let truth = at(end);
+        assert!(
+            (fix.position - truth).norm() < 0.05,
+            "{fix:?} truth {truth:?}"
+        );
+        let from = fix.path().kicked_from().expect("a kicked fix");
+        assert!((from - p0).norm() < 0.1, "kicked from {from:?}, not {p0:?}");
+        // Neither a still ball nor one rolling over the whole window fits.
+        for motion in [Motion::Still, Motion::Rolling] {
+            let f = problem
+                .solve_with(p0, Vec2::zeros(), motion, None)
+                .expect("a fix");
+            assert!(f.chi2 - fix.chi2 > KICK_CHI2, "{motion:?}: {f:?}");
+        }
     }
 }

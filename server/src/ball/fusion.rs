@@ -283,6 +283,11 @@ impl SharedBall {
             });
         let fast = self.estimate.velocity.norm() > fix.max_speed_mps;
         if fast && ball_rolls {
+            debug!(
+                speed_mps = self.estimate.velocity.norm(),
+                ball_time_us = now,
+                "ball fix: the ball rolls too fast"
+            );
             self.slow_since_us = None;
             self.last_attempt = None;
             self.calm_attempts = 0;
@@ -385,7 +390,10 @@ impl SharedBall {
             // A fix that stays with the last one (the filter's mode lagging behind
             // what the images say) is the same ball's.
             let with_its_mode = near(f.position, mode.position, &mode.covariance)
-                || carried.is_some_and(|(at, cov)| near(f.position, at, &cov));
+                || carried.is_some_and(|(at, cov)| near(f.position, at, &cov))
+                || f.path()
+                    .kicked_from()
+                    .is_some_and(|p| near(p, mode.position, &mode.covariance));
             let per_dof = f.chi2 / f.dof.max(1) as f64;
             let shift_m = (f.position - mode.position).norm();
             match judge(&f, with_its_mode, map, fix, walk(now - from)) {
@@ -396,6 +404,8 @@ impl SharedBall {
                         shift_m,
                         sigma_m = covariance.trace().sqrt(),
                         robots = robots.len(),
+                        kicked = f.path().kicked_from().is_some(),
+                        ball_time_us = now,
                         "ball fix used"
                     );
                     fixes.push((k, f, Some(covariance)));
@@ -405,6 +415,7 @@ impl SharedBall {
                         mode = k,
                         chi2_per_dof = per_dof,
                         shift_m,
+                        ball_time_us = now,
                         "ball fix not used: {why:?}"
                     );
                     if why == Unused::TooWide {
