@@ -11,8 +11,9 @@
 //! covariance is the inverse Gauss–Newton Hessian, long along loci that meet at a
 //! shallow angle.
 //!
-//! The ball lies still over the window or rolls to a stop at the ball model's
-//! deceleration, whichever the images support (the session fixes only a ball the
+//! The ball lies still over the window, rolls to a stop at the ball model's
+//! deceleration, or lies still until a kick within the window and rolls after it,
+//! whichever the images support (the session fixes only a ball the
 //! filter has slow, and a bad fit shows in the χ², which the session checks). The noise model is the
 //! server's `[sensor_model]`: an edge's own σ is the camera's edge σ, the rest of a
 //! kind's bearing σ (Table 1's) the image's common offset, and the image's distances
@@ -55,8 +56,9 @@ pub struct BatchFixParams {
     pub max_interval_s: f64,
     /// σ of the image's common relative distance scale.
     pub distance_common_sigma: f64,
-    /// A fix whose χ² per degree of freedom exceeds this is not used (a kicked ball,
-    /// a kidnapped robot: the window no longer holds one ball and fixed poses).
+    /// A fix whose χ² per degree of freedom exceeds this is not used (a ball kicked
+    /// in a way the kicked fit does not follow, a kidnapped robot: the window no
+    /// longer holds one ball path and fixed poses).
     pub max_chi2_per_dof: f64,
     /// A fix further than this from the mode it started at (beyond the mode's 3σ) is
     /// another mode's, not this one's — unless it is as near the last fix, which the
@@ -219,13 +221,13 @@ const BALL: usize = 4;
 
 /// How the ball moved over the window.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) enum Motion {
+enum Motion {
     /// Lying still.
     Still,
     /// Rolling at a constant deceleration to a stop (and lying there after it).
     Rolling,
-    /// Lying still until kicked this many seconds before the newest image, then
-    /// rolling like `Rolling`: a window that spans a kick holds both.
+    /// Lying still until kicked this many seconds before the fix's time (its newest
+    /// image's), then rolling like `Rolling`: a window that spans a kick holds both.
     KickedBefore(f64),
 }
 
@@ -302,7 +304,7 @@ impl BallPath {
     }
 }
 
-/// The times before the newest image a kick is tried at, s. None sooner: the few
+/// The times before the fix's time (its newest image's) a kick is tried at, s. None sooner: the few
 /// images after a kick 0.15 s back let its unknowns fit a per-image noise offset
 /// (Table-1 placements, seed 1: 12 trials changed, one 0.03 → 0.23 m), and a ball
 /// rolled for 0.15 s is rarely yet beyond its percepts' noise.
@@ -312,13 +314,21 @@ const KICK_BEFORE_S: [f64; 4] = [0.25, 0.4, 0.55, 0.75];
 /// fix, and taken only when the kicked ball rolled this far since, m.
 const KICK_MIN_MOVE_M: f64 = 0.1;
 
+/// Parabola steps that refine the kick time between the times tried.
+const KICK_REFINEMENTS: usize = 2;
+
+/// Images a kick needs before it: the window's oldest reaches at least this much
+/// further back than the kick, s.
+const KICK_MIN_BEFORE_S: f64 = 0.05;
+
 /// Degrees of freedom a still fit needs before a kick is tried: a few images
 /// leave a kick's four unknowns free to fit their noise.
 const KICK_MIN_DOF: usize = 10;
 
-/// A kicked fix is kept when its χ² is this much below the still or rolling one's:
-/// χ²₂'s 99.75 % quantile: its two more unknowns than the still ball's, at several
-/// kick times tried.
+/// A kicked fix is kept when its χ², in units of its χ² per degree of freedom where
+/// that exceeds 1, is this much below the still or rolling one's: χ²₃'s 99.3 %
+/// quantile (a heading and a stop time more than the still ball's, and the kick
+/// time searched).
 const KICK_CHI2: f64 = 12.0;
 
 /// What a measurement predicts.
@@ -1139,17 +1149,26 @@ impl FixProblem {
         }
     }
 
-    /// The best fix of a ball kicked within the window (at one of `KICK_BEFORE_S`,
-    /// or between the best of them and its neighbours),
-    /// when the robots' newest percepts, seen from the still fix's poses, put the
-    /// ball more than `KICK_MIN_MOVE_M` from where the still fix has it, or the still
-    /// fit's χ² lies beyond 2σ of its distribution: it rolls from the still fix's
-    /// place to where they saw it.
+    /// The best fix of a ball kicked within the window (at one of `KICK_BEFORE_S`
+    /// with images before it, or refined between the best and its neighbours) that
+    /// rolled at least `KICK_MIN_MOVE_M` since. Tried when the still fit has
+    /// `KICK_MIN_DOF` and the robots' newest percepts, seen from the still fix's
+    /// poses, put the ball (the mean of those within the latest kick time tried)
+    /// more than `KICK_MIN_MOVE_M` from where the
+    /// still fix has it, or the still fit's χ² lies beyond 2σ of its distribution:
+    /// it starts rolling from the still fix's place to where they saw it.
     fn solve_kicked(&self, still: &BallFix) -> Option<BallFix> {
+        if still.dof < KICK_MIN_DOF {
+            return None;
+        }
         let mut seen = Vec2::zeros();
         let mut count = 0.0;
         for (robot, pose) in self.robots.iter().zip(&still.poses) {
-            let Some((b, offset, _)) = robot.newest_ball else {
+            // A sighting from before the latest kick tried would pull the mean back.
+            let Some((b, offset, _)) = robot
+                .newest_ball
+                .filter(|(_, _, dt_s)| *dt_s >= -KICK_BEFORE_S[0])
+            else {
                 continue;
             };
             let image = pose.moved(&locus_field::geometry::Odometry {
@@ -1160,57 +1179,77 @@ impl FixProblem {
             seen += image.to_field(Vec2::new(b.bearing.cos(), b.bearing.sin()) * b.distance);
             count += 1.0;
         }
-        if count == 0.0 {
+        let seen_now = seen / count;
+        if count == 0.0 || !seen_now.iter().all(|v| v.is_finite()) {
             return None;
         }
-        let now = seen / count;
-        let moved = now - still.position;
-        if still.dof < KICK_MIN_DOF {
-            return None;
-        }
+        let moved = seen_now - still.position;
         let dof = still.dof as f64;
         let fits = still.chi2 <= dof + 2.0 * (2.0 * dof).sqrt();
         if moved.norm() < KICK_MIN_MOVE_M && fits {
             return None;
         }
+        // A kick needs images from before it (after a fast ball slowed down the
+        // window may be short): without, the kicked fit is the rolling one.
+        let oldest_dt_s = self
+            .robots
+            .iter()
+            .flat_map(|r| r.images.iter().map(|im| im.first_dt_s))
+            .fold(0.0, f64::min);
+        let rolled = |f: &BallFix| {
+            f.path
+                .kicked_from()
+                .is_some_and(|from| (f.position - from).norm() >= KICK_MIN_MOVE_M)
+        };
+        // A fit that lies still after the kick is a still ball's (found from another
+        // start), not a kick.
         let solve_at = |before_s: f64| {
             self.solve_with(
-                now,
+                seen_now,
                 moved / before_s,
                 Motion::KickedBefore(before_s),
                 Some(&still.poses),
             )
+            .filter(rolled)
         };
-        let tried: Vec<(f64, Option<BallFix>)> =
-            KICK_BEFORE_S.iter().map(|&t| (t, solve_at(t))).collect();
-        let chi2 = |k: usize| tried[k].1.as_ref().map_or(f64::INFINITY, |f| f.chi2);
-        let i = (0..tried.len()).min_by(|&a, &b| chi2(a).total_cmp(&chi2(b)))?;
-        let mut best = tried[i].1.clone()?;
+        let mut tried: Vec<(f64, Option<BallFix>)> = KICK_BEFORE_S
+            .iter()
+            .filter(|&&t| -t >= oldest_dt_s + KICK_MIN_BEFORE_S)
+            .map(|&t| (t, solve_at(t)))
+            .collect();
         // The kick between the times tried: at the vertex of the parabola through the
-        // best one and its neighbours.
-        if i > 0 && i + 1 < tried.len() && chi2(i - 1).is_finite() && chi2(i + 1).is_finite() {
+        // best one and its neighbours, twice (χ² is a parabola in the kick time only
+        // near its minimum).
+        for _ in 0..KICK_REFINEMENTS {
+            let chi2 = |k: usize| tried[k].1.as_ref().map_or(f64::INFINITY, |f| f.chi2);
+            let Some(i) = (0..tried.len()).min_by(|&a, &b| chi2(a).total_cmp(&chi2(b))) else {
+                break;
+            };
+            if i == 0
+                || i + 1 >= tried.len()
+                || !chi2(i - 1).is_finite()
+                || !chi2(i + 1).is_finite()
+            {
+                break;
+            }
             let (t0, t1, t2) = (tried[i - 1].0, tried[i].0, tried[i + 1].0);
             let (c0, c1, c2) = (chi2(i - 1), chi2(i), chi2(i + 1));
             let den = (t1 - t0) * (c1 - c2) - (t1 - t2) * (c1 - c0);
-            if den.abs() > 1e-12 {
-                let t = t1
-                    - 0.5 * ((t1 - t0).powi(2) * (c1 - c2) - (t1 - t2).powi(2) * (c1 - c0)) / den;
-                if t > t0
-                    && t < t2
-                    && let Some(f) = solve_at(t)
-                    && f.chi2 < best.chi2
-                {
-                    best = f;
-                }
+            if den.abs() <= 1e-12 {
+                break;
             }
+            let t =
+                t1 - 0.5 * ((t1 - t0).powi(2) * (c1 - c2) - (t1 - t2).powi(2) * (c1 - c0)) / den;
+            if !(t > t0 && t < t2) || (t - t1).abs() < 1e-3 {
+                break;
+            }
+            let at = if t < t1 { i } else { i + 1 };
+            tried.insert(at, (t, solve_at(t)));
         }
-        // A fix that lies still after the kick is a still ball's (found from
-        // another start), not a kick.
-        let rolled = best
-            .path
-            .kicked_from()
-            .is_some_and(|from| (best.position - from).norm() >= KICK_MIN_MOVE_M);
-        rolled.then_some(best)
+        tried
+            .into_iter()
+            .filter_map(|(_, f)| f)
+            .min_by(|a, b| a.chi2.total_cmp(&b.chi2))
     }
 
     fn solve_with(
@@ -1838,7 +1877,7 @@ mod tests {
             let r = (t - kick_s).max(0.0);
             p0 + u * r - u / u.norm() * (0.5 * decel * r * r)
         };
-        let (mut errors, mut still_errors) = (Vec::new(), Vec::new());
+        let (mut found, mut errors, mut still_errors) = (0, Vec::new(), Vec::new());
         for seed in 0..20 {
             let robots = localized_scene(&map, &KICK_ROBOTS, &at, frames, Some((&sm, 100 + seed)));
             let problem = FixProblem::new(&map, &sm, params, &robots, now, decel);
@@ -1849,11 +1888,10 @@ mod tests {
             let error = (fix.position - at(end)).norm();
             let still_error = (still.position - at(end)).norm();
             still_errors.push(still_error);
-            if fix.path().kicked_from().is_some() && error < still_error {
-                errors.push(error);
-            }
+            errors.push(error);
+            found += usize::from(fix.path().kicked_from().is_some() && error < still_error);
         }
-        assert!(errors.len() >= 18, "kicks found in {} of 20", errors.len());
+        assert!(found >= 18, "kicks found in {found} of 20");
         // The images after the kick pin its direction only so far (σ of a bearing
         // 2 m away, over half a second): the fix is about half as far as the still
         // one.
@@ -1890,12 +1928,17 @@ mod tests {
         let problem = FixProblem::new(&map, &sm, BatchFixParams::default(), &robots, now, decel);
         let fix = problem.solve(p0, Vec2::zeros()).expect("a fix");
         let truth = at(end);
+        // Exact images, but the kick time is known only to within their spacing
+        // (χ² has a kink at every image): 1/30 s at 0.9 m/s is 3 cm.
         assert!(
-            (fix.position - truth).norm() < 0.05,
+            (fix.position - truth).norm() < 0.02,
             "{fix:?} truth {truth:?}"
         );
         let from = fix.path().kicked_from().expect("a kicked fix");
-        assert!((from - p0).norm() < 0.1, "kicked from {from:?}, not {p0:?}");
+        assert!(
+            (from - p0).norm() < 0.03,
+            "kicked from {from:?}, not {p0:?}"
+        );
         // Neither a still ball nor one rolling over the whole window fits.
         for motion in [Motion::Still, Motion::Rolling] {
             let f = problem

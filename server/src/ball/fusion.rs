@@ -283,11 +283,13 @@ impl SharedBall {
             });
         let fast = self.estimate.velocity.norm() > fix.max_speed_mps;
         if fast && ball_rolls {
-            debug!(
-                speed_mps = self.estimate.velocity.norm(),
-                ball_time_us = now,
-                "ball fix: the ball rolls too fast"
-            );
+            if self.slow_since_us.is_some() {
+                debug!(
+                    speed_mps = self.estimate.velocity.norm(),
+                    ball_time_us = now,
+                    "ball fix: the ball rolls too fast, no fix until it is slow"
+                );
+            }
             self.slow_since_us = None;
             self.last_attempt = None;
             self.calm_attempts = 0;
