@@ -823,11 +823,24 @@ mod tests {
         localized: bool,
         fix: &BatchFixParams,
     ) {
+        push_images_facing(shared, map, ball, ball, t, localized, fix);
+    }
+
+    /// `push_images` with both robots facing `look_at` rather than the ball.
+    fn push_images_facing(
+        shared: &mut SharedBall,
+        map: &FieldMap,
+        ball: Vec2,
+        look_at: Vec2,
+        t: u64,
+        localized: bool,
+        fix: &BatchFixParams,
+    ) {
         for (id, at, flag) in [
             ("a", Vec2::new(-0.2, -0.6), 1),
             ("b", Vec2::new(-0.3, 1.2), 3),
         ] {
-            let d = ball - at;
+            let d = look_at - at;
             let pose = Pose2::new(at.x, at.y, d.y.atan2(d.x));
             let (bearing, distance) = pose.observe(ball);
             let view = locus_field::observation::flag_view(&pose, &map.landmarks[flag])
@@ -1029,5 +1042,47 @@ mod tests {
         let moved = ball + Vec2::new(0.0, -0.8);
         assert!(frame(&mut shared, 80, moved).is_some(), "{attempts:?}");
         assert_eq!(shared.calm_attempts, 0);
+    }
+
+    #[test]
+    fn a_ball_kicked_off_its_still_mode_is_reported_where_it_rolled_to() {
+        let map = four_legged_2005();
+        let sm = SensorModel::default();
+        let params = BallModelParams::default();
+        // Still at p0 for 20 frames, then kicked at 0.85 m/s; 16 frames (0.5 s) later
+        // the filter still has it lying at p0. The robots stand facing p0.
+        let p0 = Vec2::new(-0.6, 0.3);
+        let u = Vec2::new(0.6, 0.6);
+        let (kick, frames) = (20u64, 36u64);
+        let at = |k: u64| {
+            let r = (k.saturating_sub(kick) * FRAME_US) as f64 * 1e-6;
+            p0 + u * r - u / u.norm() * (0.5 * params.deceleration_mps2 * r * r)
+        };
+        for kicks in [true, false] {
+            let fix = BatchFixParams {
+                kicks,
+                ..BatchFixParams::default()
+            };
+            let mut shared =
+                SharedBall::new(BallFusionMode::PerceptRelations, params, map.carpet, 1);
+            // The frames after the kick at which the reported ball was within 3 cm.
+            let mut followed = 0;
+            for k in 0..frames {
+                let t = k * FRAME_US;
+                push_images_facing(&mut shared, &map, at(k), p0, t, true, &fix);
+                filter_says(&mut shared, t, &[(p0, 1.0)], Vec2::zeros());
+                shared.refine(&map, &sm, &fix);
+                let error = (shared.estimate().position - at(k)).norm();
+                followed += usize::from(k > kick && error < 0.03 && (at(k) - p0).norm() > 0.2);
+            }
+            if kicks {
+                // Found 0.27 s after the kick, 0.3 m from the mode the fix started at
+                // (beyond max_shift_m: used, as it was kicked from there), and carried
+                // along its path until the next attempt.
+                assert!(followed >= 3, "followed at {followed} frames");
+            } else {
+                assert_eq!(followed, 0);
+            }
+        }
     }
 }
