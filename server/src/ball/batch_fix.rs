@@ -1511,46 +1511,50 @@ mod tests {
             start: None,
         }];
         let problem = FixProblem::new(&map, &sm, BatchFixParams::default(), &robots, 200_000, 0.4);
-        let path = BallPath {
-            stop: ball + Vec2::new(0.1, 0.05),
-            heading: 0.4,
-            stop_in_s: 0.5,
-            deceleration: 0.4,
-            motion: Motion::Rolling,
-        };
-        let at = Pose2::new(pose.x + 0.03, pose.y - 0.02, pose.theta + 0.05);
-        let mut scratch = Scratch::default();
-        let rows = |path: &BallPath, at: &Pose2, scratch: &mut Scratch| {
-            let mut out = Vec::new();
-            problem.robot_rows(0, at, path, Selection::STEP, scratch, &mut out);
-            out
-        };
-        let base = rows(&path, &at, &mut scratch);
-        assert!(base.len() > 20, "{}", base.len());
-        let h = 1e-6;
-        for k in 0..RESIDUAL {
-            let bumped = |sign: f64, scratch: &mut Scratch| {
-                let (mut q, mut p) = (path, at);
-                let d = sign * h;
-                match k {
-                    0 => q.stop.x += d,
-                    1 => q.stop.y += d,
-                    2 => q.heading += d,
-                    3 => q.stop_in_s += d,
-                    4 => p.x += d,
-                    5 => p.y += d,
-                    _ => p.theta += d,
-                }
-                rows(&q, &p, scratch)
+        // Rolling over the whole window, and kicked 0.1 s back: the images at −0.2,
+        // −0.16 and −0.12 s see where the kick found it, the one at −0.08 s the roll.
+        for motion in [Motion::Rolling, Motion::KickedBefore(0.1)] {
+            let path = BallPath {
+                stop: ball + Vec2::new(0.1, 0.05),
+                heading: 0.4,
+                stop_in_s: 0.5,
+                deceleration: 0.4,
+                motion,
             };
-            let (plus, minus) = (bumped(1.0, &mut scratch), bumped(-1.0, &mut scratch));
-            for (i, row) in base.iter().enumerate() {
-                let slope = (plus[i][RESIDUAL] - minus[i][RESIDUAL]) / (2.0 * h);
-                assert!(
-                    (row[k] - slope).abs() <= 1e-4 * slope.abs().max(1.0),
-                    "row {i} column {k}: {} against {slope}",
-                    row[k]
-                );
+            let at = Pose2::new(pose.x + 0.03, pose.y - 0.02, pose.theta + 0.05);
+            let mut scratch = Scratch::default();
+            let rows = |path: &BallPath, at: &Pose2, scratch: &mut Scratch| {
+                let mut out = Vec::new();
+                problem.robot_rows(0, at, path, Selection::STEP, scratch, &mut out);
+                out
+            };
+            let base = rows(&path, &at, &mut scratch);
+            assert!(base.len() > 20, "{}", base.len());
+            let h = 1e-6;
+            for k in 0..RESIDUAL {
+                let bumped = |sign: f64, scratch: &mut Scratch| {
+                    let (mut q, mut p) = (path, at);
+                    let d = sign * h;
+                    match k {
+                        0 => q.stop.x += d,
+                        1 => q.stop.y += d,
+                        2 => q.heading += d,
+                        3 => q.stop_in_s += d,
+                        4 => p.x += d,
+                        5 => p.y += d,
+                        _ => p.theta += d,
+                    }
+                    rows(&q, &p, scratch)
+                };
+                let (plus, minus) = (bumped(1.0, &mut scratch), bumped(-1.0, &mut scratch));
+                for (i, row) in base.iter().enumerate() {
+                    let slope = (plus[i][RESIDUAL] - minus[i][RESIDUAL]) / (2.0 * h);
+                    assert!(
+                        (row[k] - slope).abs() <= 1e-4 * slope.abs().max(1.0),
+                        "row {i} column {k}: {} against {slope}",
+                        row[k]
+                    );
+                }
             }
         }
     }
