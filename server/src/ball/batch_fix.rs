@@ -444,6 +444,22 @@ struct RobotMeas {
     pinned: bool,
 }
 
+impl RobotMeas {
+    /// Where the newest ball percept puts the ball with the robot's newest pose at
+    /// `pose`, its percept, and when it was taken (s after the fix's time).
+    fn newest_ball_from(&self, pose: &Pose2) -> Option<(Vec2, BallPercept, f64)> {
+        self.newest_ball.map(|(b, offset, dt_s)| {
+            let image = pose.moved(&locus_field::geometry::Odometry {
+                dx: offset.x,
+                dy: offset.y,
+                dtheta: offset.theta,
+            });
+            let seen = image.to_field(Vec2::new(b.bearing.cos(), b.bearing.sin()) * b.distance);
+            (seen, b, dt_s)
+        })
+    }
+}
+
 /// The problem: the robots' measurements and what the map and sensor model give them.
 pub struct FixProblem {
     /// Beacons (centre, radius) and goals (left post, right post), in map order.
@@ -1025,13 +1041,7 @@ impl FixProblem {
         // belongs to another minimum (two loci crossing twice): the solve would run
         // there from it.
         let sees_the_start = |p: &Pose2| {
-            robot.newest_ball.is_none_or(|(b, offset, dt_s)| {
-                let image = p.moved(&locus_field::geometry::Odometry {
-                    dx: offset.x,
-                    dy: offset.y,
-                    dtheta: offset.theta,
-                });
-                let seen = image.to_field(Vec2::new(b.bearing.cos(), b.bearing.sin()) * b.distance);
+            robot.newest_ball_from(p).is_none_or(|(seen, b, dt_s)| {
                 (seen - path.at(dt_s)).norm() <= START_BALL_TOLERANCE_M + 0.15 * b.distance
             })
         };
@@ -1165,19 +1175,13 @@ impl FixProblem {
         let mut count = 0.0;
         for (robot, pose) in self.robots.iter().zip(&still.poses) {
             // A sighting from before the latest kick tried would pull the mean back.
-            let Some((b, offset, _)) = robot
-                .newest_ball
+            if let Some((at, _, _)) = robot
+                .newest_ball_from(pose)
                 .filter(|(_, _, dt_s)| *dt_s >= -KICK_BEFORE_S[0])
-            else {
-                continue;
-            };
-            let image = pose.moved(&locus_field::geometry::Odometry {
-                dx: offset.x,
-                dy: offset.y,
-                dtheta: offset.theta,
-            });
-            seen += image.to_field(Vec2::new(b.bearing.cos(), b.bearing.sin()) * b.distance);
-            count += 1.0;
+            {
+                seen += at;
+                count += 1.0;
+            }
         }
         let seen_now = seen / count;
         if count == 0.0 || !seen_now.iter().all(|v| v.is_finite()) {
