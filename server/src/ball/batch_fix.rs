@@ -377,6 +377,11 @@ struct ImageMeas {
     count: f64,
     /// When the first image of the pool was taken.
     first_dt_s: f64,
+    /// When each image of a pool was taken (empty for a single image): a rolling
+    /// ball's prediction for the pool is the mean of its predictions at these times,
+    /// not the one at their mean time (a pool that spans a kick holds the ball both
+    /// lying and rolling).
+    times: Vec<f64>,
 }
 
 impl ImageMeas {
@@ -403,6 +408,13 @@ impl ImageMeas {
 
     /// Takes `other` into the mean.
     fn pool(&mut self, other: &ImageMeas) {
+        if self.times.is_empty() {
+            self.times.push(self.dt_s);
+        }
+        match other.times.as_slice() {
+            [] => self.times.push(other.dt_s),
+            times => self.times.extend_from_slice(times),
+        }
         let n = self.count + other.count;
         let w = other.count / n;
         for (p, q) in self.bearings.iter_mut().zip(&other.bearings) {
@@ -414,6 +426,28 @@ impl ImageMeas {
         self.dt_s += w * (other.dt_s - self.dt_s);
         self.count = n;
     }
+}
+
+/// The mean of `row` over a pool's images taken at `times`, each with the ball where
+/// `path` has it then: the pool's measurements are their images' means, so its
+/// prediction is theirs (exact for a bearing, to first order in the ball's motion
+/// within the pool for a relative distance).
+fn mean_over_times(
+    g: &ImageGeometry,
+    path: &BallPath,
+    times: &[f64],
+    row: impl Fn(&ImageGeometry) -> Row,
+) -> Row {
+    let mut sum = [0.0; ROW];
+    let mut at = *g;
+    for &t in times {
+        at.ball = path.at(t);
+        at.ball_by = path.at_by_unknowns(t);
+        for (s, v) in sum.iter_mut().zip(row(&at)) {
+            *s += v;
+        }
+    }
+    sum.map(|s| s / times.len() as f64)
 }
 
 /// Images pooled together span at most this, s: a rolling ball's velocity is in
@@ -523,6 +557,7 @@ fn distance_own_sigma(
 }
 
 /// Where one image was taken and where the ball was then, with their derivatives.
+#[derive(Clone, Copy)]
 struct ImageGeometry {
     at: Vec2,
     theta: f64,
@@ -712,6 +747,7 @@ impl FixProblem {
                             distances,
                             count: 1.0,
                             first_dt_s: dt_s,
+                            times: Vec::new(),
                         }
                     })
                     .collect();
@@ -931,6 +967,7 @@ impl FixProblem {
             };
             // A pool of n images: its mean's σ are 1/√n of one image's.
             let own = 1.0 / im.count.sqrt();
+            let pooled_roll = path.motion.rolls() && !im.times.is_empty();
             scratch.clear();
             let mut edges = None;
             for m in im
@@ -938,7 +975,11 @@ impl FixProblem {
                 .iter()
                 .filter(|m| select.ball || m.target != Target::Ball)
             {
-                let row = self.bearing_row(m, &g, &mut edges);
+                let row = if pooled_roll && m.target == Target::Ball {
+                    mean_over_times(&g, path, &im.times, |g| self.bearing_row(m, g, &mut None))
+                } else {
+                    self.bearing_row(m, &g, &mut edges)
+                };
                 scratch.push(row, m.sigma * own, m.gain * own);
             }
             whiten_rows(&scratch.raw, &scratch.sigma, &scratch.gain, first, out);
@@ -948,11 +989,12 @@ impl FixProblem {
                 .iter()
                 .filter(|m| select.ball || !matches!(m.kind, DistanceKind::Ball { .. }))
             {
-                scratch.push(
-                    self.distance_row(m, &g),
-                    m.sigma * own,
-                    self.params.distance_common_sigma * own,
-                );
+                let row = if pooled_roll && matches!(m.kind, DistanceKind::Ball { .. }) {
+                    mean_over_times(&g, path, &im.times, |g| self.distance_row(m, g))
+                } else {
+                    self.distance_row(m, &g)
+                };
+                scratch.push(row, m.sigma * own, self.params.distance_common_sigma * own);
             }
             whiten_rows(&scratch.raw, &scratch.sigma, &scratch.gain, first, out);
         }
@@ -1936,12 +1978,16 @@ mod tests {
         let problem = FixProblem::new(&map, &sm, BatchFixParams::default(), &robots, now, decel);
         let fix = problem.solve(p0, Vec2::zeros()).expect("a fix");
         let truth = at(end);
-        // Exact images, but the kick time is known only to within their spacing
-        // (χ² has a kink at every image): 1/30 s at 0.9 m/s is 3 cm.
+        // Exact images, but χ² has a kink at every image, so the parabola steps place
+        // the kick only near its time (0.47 s: 0.473 found, 3 mm off at the end).
+        // The standing robots' images are pooled, each pool predicted as the mean
+        // of its images' balls: one pool spans the kick, and predicted at its mean
+        // time the fit was 1.4 cm off with χ² 57 over 36 dof.
         assert!(
-            (fix.position - truth).norm() < 0.02,
+            (fix.position - truth).norm() < 0.01,
             "{fix:?} truth {truth:?}"
         );
+        assert!(fix.chi2 < 0.5 * fix.dof as f64, "{fix:?}");
         let from = fix.path().kicked_from().expect("a kicked fix");
         assert!(
             (from - p0).norm() < 0.03,
