@@ -1,13 +1,15 @@
 //! A rolling ball seen by two localized robots: after 1 s of frames at 30 Hz the
-//! shared ball model has its velocity within 10 % and its position within 10 cm.
+//! shared ball model has its velocity within 10 % and its position within 10 cm,
+//! over seeds 1–20 (the median within 2 cm, 18 of 20 within 5 cm).
 //!
 //! The ball is kicked at 1.58 m/s; the robots stand 1–1.5 m from its path. The
-//! velocity comes from the ball model's Kalman track of its dominant mode. At the
-//! fixed seed 1 (as in the other experiments): 0.027 m and 3 % (2026-12-23). Over
-//! seeds 1–20 (`LOCUS_SEED=N cargo test -p locus-tests --test rolling_ball --
-//! --nocapture`) all are within 4.3 cm and 6 % (with the own-ball relation's full
-//! covariance; before it 14 were within 10 % and 10 cm: one frame's position fix
-//! scatters by 0.1–0.25 m).
+//! velocity comes from the ball model's Kalman track of its dominant mode, the
+//! position from the batch fix's rolling path. 2026-12-25, the fix on a ball this
+//! fast (`[ball_fix] max_speed_mps` 10): median 0.008 m, 18 of 20 within 1.6 cm, the
+//! worst 0.050 m, velocities within 6 %; with the fix held off above 1 m/s (the
+//! default before) median 0.026 m, the worst 0.045 m (the filter's track alone).
+//! `LOCUS_SEED=N cargo test -p locus-tests --test rolling_ball -- --nocapture` runs
+//! one seed (`LOCUS_DEBUG=1` prints every answer).
 
 use locus_client::frames::Pose;
 use locus_client::noise::NoiseModel;
@@ -19,8 +21,9 @@ use locus_tests::experiments::{Viewer, frame};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 
-#[tokio::test]
-async fn rolling_ball_velocity_and_position() {
+/// The position error (m) and the velocity error's share of the speed after 1 s of
+/// the rolling ball at `seed`, against a fresh default server.
+async fn rolling_ball_errors(seed: u64) -> (f64, f64) {
     let config = ServerConfig::default();
     let decel = config.ball_model.deceleration_mps2;
     let server = TestServer::start(config).await;
@@ -74,11 +77,6 @@ async fn rolling_ball_velocity_and_position() {
         streams.push(c.open_frame_stream().await.unwrap());
     }
     let start = (-1.4, -0.7, 1.5, 0.5);
-    // LOCUS_SEED overrides the fixed seed, for sweeping many seeds by hand.
-    let seed = std::env::var("LOCUS_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1);
     let mut rng = StdRng::seed_from_u64(seed);
     let mut last = None;
     let mut truth = (start.0, start.1, start.2, start.3);
@@ -126,17 +124,47 @@ async fn rolling_ball_velocity_and_position() {
     let speed = truth.2.hypot(truth.3);
     let vel_err = (v.x - truth.2).hypot(v.y - truth.3);
     println!(
-        "rolling ball after 1 s: position error {pos_err:.3} m, velocity ({:+.2}, {:+.2}) vs ({:+.2}, {:+.2}) m/s, error {:.0} %",
+        "rolling ball seed {seed} after 1 s: position error {pos_err:.3} m, velocity ({:+.2}, {:+.2}) vs ({:+.2}, {:+.2}) m/s, error {:.0} %",
         v.x,
         v.y,
         truth.2,
         truth.3,
         100.0 * vel_err / speed
     );
-    assert!(pos_err <= 0.10, "position {pos_err:.3} m off");
-    assert!(
-        vel_err <= 0.10 * speed,
-        "velocity error {vel_err:.3} m/s of {speed:.3}"
-    );
     server.stop().await.unwrap();
+    (pos_err, vel_err / speed)
+}
+
+#[tokio::test]
+async fn rolling_ball_velocity_and_position() {
+    // LOCUS_SEED runs that one seed, for looking at it by hand.
+    let seeds: Vec<u64> = match std::env::var("LOCUS_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    {
+        Some(seed) => vec![seed],
+        None => (1..=20).collect(),
+    };
+    let mut positions = Vec::new();
+    for &seed in &seeds {
+        let (pos_err, vel_share) = rolling_ball_errors(seed).await;
+        assert!(pos_err <= 0.10, "seed {seed}: position {pos_err:.3} m off");
+        assert!(
+            vel_share <= 0.10,
+            "seed {seed}: velocity {:.0} % off",
+            100.0 * vel_share
+        );
+        positions.push(pos_err);
+    }
+    positions.sort_by(f64::total_cmp);
+    let median = positions[positions.len() / 2];
+    let within = positions.iter().filter(|&&e| e <= 0.05).count();
+    println!(
+        "rolling ball: median position error {median:.3} m, {within} of {} within 5 cm",
+        positions.len()
+    );
+    if seeds.len() == 20 {
+        assert!(median <= 0.02, "median position error {median:.3} m");
+        assert!(within >= 18, "{within} of 20 within 5 cm");
+    }
 }

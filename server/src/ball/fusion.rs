@@ -897,7 +897,13 @@ mod tests {
     fn a_fast_rival_cluster_does_not_discard_the_fix_but_a_rolling_ball_does() {
         let ball = Vec2::new(-0.6, 0.3);
         let (mut shared, map) = ball_with_images(ball, 10, true);
-        let (sm, fix) = (SensorModel::default(), BatchFixParams::default());
+        // A speed limit below the clusters' 1.4 m/s (the default, 10 m/s, is beyond
+        // any kick).
+        let fix = BatchFixParams {
+            max_speed_mps: 1.0,
+            ..BatchFixParams::default()
+        };
+        let sm = SensorModel::default();
         let t = 9 * FRAME_US;
         filter_says(
             &mut shared,

@@ -79,10 +79,13 @@ pub struct BatchFixParams {
     /// filter's mode lags behind — m; and a fix wider than this is not used.
     pub max_shift_m: f64,
     /// The fix refines a ball the filter has at most this fast, m/s (a fast rival
-    /// cluster away from where the ball was does not count): a fast ball's
-    /// window spans a kick and few images of it in one place, and the filter's Kalman
-    /// track did better there (rolling-ball test, 1.1–1.6 m/s: 0.042 m with the fix
-    /// against 0.022 m without).
+    /// cluster away from where the ball was does not count); a ball rolled faster is
+    /// fixed only from the images since it became that slow. 1 m/s until the
+    /// kick hypothesis and the pools' mean prediction, when a fast ball's window
+    /// spanning a kick had no path that fitted it; since, the fix follows a fast
+    /// ball better than the filter alone (rolling-ball test at 1.58 m/s, seeds
+    /// 1–20: median 0.008 against 0.026 m with 1 m/s; the match's seen p90 0.23
+    /// against 0.26 m), so the default, 10 m/s, is beyond any kick.
     pub max_speed_mps: f64,
     /// Most robots in one fix (those that saw the ball last): the solve's cost grows
     /// with the cube of the unknowns.
@@ -117,7 +120,7 @@ impl Default for BatchFixParams {
             distance_common_sigma: 0.10,
             max_chi2_per_dof: 4.0,
             max_shift_m: 0.3,
-            max_speed_mps: 1.0,
+            max_speed_mps: 10.0,
             max_robots: 8,
             search_interval_s: 1.0,
             min_mode_weight: 0.01,
