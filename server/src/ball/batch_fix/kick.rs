@@ -7,22 +7,22 @@ use super::*;
 /// images after a kick 0.15 s back let its unknowns fit a per-image noise offset
 /// (Table-1 placements, seed 1: 12 trials changed, one 0.03 → 0.23 m), and a ball
 /// rolled for 0.15 s is rarely yet beyond its percepts' noise.
-pub(super) const KICK_BEFORE_S: [f64; 4] = [0.25, 0.4, 0.55, 0.75];
+const KICK_BEFORE_S: [f64; 4] = [0.25, 0.4, 0.55, 0.75];
 
 /// A kick is tried when the newest percepts put the ball this far from the still
 /// fix, and taken only when the kicked ball rolled this far since, m.
-pub(super) const KICK_MIN_MOVE_M: f64 = 0.1;
+const KICK_MIN_MOVE_M: f64 = 0.1;
 
 /// Parabola steps that refine the kick time between the times tried.
-pub(super) const KICK_REFINEMENTS: usize = 2;
+const KICK_REFINEMENTS: usize = 2;
 
 /// Images a kick needs before it: the window's oldest reaches at least this much
 /// further back than the kick, s.
-pub(super) const KICK_MIN_BEFORE_S: f64 = 0.05;
+const KICK_MIN_BEFORE_S: f64 = 0.05;
 
 /// Degrees of freedom a still fit needs before a kick is tried: a few images
 /// leave a kick's four unknowns free to fit their noise.
-pub(super) const KICK_MIN_DOF: usize = 10;
+const KICK_MIN_DOF: usize = 10;
 
 /// A kicked fix is kept when its χ², in units of its χ² per degree of freedom where
 /// that exceeds 1, is this much below the still or rolling one's: χ²₃'s 99.3 %
@@ -65,8 +65,9 @@ impl FixProblem {
         if moved.norm() < KICK_MIN_MOVE_M && fits {
             return None;
         }
-        // A kick needs images from before it (after a fast ball slowed down the
-        // window may be short): without, the kicked fit is the rolling one.
+        // A kick needs images from before it (a window may be short: the robots'
+        // first images, or after a ball faster than `max_speed_mps`): without, the
+        // kicked fit is the rolling one.
         let oldest_dt_s = self
             .robots
             .iter()

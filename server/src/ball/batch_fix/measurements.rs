@@ -57,7 +57,7 @@ pub(super) struct ImageMeas {
 
 impl ImageMeas {
     /// Whether `other` was taken from the same place and saw the same things.
-    pub(super) fn poolable(&self, other: &ImageMeas) -> bool {
+    fn poolable(&self, other: &ImageMeas) -> bool {
         let (a, b) = (&self.offset, &other.offset);
         (other.dt_s - self.first_dt_s).abs() < POOL_SPAN_S
             && (a.x - b.x).abs() < 1e-4
@@ -78,7 +78,7 @@ impl ImageMeas {
     }
 
     /// Takes `other` into the mean.
-    pub(super) fn pool(&mut self, other: &ImageMeas) {
+    fn pool(&mut self, other: &ImageMeas) {
         if self.times.is_empty() {
             self.times.push(self.dt_s);
         }
@@ -101,7 +101,7 @@ impl ImageMeas {
 
 /// Images pooled together span at most this, s: a rolling ball's velocity is in
 /// how its images differ over the window, which one mean would lose.
-pub(super) const POOL_SPAN_S: f64 = 0.2;
+const POOL_SPAN_S: f64 = 0.2;
 
 /// Consecutive images from one place pooled into their means.
 pub(super) fn pooled(images: Vec<ImageMeas>) -> Vec<ImageMeas> {

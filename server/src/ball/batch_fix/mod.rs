@@ -13,8 +13,9 @@
 //!
 //! The ball lies still over the window, rolls to a stop at the ball model's
 //! deceleration, or lies still until a kick within the window and rolls after it,
-//! whichever the images support (the session fixes only a ball the
-//! filter has slow, and a bad fit shows in the χ², which the session checks). The noise model is the
+//! whichever the images support (the session fixes a ball the filter has at most
+//! `max_speed_mps` fast, beyond any kick by default, and a bad fit shows in the χ²,
+//! which the session checks). The noise model is the
 //! server's `[sensor_model]`: an edge's own σ is the camera's edge σ, the rest of a
 //! kind's bearing σ (Table 1's) the image's common offset, and the image's distances
 //! share one scale; residuals are whitened per image with D + g·gᵀ. A distance's σ is

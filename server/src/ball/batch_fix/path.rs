@@ -21,7 +21,7 @@ impl Motion {
 
     /// The time the path is evaluated at for an image `dt_s` after the newest one:
     /// a kicked ball lay where the kick found it before the kick.
-    pub(super) fn moving_time(self, dt_s: f64) -> f64 {
+    fn moving_time(self, dt_s: f64) -> f64 {
         match self {
             Motion::KickedBefore(s) => dt_s.max(-s),
             _ => dt_s,

@@ -5,20 +5,14 @@ use super::*;
 /// One residual row: its derivatives by the unknowns it depends on (the ball's
 /// `BALL`, then its robot's x, y, θ) and, last, the residual itself.
 pub(super) type Row = [f64; ROW];
-pub(super) const ROW: usize = BALL + 4;
+const ROW: usize = BALL + 4;
 pub(super) const RESIDUAL: usize = ROW - 1;
 
 /// Appends `raw` whitened by the covariance diag(σ²) + g·gᵀ: D^{-1/2}r − β(uᵀD^{-1/2}r)u
 /// with u = D^{-1/2}g and β = (1 − 1/√(1+|u|²))/|u|², whose square is its inverse.
 /// Linear, so each derivative column is whitened like the residual; columns before
 /// `first` are left zero (a cost needs only the residual's).
-pub(super) fn whiten_rows(
-    raw: &[Row],
-    sigma: &[f64],
-    gain: &[f64],
-    first: usize,
-    out: &mut Vec<Row>,
-) {
+fn whiten_rows(raw: &[Row], sigma: &[f64], gain: &[f64], first: usize, out: &mut Vec<Row>) {
     let a: f64 = gain.iter().zip(sigma).map(|(g, s)| (g / s).powi(2)).sum();
     let beta = if a > 1e-12 {
         (1.0 - 1.0 / (1.0 + a).sqrt()) / a
@@ -45,7 +39,7 @@ pub(super) fn whiten_rows(
 /// `path` has it then: the pool's measurements are their images' means, so its
 /// prediction is theirs (exact for a bearing, to first order in the ball's motion
 /// within the pool for a relative distance).
-pub(super) fn mean_over_times(
+fn mean_over_times(
     g: &ImageGeometry,
     path: &BallPath,
     times: &[f64],
@@ -65,21 +59,21 @@ pub(super) fn mean_over_times(
 
 /// Where one image was taken and where the ball was then, with their derivatives.
 #[derive(Clone, Copy)]
-pub(super) struct ImageGeometry {
-    pub(super) at: Vec2,
-    pub(super) theta: f64,
+struct ImageGeometry {
+    at: Vec2,
+    theta: f64,
     /// ∂ of the image's position by the robot's heading.
-    pub(super) at_by_theta: Vec2,
-    pub(super) ball: Vec2,
+    at_by_theta: Vec2,
+    ball: Vec2,
     /// ∂ of the ball's position by the ball's unknowns.
-    pub(super) ball_by: [Vec2; BALL],
+    ball_by: [Vec2; BALL],
 }
 
 impl ImageGeometry {
     /// Bearing to `q` from where the image was taken, its ∂ by that position, and
     /// q − a. Bearing atan2(q − a) − θ: ∂ by a is (dy, −dx)/|d|², by q the opposite,
     /// by θ −1 (the residual z − prediction has the opposite signs).
-    pub(super) fn towards(&self, q: Vec2) -> (f64, Vec2, Vec2) {
+    fn towards(&self, q: Vec2) -> (f64, Vec2, Vec2) {
         let d = q - self.at;
         let d2 = d.norm_squared().max(1e-12);
         let by_a = Vec2::new(d.y, -d.x) / d2;
@@ -89,7 +83,7 @@ impl ImageGeometry {
     /// A raw row from a residual's gradient by the image's position (`by_at`), by
     /// the ball's position when it depends on it (`by_ball`), and by the image's
     /// heading.
-    pub(super) fn row(&self, residual: f64, by_at: Vec2, by_ball: Vec2, by_theta: f64) -> Row {
+    fn row(&self, residual: f64, by_at: Vec2, by_ball: Vec2, by_theta: f64) -> Row {
         let mut row = [0.0; ROW];
         for (k, d) in self.ball_by.iter().enumerate() {
             row[k] = by_ball.dot(d);
@@ -104,12 +98,12 @@ impl ImageGeometry {
 
 /// One beacon's centre bearing and half width in one image (`bearing_row`).
 #[derive(Debug, Clone, Copy)]
-pub(super) struct BeaconEdges {
-    pub(super) flag: usize,
-    pub(super) centre: f64,
-    pub(super) by_a: Vec2,
-    pub(super) half: f64,
-    pub(super) half_by_a: Vec2,
+struct BeaconEdges {
+    flag: usize,
+    centre: f64,
+    by_a: Vec2,
+    half: f64,
+    half_by_a: Vec2,
 }
 
 /// Which of a robot's rows to take: every `stride`-th image from the newest, with
@@ -139,19 +133,19 @@ impl Selection {
 /// Scratch space of one image's raw rows and their σ.
 #[derive(Default)]
 pub(super) struct Scratch {
-    pub(super) raw: Vec<Row>,
-    pub(super) sigma: Vec<f64>,
-    pub(super) gain: Vec<f64>,
+    raw: Vec<Row>,
+    sigma: Vec<f64>,
+    gain: Vec<f64>,
 }
 
 impl Scratch {
-    pub(super) fn clear(&mut self) {
+    fn clear(&mut self) {
         self.raw.clear();
         self.sigma.clear();
         self.gain.clear();
     }
 
-    pub(super) fn push(&mut self, row: Row, sigma: f64, gain: f64) {
+    fn push(&mut self, row: Row, sigma: f64, gain: f64) {
         self.raw.push(row);
         self.sigma.push(sigma);
         self.gain.push(gain);
@@ -160,12 +154,7 @@ impl Scratch {
 
 impl FixProblem {
     /// The raw row of bearing `m`'s residual in an image taken at `g`.
-    pub(super) fn bearing_row(
-        &self,
-        m: &Bearing,
-        g: &ImageGeometry,
-        edges: &mut Option<BeaconEdges>,
-    ) -> Row {
+    fn bearing_row(&self, m: &Bearing, g: &ImageGeometry, edges: &mut Option<BeaconEdges>) -> Row {
         let (prediction, by_at, by_ball) = match m.target {
             Target::Ball => {
                 let (b, by_a, _) = g.towards(g.ball);
@@ -199,7 +188,7 @@ impl FixProblem {
 
     /// Beacon `i`'s centre bearing and half angular width seen from `g`, with their
     /// derivatives by the image's position.
-    pub(super) fn beacon_edges(&self, i: usize, g: &ImageGeometry) -> BeaconEdges {
+    fn beacon_edges(&self, i: usize, g: &ImageGeometry) -> BeaconEdges {
         let (centre, radius) = self.flags[i];
         let (b, by_a, d) = g.towards(centre);
         let dist = d.norm().max(1e-6);
@@ -225,7 +214,7 @@ impl FixProblem {
 
     /// The raw row of distance `m`'s relative residual z/h − 1 in an image taken at
     /// `g`: ∂ by a is z·d/h³, by the ball's position the opposite.
-    pub(super) fn distance_row(&self, m: &Distance, g: &ImageGeometry) -> Row {
+    fn distance_row(&self, m: &Distance, g: &ImageGeometry) -> Row {
         let (q, ball) = match m.kind {
             DistanceKind::Ball { .. } => (g.ball, true),
             DistanceKind::Flag(i) => (self.flags[i].0, false),

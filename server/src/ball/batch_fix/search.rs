@@ -54,7 +54,7 @@ impl FixProblem {
 
     /// The problem on every k-th of each robot's images (the newest kept), at most
     /// `most` of them: the same loci and minima, from fewer rows.
-    pub(super) fn thinned(&self, most: usize) -> Self {
+    fn thinned(&self, most: usize) -> Self {
         let robots = self
             .robots
             .iter()

@@ -48,25 +48,23 @@ fn image(
 #[test]
 fn the_rows_derivatives_are_the_residuals_slopes() {
     // Every kind of row (ball, beacon edges and centre with its distance, goal
-    // posts, a prior), images taken from odometry offsets, a rolling ball: each
-    // derivative column matches the central difference of the residuals.
+    // posts, a prior), images taken from odometry offsets, the last two from one
+    // place (a pool), a rolling ball: each derivative column matches the central
+    // difference of the residuals.
     let map = four_legged_2005();
     let sm = SensorModel::default();
     let pose = Pose2::new(-0.4, 0.6, -0.7);
     let ball = Vec2::new(0.5, -0.3);
     let mut images = Vec::new();
     for k in 0..4u32 {
-        let offset = Pose2::new(
-            -0.05 * f64::from(k),
-            0.02 * f64::from(k),
-            0.1 * f64::from(k),
-        );
+        let place = f64::from(k.min(2));
+        let offset = Pose2::new(-0.05 * place, 0.02 * place, 0.1 * place);
         let from = pose.moved(&locus_field::geometry::Odometry {
             dx: offset.x,
             dy: offset.y,
             dtheta: offset.theta,
         });
-        let mut im = image(&map, &from, ball, Some(k as usize % 2), Some(1));
+        let mut im = image(&map, &from, ball, Some(k.min(2) as usize % 2), Some(1));
         im.capture_us = u64::from(k) * 40_000;
         im.offset = offset;
         if k == 1 {
@@ -83,8 +81,15 @@ fn the_rows_derivatives_are_the_residuals_slopes() {
         start: None,
     }];
     let problem = FixProblem::new(&map, &sm, BatchFixParams::default(), &robots, 200_000, 0.4);
-    // Rolling over the whole window, and kicked 0.1 s back: the images at −0.2,
-    // −0.16 and −0.12 s see where the kick found it, the one at −0.08 s the roll.
+    let pools: Vec<usize> = problem.robots[0]
+        .images
+        .iter()
+        .map(|im| im.times.len())
+        .collect();
+    assert_eq!(pools, [0, 0, 2], "the last two images pooled");
+    // Rolling over the whole window, and kicked 0.1 s back: the images at −0.2
+    // and −0.16 s see where the kick found it, the pool of −0.12 and −0.08 s spans
+    // the kick.
     for motion in [Motion::Rolling, Motion::KickedBefore(0.1)] {
         let path = BallPath {
             stop: ball + Vec2::new(0.1, 0.05),
@@ -507,8 +512,8 @@ fn a_ball_kicked_within_the_window_is_fixed_where_it_rolled_to() {
     // Exact images, but χ² has a kink at every image, so the parabola steps place
     // the kick only near its time (0.47 s: 0.473 found, 3 mm off at the end).
     // The standing robots' images are pooled, each pool predicted as the mean
-    // of its images' balls: one pool spans the kick, and predicted at its mean
-    // time the fit was 1.4 cm off with χ² 57 over 36 dof.
+    // of its images' predictions: one pool spans the kick, and predicted at its
+    // mean time the fit was 1.4 cm off with χ² 57 over 36 dof.
     assert!(
         (fix.position - truth).norm() < 0.01,
         "{fix:?} truth {truth:?}"
