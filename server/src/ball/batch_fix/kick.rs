@@ -71,7 +71,7 @@ impl FixProblem {
         let oldest_dt_s = self
             .robots
             .iter()
-            .flat_map(|r| r.images.iter().map(|im| im.first_dt_s))
+            .flat_map(|r| r.images.iter().map(ImageMeas::first_dt_s))
             .fold(0.0, f64::min);
         let rolled = |f: &BallFix| {
             f.path

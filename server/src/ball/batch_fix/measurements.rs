@@ -45,9 +45,6 @@ pub(super) struct ImageMeas {
     pub(super) dt_s: f64,
     pub(super) bearings: Vec<Bearing>,
     pub(super) distances: Vec<Distance>,
-    pub(super) count: f64,
-    /// When the first image of the pool was taken.
-    pub(super) first_dt_s: f64,
     /// When each image of a pool was taken (empty for a single image): a rolling
     /// ball's prediction for the pool is the mean of its predictions at these times,
     /// not the one at their mean time (a pool that spans a kick holds the ball both
@@ -56,10 +53,20 @@ pub(super) struct ImageMeas {
 }
 
 impl ImageMeas {
+    /// How many images it is the mean of.
+    pub(super) fn count(&self) -> f64 {
+        self.times.len().max(1) as f64
+    }
+
+    /// When its first image was taken.
+    pub(super) fn first_dt_s(&self) -> f64 {
+        self.times.first().copied().unwrap_or(self.dt_s)
+    }
+
     /// Whether `other` was taken from the same place and saw the same things.
     fn poolable(&self, other: &ImageMeas) -> bool {
         let (a, b) = (&self.offset, &other.offset);
-        (other.dt_s - self.first_dt_s).abs() < POOL_SPAN_S
+        (other.dt_s - self.first_dt_s()).abs() < POOL_SPAN_S
             && (a.x - b.x).abs() < 1e-4
             && (a.y - b.y).abs() < 1e-4
             && normalize_angle(a.theta - b.theta).abs() < 1e-4
@@ -79,6 +86,8 @@ impl ImageMeas {
 
     /// Takes `other` into the mean.
     fn pool(&mut self, other: &ImageMeas) {
+        let n = self.count() + other.count();
+        let w = other.count() / n;
         if self.times.is_empty() {
             self.times.push(self.dt_s);
         }
@@ -86,8 +95,6 @@ impl ImageMeas {
             [] => self.times.push(other.dt_s),
             times => self.times.extend_from_slice(times),
         }
-        let n = self.count + other.count;
-        let w = other.count / n;
         for (p, q) in self.bearings.iter_mut().zip(&other.bearings) {
             p.z = normalize_angle(p.z + w * normalize_angle(q.z - p.z));
         }
@@ -95,7 +102,6 @@ impl ImageMeas {
             p.z += w * (q.z - p.z);
         }
         self.dt_s += w * (other.dt_s - self.dt_s);
-        self.count = n;
     }
 }
 

@@ -334,8 +334,6 @@ impl FixProblem {
                             dt_s,
                             bearings,
                             distances,
-                            count: 1.0,
-                            first_dt_s: dt_s,
                             times: Vec::new(),
                         }
                     })

@@ -57,6 +57,21 @@ fn mean_over_times(
     sum.map(|s| s / times.len() as f64)
 }
 
+/// A ball row of image `im` seen from `g`: for a pool on a rolling path the mean over
+/// its images' times (`mean_over_times`), else the row at `g`.
+fn ball_row(
+    g: &ImageGeometry,
+    path: &BallPath,
+    im: &ImageMeas,
+    row: impl Fn(&ImageGeometry) -> Row,
+) -> Row {
+    if path.motion.rolls() && !im.times.is_empty() {
+        mean_over_times(g, path, &im.times, row)
+    } else {
+        row(g)
+    }
+}
+
 /// Where one image was taken and where the ball was then, with their derivatives.
 #[derive(Clone, Copy)]
 struct ImageGeometry {
@@ -255,8 +270,7 @@ impl FixProblem {
                 ball_by: path.at_by_unknowns(im.dt_s),
             };
             // A pool of n images: its mean's σ are 1/√n of one image's.
-            let own = 1.0 / im.count.sqrt();
-            let pooled_roll = path.motion.rolls() && !im.times.is_empty();
+            let own = 1.0 / im.count().sqrt();
             scratch.clear();
             let mut edges = None;
             for m in im
@@ -264,8 +278,8 @@ impl FixProblem {
                 .iter()
                 .filter(|m| select.ball || m.target != Target::Ball)
             {
-                let row = if pooled_roll && m.target == Target::Ball {
-                    mean_over_times(&g, path, &im.times, |g| self.bearing_row(m, g, &mut None))
+                let row = if m.target == Target::Ball {
+                    ball_row(&g, path, im, |g| self.bearing_row(m, g, &mut None))
                 } else {
                     self.bearing_row(m, &g, &mut edges)
                 };
@@ -278,8 +292,8 @@ impl FixProblem {
                 .iter()
                 .filter(|m| select.ball || !matches!(m.kind, DistanceKind::Ball { .. }))
             {
-                let row = if pooled_roll && matches!(m.kind, DistanceKind::Ball { .. }) {
-                    mean_over_times(&g, path, &im.times, |g| self.distance_row(m, g))
+                let row = if matches!(m.kind, DistanceKind::Ball { .. }) {
+                    ball_row(&g, path, im, |g| self.distance_row(m, g))
                 } else {
                     self.distance_row(m, &g)
                 };
